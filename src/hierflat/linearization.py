@@ -1,0 +1,657 @@
+"""Feedback linearization of control-affine systems (paper Section II-B, eq. 9).
+
+Everything the paper derives by hand for the quadrotor is derived here
+symbolically from the user's model:
+
+* Lie derivatives and the vector relative degree of the outputs;
+* the decoupling matrix and its singular set (the zeros of its determinant);
+* prolongation (dynamic extension) of inputs, chosen by the user or searched;
+* the diffeomorphism ξ = T(x) in the ordering of eq. (9), the input map
+  w = a(x) + b(x) u of Section III, and the Brunovsky system (A, B, C).
+
+The numeric functions T, a, b are generated code (see :mod:`hierflat.codegen`);
+no sympy runs when they are evaluated.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import numpy as np
+import sympy as sp
+
+from .codegen import CompiledFunction, compile_exprs
+from .errors import ModelError, NotLinearizableError, SingularityError
+from .systems import ControlAffineSystem, LinearSystem
+
+__all__ = [
+    "Linearization",
+    "feedback_linearize",
+    "lie_derivative",
+    "relative_degrees",
+    "prolong",
+]
+
+
+# --------------------------------------------------------------------------- symbolic helpers
+def lie_derivative(h: sp.Expr, field_: sp.MatrixBase, states: Sequence[sp.Symbol]) -> sp.Expr:
+    """Lie derivative L_v h = (∂h/∂x) v of a scalar ``h`` along the vector field ``v``.
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> x1, x2 = sp.symbols("x1 x2")
+    >>> lie_derivative(x1**2, sp.Matrix([x2, 0]), [x1, x2])
+    2*x1*x2
+    """
+    total = sp.Integer(0)
+    for xi, vi in zip(states, field_):
+        if vi != 0:
+            d = sp.diff(h, xi)
+            if d != 0:
+                total += d * vi
+    return total
+
+
+class _ZeroTester:
+    """Decides whether an expression vanishes identically.
+
+    Structural zeros are recognised directly; anything else is evaluated at a
+    few fixed pseudo-random points (states drawn generically, parameters at
+    their given values), which also catches identities such as
+    sin² + cos² − 1.  The generator is seeded locally: results are repeatable
+    and no global state is touched.
+    """
+
+    def __init__(self, system: ControlAffineSystem, npoints: int = 3, seed: int = 20240611):
+        rng = np.random.default_rng(seed)
+        self.points = []
+        for _ in range(npoints):
+            pt = {s: sp.Float(float(v)) for s, v in zip(system.states, rng.uniform(0.3, 1.7, system.n))}
+            pt.update({s: sp.Float(v) for s, v in system.params.items()})
+            self.points.append(pt)
+
+    def values(self, e: sp.Expr) -> np.ndarray:
+        out = []
+        for pt in self.points:
+            v = complex(sp.N(e.xreplace(pt)))
+            out.append(v)
+        return np.array(out)
+
+    def is_zero(self, e: sp.Expr) -> bool:
+        e = sp.sympify(e)
+        if e == 0:
+            return True
+        if e.is_number:
+            return abs(complex(sp.N(e))) < 1e-12
+        vals = self.values(e)
+        if e.is_Add:
+            scale = sum(np.abs(self.values(t)) for t in e.args)
+        else:
+            scale = np.ones(len(vals))
+        return bool(np.all(np.abs(vals) <= 1e-10 * np.maximum(scale, 1.0)))
+
+    def generic_rank(self, mat: sp.MatrixBase) -> int:
+        rank = 0
+        for pt in self.points:
+            num = np.array(
+                [[complex(sp.N(mat[i, j].xreplace(pt))) for j in range(mat.shape[1])] for i in range(mat.shape[0])]
+            )
+            if num.size == 0:
+                continue
+            s = np.linalg.svd(num, compute_uv=False)
+            rank = max(rank, int(np.sum(s > 1e-9 * max(s[0], 1e-300))))
+        return rank
+
+
+@dataclass(frozen=True)
+class _Analysis:
+    relative_degrees: tuple[int, ...]
+    chains: tuple[tuple[sp.Expr, ...], ...]  # h_i, L_f h_i, ..., L_f^{r_i-1} h_i
+    lfr: tuple[sp.Expr, ...]  # L_f^{r_i} h_i
+    decoupling: sp.ImmutableMatrix
+    rank: int
+
+
+def _analyze(system: ControlAffineSystem, tester: _ZeroTester) -> _Analysis:
+    """Vector relative degree and decoupling matrix of ``system``'s outputs."""
+    n, m = system.n, system.m
+    states = system.states
+    gcols = [system.g[:, j] for j in range(m)]
+    rs, chains, lfr, rows = [], [], [], []
+    for i, hi in enumerate(system.outputs):
+        chain = [hi]
+        e = hi
+        for k in range(1, n + 1):
+            row = [lie_derivative(e, gc, states) for gc in gcols]
+            if not all(tester.is_zero(v) for v in row):
+                rs.append(k)
+                rows.append([v if not tester.is_zero(v) else sp.Integer(0) for v in row])
+                lfr.append(lie_derivative(e, system.f, states))
+                break
+            e = lie_derivative(e, system.f, states)
+            if k < n:
+                chain.append(e)
+        else:
+            raise NotLinearizableError(
+                f"{system.name}: the relative degree of output {system.output_names[i]} = {hi} is not "
+                f"defined: none of its first {n} time derivatives depends on the inputs "
+                f"{list(system.input_names)}, so no input can steer it.  Choose outputs that the "
+                f"inputs influence (flat outputs)."
+            )
+        chains.append(tuple(chain))
+    D = sp.ImmutableMatrix(rows)
+    return _Analysis(tuple(rs), tuple(chains), tuple(lfr), D, tester.generic_rank(D))
+
+
+def relative_degrees(system: ControlAffineSystem) -> tuple[int, ...]:
+    """The (generic) vector relative degree of the outputs of ``system``.
+
+    Raises
+    ------
+    NotLinearizableError
+        If some output's relative degree is undefined.
+    """
+    return _analyze(system, _ZeroTester(system)).relative_degrees
+
+
+# --------------------------------------------------------------------------- prolongation
+def _derivative_name(base: str, j: int) -> str:
+    if j == 0:
+        return base
+    if j == 1:
+        return f"{base}_dot"
+    if j == 2:
+        return f"{base}_ddot"
+    return f"{base}_d{j}"
+
+
+def _normalize_prolongation(system: ControlAffineSystem, spec) -> dict[sp.Symbol, int]:
+    if spec is None:
+        return {}
+    if not isinstance(spec, Mapping):
+        raise ModelError(
+            f"prolong must be None, 'auto', or a mapping input -> number of integrators "
+            f"(for example {{'{system.input_names[0]}': 2}}), got {spec!r}"
+        )
+    by_name = {str(w): w for w in system.inputs}
+    out: dict[sp.Symbol, int] = {}
+    for key, val in spec.items():
+        sym = by_name.get(str(key)) if isinstance(key, (str, sp.Symbol)) else None
+        if sym is None:
+            raise ModelError(
+                f"prolong names {key!r}, which is not an input of {system.name}; "
+                f"its inputs are {list(system.input_names)}"
+            )
+        if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 0:
+            raise ModelError(f"prolong[{key!r}] = {val!r}: the number of integrators must be an integer >= 0")
+        if val:
+            out[sym] = int(val)
+    return out
+
+
+def prolong(system: ControlAffineSystem, spec: Mapping) -> ControlAffineSystem:
+    """Dynamic extension: put ``k`` integrators in front of chosen inputs.
+
+    ``prolong(sys, {"w1": 2})`` adds the states ``w1, w1_dot`` (appended after
+    the original states, prolonged inputs in input order) and replaces the
+    input ``w1`` by ``w1_ddot`` at the same position, as in the paper's
+    14-component quadrotor state.
+
+    Parameters
+    ----------
+    system : ControlAffineSystem
+    spec : mapping of input (name or Symbol) to int
+        Number of integrators per input; inputs not named are left alone.
+
+    Returns
+    -------
+    ControlAffineSystem
+        The extended system (the input symbol itself becomes a state).
+    """
+    ks = _normalize_prolongation(system, spec)
+    if not ks:
+        return system
+    taken = {str(s) for s in (*system.states, *system.inputs, *system.params)}
+
+    def fresh(name: str) -> sp.Symbol:
+        while name in taken:
+            name += "_"
+        taken.add(name)
+        return sp.Symbol(name)
+
+    f = list(system.f)
+    g = sp.Matrix(system.g)
+    new_states: list[sp.Symbol] = []
+    new_f: list[sp.Expr] = []
+    new_g_rows: list[list[sp.Expr]] = []
+    inputs = list(system.inputs)
+    for j, w in enumerate(system.inputs):
+        k = ks.get(w, 0)
+        if not k:
+            continue
+        chain = [w] + [fresh(_derivative_name(str(w), d)) for d in range(1, k)]
+        new_input = fresh(_derivative_name(str(w), k))
+        for i in range(system.n):
+            if g[i, j] != 0:
+                f[i] = f[i] + g[i, j] * w
+                g[i, j] = 0
+        for d, s in enumerate(chain):
+            new_states.append(s)
+            new_f.append(chain[d + 1] if d + 1 < k else sp.Integer(0))
+            new_g_rows.append([sp.Integer(1) if (d == k - 1 and jj == j) else sp.Integer(0) for jj in range(system.m)])
+        inputs[j] = new_input
+    g_ext = g.col_join(sp.Matrix(new_g_rows)) if new_g_rows else g
+    desc = ", ".join(f"{w}x{k}" for w, k in ks.items())
+    return ControlAffineSystem(
+        states=(*system.states, *new_states),
+        inputs=tuple(inputs),
+        f=f + new_f,
+        g=g_ext,
+        outputs=system.outputs,
+        params=dict(system.params),
+        name=f"{system.name} (prolonged {desc})",
+        output_names=system.output_names,
+    )
+
+
+prolong_system = prolong  # alias: feedback_linearize's argument shadows the name
+
+
+def _candidate_prolongations(system: ControlAffineSystem, analysis: _Analysis, max_total: int):
+    """Prolongation vectors in order of total integrators, most promising first.
+
+    Inputs that appear in many rows of the decoupling matrix are the ones that
+    make it rank deficient (the quadrotor's thrust appears in the x, y, z rows),
+    so they are tried first.
+    """
+    D = analysis.decoupling
+    weight = [sum(1 for i in range(D.shape[0]) if D[i, j] != 0) for j in range(system.m)]
+    for total in range(1, max_total + 1):
+        cands = []
+        for combo in itertools.combinations_with_replacement(range(system.m), total):
+            k = [0] * system.m
+            for j in combo:
+                k[j] += 1
+            cands.append(tuple(k))
+        cands = sorted(set(cands), key=lambda k: (-sum(kj * wj for kj, wj in zip(k, weight)), max(k), k))
+        yield from cands
+
+
+@dataclass(frozen=True)
+class _SearchResult:
+    spec: dict | None
+    tried: int
+    seconds: float
+
+
+def _search_prolongation(system, analysis, max_total, time_budget: float | None = None) -> _SearchResult:
+    start = time.perf_counter()
+    tried = 0
+    for k in _candidate_prolongations(system, analysis, max_total):
+        if time_budget is not None and time.perf_counter() - start > time_budget:
+            break
+        spec = {w: kj for w, kj in zip(system.inputs, k) if kj}
+        ext = prolong(system, spec)
+        tried += 1
+        try:
+            an = _analyze(ext, _ZeroTester(ext))
+        except NotLinearizableError:
+            continue
+        if an.rank == ext.m and sum(an.relative_degrees) == ext.n:
+            return _SearchResult({str(w): kj for w, kj in spec.items()}, tried, time.perf_counter() - start)
+    return _SearchResult(None, tried, time.perf_counter() - start)
+
+
+# --------------------------------------------------------------------------- result
+def _xi_names(output_names: Sequence[str], rs: Sequence[int]) -> tuple[str, ...]:
+    names = []
+    for nm, r in zip(output_names, rs):
+        for k in range(r):
+            names.append(nm if k == 0 else f"{nm}^({k})" if k > 3 else nm + "'" * k)
+    return tuple(names)
+
+
+def _describe_singular_set(factors: Sequence[sp.Expr]) -> str:
+    if not factors:
+        return "nowhere (the determinant is a nonzero constant)"
+    return " or ".join(f"{fac} = 0" for fac in factors)
+
+
+def _singular_factors(det: sp.Expr, params: Mapping) -> tuple[sp.Expr, tuple[sp.Expr, ...]]:
+    """Simplified determinant and its state-dependent factors (the singular set)."""
+    try:
+        coeff, facs = sp.factor_list(det)
+    except (sp.PolynomialError, sp.CoercionFailed, NotImplementedError):
+        coeff, facs = sp.Integer(1), [(det, 1)]
+    simple = coeff
+    keep = []
+    for fac, mult in facs:
+        fs = sp.trigsimp(fac)
+        simple *= fs**mult
+        if fs.free_symbols - set(params):
+            keep.append(fs)
+    return simple, tuple(keep)
+
+
+@dataclass(frozen=True, eq=False)
+class Linearization:
+    """Result of :func:`feedback_linearize`: the map from Σ0 to its Brunovsky form Σ1.
+
+    Attributes
+    ----------
+    system : ControlAffineSystem
+        The model as given.
+    extended_system : ControlAffineSystem
+        The prolonged model (equal to ``system`` when nothing is prolonged).
+        All state-dependent quantities below are functions of its states.
+    prolongation : Mapping[str, int]
+        Integrators added per input name (empty for static linearization).
+    relative_degrees : tuple of int
+        Vector relative degree (r_1, ..., r_m); their sum is the state dimension.
+    decoupling_matrix : sympy.ImmutableMatrix
+        Rows ``L_g L_f^{r_i-1} h_i`` (the matrix inverted in eq. 9).
+    decoupling_determinant : sympy.Expr
+        Its determinant (simplified); b(x) exists where it is nonzero.
+    singular_set : tuple of sympy.Expr
+        State-dependent factors of the determinant: b(x) is singular exactly
+        where one of them vanishes.
+    T_expr : sympy.ImmutableMatrix
+        ξ = T(x) in the ordering of eq. (9): y1, ẏ1, …, y1^(r1−1), y2, …
+    lfr_expr : sympy.ImmutableMatrix
+        The vector ``L_f^{r_i} h_i``.
+    a_expr, b_expr : sympy.ImmutableMatrix
+        The input map w = a(x) + b(x) u (Section III), symbolic.
+    linear_system : LinearSystem
+        The Brunovsky system Σ1 (A, B, C), eq. (10).
+    xi_names : tuple of str
+        Names of the components of ξ (``x``, ``x'``, ``x''``, ...).
+    singular_tol : float
+        Threshold on |det b⁻¹| / Π‖rows‖ below which a state counts as singular.
+    """
+
+    system: ControlAffineSystem
+    extended_system: ControlAffineSystem
+    prolongation: Mapping[str, int]
+    relative_degrees: tuple[int, ...]
+    decoupling_matrix: sp.ImmutableMatrix
+    decoupling_determinant: sp.Expr
+    singular_set: tuple[sp.Expr, ...]
+    T_expr: sp.ImmutableMatrix
+    lfr_expr: sp.ImmutableMatrix
+    a_expr: sp.ImmutableMatrix
+    b_expr: sp.ImmutableMatrix
+    linear_system: LinearSystem
+    xi_names: tuple[str, ...]
+    singular_tol: float
+    _T: CompiledFunction = field(repr=False)
+    _input_kernel: CompiledFunction = field(repr=False)
+
+    # ---------------------------------------------------------------- sizes
+    @property
+    def n(self) -> int:
+        """Dimension of ξ (= number of extended states)."""
+        return self.extended_system.n
+
+    @property
+    def m(self) -> int:
+        """Number of inputs (and flat outputs)."""
+        return self.extended_system.m
+
+    @property
+    def is_static(self) -> bool:
+        """True when no input was prolonged (static feedback linearization)."""
+        return not self.prolongation
+
+    @property
+    def compensator_states(self) -> tuple[str, ...]:
+        """Names of the states added by prolongation, in order."""
+        return self.extended_system.state_names[self.system.n :]
+
+    @property
+    def singular_condition(self) -> str:
+        """The singular set as text, e.g. ``"w1 = 0 or cos(psi) = 0"``."""
+        return _describe_singular_set(self.singular_set)
+
+    @property
+    def kernels(self) -> Mapping[str, CompiledFunction]:
+        """The raw compiled kernels (no checks): ``T`` and ``input`` ([det, D, adj D, adj D·L_f^r h])."""
+        return MappingProxyType({"T": self._T, "input": self._input_kernel})
+
+    # ---------------------------------------------------------------- numerics
+    def T(self, x) -> np.ndarray:
+        """ξ = T(x) (eq. 9) for one extended state ``(n,)`` or a batch ``(..., n)``."""
+        return self._T(x)
+
+    def input_map(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """``(a(x), b(x))`` with w = a(x) + b(x) u, checked against the singular set.
+
+        Raises
+        ------
+        SingularityError
+            If the decoupling matrix is singular (to ``singular_tol``) at ``x``.
+        """
+        m = self.m
+        vals = self._input_kernel(x)
+        det = vals[..., 0]
+        D = vals[..., 1 : 1 + m * m].reshape(vals.shape[:-1] + (m, m))
+        adj = vals[..., 1 + m * m : 1 + 2 * m * m].reshape(vals.shape[:-1] + (m, m))
+        adj_lfr = vals[..., 1 + 2 * m * m :]
+        scale = np.prod(np.linalg.norm(D, axis=-1), axis=-1)
+        bad = ~(np.abs(det) > self.singular_tol * scale)
+        if np.any(bad):
+            idx = np.argwhere(np.atleast_1d(bad))[0] if np.ndim(bad) else None
+            where = "" if idx is None else f" (batch index {tuple(int(i) for i in idx)})"
+            d = float(np.atleast_1d(det)[tuple(idx)] if idx is not None else det)
+            raise SingularityError(
+                f"{self.system.name}: the decoupling matrix is singular at this state{where}: "
+                f"det = {d:.3g}; it vanishes where {self.singular_condition}. Start away from that "
+                f"set (for a prolonged thrust, give the compensator state a nonzero value).",
+                condition=self.singular_condition,
+                value=d,
+            )
+        with np.errstate(all="ignore"):
+            b = adj / det[..., None, None]
+            a = -adj_lfr / det[..., None]
+        return a, b
+
+    def a(self, x) -> np.ndarray:
+        """a(x) of w = a(x) + b(x) u."""
+        return self.input_map(x)[0]
+
+    def b(self, x) -> np.ndarray:
+        """b(x) of w = a(x) + b(x) u (the inverse decoupling matrix)."""
+        return self.input_map(x)[1]
+
+    def w(self, x, u) -> np.ndarray:
+        """The input of the (extended) system that makes ξ^(r) = u: w = a(x) + b(x) u."""
+        a, b = self.input_map(x)
+        u = np.asarray(u, dtype=float)
+        if u.shape[-1:] != (self.m,):
+            raise ValueError(f"u must have length {self.m} (last axis), got shape {u.shape}")
+        return a + np.einsum("...ij,...j->...i", b, u)
+
+    def is_singular(self, x) -> bool | np.ndarray:
+        """Whether ``x`` lies on (numerically near) the singular set."""
+        try:
+            self.input_map(x)
+        except SingularityError:
+            return True
+        return False
+
+    def __repr__(self) -> str:
+        pro = dict(self.prolongation) or "none (static)"
+        return (
+            f"Linearization({self.system.name!r}, relative_degrees={self.relative_degrees}, "
+            f"prolongation={pro}, singular where {self.singular_condition})"
+        )
+
+
+def _build(system, ext, spec_names, an: _Analysis, singular_tol: float) -> Linearization:
+    D = an.decoupling
+    det_raw = D.det(method="berkowitz")
+    det, factors = _singular_factors(det_raw, ext.params)
+    adj = D.adjugate()
+    lfr = sp.ImmutableMatrix(an.lfr)
+    T_expr = sp.ImmutableMatrix([e for chain in an.chains for e in chain])
+    b_expr = sp.ImmutableMatrix(adj / det)
+    a_expr = sp.ImmutableMatrix(-(adj * lfr) / det)
+    params = dict(ext.params)
+    T_fn = compile_exprs(T_expr, [ext.states], name=f"{system.name}.T", subs=params)
+    kern = compile_exprs(
+        [det, *list(D), *list(adj), *list(adj * lfr)], [ext.states], name=f"{system.name}.input_map", subs=params
+    )
+    return Linearization(
+        system=system,
+        extended_system=ext,
+        prolongation=MappingProxyType(dict(spec_names)),
+        relative_degrees=an.relative_degrees,
+        decoupling_matrix=D,
+        decoupling_determinant=det,
+        singular_set=factors,
+        T_expr=T_expr,
+        lfr_expr=lfr,
+        a_expr=a_expr,
+        b_expr=b_expr,
+        linear_system=LinearSystem.brunovsky(an.relative_degrees),
+        xi_names=_xi_names(system.output_names, an.relative_degrees),
+        singular_tol=float(singular_tol),
+        _T=T_fn,
+        _input_kernel=kern,
+    )
+
+
+def _rank_deficiency_detail(system, an: _Analysis) -> str:
+    D = an.decoupling
+    rows = []
+    for i in range(D.shape[0]):
+        used = [str(system.inputs[j]) for j in range(D.shape[1]) if D[i, j] != 0]
+        rows.append(f"{system.output_names[i]}: {', '.join(used)}")
+    return "inputs in each row: " + "; ".join(rows)
+
+
+def feedback_linearize(
+    system: ControlAffineSystem,
+    prolong: Mapping | str | None = None,
+    *,
+    max_prolongation: int | None = None,
+    singular_tol: float = 1e-10,
+) -> Linearization:
+    """Feedback linearize ``system`` with its outputs as flat outputs (eq. 9).
+
+    Parameters
+    ----------
+    system : ControlAffineSystem
+        The model Σ0 of eq. (8); it needs as many outputs as inputs.
+    prolong : None, "auto", or mapping input -> int
+        ``None`` (default): static feedback linearization only; a model that
+        needs prolongation is refused with a message that suggests one.
+        A mapping such as ``{"w1": 2}`` puts that many integrators in front of
+        each named input (dynamic extension, appended states ``w1, w1_dot``
+        and new input ``w1_ddot``).  ``"auto"`` searches for the prolongation
+        with the fewest integrators that makes the decoupling matrix
+        generically invertible with Σ r_i equal to the extended state dimension.
+    max_prolongation : int, optional
+        Largest total number of integrators the ``"auto"`` search tries
+        (default: the state dimension n).
+    singular_tol : float
+        States where ``|det D(x)| <= singular_tol * Π_i ‖D_i(x)‖`` are
+        reported as singular by :meth:`Linearization.input_map`.
+
+    Returns
+    -------
+    Linearization
+
+    Raises
+    ------
+    NotLinearizableError
+        If a relative degree is undefined, the decoupling matrix is singular
+        everywhere and no prolongation within the limit helps, or the outputs
+        leave internal (zero) dynamics.
+
+    Examples
+    --------
+    >>> from hierflat.models import quadrotor
+    >>> lin = feedback_linearize(quadrotor.simplified_model(), prolong={"w1": 2})
+    >>> lin.relative_degrees
+    (4, 4, 4, 2)
+    """
+    if not isinstance(system, ControlAffineSystem):
+        raise TypeError(f"feedback_linearize needs a ControlAffineSystem, got {type(system).__name__}")
+    if system.p != system.m:
+        raise NotLinearizableError(
+            f"{system.name} has {system.p} outputs and {system.m} inputs; input-output feedback "
+            f"linearization needs as many (flat) outputs as inputs"
+        )
+    if not (isinstance(singular_tol, (int, float)) and 0 <= singular_tol < 1):
+        raise ValueError(f"singular_tol must be a number in [0, 1), got {singular_tol!r}")
+    if max_prolongation is None:
+        max_prolongation = system.n
+    an0 = _analyze(system, _ZeroTester(system))
+    names = ", ".join(system.output_names)
+
+    def zero_dynamics_error(sys_, an):
+        return NotLinearizableError(
+            f"{sys_.name}: with outputs ({names}) the relative degrees {an.relative_degrees} sum to "
+            f"{sum(an.relative_degrees)} < {sys_.n} states while the decoupling matrix is invertible: "
+            f"{sys_.n - sum(an.relative_degrees)}-dimensional internal (zero) dynamics remain, and "
+            f"prolonging inputs cannot remove them.  Choose other (flat) outputs."
+        )
+
+    if isinstance(prolong, str):
+        if prolong != "auto":
+            raise ModelError(f"prolong must be None, 'auto' or a mapping input -> int, got {prolong!r}")
+        if an0.rank == system.m:
+            if sum(an0.relative_degrees) == system.n:
+                return _build(system, system, {}, an0, singular_tol)
+            raise zero_dynamics_error(system, an0)
+        res = _search_prolongation(system, an0, max_prolongation)
+        if res.spec is None:
+            raise NotLinearizableError(
+                f"{system.name}: the decoupling matrix of outputs ({names}) has generic rank "
+                f"{an0.rank} < {system.m} ({_rank_deficiency_detail(system, an0)}), and none of the "
+                f"{res.tried} prolongations with at most {max_prolongation} integrators made it "
+                f"invertible with sum of relative degrees = state dimension.  Try other outputs, or a "
+                f"larger max_prolongation."
+            )
+        prolong = res.spec
+
+    spec = _normalize_prolongation(system, prolong)
+    if not spec:
+        if an0.rank == system.m:
+            if sum(an0.relative_degrees) == system.n:
+                return _build(system, system, {}, an0, singular_tol)
+            raise zero_dynamics_error(system, an0)
+        res = _search_prolongation(system, an0, min(max_prolongation, 2 * system.m), time_budget=10.0)
+        hint = (
+            f"Pass prolong={res.spec!r} (found by a search), or prolong='auto'."
+            if res.spec
+            else "Pass prolong='auto' to search for a dynamic extension, or prolong={input: k}."
+        )
+        raise NotLinearizableError(
+            f"{system.name} is not static feedback linearizable with outputs ({names}): relative "
+            f"degrees {an0.relative_degrees}, and the decoupling matrix has generic rank {an0.rank} < "
+            f"{system.m} ({_rank_deficiency_detail(system, an0)}).  {hint}"
+        )
+    ext = prolong_system(system, spec)
+    an = _analyze(ext, _ZeroTester(ext))
+    spec_names = {str(w): k for w, k in spec.items()}
+    if an.rank < ext.m:
+        raise NotLinearizableError(
+            f"{system.name} prolonged by {spec_names}: the decoupling matrix has generic rank "
+            f"{an.rank} < {ext.m} ({_rank_deficiency_detail(ext, an)}).  Prolong other inputs, or "
+            f"pass prolong='auto' to search."
+        )
+    if sum(an.relative_degrees) != ext.n:
+        raise NotLinearizableError(
+            f"{system.name} prolonged by {spec_names}: relative degrees {an.relative_degrees} sum to "
+            f"{sum(an.relative_degrees)}, not the {ext.n} extended states, so internal dynamics remain "
+            f"(too many integrators, or the wrong inputs).  Pass prolong='auto' to search for the "
+            f"smallest prolongation."
+        )
+    return _build(system, ext, spec_names, an, singular_tol)
+

@@ -1,0 +1,437 @@
+"""System classes: the user's nonlinear model and linear systems.
+
+:class:`ControlAffineSystem` is the paper's Σ0, eq. (8)::
+
+    ẋ = f(x) + g(x) w,     y = h(x)
+
+written with sympy symbols.  :class:`LinearSystem` holds (A, B, C) of eq. (1)
+and converts to and from python-control's ``StateSpace``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from types import MappingProxyType
+
+import numpy as np
+import sympy as sp
+
+from .codegen import CompiledFunction, compile_exprs
+from .errors import ModelError
+
+__all__ = ["ControlAffineSystem", "LinearSystem", "as_linear_system"]
+
+
+def _as_symbols(items, what: str) -> tuple[sp.Symbol, ...]:
+    if isinstance(items, str):
+        items = sp.symbols(items, seq=True)
+    if isinstance(items, sp.Symbol):
+        items = [items]
+    try:
+        items = list(items)
+    except TypeError:
+        raise ModelError(f"{what} must be a sequence of sympy Symbols, got {type(items).__name__}") from None
+    out = []
+    for i, s in enumerate(items):
+        if isinstance(s, str):
+            s = sp.Symbol(s)
+        if not isinstance(s, sp.Symbol):
+            raise ModelError(f"{what}[{i}] = {s!r} is not a sympy Symbol; declare it with sympy.symbols(...)")
+        out.append(s)
+    if len(set(out)) != len(out):
+        dup = sorted({str(s) for s in out if out.count(s) > 1})
+        raise ModelError(f"{what} has repeated symbols: {', '.join(dup)}")
+    return tuple(out)
+
+
+def _sympify_entry(e, where: str) -> sp.Expr:
+    try:
+        ex = sp.sympify(e)
+    except (sp.SympifyError, TypeError) as exc:
+        raise ModelError(f"{where} = {e!r} is not a sympy expression ({exc})") from None
+    if not isinstance(ex, sp.Expr):
+        raise ModelError(f"{where} = {e!r} is not a scalar sympy expression")
+    return ex
+
+
+def _as_column(items, n: int | None, what: str) -> sp.ImmutableMatrix:
+    if isinstance(items, sp.MatrixBase):
+        if 1 not in items.shape:
+            raise ModelError(f"{what} must be a vector, got a {items.shape[0]}x{items.shape[1]} matrix")
+        items = list(items)
+    elif isinstance(items, (sp.Expr, int, float)):
+        items = [items]
+    items = [_sympify_entry(e, f"{what}[{i}]") for i, e in enumerate(items)]
+    if n is not None and len(items) != n:
+        raise ModelError(f"{what} has {len(items)} entries; expected {n} (one per state)")
+    return sp.ImmutableMatrix(len(items), 1, items)
+
+
+def _as_matrix(items, n: int, m: int, what: str) -> sp.ImmutableMatrix:
+    if isinstance(items, sp.MatrixBase):
+        mat = items
+    else:
+        rows = list(items)
+        if m == 1 and rows and not isinstance(rows[0], (list, tuple, sp.MatrixBase)):
+            rows = [[r] for r in rows]
+        try:
+            mat = sp.Matrix(rows)
+        except Exception as exc:  # sympy raises several types for ragged input
+            raise ModelError(f"{what} must be an n x m nested list or sympy Matrix ({exc})") from None
+    if mat.shape != (n, m):
+        raise ModelError(
+            f"{what} has shape {mat.shape[0]}x{mat.shape[1]}; expected {n}x{m} "
+            f"(one row per state, one column per input)"
+        )
+    entries = [_sympify_entry(mat[i, j], f"{what}[{i}, {j}]") for i in range(n) for j in range(m)]
+    return sp.ImmutableMatrix(n, m, entries)
+
+
+@dataclass(frozen=True, eq=False)
+class ControlAffineSystem:
+    """A control-affine nonlinear system, the paper's Σ0 (eq. 8).
+
+    ``ẋ = f(x) + g(x) w``, ``y = h(x)``, with every expression in sympy.
+
+    Parameters
+    ----------
+    states : sequence of sympy.Symbol (or names)
+        State variables x, in order.
+    inputs : sequence of sympy.Symbol (or names)
+        Input variables w, in order.  They must not appear in ``f`` or ``g``.
+    f : sequence of expressions, length n
+        Drift vector field.
+    g : n x m matrix of expressions
+        Input vector fields, one column per input (a length-n vector if m = 1).
+    outputs : sequence of expressions
+        Outputs h(x) (the candidate flat outputs).
+    params : mapping of Symbol (or name) to float, optional
+        Numeric values of the constant parameters used in the expressions.
+        Expressions keep the parameter symbols; values are substituted when
+        compiling.
+    name : str
+        A name for messages and reports.
+    output_names : sequence of str, optional
+        Defaults to the output expression when it is a symbol, else ``y{i}``.
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> th, om, u = sp.symbols("theta omega u")
+    >>> pend = ControlAffineSystem(
+    ...     states=[th, om], inputs=[u], f=[om, -sp.sin(th)], g=[0, 1], outputs=[th])
+    >>> pend.n, pend.m
+    (2, 1)
+    """
+
+    states: tuple[sp.Symbol, ...]
+    inputs: tuple[sp.Symbol, ...]
+    f: sp.ImmutableMatrix
+    g: sp.ImmutableMatrix
+    outputs: sp.ImmutableMatrix
+    params: Mapping[sp.Symbol, float] = field(default_factory=dict)
+    name: str = "system"
+    output_names: tuple[str, ...] | None = None
+
+    def __post_init__(self):
+        set_ = object.__setattr__
+        states = _as_symbols(self.states, "states")
+        inputs = _as_symbols(self.inputs, "inputs")
+        if not states:
+            raise ModelError("states is empty; a system needs at least one state")
+        if not inputs:
+            raise ModelError("inputs is empty; a control system needs at least one input")
+        params = {}
+        for k, v in dict(self.params or {}).items():
+            sym = sp.Symbol(k) if isinstance(k, str) else k
+            if not isinstance(sym, sp.Symbol):
+                raise ModelError(f"params key {k!r} is not a sympy Symbol or a name")
+            try:
+                val = float(v)
+            except (TypeError, ValueError):
+                raise ModelError(f"params[{sym}] = {v!r} is not a real number") from None
+            if not math.isfinite(val):
+                raise ModelError(f"params[{sym}] = {v!r} is not finite")
+            params[sym] = val
+        clash = (set(states) & set(inputs)) | ((set(states) | set(inputs)) & set(params))
+        if clash:
+            raise ModelError(
+                "symbols declared twice (as state, input or parameter): "
+                + ", ".join(sorted(str(s) for s in clash))
+            )
+        n, m = len(states), len(inputs)
+        f = _as_column(self.f, n, "f")
+        g = _as_matrix(self.g, n, m, "g")
+        h = _as_column(self.outputs, None, "outputs")
+        allowed = set(states) | set(params)
+        inputs_set = set(inputs)
+        for label, mat in (("f", f), ("g", g), ("outputs", h)):
+            rows, cols = mat.shape
+            for i in range(rows):
+                for j in range(cols):
+                    e = mat[i, j]
+                    where = f"{label}[{i}]" if cols == 1 else f"{label}[{i}, {j}]"
+                    syms = e.free_symbols
+                    bad_in = syms & inputs_set
+                    if bad_in:
+                        names = ", ".join(sorted(str(s) for s in bad_in))
+                        raise ModelError(
+                            f"{where} = {e} contains input(s) {names}: inputs must enter affinely, "
+                            f"through g only.  Move the term to g, or build the system with "
+                            f"ControlAffineSystem.from_equations(states, inputs, rhs, outputs), "
+                            f"which splits rhs = f + g w for you."
+                        )
+                    unknown = syms - allowed
+                    if unknown:
+                        names = ", ".join(sorted(str(s) for s in unknown))
+                        raise ModelError(
+                            f"{where} = {e} depends on undeclared symbol(s) {names}; "
+                            f"declare them as states or give their values in params={{...}}"
+                        )
+                    if e.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
+                        raise ModelError(f"{where} = {e} is not finite")
+        if self.output_names is None:
+            onames = tuple(str(e) if isinstance(e, sp.Symbol) else f"y{i}" for i, e in enumerate(h))
+        else:
+            onames = tuple(str(s) for s in self.output_names)
+            if len(onames) != h.shape[0]:
+                raise ModelError(f"output_names has {len(onames)} names for {h.shape[0]} outputs")
+        set_(self, "states", states)
+        set_(self, "inputs", inputs)
+        set_(self, "f", f)
+        set_(self, "g", g)
+        set_(self, "outputs", h)
+        set_(self, "params", MappingProxyType(params))
+        set_(self, "output_names", onames)
+        set_(self, "name", str(self.name))
+
+    # ----------------------------------------------------------------- construction
+    @classmethod
+    def from_equations(
+        cls,
+        states,
+        inputs,
+        rhs,
+        outputs,
+        *,
+        params: Mapping | None = None,
+        name: str = "system",
+        output_names: Sequence[str] | None = None,
+    ) -> ControlAffineSystem:
+        """Build a system from ``ẋ = F(x, w)``, splitting ``F = f(x) + g(x) w``.
+
+        Raises :class:`~hierflat.errors.ModelError` naming the entry of ``rhs``
+        in which an input does not enter affinely.
+
+        Examples
+        --------
+        >>> import sympy as sp
+        >>> x, v, u = sp.symbols("x v u")
+        >>> s = ControlAffineSystem.from_equations([x, v], [u], [v, -x + u], [x])
+        >>> list(s.g)
+        [0, 1]
+        """
+        st = _as_symbols(states, "states")
+        ins = _as_symbols(inputs, "inputs")
+        F = _as_column(rhs, len(st), "rhs")
+        f_list, g_rows = [], []
+        zero_in = {w: 0 for w in ins}
+        for i, e in enumerate(F):
+            row = []
+            for w in ins:
+                gij = sp.diff(e, w)
+                if gij.free_symbols & set(ins):
+                    raise ModelError(
+                        f"rhs[{i}] = {e} is not affine in input {w} "
+                        f"(d/d{w} = {gij} still depends on inputs); the method needs a "
+                        f"control-affine model: prolong the input or rewrite the model"
+                    )
+                row.append(gij)
+            f_list.append(sp.expand(e).xreplace(zero_in) if e.has(*ins) else e)
+            g_rows.append(row)
+        return cls(
+            states=st,
+            inputs=ins,
+            f=f_list,
+            g=g_rows,
+            outputs=outputs,
+            params=params or {},
+            name=name,
+            output_names=output_names,
+        )
+
+    def with_params(self, **values: float) -> ControlAffineSystem:
+        """A copy with some parameter values replaced (by name)."""
+        by_name = {str(k): k for k in self.params}
+        new = dict(self.params)
+        for key, val in values.items():
+            if key not in by_name:
+                known = ", ".join(sorted(by_name)) or "none"
+                raise ModelError(f"{self.name} has no parameter {key!r}; its parameters are: {known}")
+            new[by_name[key]] = val
+        return ControlAffineSystem(
+            self.states, self.inputs, self.f, self.g, self.outputs, new, self.name, self.output_names
+        )
+
+    # ----------------------------------------------------------------- properties
+    @property
+    def n(self) -> int:
+        """Number of states."""
+        return len(self.states)
+
+    @property
+    def m(self) -> int:
+        """Number of inputs."""
+        return len(self.inputs)
+
+    @property
+    def p(self) -> int:
+        """Number of outputs."""
+        return self.outputs.shape[0]
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return tuple(str(s) for s in self.states)
+
+    @property
+    def input_names(self) -> tuple[str, ...]:
+        return tuple(str(s) for s in self.inputs)
+
+    @property
+    def rhs(self) -> sp.ImmutableMatrix:
+        """The symbolic right-hand side ``f(x) + g(x) w``."""
+        return sp.ImmutableMatrix(self.f + self.g * sp.Matrix(self.inputs))
+
+    @cached_property
+    def dynamics(self) -> CompiledFunction:
+        """Compiled ``ẋ = dynamics(x, w)`` (parameters substituted)."""
+        return compile_exprs(self.rhs, [self.states, self.inputs], name=f"{self.name}.dynamics", subs=dict(self.params))
+
+    @cached_property
+    def output(self) -> CompiledFunction:
+        """Compiled ``y = output(x)``."""
+        return compile_exprs(self.outputs, [self.states], name=f"{self.name}.output", subs=dict(self.params))
+
+    def __repr__(self) -> str:
+        return (
+            f"ControlAffineSystem(name={self.name!r}, states={list(self.state_names)}, "
+            f"inputs={list(self.input_names)}, outputs={list(self.output_names)})"
+        )
+
+
+def _as_real_matrix(a, what: str, ndim: int = 2) -> np.ndarray:
+    try:
+        arr = np.array(a, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a real numeric matrix") from None
+    if arr.ndim == 1 and ndim == 2:
+        raise ValueError(f"{what} must be 2-D, got shape {arr.shape}; use a nested list or reshape")
+    if arr.ndim != ndim:
+        raise ValueError(f"{what} must be 2-D, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} has non-finite entries")
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class LinearSystem:
+    """A linear system ``ξ̇ = Aξ + Bu, y = Cξ`` (paper eq. 1).
+
+    Parameters
+    ----------
+    A : (n, n) array_like
+    B : (n, m) array_like
+    C : (p, n) array_like
+
+    Examples
+    --------
+    >>> sys = LinearSystem.brunovsky([2])
+    >>> sys.A.tolist(), sys.B.ravel().tolist(), sys.C.ravel().tolist()
+    ([[0.0, 1.0], [0.0, 0.0]], [0.0, 1.0], [1.0, 0.0])
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+
+    def __post_init__(self):
+        A = _as_real_matrix(self.A, "A")
+        B = _as_real_matrix(self.B, "B")
+        C = _as_real_matrix(self.C, "C")
+        n = A.shape[0]
+        if A.shape != (n, n):
+            raise ValueError(f"A must be square, got shape {A.shape}")
+        if B.shape[0] != n:
+            raise ValueError(f"B has {B.shape[0]} rows; expected {n} (rows of A)")
+        if C.shape[1] != n:
+            raise ValueError(f"C has {C.shape[1]} columns; expected {n} (columns of A)")
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "B", B)
+        object.__setattr__(self, "C", C)
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def p(self) -> int:
+        return self.C.shape[0]
+
+    @classmethod
+    def brunovsky(cls, relative_degrees: Sequence[int]) -> LinearSystem:
+        """Brunovsky canonical form: one chain of r_i integrators per output (eq. 9)."""
+        rs = [int(r) for r in relative_degrees]
+        if not rs or any(r < 1 for r in rs):
+            raise ValueError(f"relative degrees must be positive integers, got {list(relative_degrees)}")
+        n, m = sum(rs), len(rs)
+        A = np.zeros((n, n))
+        B = np.zeros((n, m))
+        C = np.zeros((m, n))
+        k = 0
+        for i, r in enumerate(rs):
+            for j in range(r - 1):
+                A[k + j, k + j + 1] = 1.0
+            B[k + r - 1, i] = 1.0
+            C[i, k] = 1.0
+            k += r
+        return cls(A, B, C)
+
+    def to_statespace(self):
+        """Convert to a python-control ``StateSpace`` (D = 0)."""
+        import control
+
+        return control.ss(self.A, self.B, self.C, np.zeros((self.p, self.m)))
+
+    def __repr__(self) -> str:
+        return f"LinearSystem(n={self.n}, m={self.m}, p={self.p})"
+
+
+def as_linear_system(sys) -> LinearSystem:
+    """Accept a :class:`LinearSystem`, a python-control ``StateSpace`` or an ``(A, B, C)`` tuple.
+
+    A python-control system with a nonzero feedthrough D is refused: the
+    paper's Σ1 has none.
+    """
+    if isinstance(sys, LinearSystem):
+        return sys
+    if hasattr(sys, "A") and hasattr(sys, "B") and hasattr(sys, "C"):
+        D = np.asarray(getattr(sys, "D", 0.0), dtype=float)
+        if np.any(D != 0):
+            raise ValueError("the linear system has a nonzero feedthrough D; hierflat needs y = Cξ (D = 0)")
+        if getattr(sys, "dt", 0) not in (0, None):
+            raise ValueError("a discrete-time system was given; hierflat needs a continuous-time one (dt = 0)")
+        return LinearSystem(np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C))
+    if isinstance(sys, (tuple, list)) and len(sys) == 3:
+        return LinearSystem(*sys)
+    raise TypeError(
+        f"expected a hierflat.LinearSystem, a python-control StateSpace or an (A, B, C) tuple, "
+        f"got {type(sys).__name__}"
+    )
