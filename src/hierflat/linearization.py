@@ -30,6 +30,7 @@ from .systems import ControlAffineSystem, LinearSystem
 
 __all__ = [
     "Linearization",
+    "LinearizationCheck",
     "feedback_linearize",
     "lie_derivative",
     "relative_degrees",
@@ -318,7 +319,7 @@ def _xi_names(output_names: Sequence[str], rs: Sequence[int]) -> tuple[str, ...]
 
 def _describe_singular_set(factors: Sequence[sp.Expr]) -> str:
     if not factors:
-        return "nowhere (the determinant is a nonzero constant)"
+        return "nowhere (constant determinant)"
     return " or ".join(f"{fac} = 0" for fac in factors)
 
 
@@ -336,6 +337,55 @@ def _singular_factors(det: sp.Expr, params: Mapping) -> tuple[sp.Expr, tuple[sp.
         if fs.free_symbols - set(params):
             keep.append(fs)
     return simple, tuple(keep)
+
+
+def _half_angle(e: sp.Expr) -> sp.Expr:
+    """Replace sin, cos by rational functions of tan(arg/2), making trig identities polynomial."""
+    reps = {}
+    for fn in e.atoms(sp.sin, sp.cos):
+        arg = fn.args[0]
+        t = sp.Dummy("t")
+        reps[sp.sin(arg)] = 2 * t / (1 + t**2)
+        reps[sp.cos(arg)] = (1 - t**2) / (1 + t**2)
+    return e.xreplace(reps)
+
+
+def _proves_zero(e: sp.Expr) -> bool:
+    """Symbolic proof that ``e`` vanishes identically (trig identities included)."""
+    if e == 0:
+        return True
+    num, _ = sp.fraction(sp.together(_half_angle(e)))
+    if sp.expand(num) == 0:
+        return True
+    return sp.simplify(e) == 0
+
+
+@dataclass(frozen=True)
+class LinearizationCheck:
+    """Outcome of :meth:`Linearization.verify`.
+
+    Attributes
+    ----------
+    max_residual : float
+        Largest |d/dt T(x) − (Aξ + Bu)| over the random test points and inputs,
+        relative to 1 + |Aξ + Bu|.
+    points : int
+        Number of random (state, input) pairs evaluated.
+    symbolic : bool or None
+        True when d/dt T(x) = Aξ + Bu was proved identically with sympy,
+        False when the proof failed, None when not attempted.
+    unproved_rows : tuple of int
+        Rows of ξ for which the symbolic proof failed.
+    """
+
+    max_residual: float
+    points: int
+    symbolic: bool | None
+    unproved_rows: tuple[int, ...] = ()
+
+    @property
+    def ok(self) -> bool:
+        return self.max_residual < 1e-8 and self.symbolic is not False
 
 
 @dataclass(frozen=True, eq=False)
@@ -475,6 +525,64 @@ class Linearization:
             raise ValueError(f"u must have length {self.m} (last axis), got shape {u.shape}")
         return a + np.einsum("...ij,...j->...i", b, u)
 
+    def closed_loop_residual_expr(self) -> tuple[sp.ImmutableMatrix, tuple[sp.Symbol, ...]]:
+        """Symbolic ``(∂T/∂x)(f + g(a + b u)) − (A T + B u)`` and the symbols u.
+
+        It vanishes identically exactly when the linearization is correct.
+        """
+        ext = self.extended_system
+        u = sp.symbols(f"_u0:{self.m}")
+        uvec = sp.Matrix(u)
+        xdot = ext.f + ext.g * (self.a_expr + self.b_expr * uvec)
+        J = self.T_expr.jacobian(sp.Matrix(ext.states))
+        A = sp.Matrix(self.linear_system.A.astype(int))
+        B = sp.Matrix(self.linear_system.B.astype(int))
+        return sp.ImmutableMatrix(J * xdot - (A * self.T_expr + B * uvec)), u
+
+    def verify(self, *, symbolic: bool = False, points: int = 20, seed: int = 0) -> LinearizationCheck:
+        """Check that ξ = T(x) obeys ξ̇ = Aξ + Bu under w = a(x) + b(x) u.
+
+        Numerically at ``points`` random regular states and inputs; with
+        ``symbolic=True`` also proved identically with sympy (seconds for the
+        quadrotor).
+
+        Examples
+        --------
+        >>> from hierflat.models import flexible_joint
+        >>> feedback_linearize(flexible_joint()).verify(symbolic=True).ok
+        True
+        """
+        res, u = self.closed_loop_residual_expr()
+        ext = self.extended_system
+        fn = compile_exprs(res, [ext.states, u], name=f"{self.system.name}.residual", subs=dict(ext.params))
+        rng = np.random.default_rng(seed)
+        worst, used = 0.0, 0
+        for _ in range(10 * points):
+            if used == points:
+                break
+            x = rng.uniform(-1.0, 1.0, self.n)
+            if self.is_singular(x):
+                continue
+            uu = rng.normal(size=self.m)
+            xi = self.T(x)
+            ref = self.linear_system.A @ xi + self.linear_system.B @ uu
+            r = np.abs(fn(x, uu)) / (1.0 + np.abs(ref))
+            worst = max(worst, float(np.max(r)))
+            used += 1
+        sym: bool | None = None
+        bad: tuple[int, ...] = ()
+        if symbolic:
+            # First for all parameter values; rows that need the given values
+            # (e.g. epsilon = 0) are retried with those values as exact rationals.
+            exact = {k: sp.Rational(repr(v)) for k, v in ext.params.items()}
+            bad = tuple(
+                i
+                for i, e in enumerate(res)
+                if not (_proves_zero(e) or (exact and _proves_zero(sp.sympify(e).xreplace(exact))))
+            )
+            sym = not bad
+        return LinearizationCheck(max_residual=worst, points=used, symbolic=sym, unproved_rows=bad)
+
     def is_singular(self, x) -> bool | np.ndarray:
         """Whether ``x`` lies on (numerically near) the singular set."""
         try:
@@ -487,7 +595,7 @@ class Linearization:
         pro = dict(self.prolongation) or "none (static)"
         return (
             f"Linearization({self.system.name!r}, relative_degrees={self.relative_degrees}, "
-            f"prolongation={pro}, singular where {self.singular_condition})"
+            f"prolongation={pro}, singular set: {self.singular_condition})"
         )
 
 
@@ -599,7 +707,8 @@ def feedback_linearize(
             f"{sys_.name}: with outputs ({names}) the relative degrees {an.relative_degrees} sum to "
             f"{sum(an.relative_degrees)} < {sys_.n} states while the decoupling matrix is invertible: "
             f"{sys_.n - sum(an.relative_degrees)}-dimensional internal (zero) dynamics remain, and "
-            f"prolonging inputs cannot remove them.  Choose other (flat) outputs."
+            f"prolonging inputs cannot remove them (zero dynamics are invariant under dynamic "
+            f"extension).  Choose other (flat) outputs."
         )
 
     if isinstance(prolong, str):
