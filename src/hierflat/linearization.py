@@ -16,6 +16,7 @@ no sympy runs when they are evaluated.
 from __future__ import annotations
 
 import itertools
+import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -486,7 +487,14 @@ class Linearization:
             If the decoupling matrix is singular (to ``singular_tol``) at ``x``.
         """
         m = self.m
+        mm = m * m
         vals = self._input_kernel(x)
+        if vals.ndim == 1:  # fast path for one state: no errstate, no batched linalg
+            det = float(vals[0])
+            D = vals[1 : 1 + mm].reshape(m, m)
+            scale = math.prod(math.sqrt(r) for r in (D * D).sum(axis=1).tolist())
+            if abs(det) > self.singular_tol * scale:
+                return vals[1 + 2 * mm :] * (-1.0 / det), vals[1 + mm : 1 + 2 * mm].reshape(m, m) / det
         det = vals[..., 0]
         D = vals[..., 1 : 1 + m * m].reshape(vals.shape[:-1] + (m, m))
         adj = vals[..., 1 + m * m : 1 + 2 * m * m].reshape(vals.shape[:-1] + (m, m))
