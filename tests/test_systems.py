@@ -110,3 +110,10 @@ def test_python_control_round_trip():
         as_linear_system(control.ss([[0.0]], [[1.0]], [[1.0]], [[1.0]]))
     with pytest.raises(TypeError):
         as_linear_system("not a system")
+
+
+def test_params_by_name_match_symbols_with_assumptions():
+    L = sp.Symbol("L", positive=True)
+    s = ControlAffineSystem([x1, x2], [w], f=[x2, -L * x1], g=[0, 1], outputs=[x1], params={"L": 4.0})
+    assert s.params[L] == 4.0
+    np.testing.assert_allclose(s.dynamics([1.0, 0.0], [0.0]), [0.0, -4.0])

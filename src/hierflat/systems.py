@@ -144,9 +144,16 @@ class ControlAffineSystem:
             raise ModelError("states is empty; a system needs at least one state")
         if not inputs:
             raise ModelError("inputs is empty; a control system needs at least one input")
+        n, m = len(states), len(inputs)
+        f = _as_column(self.f, n, "f")
+        g = _as_matrix(self.g, n, m, "g")
+        h = _as_column(self.outputs, None, "outputs")
+        # a parameter given by name refers to the symbol of that name in the
+        # expressions, whatever its assumptions (real=True, positive=True, ...)
+        by_name = {str(s_): s_ for mat in (f, g, h) for s_ in mat.free_symbols}
         params = {}
         for k, v in dict(self.params or {}).items():
-            sym = sp.Symbol(k) if isinstance(k, str) else k
+            sym = by_name.get(k, sp.Symbol(k)) if isinstance(k, str) else k
             if not isinstance(sym, sp.Symbol):
                 raise ModelError(f"params key {k!r} is not a sympy Symbol or a name")
             try:
@@ -162,10 +169,6 @@ class ControlAffineSystem:
                 "symbols declared twice (as state, input or parameter): "
                 + ", ".join(sorted(str(s) for s in clash))
             )
-        n, m = len(states), len(inputs)
-        f = _as_column(self.f, n, "f")
-        g = _as_matrix(self.g, n, m, "g")
-        h = _as_column(self.outputs, None, "outputs")
         allowed = set(states) | set(params)
         inputs_set = set(inputs)
         for label, mat in (("f", f), ("g", g), ("outputs", h)):
