@@ -1,0 +1,532 @@
+"""The paper's hierarchical controllers: two-level (Fig. 1) and three-level (Fig. 2).
+
+Each controller is a composition of visible parts, in the spirit of a block
+diagram:
+
+* the **abstract system** Σ2 (``ż = Fz + Gv``; the plan provides z(t) and v(t)),
+* the **interface** of Theorem 2, eq. (4): ``u_v = Rv + Qz + K(ξ − Pz)``,
+* for the three-level architecture, the **flat reference system** Σ1^d
+  (``ξ̇_d = Aξ_d + Bu_v``) and the **tracking loop** u^F of eq. (12),
+* **auxiliary tracking loops** for flat outputs that are not in the abstraction
+  (the quadrotor's yaw φ, regulated by the paper's PD loop),
+* the **input map** w = a(x) + b(x)u of the (design) linearization.
+
+The parts can be used on their own; :func:`hierflat.simulate` runs a
+controller against a plant.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from types import MappingProxyType
+
+import numpy as np
+
+from .linearization import Linearization
+from .systems import LinearSystem
+
+__all__ = [
+    "hurwitz_gains",
+    "TrackingLoop",
+    "Interface",
+    "ChainLayout",
+    "TwoLevelController",
+    "ThreeLevelController",
+    "DEFAULT_AUXILIARY_GAINS",
+]
+
+
+def _ro(a) -> np.ndarray:
+    arr = np.array(a, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
+def hurwitz_gains(gains: Sequence[float], *, what: str = "gains") -> np.ndarray:
+    """Check tracking gains, listed constant term first, for the Hurwitz property.
+
+    ``[c0, c1, ..., c_{r-1}]`` stands for ``s^r + c_{r-1} s^{r-1} + ... + c0``
+    (the paper's ``[k_i4 k_i3 k_i2 k_i1] = [40 70 50 12]`` is
+    ``s⁴ + 12s³ + 50s² + 70s + 40``).
+
+    Returns
+    -------
+    ndarray
+        The gains as a read-only float array.
+
+    Raises
+    ------
+    ValueError
+        If the polynomial has a root with non-negative real part.
+
+    Examples
+    --------
+    >>> hurwitz_gains([40, 70, 50, 12]).tolist()
+    [40.0, 70.0, 50.0, 12.0]
+    """
+    c = np.asarray(gains, dtype=float).ravel()
+    if c.size == 0 or not np.all(np.isfinite(c)):
+        raise ValueError(f"{what} must be a non-empty list of finite numbers, got {gains!r}")
+    roots = np.roots(np.concatenate([[1.0], c[::-1]]))
+    if np.any(roots.real >= 0):
+        r = c.size
+        poly = " + ".join([f"s^{r}"] + [f"{c[k]:g} s^{k}" if k else f"{c[k]:g}" for k in range(r - 1, -1, -1)])
+        example = [float(v) for v in np.poly(-2.0 * np.ones(r))[1:][::-1]]
+        raise ValueError(
+            f"{what} {c.tolist()} (constant term first) give {poly}, whose roots "
+            f"{np.round(roots, 4).tolist()} are not all in the open left half-plane, so the loop is not "
+            f"stable. Choose gains with a Hurwitz polynomial, e.g. all poles at -2: {example}."
+        )
+    return _ro(c)
+
+
+#: Gains used for a flat output left out of the abstraction when none are given:
+#: the paper's yaw PD ([k_phi2, k_phi1] = [2, 1]) for relative degree 2, and all
+#: poles at -1 otherwise.
+DEFAULT_AUXILIARY_GAINS = MappingProxyType({2: (2.0, 1.0)})
+
+
+def _default_gains(r: int) -> tuple[float, ...]:
+    if r in DEFAULT_AUXILIARY_GAINS:
+        return DEFAULT_AUXILIARY_GAINS[r]
+    return tuple(float(v) for v in np.poly(-np.ones(r))[1:][::-1])
+
+
+@dataclass(frozen=True, eq=False)
+class TrackingLoop:
+    """A chain tracker ``u = y_d^(r) − Σ_k c_k (y^(k) − y_d^(k))`` (the form of eq. 12).
+
+    Used for the paper's yaw PD loop (``w4 = φ̈_d − k_φ1(φ̇ − φ̇_d) − k_φ2(φ − φ_d)``)
+    and any flat output outside the abstraction.
+
+    Parameters
+    ----------
+    gains : sequence of float
+        ``[c0, ..., c_{r-1}]``, constant term first; must be Hurwitz.
+    reference : float or callable
+        A constant set point, or ``reference(t)`` returning ``[y_d, ẏ_d, ..., y_d^(r)]``.
+
+    Examples
+    --------
+    >>> yaw = TrackingLoop(gains=[2, 1])          # the paper's PD on phi, reference 0
+    >>> float(yaw(0.0, [0.1, 0.0]))
+    -0.2
+    """
+
+    gains: np.ndarray
+    reference: float | Callable[[float], np.ndarray] = 0.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "gains", hurwitz_gains(self.gains, what="tracking gains"))
+        if not callable(self.reference):
+            try:
+                ref = float(self.reference)
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"reference must be a number or a callable t -> [y_d, y_d', ...], got {self.reference!r}"
+                ) from None
+            object.__setattr__(self, "reference", ref)
+
+    @property
+    def order(self) -> int:
+        """Relative degree r of the chain this loop drives."""
+        return self.gains.size
+
+    def reference_derivatives(self, t: float) -> np.ndarray:
+        """``[y_d, ẏ_d, ..., y_d^(r)]`` at time ``t``."""
+        r = self.order
+        if callable(self.reference):
+            d = np.asarray(self.reference(t), dtype=float).ravel()
+            if d.size != r + 1:
+                raise ValueError(f"reference(t) must return {r + 1} values [y_d, ..., y_d^({r})], got {d.size}")
+            return d
+        out = np.zeros(r + 1)
+        out[0] = self.reference
+        return out
+
+    def __call__(self, t: float, y_derivs) -> float:
+        """The chain's pseudo-input from its measured ``[y, ẏ, ..., y^(r-1)]``."""
+        d = self.reference_derivatives(t)
+        e = np.asarray(y_derivs, dtype=float) - d[:-1]
+        return float(d[-1] - self.gains @ e)
+
+
+@dataclass(frozen=True, eq=False)
+class Interface:
+    """The interface of Theorem 2, eq. (4): ``u_v(v, z, ξ) = Rv + Qz + K(ξ − Pz)``.
+
+    Examples
+    --------
+    >>> itf = Interface(R=[[2.0]], Q=[[0.0]], K=[[-1.0, -2.0]], P=[[1.0], [0.0]])
+    >>> itf([1.0], [0.5], [0.5, 0.0]).tolist()
+    [2.0]
+    """
+
+    R: np.ndarray
+    Q: np.ndarray
+    K: np.ndarray
+    P: np.ndarray
+
+    def __post_init__(self):
+        for k in ("R", "Q", "K", "P"):
+            object.__setattr__(self, k, _ro(np.atleast_2d(getattr(self, k))))
+        m, n = self.K.shape
+        p = self.P.shape[1]
+        if self.P.shape[0] != n or self.Q.shape != (m, p) or self.R.shape[0] != m:
+            raise ValueError(
+                f"inconsistent interface shapes: K {self.K.shape}, P {self.P.shape}, Q {self.Q.shape}, R {self.R.shape}"
+            )
+
+    @classmethod
+    def from_simulation_function(cls, sf) -> Interface:
+        """The interface of a :class:`~hierflat.simfunction.SimulationFunction`."""
+        ab = sf.abstraction
+        return cls(R=sf.R, Q=ab.Q, K=sf.K, P=ab.P)
+
+    def __call__(self, v, z, xi) -> np.ndarray:
+        v, z, xi = (np.asarray(a, dtype=float) for a in (v, z, xi))
+        return v @ self.R.T + z @ self.Q.T + (xi - z @ self.P.T) @ self.K.T
+
+
+@dataclass(frozen=True)
+class ChainLayout:
+    """Where each flat output's chain sits in ξ and u (eq. 9 ordering)."""
+
+    names: tuple[str, ...]
+    degrees: tuple[int, ...]
+    abstracted: tuple[int, ...]  # output indices in the abstraction, in order
+    auxiliary: tuple[int, ...]  # the others
+
+    @classmethod
+    def of(cls, lin: Linearization, outputs: Sequence[str | int] | None, n_abstract_states: int) -> ChainLayout:
+        names = tuple(lin.system.output_names)
+        degs = tuple(lin.relative_degrees)
+        if outputs is None:
+            # the leading outputs whose chains fill the simulation function's system
+            total, chosen = 0, []
+            for i, r in enumerate(degs):
+                if total == n_abstract_states:
+                    break
+                total += r
+                chosen.append(i)
+            if total != n_abstract_states:
+                raise ValueError(
+                    f"the simulation function has {n_abstract_states} states, which is not the size of the "
+                    f"leading chains of outputs {names} (relative degrees {degs}); pass outputs=[...] to say "
+                    f"which flat outputs it abstracts"
+                )
+            idx = tuple(chosen)
+        else:
+            idx = []
+            for o in outputs:
+                if isinstance(o, (int, np.integer)) and 0 <= o < len(names):
+                    idx.append(int(o))
+                elif isinstance(o, str) and o in names:
+                    idx.append(names.index(o))
+                else:
+                    raise ValueError(f"unknown flat output {o!r}; the outputs are {list(names)}")
+            idx = tuple(idx)
+            if len(set(idx)) != len(idx):
+                raise ValueError(f"outputs {list(outputs)} repeat an output")
+            if sum(degs[i] for i in idx) != n_abstract_states:
+                raise ValueError(
+                    f"the chains of outputs {[names[i] for i in idx]} have {sum(degs[i] for i in idx)} states, "
+                    f"but the simulation function was designed for {n_abstract_states}"
+                )
+        aux = tuple(i for i in range(len(names)) if i not in idx)
+        return cls(names, degs, idx, aux)
+
+    @property
+    def offsets(self) -> tuple[int, ...]:
+        return tuple(int(v) for v in np.cumsum((0,) + self.degrees[:-1]))
+
+    def xi_index(self, outputs: Sequence[int]) -> np.ndarray:
+        off = self.offsets
+        return np.array([off[i] + k for i in outputs for k in range(self.degrees[i])], dtype=int)
+
+    @property
+    def abstract_xi(self) -> np.ndarray:
+        """Indices in ξ of the abstracted chains."""
+        return self.xi_index(self.abstracted)
+
+    def brunovsky(self) -> LinearSystem:
+        """The Brunovsky system of the abstracted chains (Σ1 of the simulation function)."""
+        return LinearSystem.brunovsky([self.degrees[i] for i in self.abstracted])
+
+
+def _check_sf_matches(sf, layout: ChainLayout) -> None:
+    sys_ = sf.abstraction.system
+    ref = layout.brunovsky()
+    for nm in ("A", "B", "C"):
+        a, b = getattr(sys_, nm), getattr(ref, nm)
+        if a.shape != b.shape or not np.allclose(a, b):
+            raise ValueError(
+                f"the simulation function was designed for a system whose {nm} is not that of the "
+                f"Brunovsky chains of outputs {[layout.names[i] for i in layout.abstracted]}; design it "
+                f"for layout.brunovsky() (the linearization's chains)"
+            )
+
+
+def _auxiliary_loops(layout: ChainLayout, auxiliary) -> dict[int, TrackingLoop]:
+    auxiliary = dict(auxiliary or {})
+    loops: dict[int, TrackingLoop] = {}
+    for key, loop in auxiliary.items():
+        if key not in layout.names:
+            raise ValueError(f"auxiliary names {key!r}, which is not a flat output; outputs: {list(layout.names)}")
+        i = layout.names.index(key)
+        if i in layout.abstracted:
+            raise ValueError(f"output {key!r} is in the abstraction; give auxiliary loops only for the others")
+        if not isinstance(loop, TrackingLoop):
+            loop = TrackingLoop(gains=loop)
+        if loop.order != layout.degrees[i]:
+            raise ValueError(
+                f"auxiliary loop for {key!r} has {loop.order} gains, but the chain has relative degree "
+                f"{layout.degrees[i]}: give {layout.degrees[i]} gains, constant term first"
+            )
+        loops[i] = loop
+    for i in layout.auxiliary:
+        loops.setdefault(i, TrackingLoop(gains=_default_gains(layout.degrees[i])))
+    return loops
+
+
+def _plan_check(plan, dim: int) -> None:
+    for attr in ("z", "v", "t0", "tf"):
+        if not hasattr(plan, attr):
+            raise TypeError(f"plan must provide z(t), v(t), t0 and tf (see hierflat.planning); got {type(plan).__name__}")
+    z0 = np.asarray(plan.z(plan.t0), dtype=float).ravel()
+    if z0.size != dim:
+        raise ValueError(f"the plan has {z0.size} components; the abstraction has {dim} abstract states")
+
+
+class _HierarchyBase:
+    """Shared parts of the two- and three-level controllers."""
+
+    def __init__(self, linearization, simulation_function, plan, outputs, auxiliary):
+        if not isinstance(linearization, Linearization):
+            raise TypeError(f"expected a hierflat Linearization, got {type(linearization).__name__}")
+        self.linearization = linearization
+        self.simulation_function = simulation_function
+        ab = simulation_function.abstraction
+        self.layout = ChainLayout.of(linearization, outputs, ab.n)
+        _check_sf_matches(simulation_function, self.layout)
+        _plan_check(plan, ab.p)
+        self.plan = plan
+        self.interface = Interface.from_simulation_function(simulation_function)
+        self.abstract_system = ab.abstract_system
+        self.auxiliary = MappingProxyType(_auxiliary_loops(self.layout, auxiliary))
+        self._G_pinv = np.linalg.pinv(ab.G)
+        self._F = np.array(ab.F)
+        self._xi_abs = self.layout.abstract_xi
+
+    # ---------------------------------------------------------- abstract level
+    def abstract_input(self, t: float) -> np.ndarray:
+        """v(t) driving Σ2 so that it follows the plan: ż = Fz + Gv."""
+        z = np.asarray(self.plan.z(t), dtype=float)
+        zdot = np.asarray(self.plan.v(t), dtype=float)
+        if not np.any(self._F):
+            return zdot @ self._G_pinv.T
+        return (zdot - z @ self._F.T) @ self._G_pinv.T
+
+    def abstract_state(self, t: float) -> np.ndarray:
+        """z(t) of Σ2 (the plan)."""
+        return np.asarray(self.plan.z(t), dtype=float)
+
+    def _aux_inputs(self, t: float, xi: np.ndarray, u: np.ndarray) -> None:
+        off = self.layout.offsets
+        for i, loop in self.auxiliary.items():
+            r = self.layout.degrees[i]
+            u[i] = loop(t, xi[off[i] : off[i] + r])
+
+    @property
+    def n_states(self) -> int:
+        """Number of internal controller states (beyond the prolongation's)."""
+        return 0
+
+    @property
+    def n_inputs(self) -> int:
+        """Length of the measured state the controller reads (extended state)."""
+        return self.linearization.n
+
+    @property
+    def n_outputs(self) -> int:
+        """Number of commands (inputs of the extended system)."""
+        return self.linearization.m
+
+
+class TwoLevelController(_HierarchyBase):
+    """The two-level hierarchy of Fig. 1 (Section III-B-1).
+
+    With ξ = T(x) of the measured (extended) state, the interface of eq. (4)
+    gives ``u_v = Rv + Qz + K(ξ − Pz)`` for the abstracted flat outputs, the
+    auxiliary loops give the pseudo-inputs of the other outputs, and the plant
+    receives ``w = a(x) + b(x) u``.
+
+    Parameters
+    ----------
+    linearization : Linearization
+        The (design) linearization whose T, a, b the controller uses.
+    simulation_function : SimulationFunction
+        Designed for the Brunovsky chains of the abstracted outputs.
+    plan : plan object
+        Provides ``z(t)``, ``v(t)`` on ``[t0, tf]`` (see :mod:`hierflat.planning`).
+    outputs : sequence of str or int, optional
+        The flat outputs in the abstraction; default: the leading outputs whose
+        chains have the simulation function's dimension (x, y, z for the quadrotor).
+    auxiliary : mapping of output name to TrackingLoop or gains, optional
+        Loops for the other outputs.  Default: reference 0 with
+        :data:`DEFAULT_AUXILIARY_GAINS` (the paper's yaw PD ``[2, 1]`` for
+        relative degree 2).
+    """
+
+    def __init__(self, linearization, simulation_function, plan, *, outputs=None, auxiliary=None):
+        super().__init__(linearization, simulation_function, plan, outputs, auxiliary)
+
+    def flat_input(self, t: float, xi) -> np.ndarray:
+        """The Σ1 input u (all chains) from the flat state ξ."""
+        xi = np.asarray(xi, dtype=float)
+        u = np.empty(self.linearization.m)
+        z = self.abstract_state(t)
+        v = self.abstract_input(t)
+        u[list(self.layout.abstracted)] = self.interface(v, z, xi[self._xi_abs])
+        self._aux_inputs(t, xi, u)
+        return u
+
+    def __call__(self, t: float, x_measured) -> np.ndarray:
+        """The command w (inputs of the extended system) from the measured extended state."""
+        xi = self.linearization.T(x_measured)
+        return self.linearization.w(x_measured, self.flat_input(t, xi))
+
+    def initial_state(self, x_measured) -> np.ndarray:
+        return np.zeros(0)
+
+
+class ThreeLevelController(_HierarchyBase):
+    """The three-level hierarchy of Fig. 2 (Section III-B-2).
+
+    A flat reference system Σ1^d, ``ξ̇_d = Aξ_d + Bu_v`` with the interface
+    ``u_v = Rv + Qz + K(ξ_d − Pz)`` evaluated on ξ_d, produces the reference;
+    the pseudo-input of eq. (12),
+    ``u_i^F = y_{i,d}^(r_i) − Σ_k k_ik e_i^(k)`` with ``e = y − y_d`` and
+    ``y_{i,d}^(r_i) = u_v(i)``, tracks it on the true plant through the
+    *design* model's ``w = a(x) + b(x) u^F``.
+
+    Parameters
+    ----------
+    design_linearization : Linearization
+        Linearization of the (simplified) design model.
+    simulation_function : SimulationFunction
+    plan : plan object
+    tracking_gains : sequence, or sequence of sequences, or mapping name -> sequence
+        Gains of eq. (12) per abstracted output, constant term first (the
+        paper's ``[40, 70, 50, 12]``); one sequence is used for every output.
+        Each must give a Hurwitz polynomial (checked).
+    outputs, auxiliary
+        As for :class:`TwoLevelController`.
+    xi_d0 : array_like or "measured"
+        Initial state of the flat reference system.  ``"measured"`` (the
+        default) starts it at T of the measured start state, so the tracking
+        loop starts with zero error; the paper's study starts it at T of its
+        *nominal* x(t0), which makes the tracking loop absorb the initial
+        error.  Results depend on this choice; pass an array to reproduce a
+        study.
+    """
+
+    def __init__(
+        self,
+        design_linearization,
+        simulation_function,
+        plan,
+        tracking_gains,
+        *,
+        outputs=None,
+        auxiliary=None,
+        xi_d0="measured",
+    ):
+        super().__init__(design_linearization, simulation_function, plan, outputs, auxiliary)
+        self.reference_system = simulation_function.abstraction.system
+        lay = self.layout
+        abstracted_names = [lay.names[i] for i in lay.abstracted]
+        if isinstance(tracking_gains, Mapping):
+            missing = set(abstracted_names) - set(tracking_gains)
+            if missing:
+                raise ValueError(f"tracking_gains has no gains for outputs {sorted(missing)}")
+            per = [tracking_gains[nm] for nm in abstracted_names]
+        else:
+            arr = list(tracking_gains)
+            if arr and np.ndim(arr[0]) == 0:
+                per = [arr] * len(abstracted_names)
+            else:
+                per = arr
+                if len(per) != len(abstracted_names):
+                    raise ValueError(
+                        f"tracking_gains has {len(per)} gain lists for {len(abstracted_names)} outputs {abstracted_names}"
+                    )
+        gains = []
+        for nm, g, i in zip(abstracted_names, per, lay.abstracted):
+            g = hurwitz_gains(g, what=f"tracking gains for {nm}")
+            if g.size != lay.degrees[i]:
+                raise ValueError(
+                    f"tracking gains for {nm} have {g.size} entries; its chain has relative degree "
+                    f"{lay.degrees[i]}: give {lay.degrees[i]} gains, constant term first"
+                )
+            gains.append(g)
+        self.tracking_gains = tuple(gains)
+        if isinstance(xi_d0, str):
+            if xi_d0 != "measured":
+                raise ValueError(f"xi_d0 must be an array or 'measured', got {xi_d0!r}")
+            self.xi_d0 = "measured"
+        else:
+            arr = np.asarray(xi_d0, dtype=float).ravel()
+            n_abs = self.reference_system.n
+            if arr.size == design_linearization.n:
+                arr = arr[self._xi_abs]
+            if arr.size != n_abs:
+                raise ValueError(
+                    f"xi_d0 must have {n_abs} components (the abstracted chains) or {design_linearization.n} "
+                    f"(the whole flat state), got {arr.size}"
+                )
+            self.xi_d0 = _ro(arr)
+
+    @property
+    def n_states(self) -> int:
+        """Dimension of ξ_d, the flat reference system's state."""
+        return self.reference_system.n
+
+    def initial_state(self, x_measured) -> np.ndarray:
+        """ξ_d(t0): ``xi_d0``, or T of the measured start state for ``"measured"``."""
+        if isinstance(self.xi_d0, str):
+            return self.linearization.T(x_measured)[self._xi_abs]
+        return np.array(self.xi_d0)
+
+    def reference_input(self, t: float, xi_d) -> np.ndarray:
+        """u_v of the interface, evaluated on the flat reference state ξ_d."""
+        return self.interface(self.abstract_input(t), self.abstract_state(t), xi_d)
+
+    def reference_derivative(self, t: float, xi_d) -> np.ndarray:
+        """ξ̇_d = Aξ_d + B u_v (the flat reference system Σ1^d)."""
+        xi_d = np.asarray(xi_d, dtype=float)
+        rs = self.reference_system
+        return rs.A @ xi_d + rs.B @ self.reference_input(t, xi_d)
+
+    def flat_input(self, t: float, xi, xi_d) -> np.ndarray:
+        """u^F of eq. (12) for the abstracted chains, auxiliary loops for the others."""
+        xi = np.asarray(xi, dtype=float)
+        xi_d = np.asarray(xi_d, dtype=float)
+        lay = self.layout
+        u = np.empty(self.linearization.m)
+        uv = self.reference_input(t, xi_d)
+        e = xi[self._xi_abs] - xi_d
+        k = 0
+        for j, (i, g) in enumerate(zip(lay.abstracted, self.tracking_gains)):
+            r = lay.degrees[i]
+            u[i] = uv[j] - g @ e[k : k + r]
+            k += r
+        self._aux_inputs(t, xi, u)
+        return u
+
+    def __call__(self, t: float, x_measured, xi_d) -> np.ndarray:
+        """The command w from the measured extended state and ξ_d."""
+        xi = self.linearization.T(x_measured)
+        return self.linearization.w(x_measured, self.flat_input(t, xi, xi_d))
+

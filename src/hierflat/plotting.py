@@ -1,0 +1,55 @@
+"""Figures: the paper's style of trajectory plot (Figs. 4 and 5)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = ["plot_result", "GREEK"]
+
+#: Display names for the quadrotor's angles, as the paper names them (Fig. 3).
+GREEK = {"phi": "φ (yaw)", "theta": "θ (pitch)", "psi": "ψ (roll)"}
+
+
+def plot_result(result, states: Sequence[str] | None = None, *, labels=None, ax=None, title=None):
+    """Plot chosen states against time, with the planned flat outputs dashed.
+
+    One panel per state (two rows of three for six states).  A state that is
+    an abstracted flat output gets its plan η(t) dashed; with a three-level
+    run, the flat reference y_d is dotted.
+    """
+    import matplotlib.pyplot as plt
+
+    names = list(states) if states is not None else list(result.state_names[:6])
+    for nm in names:
+        if nm not in result.state_names:
+            raise KeyError(f"no state {nm!r}; states: {list(result.state_names)}")
+    lab = dict(GREEK)
+    lab.update(labels or {})
+    ncol = 3 if len(names) > 3 else len(names)
+    nrow = int(np.ceil(len(names) / ncol))
+    if ax is None:
+        fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.0 * nrow), sharex=True, squeeze=False)
+        axes = axes.ravel()
+    else:
+        axes = np.atleast_1d(ax).ravel()
+        fig = axes[0].figure
+    for k, nm in enumerate(names):
+        a = axes[k]
+        a.plot(result.t, result.state(nm), lw=1.6, label=lab.get(nm, nm))
+        if nm in result.abstracted_outputs:
+            j = result.abstracted_outputs.index(nm)
+            a.plot(result.t, result.eta[:, j], "--", lw=1.2, color="k", label="plan η")
+            if result.y_d is not None:
+                a.plot(result.t, result.y_d[:, j], ":", lw=1.2, color="tab:red", label="reference y_d")
+        a.set_ylabel(lab.get(nm, nm))
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7, loc="best")
+    for a in axes[len(names):]:
+        a.set_visible(False)
+    for a in axes[max(0, len(names) - ncol) : len(names)]:
+        a.set_xlabel("t [s]")
+    fig.suptitle(title or f"{result.architecture} hierarchy: {result.status.value}, bound (7) = {result.bound:.3g}")
+    fig.tight_layout()
+    return fig
