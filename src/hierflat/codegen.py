@@ -24,7 +24,7 @@ import sympy as sp
 from sympy.printing.numpy import NumPyPrinter
 from sympy.printing.pycode import PythonCodePrinter
 
-__all__ = ["CompiledFunction", "compile_exprs"]
+__all__ = ["CompiledFunction", "compile_exprs", "kernel_source"]
 
 
 class _MathPrinter(PythonCodePrinter):
@@ -134,6 +134,29 @@ def compile_exprs(
     >>> fn([0.0, 2.0]).tolist()
     [0.0, 2.0]
     """
+    shape, dummies, replacements, reduced = _prepare(exprs, arg_groups, subs, name)
+    sizes = tuple(len(g) for g in arg_groups)
+    argnames = [f"_x{g}" for g in range(len(arg_groups))]
+
+    scalar_src = _emit(_MathPrinter(), name, argnames, dummies, replacements, reduced, shape, batch=False)
+    batch_src = _emit(NumPyPrinter(), name, argnames, dummies, replacements, reduced, shape, batch=True)
+    ns_s = {"math": math, "numpy": np, "_np": np, "inf": math.inf, "nan": math.nan}
+    ns_b = {"math": math, "numpy": np, "_np": np}
+    exec(compile(scalar_src, f"<hierflat:{name}>", "exec"), ns_s)
+    exec(compile(batch_src, f"<hierflat:{name}:batch>", "exec"), ns_b)
+    return CompiledFunction(
+        name=name,
+        shape=shape,
+        arg_sizes=sizes,
+        source=scalar_src,
+        batch_source=batch_src,
+        _scalar=ns_s["_kernel"],
+        _batch=ns_b["_kernel"],
+    )
+
+
+def _prepare(exprs, arg_groups, subs, name):
+    """Shape, argument dummies and the CSE of ``exprs`` (parameters substituted)."""
     if isinstance(exprs, sp.MatrixBase):
         shape = tuple(int(s) for s in exprs.shape)
         flat = list(exprs)
@@ -163,24 +186,35 @@ def compile_exprs(
             )
 
     replacements, reduced = sp.cse(flat, symbols=sp.numbered_symbols("_c"), optimizations="basic")
-    sizes = tuple(len(g) for g in arg_groups)
-    argnames = [f"_x{g}" for g in range(len(arg_groups))]
+    return shape, dummies, replacements, reduced
 
-    scalar_src = _emit(_MathPrinter(), name, argnames, dummies, replacements, reduced, shape, batch=False)
-    batch_src = _emit(NumPyPrinter(), name, argnames, dummies, replacements, reduced, shape, batch=True)
-    ns_s = {"math": math, "numpy": np, "_np": np, "inf": math.inf, "nan": math.nan}
-    ns_b = {"math": math, "numpy": np, "_np": np}
-    exec(compile(scalar_src, f"<hierflat:{name}>", "exec"), ns_s)
-    exec(compile(batch_src, f"<hierflat:{name}:batch>", "exec"), ns_b)
-    return CompiledFunction(
-        name=name,
-        shape=shape,
-        arg_sizes=sizes,
-        source=scalar_src,
-        batch_source=batch_src,
-        _scalar=ns_s["_kernel"],
-        _batch=ns_b["_kernel"],
-    )
+
+def kernel_source(
+    exprs,
+    arg_groups: Sequence[Sequence[sp.Symbol]],
+    *,
+    name: str,
+    subs: dict | None = None,
+) -> tuple[str, tuple[int, ...]]:
+    """Source of a scalar kernel ``name(arg0, ..., out)`` that writes the flattened result into ``out``.
+
+    The code uses only :mod:`math` and indexing, so it compiles with numba
+    (``@njit``) as well as running as plain Python.  Returns the source and the
+    output shape.
+    """
+    shape, dummies, replacements, reduced = _prepare(exprs, arg_groups, subs, name)
+    printer = _MathPrinter()
+    argnames = [f"_x{g}" for g in range(len(arg_groups))]
+    lines = [f"def {name}({', '.join(argnames + ['out'])}):"]
+    for an, dgrp in zip(argnames, dummies):
+        for i, d in enumerate(dgrp):
+            lines.append(f"    {d} = {an}[{i}]")
+    for sym, expr in replacements:
+        lines.append(f"    {sym} = {printer.doprint(expr)}")
+    for i, e in enumerate(reduced):
+        lines.append(f"    out[{i}] = {printer.doprint(e)}")
+    lines.append("    return 0")
+    return "\n".join(lines) + "\n", shape
 
 
 def _emit(printer, name, argnames, dummies, replacements, reduced, shape, *, batch):

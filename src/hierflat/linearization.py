@@ -441,6 +441,10 @@ class Linearization:
     singular_tol: float
     _T: CompiledFunction = field(repr=False)
     _input_kernel: CompiledFunction = field(repr=False)
+    _input_exprs: tuple = field(repr=False, default=())
+    # generated closed-loop kernels per (plant, layout), filled by hierflat.engine;
+    # a memo of deterministic code generation, it never changes results
+    _engine_memo: dict = field(repr=False, default_factory=dict, compare=False)
 
     # ---------------------------------------------------------------- sizes
     @property
@@ -618,9 +622,8 @@ def _build(system, ext, spec_names, an: _Analysis, singular_tol: float) -> Linea
     a_expr = sp.ImmutableMatrix(-(adj * lfr) / det)
     params = dict(ext.params)
     T_fn = compile_exprs(T_expr, [ext.states], name=f"{system.name}.T", subs=params)
-    kern = compile_exprs(
-        [det, *list(D), *list(adj), *list(adj * lfr)], [ext.states], name=f"{system.name}.input_map", subs=params
-    )
+    input_exprs = (det, *list(D), *list(adj), *list(adj * lfr))
+    kern = compile_exprs(list(input_exprs), [ext.states], name=f"{system.name}.input_map", subs=params)
     return Linearization(
         system=system,
         extended_system=ext,
@@ -638,6 +641,7 @@ def _build(system, ext, spec_names, an: _Analysis, singular_tol: float) -> Linea
         singular_tol=float(singular_tol),
         _T=T_fn,
         _input_kernel=kern,
+        _input_exprs=input_exprs,
     )
 
 

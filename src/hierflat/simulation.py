@@ -341,10 +341,26 @@ def _check_inputs(controller, x0, t_span):
     return x0, t0, tf
 
 
+def _plan_values(controller, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """z(t) and v(t) of the abstract system at the times ``ts`` (vectorized when the plan allows)."""
+    plan = controller.plan
+    ab = controller.simulation_function.abstraction
+    N = ts.size
+    try:
+        Z = np.asarray(plan.z(ts), dtype=float).reshape(N, ab.p)
+        Zd = np.asarray(plan.v(ts), dtype=float).reshape(N, ab.p)
+    except (TypeError, ValueError):
+        Z = np.array([np.asarray(plan.z(t), dtype=float) for t in ts]).reshape(N, ab.p)
+        Zd = np.array([np.asarray(plan.v(t), dtype=float) for t in ts]).reshape(N, ab.p)
+    V = (Zd - Z @ np.asarray(ab.F).T) @ np.linalg.pinv(ab.G).T
+    return Z, V
+
+
 def _v_sup(controller, t0: float, tf: float, times: np.ndarray) -> float:
+    """sup ‖v(t)‖ over the run, evaluated on a fine grid and the output times."""
     grid = np.union1d(np.linspace(t0, tf, 2001), times)
-    vs = np.array([controller.abstract_input(t) for t in grid])
-    return float(np.max(np.linalg.norm(vs, axis=-1)))
+    _, V = _plan_values(controller, grid)
+    return float(np.max(np.linalg.norm(V, axis=-1)))
 
 
 def simulate(
@@ -354,7 +370,7 @@ def simulate(
     t_span: tuple[float, float],
     *,
     t_eval=None,
-    method: str = "RK45",
+    method: str = "auto",
     rtol: float = 1e-8,
     atol: float = 1e-10,
     noise=None,
@@ -379,7 +395,12 @@ def simulate(
     t_eval : int or array, optional
         Output times (default: 100 per unit time) or their count.
     method : str
-        A scipy ``solve_ivp`` method name (``"RK45"``, ``"DOP853"``, ``"LSODA"``, ...).
+        ``"auto"`` (default): the compiled engine (generated kernels and a
+        Dormand–Prince 5(4) integrator compiled with numba, see
+        :mod:`hierflat.engine`) when the scenario allows it, else scipy's RK45.
+        ``"compiled"`` insists on the compiled engine; a scipy ``solve_ivp``
+        method name (``"RK45"``, ``"DOP853"``, ``"LSODA"``, ...) runs the
+        reference Python loop with that solver.
     rtol, atol : float
         Integration tolerances.
     noise : ConstantBias, UniformNoise, GaussianNoise or None
@@ -452,14 +473,29 @@ def simulate(
         xdot = loop.derivative(x, w_ext, d)
         return np.concatenate([xdot, cdot]) if three else xdot
 
-    from scipy.integrate import OdeSolver, solve_ivp
+    from scipy.integrate import OdeSolver
     from scipy.integrate._ivp.ivp import METHODS
 
-    if not (isinstance(method, str) and method in METHODS) and not (
+    names = ["auto", "compiled", *sorted(METHODS)]
+    if not (isinstance(method, str) and method in names) and not (
         isinstance(method, type) and issubclass(method, OdeSolver)
     ):
-        raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
-    del solve_ivp
+        raise ValueError(f"method must be one of {names} or a scipy OdeSolver class, got {method!r}")
+    if method in ("auto", "compiled"):
+        from .engine import unsupported_reason
+
+        reason = unsupported_reason(controller, disturbance)
+        if reason is None:
+            return _simulate_compiled(
+                plant, loop, controller, x0, c0, t0, tf, times, breaks, offsets, disturbance, three,
+                rtol, atol, max_step, divergence_limit, noise, dist, wall0,
+            )
+        if method == "compiled":
+            raise ValueError(
+                f"the compiled engine does not support {reason}; use method='auto' or a scipy method "
+                f"such as 'RK45' (the compiled engine handles {_supported()})"
+            )
+        method = "RK45"
     solver_cls = METHODS[method] if isinstance(method, str) else method
 
     out_t, out_s = [], []
@@ -516,8 +552,54 @@ def simulate(
                      time.perf_counter() - wall0, counter[0])
 
 
+def _supported() -> str:
+    from .engine import SUPPORTED
+
+    return SUPPORTED
+
+
+_ENGINE_STATUS = {
+    0: (Status.OK, ""),
+    1: (Status.SINGULAR, "the decoupling matrix became singular"),
+    2: (Status.DIVERGED, "the state diverged"),
+    3: (Status.DIVERGED, "the step size fell below machine precision"),
+}
+
+
+def _simulate_compiled(plant, loop, controller, x0, c0, t0, tf, times, breaks, offsets, disturbance, three,
+                       rtol, atol, max_step, divergence_limit, noise, dist, wall0) -> Result:
+    from .engine import kernels_for
+
+    lin = controller.linearization
+    kern = kernels_for(controller, plant)
+    dconst = None if disturbance is None else np.asarray(disturbance, dtype=float)
+    mats, t0p = kern.mats(controller, dconst)
+    sc = np.array([t0p, lin.singular_tol, 1.0 if three else 0.0])
+    y0 = np.ascontiguousarray(np.concatenate([x0, c0]))
+    Y = np.full((times.size, y0.size), np.nan)
+    code, t_stop, nout, nfev = kern.module.integrate(
+        y0, np.ascontiguousarray(breaks, dtype=float), np.ascontiguousarray(offsets, dtype=float),
+        np.ascontiguousarray(times, dtype=float), float(rtol), float(atol), float(min(max_step, 1e300)),
+        float(divergence_limit), mats, sc, Y,
+    )
+    T, S = times[:nout], Y[:nout]
+    seg = np.clip(np.searchsorted(breaks, T, side="right") - 1, 0, offsets.shape[0] - 1).astype(np.int64)
+    W = np.empty((nout, lin.m))
+    UV = np.empty((nout, len(controller.layout.abstracted)))
+    kern.module.commands(T, S, seg, offsets, mats, sc, W, UV)
+    status, what = _ENGINE_STATUS[int(code)]
+    message = "" if status is Status.OK else f"{status.value} at t = {t_stop:.6g}: {what}"
+    if status is Status.SINGULAR:
+        message += f" (singular where {lin.singular_condition})"
+    if status is Status.DIVERGED and int(code) == 2:
+        message += f" (non-finite, or |x| beyond divergence_limit = {divergence_limit:g})"
+    return _assemble(controller, loop, T, S, c0.size, three, breaks, offsets, dist, status, message, t_stop,
+                     noise, "compiled (Dormand-Prince 5(4))", x0, t0, tf, times,
+                     time.perf_counter() - wall0, int(nfev), w_ext=W)
+
+
 def _assemble(controller, loop, T, S, nc, three, breaks, offsets, dist, status, message, t_stop, noise,
-              method_name, x0, t0, tf, times, wall, nfev) -> Result:
+              method_name, x0, t0, tf, times, wall, nfev, w_ext=None) -> Result:
     lin = controller.linearization
     lay = controller.layout
     X = S[:, : loop.n] if S.size else np.zeros((0, loop.n))
@@ -525,17 +607,18 @@ def _assemble(controller, loop, T, S, nc, three, breaks, offsets, dist, status, 
     N = T.size
     seg = np.clip(np.searchsorted(breaks, T, side="right") - 1, 0, offsets.shape[0] - 1)
     Xm = X + offsets[seg] if N else X
-    w_ext = np.zeros((N, lin.m))
-    for k in range(N):
-        try:
-            w_ext[k] = controller(T[k], Xm[k], C[k]) if three else controller(T[k], Xm[k])
-        except SingularityError:
-            w_ext[k] = np.nan
+    if w_ext is None:
+        w_ext = np.zeros((N, lin.m))
+        for k in range(N):
+            try:
+                w_ext[k] = controller(T[k], Xm[k], C[k]) if three else controller(T[k], Xm[k])
+            except SingularityError:
+                w_ext[k] = np.nan
     D = np.array([dist(t) for t in T]) if (dist is not None and N) else None
     W = loop.plant_inputs(X, w_ext, D) if N else np.zeros((0, loop.plant.m))
     Y = loop.plant.output(X[:, : loop.plant.n]) if N else np.zeros((0, loop.plant.p))
     XI = lin.T(X) if N else np.zeros((0, lin.n))
-    Z = np.array([controller.abstract_state(t) for t in T]).reshape(N, -1)
+    Z, _ = _plan_values(controller, T)
     H = controller.simulation_function.abstraction.H
     ETA = Z @ H.T
     y_abs = Y[:, list(lay.abstracted)]
