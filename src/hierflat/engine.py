@@ -177,7 +177,7 @@ def integrate(y0, breaks, offsets, t_out, rtol, atol, max_step, div_limit, mats,
     """Dormand-Prince 5(4) with dense output over the noise segments.
 
     Returns (status, t_reached, outputs_written, rhs_evaluations):
-    status 0 ok, 1 singular, 2 diverged, 3 step size underflow.
+    status 0 ok, 1 singular, 2 diverged, 3 step size underflow, 4 det D changed sign (singular set crossed).
     """
     ns = y0.size
     wk = _work(ns)
@@ -195,12 +195,15 @@ def integrate(y0, breaks, offsets, t_out, rtol, atol, max_step, div_limit, mats,
             Y[nout, i] = y[i]
         nout += 1
     h = 0.0
+    det_prev = 0.0  # sign of det D along the accepted steps: a change means the singular set was crossed
     for seg in range(breaks.size - 1):
         tb = breaks[seg + 1]
         off = offsets[seg]
         if _rhs(t, y, off, mats, sc, k1, wk):
             return 1, t, nout, nfev
         nfev += 1
+        if det_prev == 0.0:
+            det_prev = wk[4][0]
         if h <= 0.0:  # initial step (Hairer & Wanner, II.4)
             d0 = _norm(y, y, y, rtol, atol, ns)
             d1 = _norm(k1, y, y, rtol, atol, ns)
@@ -285,6 +288,10 @@ def integrate(y0, breaks, offsets, t_out, rtol, atol, max_step, div_limit, mats,
                 t = tnew
                 if bad:
                     return 2, t, nout, nfev
+                det_new = wk[4][0]  # the last stage was evaluated at (t, y)
+                if det_new * det_prev < 0.0:
+                    return 4, t, nout, nfev
+                det_prev = det_new
                 fac = 0.9 * en ** -0.2 if en > 0.0 else 10.0
                 h = h * min(10.0, max(0.2, fac))
                 if last:  # the step was cut to land on the segment end: keep the proposal

@@ -500,6 +500,8 @@ def simulate(
 
     out_t, out_s = [], []
     status, message, t_stop = Status.OK, "", t0
+    det_kernel = lin.kernels["input"]
+    det_prev = [float(det_kernel(xm0)[0])]
     s = state0
     ti = 0  # next output time index
     for seg in range(len(breaks) - 1):
@@ -532,6 +534,14 @@ def simulate(
                     else f"diverged at t = {solver.t:.6g}: non-finite state"
                 )
                 break
+            det_now = float(det_kernel(solver.y[: loop.n] + current["off"])[0])
+            if det_prev[0] * det_now < 0.0:
+                status, failed = Status.SINGULAR, True
+                message = (
+                    f"singular at t = {solver.t:.6g}: the trajectory crossed the singular set "
+                    f"(det D changed sign within the last step; singular where {lin.singular_condition})"
+                )
+            det_prev[0] = det_now
             dense = None
             while ti < times.size and times[ti] <= solver.t:
                 if times[ti] >= t_prev:
@@ -540,6 +550,8 @@ def simulate(
                     out_t.append(times[ti])
                     out_s.append(dense(times[ti]))
                 ti += 1
+            if failed:
+                break
         t_stop = solver.t
         s = solver.y
         if failed:
@@ -563,6 +575,7 @@ _ENGINE_STATUS = {
     1: (Status.SINGULAR, "the decoupling matrix became singular"),
     2: (Status.DIVERGED, "the state diverged"),
     3: (Status.DIVERGED, "the step size fell below machine precision"),
+    4: (Status.SINGULAR, "the trajectory crossed the singular set (det D changed sign within the last step)"),
 }
 
 
@@ -591,7 +604,7 @@ def _simulate_compiled(plant, loop, controller, x0, c0, t0, tf, times, breaks, o
     message = "" if status is Status.OK else f"{status.value} at t = {t_stop:.6g}: {what}"
     if status is Status.SINGULAR:
         message += f" (singular where {lin.singular_condition})"
-    if status is Status.DIVERGED and int(code) == 2:
+    if int(code) == 2:
         message += f" (non-finite, or |x| beyond divergence_limit = {divergence_limit:g})"
     return _assemble(controller, loop, T, S, c0.size, three, breaks, offsets, dist, status, message, t_stop,
                      noise, "compiled (Dormand-Prince 5(4))", x0, t0, tf, times,

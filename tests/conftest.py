@@ -1,0 +1,44 @@
+"""Shared fixtures: the paper's quadrotor designs (built once per session)."""
+
+import numpy as np
+import pytest
+
+from hierflat.abstraction import abstract
+from hierflat.linearization import feedback_linearize
+from hierflat.models import quadrotor
+from hierflat.simfunction import simulation_function
+from hierflat.systems import LinearSystem
+
+#: The paper's interface gains per 4-chain (Section IV-A and IV-B).
+KB_LAMBDA3 = 1e3 * np.array([-3.129, -1.678, -0.3294, -0.025])
+KB_LAMBDA10 = 1e5 * np.array([-2.13, -0.41, -0.0281, -0.0007])
+
+
+@pytest.fixture(scope="session")
+def quad_design():
+    """Small-yaw design linearization (prolong w1 twice), as in the paper."""
+    return feedback_linearize(quadrotor.simplified_model(), prolong={"w1": 2})
+
+
+@pytest.fixture(scope="session")
+def quad_exact():
+    """Exact linearization of the full model (13)."""
+    return feedback_linearize(quadrotor.full_model(), prolong={"w1": 2})
+
+
+@pytest.fixture(scope="session")
+def chains12():
+    sys12 = LinearSystem.brunovsky([4, 4, 4])
+    return sys12, abstract(sys12)
+
+
+@pytest.fixture(scope="session")
+def paper_sf3(chains12):
+    sys12, ab = chains12
+    return simulation_function(sys12, ab, decay=3.0, K=np.kron(np.eye(3), KB_LAMBDA3[None, :]))
+
+
+@pytest.fixture(scope="session")
+def paper_sf10(chains12):
+    sys12, ab = chains12
+    return simulation_function(sys12, ab, decay=10.0, K=np.kron(np.eye(3), KB_LAMBDA10[None, :]))
