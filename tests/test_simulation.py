@@ -183,3 +183,34 @@ def test_result_views(quad_design, paper_sf10):
     import matplotlib.pyplot as plt
 
     plt.close(fig)
+
+
+def test_polynomial_plan_runs_compiled_and_matches_reference(quad_exact, chains12):
+    """A plan honouring xi(t0), xi(tf): the compiled engine evaluates it exactly (centred basis)."""
+    from hierflat.engine import plan_polynomial
+    from hierflat.planning import polynomial_from_states
+
+    x0 = quadrotor.PAPER_XE0.copy()
+    xf = quadrotor.PAPER_XF.copy()
+    plan = polynomial_from_states(quad_exact, x0, xf, 0.0, 20.0, outputs=["x", "y", "z"])
+    tc, hw, coef = plan_polynomial(plan)
+    assert coef.shape == (3, 8)  # degree 7 for 4 + 4 boundary conditions
+    sys12, ab = chains12
+    sf = simulation_function(sys12, ab, decay=2.0)
+    ctl = TwoLevelController(quad_exact, sf, plan)
+    kw = dict(t_eval=np.linspace(0, 20, 101), rtol=1e-10, atol=1e-12)
+    fast = simulate(quadrotor.full_model(), ctl, x0, (0.0, 20.0), method="compiled", **kw)
+    ref = simulate(quadrotor.full_model(), ctl, x0, (0.0, 20.0), method="DOP853", **kw)
+    np.testing.assert_allclose(fast.x, ref.x, atol=1e-6)
+    assert fast.ok and fast.bound_held
+    # starting on the plan's flat state, V(z0, xi0) = 0 and the error stays within gamma's ramp lag
+    assert fast.max_output_error <= fast.bound * (1 + 1e-6)
+
+
+def test_held_plan_beyond_its_end_uses_the_reference_loop(quad_design, paper_sf3):
+    plan = straight_line([1, 2, 3], [5, 7, 8], 0.0, 2.0, hold=True)
+    ctl = TwoLevelController(quad_design, paper_sf3, plan)
+    res = simulate(quadrotor.full_model(), ctl, quadrotor.PAPER_XE0, (0.0, 3.0), t_eval=31)
+    assert res.method == "RK45" and res.ok
+    with pytest.raises(ValueError, match="plan held beyond its end"):
+        simulate(quadrotor.full_model(), ctl, quadrotor.PAPER_XE0, (0.0, 3.0), method="compiled")

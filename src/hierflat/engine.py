@@ -69,18 +69,19 @@ def _command(t, s, off, mats, sc, w_ext, uv, xm, xi, vals, u, z, zd, v, xa):
         scale *= math.sqrt(acc)
     if not (abs(det) > sc[1] * scale):
         return 1
-    # abstract system: z and dz/dt of the polynomial plan, v = G+(dz/dt - F z)
-    tau = t - sc[0]
+    # abstract system: z and dz/dt of the polynomial plan in sigma = (t - centre)/half-width,
+    # then v = G+(dz/dt - F z)
+    sig = (t - sc[0]) / sc[3]
     ncoef = plan_c.shape[1]
     for j in range(PZ):
         acc = 0.0
         dacc = 0.0
         for k in range(ncoef - 1, -1, -1):
-            acc = acc * tau + plan_c[j, k]
+            acc = acc * sig + plan_c[j, k]
             if k > 0:
-                dacc = dacc * tau + k * plan_c[j, k]
+                dacc = dacc * sig + k * plan_c[j, k]
         z[j] = acc
-        zd[j] = dacc
+        zd[j] = dacc / sc[3]
     for j in range(PZ):
         acc = zd[j]
         for k in range(PZ):
@@ -410,40 +411,43 @@ def _load(source: str):
 
 
 def plan_polynomial(plan, max_degree: int = 40):
-    """Power-basis coefficients of a polynomial plan, or None if the plan is not polynomial.
+    """A polynomial plan as ``(centre, half_width, coefficients)``, or None if it is not polynomial.
 
-    The coefficients are read from the plan's exact derivatives at t0 and the
-    polynomial is checked against ``plan.z`` at interior times.
+    ``z(t) = Σ_k c_k σ^k`` with ``σ = (t − centre) / half_width`` on the plan's
+    interval (well conditioned for high degrees).  The coefficients come from
+    the plan's exact derivatives at the centre and are checked against
+    ``plan.z`` and ``plan.v`` at several times.
     """
     t0, tf = float(plan.t0), float(plan.tf)
-    deriv = getattr(plan, "derivatives", None)
-    z0 = np.atleast_1d(np.asarray(plan.z(t0), dtype=float))
+    tc, hw = 0.5 * (t0 + tf), 0.5 * (tf - t0)
+    z0 = np.atleast_1d(np.asarray(plan.z(tc), dtype=float))
     p = z0.size
     coef = None
+    deriv = getattr(plan, "derivatives", None)
     if deriv is not None:
         try:
-            d = np.asarray(deriv(t0, max_degree), dtype=float).reshape(max_degree + 1, p)
-        except Exception:  # a plan without high-order derivatives
+            d = np.asarray(deriv(tc, max_degree), dtype=float).reshape(max_degree + 1, p)
+        except (TypeError, ValueError):  # a plan without high-order derivatives
             d = None
         if d is not None:
+            k = np.arange(max_degree + 1)
             fact = np.cumprod(np.concatenate([[1.0], np.arange(1, max_degree + 1)]))
-            coef = (d / fact[:, None]).T
+            coef = (d * (hw**k / fact)[:, None]).T
             nz = np.nonzero(np.any(np.abs(coef) > 0, axis=0))[0]
             coef = coef[:, : (nz[-1] + 1 if nz.size else 1)]
     if coef is None:
-        zd = np.atleast_1d(np.asarray(plan.v(t0), dtype=float))
-        coef = np.stack([z0, zd], axis=1)
-    ts = t0 + (tf - t0) * np.array([0.13, 0.37, 0.5, 0.71, 0.94, 1.0])
-    for t in ts:
+        coef = np.stack([z0, np.atleast_1d(np.asarray(plan.v(tc), dtype=float)) * hw], axis=1)
+    P = np.polynomial.polynomial
+    for t in t0 + (tf - t0) * np.array([0.0, 0.13, 0.37, 0.5, 0.71, 0.94, 1.0]):
+        sig = (t - tc) / hw
         ref = np.atleast_1d(np.asarray(plan.z(t), dtype=float))
-        val = np.polynomial.polynomial.polyval(t - t0, coef.T)
-        if not np.allclose(val, ref, rtol=1e-9, atol=1e-9 * (1 + np.max(np.abs(ref)))):
+        if not np.allclose(P.polyval(sig, coef.T), ref, rtol=1e-9, atol=1e-9 * (1 + np.max(np.abs(ref)))):
             return None
         dref = np.atleast_1d(np.asarray(plan.v(t), dtype=float))
-        dval = np.polynomial.polynomial.polyval(t - t0, np.polynomial.polynomial.polyder(coef.T)) if coef.shape[1] > 1 else 0 * dref
+        dval = P.polyval(sig, P.polyder(coef.T)) / hw if coef.shape[1] > 1 else 0 * dref
         if not np.allclose(dval, dref, rtol=1e-8, atol=1e-8 * (1 + np.max(np.abs(dref)))):
             return None
-    return t0, np.ascontiguousarray(coef)
+    return tc, hw, np.ascontiguousarray(coef)
 
 
 @dataclass(frozen=True, eq=False)
@@ -458,7 +462,7 @@ class ClosedLoopKernels:
         ab = sf.abstraction
         lay = controller.layout
         m = controller.linearization.m
-        t0p, coef = plan_polynomial(controller.plan)
+        tc, hw, coef = plan_polynomial(controller.plan)
         aux = list(lay.auxiliary)
         rmax = max([lay.degrees[i] for i in range(len(lay.degrees))] + [1])
         aux_g = np.zeros((max(len(aux), 1), rmax))
@@ -479,7 +483,7 @@ class ClosedLoopKernels:
             c(sf.R, dtype=float), c(ab.Q, dtype=float), c(sf.K, dtype=float), c(ab.P, dtype=float),
             c(np.linalg.pinv(ab.G)), c(ab.F, dtype=float), c(coef), aux_g, aux_ref, trk,
             c(rs.A, dtype=float), c(rs.B, dtype=float), d,
-        ), t0p
+        ), (tc, hw)
 
 
 def kernels_for(controller, plant) -> ClosedLoopKernels:
@@ -508,13 +512,15 @@ def _fingerprint(plant) -> str:
     return hashlib.sha256(repr(parts).encode()).hexdigest()
 
 
-def unsupported_reason(controller, disturbance) -> str | None:
+def unsupported_reason(controller, disturbance, t_end: float | None = None) -> str | None:
     """Why the compiled engine cannot run this scenario (None if it can)."""
     if disturbance is not None and callable(disturbance):
         return "a time-varying (callable) disturbance"
     for loop in controller.auxiliary.values():
         if callable(loop.reference):
             return "a time-varying auxiliary reference"
+    if t_end is not None and t_end > float(controller.plan.tf):
+        return "a plan held beyond its end time"
     if plan_polynomial(controller.plan) is None:
         return "a plan that is not polynomial"
     try:

@@ -321,7 +321,8 @@ def _check_inputs(controller, x0, t_span):
         raise ValueError(f"t_span must be finite with tf > t0, got {t_span!r}")
     plan = controller.plan
     eps = 1e-9 * max(1.0, abs(tf))
-    if plan.t0 > t0 + eps or plan.tf < tf - eps:
+    covers = plan.covers((t0, tf)) if hasattr(plan, "covers") else (plan.t0 <= t0 + eps and plan.tf >= tf - eps)
+    if not covers:
         raise ValueError(
             f"the plan covers [{plan.t0:g}, {plan.tf:g}] but t_span is [{t0:g}, {tf:g}]; plan over the "
             f"whole run or shorten t_span"
@@ -484,7 +485,7 @@ def simulate(
     if method in ("auto", "compiled"):
         from .engine import unsupported_reason
 
-        reason = unsupported_reason(controller, disturbance)
+        reason = unsupported_reason(controller, disturbance, tf)
         if reason is None:
             return _simulate_compiled(
                 plant, loop, controller, x0, c0, t0, tf, times, breaks, offsets, disturbance, three,
@@ -586,8 +587,8 @@ def _simulate_compiled(plant, loop, controller, x0, c0, t0, tf, times, breaks, o
     lin = controller.linearization
     kern = kernels_for(controller, plant)
     dconst = None if disturbance is None else np.asarray(disturbance, dtype=float)
-    mats, t0p = kern.mats(controller, dconst)
-    sc = np.array([t0p, lin.singular_tol, 1.0 if three else 0.0])
+    mats, (tc, hw) = kern.mats(controller, dconst)
+    sc = np.array([tc, lin.singular_tol, 1.0 if three else 0.0, hw])
     y0 = np.ascontiguousarray(np.concatenate([x0, c0]))
     Y = np.full((times.size, y0.size), np.nan)
     code, t_stop, nout, nfev = kern.module.integrate(
