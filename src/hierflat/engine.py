@@ -490,7 +490,7 @@ def kernels_for(controller, plant) -> ClosedLoopKernels:
     """Generate (or fetch from the cache) the compiled closed loop for ``controller`` on ``plant``."""
     ab = controller.simulation_function.abstraction
     lin = controller.linearization
-    key = (_fingerprint(plant), controller.layout, ab.p, ab.k)
+    key = (plant.fingerprint, controller.layout, ab.p, ab.k)
     hit = lin._engine_memo.get(key)
     if hit is not None:
         return hit
@@ -499,17 +499,6 @@ def kernels_for(controller, plant) -> ClosedLoopKernels:
     kern = ClosedLoopKernels(_load(source), source)
     lin._engine_memo[key] = kern
     return kern
-
-
-def _fingerprint(plant) -> str:
-    """What the plant's generated kernel depends on (its equations and parameter values)."""
-    parts = [
-        plant.state_names,
-        plant.input_names,
-        str(plant.rhs),
-        sorted((str(k), repr(v)) for k, v in plant.params.items()),
-    ]
-    return hashlib.sha256(repr(parts).encode()).hexdigest()
 
 
 def unsupported_reason(controller, disturbance, t_end: float | None = None) -> str | None:

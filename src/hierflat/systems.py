@@ -309,6 +309,25 @@ class ControlAffineSystem:
         return sp.ImmutableMatrix(self.f + self.g * sp.Matrix(self.inputs))
 
     @cached_property
+    def fingerprint(self) -> str:
+        """A hash of what the model computes (names, equations, parameter values).
+
+        Two systems with the same fingerprint generate the same code; compiled
+        kernels are cached under it.
+        """
+        import hashlib
+
+        parts = [
+            self.state_names,
+            self.input_names,
+            self.output_names,
+            str(self.rhs),
+            str(self.outputs),
+            sorted((str(k), repr(v)) for k, v in self.params.items()),
+        ]
+        return hashlib.sha256(repr(parts).encode()).hexdigest()
+
+    @cached_property
     def dynamics(self) -> CompiledFunction:
         """Compiled ``ẋ = dynamics(x, w)`` (parameters substituted)."""
         return compile_exprs(self.rhs, [self.states, self.inputs], name=f"{self.name}.dynamics", subs=dict(self.params))

@@ -1,0 +1,259 @@
+"""Generate docs/simulation_functions.md: every number in it is computed here.
+
+    python benchmarks/make_simfunction_table.py [--out docs/simulation_functions.md]
+
+The tables show, for the quadrotor's flat-output chain (ẋ⁽⁴⁾ = u, y = x;
+the 12-state design of Section IV is three copies), the gain K, the
+feed-forward R, γ (eq. 5) and the bound (7) that :func:`simulation_function`
+returns for each λ, and what the paper's published gains give.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+
+import cvxpy as cp
+import numpy as np
+
+from hierflat.abstraction import abstract
+from hierflat.simfunction import simulation_function
+from hierflat.systems import LinearSystem
+
+LAMBDAS = (1.0, 3.0, 10.0, 20.0)
+KB_PAPER = {
+    3.0: 1e3 * np.array([-3.129, -1.678, -0.3294, -0.025]),
+    10.0: 1e5 * np.array([-2.13, -0.41, -0.0281, -0.0007]),
+}
+R_PAPER = {3.0: 119.868, 10.0: 2.88e3}
+# Section IV data (inputs of the example, as printed in the paper)
+XI0 = np.array([1, 0.1, 0.02, 0.10, 2, 0.1, -0.09, -0.11, 3, 0.3, -8.82, 0.09])
+V_PLAN = np.array([0.2, 0.25, 0.25])  # straight line z(t0) = (1, 2, 3) → z(tf) = (5, 7, 8) in 20 s
+
+
+def fmt(x: float, digits: int = 4) -> str:
+    return f"{x:.{digits}g}"
+
+
+def fmt_vec(v) -> str:
+    return "[" + ", ".join(fmt(x) for x in np.ravel(v)) + "]"
+
+
+def r_range_eq6(kb: np.ndarray, lam: float) -> tuple[float, float]:
+    """Range of eq. (6)'s R = M₁₄/M₄₄ over every M ≻ 0 with (A+BK)ᵀM + M(A+BK) ≼ −2λM.
+
+    (M ≽ CᵀC only fixes the scale of M, which R does not depend on, so it is
+    dropped.)  Solved in the chain's time-scale coordinates for accuracy.
+    """
+    chain = LinearSystem.brunovsky([4])
+    Acl = chain.A + chain.B @ kb[None, :]
+    c = abs(np.linalg.det(Acl)) ** 0.25
+    s = c ** np.arange(4)
+    At = Acl * s[None, :] / s[:, None]
+    Mt = cp.Variable((4, 4), symmetric=True)
+    cons = [At.T @ Mt + Mt @ At + 2 * lam * Mt << 0, Mt >> 0, Mt[3, 3] == 1]
+    lo = cp.Problem(cp.Minimize(Mt[0, 3]), cons)
+    lo.solve(solver="CLARABEL")
+    hi = cp.Problem(cp.Maximize(Mt[0, 3]), cons)
+    hi.solve(solver="CLARABEL")
+    return float(lo.value * c**3), float(hi.value * c**3)
+
+
+def design_rows():
+    quad = LinearSystem.brunovsky([4, 4, 4])
+    ab = abstract(quad)
+    z0 = ab.project(XI0)
+    v_inf = float(np.linalg.norm(V_PLAN))
+    rows = []
+    for lam in LAMBDAS:
+        for rule in ("min_gamma", "zero_lag"):
+            sf = simulation_function(quad, ab, decay=lam, R=rule)
+            cert = sf.certificate()
+            assert cert.passed, cert.message
+            rows.append(
+                dict(
+                    lam=lam,
+                    rule=rule,
+                    Kb=sf.K[0, :4],
+                    R=sf.R[0, 0],
+                    gain=sf.gamma_gain,
+                    gamma=sf.gamma(v_inf),
+                    V0=sf.value(z0, XI0),
+                    bound=sf.bound(z0, XI0, v_inf),
+                    lag=float(np.linalg.norm(sf.steady_output_error(V_PLAN))),
+                    cert=cert,
+                    poles=np.linalg.eigvals(sf.closed_loop[0][:4, :4]),
+                )
+            )
+    return rows, v_inf
+
+
+def paper_rows():
+    quad = LinearSystem.brunovsky([4, 4, 4])
+    ab = abstract(quad)
+    z0 = ab.project(XI0)
+    v_inf = float(np.linalg.norm(V_PLAN))
+    rows = []
+    for lam, kb in KB_PAPER.items():
+        K = np.kron(np.eye(3), kb[None, :])
+        alpha = float(np.max(np.linalg.eigvals(quad.A + quad.B @ K).real))
+        sf6 = simulation_function(quad, ab, decay=lam, K=K)
+        sfp = simulation_function(quad, ab, decay=lam, K=K, R=R_PAPER[lam] * np.eye(3))
+        sfz = simulation_function(quad, ab, decay=lam, K=K, R="zero_lag")
+        for sf in (sf6, sfp, sfz):
+            assert sf.certificate().passed
+        lo, hi = r_range_eq6(kb, lam)
+        rows.append(
+            dict(
+                lam=lam,
+                Kb=kb,
+                alpha=alpha,
+                R_paper=R_PAPER[lam],
+                R6=sf6.R[0, 0],
+                g6=sf6.gamma_gain,
+                b6=sf6.bound(z0, XI0, v_inf),
+                lag6=float(np.linalg.norm(sf6.steady_output_error(V_PLAN))),
+                gp=sfp.gamma_gain,
+                bp=sfp.bound(z0, XI0, v_inf),
+                lagp=float(np.linalg.norm(sfp.steady_output_error(V_PLAN))),
+                Rz=sfz.R[0, 0],
+                gz=sfz.gamma_gain,
+                bz=sfz.bound(z0, XI0, v_inf),
+                lagz=float(np.linalg.norm(sfz.steady_output_error(V_PLAN))),
+                lo=lo,
+                hi=hi,
+            )
+        )
+    return rows
+
+
+def build_markdown() -> str:
+    rows, v_inf = design_rows()
+    prow = paper_rows()
+    lag_zero = [r for r in rows if r["rule"] == "zero_lag"]
+    assert all(r["lag"] < 1e-9 for r in lag_zero)
+    out = []
+    w = out.append
+    w("# Certified simulation functions (Lemma 1, Theorem 2, eqs. 3–7)")
+    w("")
+    w("<!-- Generated by benchmarks/make_simfunction_table.py. Do not edit by hand: rerun the script. -->")
+    w("")
+    w(
+        "`hierflat.simfunction.simulation_function(Σ1, Σ2, decay=λ, ...)` returns M, K, R with "
+        "M ≽ CᵀC and (A+BK)ᵀM + M(A+BK) ≼ −2λM (Lemma 1, eq. 3), the simulation function "
+        "V(z, ξ) = √((Pz − ξ)ᵀM(Pz − ξ)) and interface u = Rv + Qz + K(ξ − Pz) (Theorem 2, eq. 4), "
+        "γ(‖v‖) = ‖√M(BR − PG)‖ ‖v‖/λ (eq. 5) and the bound (7), "
+        "‖y − η‖ ≤ max{V(z0, ξ0), γ(‖v‖∞)}.  Every design is re-checked with numpy eigenvalues "
+        "(`SimulationFunction.certificate()`) before it is returned."
+    )
+    w("")
+    w("How the numbers below are chosen:")
+    w("")
+    w(
+        "* **Synthesis** (K free): the LMIs in W = M⁻¹, Y = KW, minimising γ with R free, with the "
+        "closed-loop poles kept in a disk (default centre −3λ, radius 2λ: the disk through −λ and "
+        "−5λ).  Without the disk γ decreases towards its infimum (1/λ for a chain) while the gains "
+        "grow without bound.  The chain is solved in time-scale coordinates ξ̃ⱼ = ξⱼ/cʲ, "
+        "c = 3λ, so the LMI is equally well conditioned at every λ."
+    )
+    w(
+        "* **R**: `min_gamma` is eq. (6), R = (BᵀMB)⁻¹BᵀMPG, the smallest worst-case γ for this M.  "
+        "`zero_lag` is R = (C(A+BK)⁻¹B)⁻¹C(A+BK)⁻¹PG (= −k₂ for a chain): no steady output error "
+        "behind a straight-line plan, at a larger γ (K is the same; M is re-optimised for that R)."
+    )
+    w(
+        "* **K given** (the paper's gains): M is the solution of the same LMIs that minimises γ; "
+        "R by its rule for that M."
+    )
+    w(
+        "* **Certificate**: numpy eigenvalues, independent of the solver; it passes when "
+        "M − CᵀC ≽ −tol·M and −((A+BK)ᵀM + M(A+BK) + 2λM) ≽ −2λ·tol·M with tol = 1e-9.  The LMIs are "
+        "solved with a margin (decay λ(1+δ), M ≽ (1+δ)CᵀC, δ = 1e-6 first) so that it holds strictly."
+    )
+    w(
+        f"* The bound uses the paper's Section IV data: ξ(t0) as printed, z(t0) = Πξ(t0) = (1, 2, 3), "
+        f"and the straight-line plan v = (0.2, 0.25, 0.25), ‖v‖∞ = {fmt(v_inf)}.  V(z0, ξ0) is large "
+        f"because Πξ(t0) ignores the derivatives in ξ(t0) (z̈(t0) = −8.82 included)."
+    )
+    w("")
+    w("## Synthesized designs for the quadrotor chain")
+    w("")
+    w(
+        "| λ | R rule | K_b | R | γ/‖v‖ | γ(‖v‖∞) | V(z0, ξ0) | bound (7) | steady lag ‖y − η‖ on the plan "
+        "| certified decay | closed-loop poles |"
+    )
+    w("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        poles = ", ".join(
+            f"{p.real:.3g}{p.imag:+.3g}j" if abs(p.imag) > 1e-9 else f"{p.real:.3g}"
+            for p in sorted(r["poles"], key=lambda p: (p.real, p.imag))
+        )
+        w(
+            f"| {fmt(r['lam'])} | `{r['rule']}` | {fmt_vec(r['Kb'])} | {fmt(r['R'], 6)} | {fmt(r['gain'])} "
+            f"| {fmt(r['gamma'])} | {fmt(r['V0'])} | {fmt(r['bound'])} | {fmt(r['lag'], 3)} "
+            f"| {fmt(r['cert'].certified_decay, 5)} | {poles} |"
+        )
+    w("")
+    w(
+        "For chains, γ·λ and R/λ³ do not depend on λ (the default disk scales with λ, and time "
+        "scaling maps one design onto another); the certified decay can exceed λ because the "
+        "disk, not the decay LMI, is the active constraint."
+    )
+    w("")
+    w("## The paper's gains (K given)")
+    w("")
+    w("| λ | K_b (paper) | spectral abscissa of A+BK | R (paper) | range of eq. (6)'s R over valid M |")
+    w("|---|---|---|---|---|")
+    for r in prow:
+        w(
+            f"| {fmt(r['lam'])} | {fmt_vec(r['Kb'])} | {fmt(r['alpha'], 5)} | {fmt(r['R_paper'], 6)} "
+            f"| [{fmt(r['lo'], 5)}, {fmt(r['hi'], 5)}] |"
+        )
+    w("")
+    w("| λ | R | M | R value | γ/‖v‖ | γ(‖v‖∞) | bound (7) | steady lag ‖y − η‖ on the plan |")
+    w("|---|---|---|---|---|---|---|---|")
+    for r in prow:
+        for label, mlabel, R, g, bnd, lag in (
+            ("eq. (6)", "min γ (R free)", r["R6"], r["g6"], r["b6"], r["lag6"]),
+            ("paper's", "min γ for the paper's R", r["R_paper"], r["gp"], r["bp"], r["lagp"]),
+            ("zero-lag (−k₂)", "min γ for that R", r["Rz"], r["gz"], r["bz"], r["lagz"]),
+        ):
+            w(
+                f"| {fmt(r['lam'])} | {label} | {mlabel} | {fmt(R, 6)} | {fmt(g)} | {fmt(g * v_inf)} "
+                f"| {fmt(bnd)} | {fmt(lag, 3)} |"
+            )
+    w("")
+    inside = all(r["lo"] <= r["R_paper"] <= r["hi"] for r in prow)
+    w(
+        "The paper's gains are accepted: A + BK is faster than −λ in both cases and the certificate "
+        "passes.  Its R values are not what eq. (6) gives for the M that minimises γ; R from (6) "
+        "depends on M, and the paper does not state its M.  "
+        + (
+            "Both published R values lie inside the range that eq. (6) produces over all M "
+            "certifying the decay, so they are consistent with *some* valid M"
+            if inside
+            else "At least one published R lies outside the range that eq. (6) produces over all M "
+            "certifying the decay, so no valid M gives it through eq. (6)"
+        )
+        + "; with the paper's R fixed, the best certificate (M minimising γ for that K and R) gives the "
+        "γ shown, larger than with eq. (6)'s R."
+    )
+    w("")
+    w(f"_Generated with numpy {np.__version__}, cvxpy {cp.__version__}, Clarabel (through cvxpy)._")
+    w("")
+    return "\n".join(out)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description="generate docs/simulation_functions.md")
+    root = pathlib.Path(__file__).resolve().parents[1]
+    parser.add_argument("--out", type=pathlib.Path, default=root / "docs" / "simulation_functions.md")
+    args = parser.parse_args()
+    text = build_markdown()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(text, encoding="utf-8")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
