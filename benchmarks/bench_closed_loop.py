@@ -69,16 +69,21 @@ def main() -> None:
         first = time.perf_counter() - t0
         cl = closed_loop_iosystem(plant, ctl)
         t_pc, resp = median_time(
-            lambda: ct.input_output_response(cl, T, 0, X0, solve_ivp_method="RK45", solve_ivp_kwargs=tol), 3
+            lambda cl=cl, X0=X0: ct.input_output_response(cl, T, 0, X0, solve_ivp_method="RK45", solve_ivp_kwargs=tol),
+            3,
         )
-        t_hf, res = median_time(lambda: simulate(plant, ctl, x0, (0.0, 20.0), t_eval=T, **tol), 20)
-        t_py, res_py = median_time(lambda: simulate(plant, ctl, x0, (0.0, 20.0), t_eval=T, method="RK45", **tol), 3)
+        t_hf, res = median_time(lambda ctl=ctl, x0=x0: simulate(plant, ctl, x0, (0.0, 20.0), t_eval=T, **tol), 20)
+        t_py, res_py = median_time(
+            lambda ctl=ctl, x0=x0: simulate(plant, ctl, x0, (0.0, 20.0), t_eval=T, method="RK45", **tol), 3
+        )
         ref = simulate(plant, ctl, x0, (0.0, 20.0), t_eval=T, method="DOP853", rtol=1e-12, atol=1e-13)
         x_pc = resp.states[: ref.x.shape[1], -1]
         print(f"\n  {label}")
         print(f"    python-control input_output_response : {t_pc * 1e3:9.2f} ms")
-        print(f"    hierflat simulate, compiled engine    : {t_hf * 1e3:9.2f} ms  "
-              f"(first call incl. kernel load/compile: {first:.2f} s; {res.rhs_evaluations} rhs evaluations)")
+        print(
+            f"    hierflat simulate, compiled engine    : {t_hf * 1e3:9.2f} ms  "
+            f"(first call incl. kernel load/compile: {first:.2f} s; {res.rhs_evaluations} rhs evaluations)"
+        )
         print(f"    hierflat simulate, scipy RK45 loop    : {t_py * 1e3:9.2f} ms")
         print(f"    speed-up vs python-control            : {t_pc / t_hf:9.1f} x")
         print(f"    final state |hierflat - python-control| : {np.max(np.abs(res.x[-1] - x_pc)):.2e}")

@@ -34,7 +34,9 @@ print(time.perf_counter() - t0)
 def cold(model: str, repeats: int = 3) -> float:
     times = []
     for _ in range(repeats):
-        out = subprocess.run([sys.executable, "-c", COLD.format(model=model)], capture_output=True, text=True, check=True)
+        out = subprocess.run(
+            [sys.executable, "-c", COLD.format(model=model)], capture_output=True, text=True, check=True
+        )
         times.append(float(out.stdout.strip().splitlines()[-1]))
     return statistics.median(times)
 

@@ -73,7 +73,9 @@ def test_two_level_command_linearizes(quad_design, paper_sf3, plan):
         dtype=float,
     )
     lfr = np.array(
-        quad_design.lfr_expr.subs(dict(zip(quad_design.extended_system.states, x))).subs(dict(quad_design.system.params)),
+        quad_design.lfr_expr.subs(dict(zip(quad_design.extended_system.states, x))).subs(
+            dict(quad_design.system.params)
+        ),
         dtype=float,
     ).ravel()
     np.testing.assert_allclose(lfr + D @ w, u, rtol=1e-10, atol=1e-9)

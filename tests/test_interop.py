@@ -25,8 +25,9 @@ def test_closed_loop_iosystem_matches_simulate(three, quad_design, paper_sf3, pa
     cl = closed_loop_iosystem(plant, ctl)
     assert cl.ninputs == 0 and cl.nstates == 14 + ctl.n_states
     T = np.linspace(0, 2.0, 21)
-    resp = ct.input_output_response(cl, T, 0, np.concatenate([x0, ctl.initial_state(x0)]),
-                                    solve_ivp_method="DOP853", solve_ivp_kwargs=TOL)
+    resp = ct.input_output_response(
+        cl, T, 0, np.concatenate([x0, ctl.initial_state(x0)]), solve_ivp_method="DOP853", solve_ivp_kwargs=TOL
+    )
     res = simulate(plant, ctl, x0, (0.0, 2.0), t_eval=T, **TOL)
     np.testing.assert_allclose(resp.outputs.T, res.x, atol=1e-7)
 

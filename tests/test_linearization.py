@@ -33,7 +33,9 @@ def test_simplified_quadrotor_relative_degrees(simplified):
     assert A.shape == (14, 14) and B.shape == (14, 4) and C.shape == (4, 14)
 
 
-@pytest.mark.parametrize("x, xi_paper", [(quadrotor.PAPER_X0, quadrotor.PAPER_XI0), (quadrotor.PAPER_XF, quadrotor.PAPER_XIF)])
+@pytest.mark.parametrize(
+    "x, xi_paper", [(quadrotor.PAPER_X0, quadrotor.PAPER_XI0), (quadrotor.PAPER_XF, quadrotor.PAPER_XIF)]
+)
 def test_T_reproduces_paper_xi(simplified, x, xi_paper):
     # The paper prints xi for the x, y, z blocks (12 components; it omits yaw) with
     # truncated digits; the guide measured agreement to about 0.01.
@@ -67,7 +69,9 @@ def test_b_inverts_decoupling_matrix(full):
         dtype=float,
     )
     np.testing.assert_allclose(D @ b, np.eye(4), atol=1e-12)
-    lfr = np.array(full.lfr_expr.subs(dict(zip(full.extended_system.states, x))).subs(dict(full.system.params)), dtype=float).ravel()
+    lfr = np.array(
+        full.lfr_expr.subs(dict(zip(full.extended_system.states, x))).subs(dict(full.system.params)), dtype=float
+    ).ravel()
     np.testing.assert_allclose(D @ a, -lfr, atol=1e-12)
 
 
@@ -200,7 +204,9 @@ def test_output_without_relative_degree():
 def test_relative_degree_uses_trig_identities():
     # L_g L_f h = sin^2 + cos^2 - 1 vanishes identically: the relative degree is not 2.
     x1, x2, u = sp.symbols("x1 x2 u")
-    s = ControlAffineSystem([x1, x2], [u], f=[x2 * (sp.sin(x1) ** 2 + sp.cos(x1) ** 2) + u * 0, 0], g=[0, 1], outputs=[x1])
+    s = ControlAffineSystem(
+        [x1, x2], [u], f=[x2 * (sp.sin(x1) ** 2 + sp.cos(x1) ** 2) + u * 0, 0], g=[0, 1], outputs=[x1]
+    )
     assert relative_degrees(s) == (2,)
     s2 = ControlAffineSystem([x1, x2], [u], f=[x2, 0], g=[sp.sin(x1) ** 2 + sp.cos(x1) ** 2 - 1, 1], outputs=[x1])
     assert relative_degrees(s2) == (2,)

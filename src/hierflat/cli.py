@@ -1,4 +1,7 @@
-"""Command-line interface: ``hierflat reproduce quadrotor``.
+"""Command-line interface.
+
+* ``hierflat reproduce quadrotor [--quick] [--out DIR] [--readme README.md]`` — the paper's study;
+* ``hierflat run FILE.yaml [--scenario NAME ...] [--out DIR]`` — run scenarios from a file;
 
 Also available as ``python -m hierflat``.
 """
@@ -7,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 __all__ = ["main"]
 
@@ -22,6 +26,11 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", default="results", help="output folder (default: results/)")
     rep.add_argument("--quick", action="store_true", help="reduced version (under a minute)")
     rep.add_argument("--quiet", action="store_true", help="no progress display")
+    rep.add_argument(
+        "--readme",
+        metavar="README",
+        help="afterwards, rewrite the headline block of this README (Fig. 4 and the table) from the run",
+    )
     return p
 
 
@@ -29,10 +38,14 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``hierflat`` console script."""
     args = _parser().parse_args(argv)
     if args.command == "reproduce":
-        from .studies.quadrotor import reproduce
+        from .studies.quadrotor import reproduce, update_readme
 
-        res = reproduce(args.out, quick=args.quick, stream=None if args.quiet else sys.stderr)
-        print(f"wrote {args.out}/report.md, report.html, summary.json ({res.seconds:.1f} s)")
+        summary = reproduce(args.out, quick=args.quick, stream=None if args.quiet else sys.stderr)
+        print(f"wrote {args.out}/report.md, report.html, summary.json and figures ({summary['seconds']:.1f} s)")
+        if args.readme:
+            readme = Path(args.readme)
+            update_readme(summary, args.out, readme, figure_dir=readme.parent / "docs" / "figures")
+            print(f"updated the headline block of {readme}")
         return 0
     return 2  # pragma: no cover - argparse enforces the choices
 

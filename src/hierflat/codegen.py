@@ -76,8 +76,7 @@ class CompiledFunction:
     def __call__(self, *args):
         if len(args) != len(self.arg_sizes):
             raise TypeError(
-                f"{self.name}() takes {len(self.arg_sizes)} argument(s) "
-                f"of sizes {self.arg_sizes}, got {len(args)}"
+                f"{self.name}() takes {len(self.arg_sizes)} argument(s) of sizes {self.arg_sizes}, got {len(args)}"
             )
         arrs = []
         batch = False
@@ -85,8 +84,7 @@ class CompiledFunction:
             a = np.asarray(a, dtype=float)
             if a.ndim == 0 or a.shape[-1] != size:
                 raise ValueError(
-                    f"{self.name}(): argument {k} must have length {size} "
-                    f"(last axis), got shape {a.shape}"
+                    f"{self.name}(): argument {k} must have length {size} (last axis), got shape {a.shape}"
                 )
             batch = batch or a.ndim > 1
             arrs.append(a)
@@ -181,8 +179,7 @@ def _prepare(exprs, arg_groups, subs, name):
         if extra:
             names = ", ".join(sorted(str(s) for s in extra))
             raise ValueError(
-                f"{name}: entry {i} depends on symbols that are neither arguments "
-                f"nor given numeric values: {names}"
+                f"{name}: entry {i} depends on symbols that are neither arguments nor given numeric values: {names}"
             )
 
     replacements, reduced = sp.cse(flat, symbols=sp.numbered_symbols("_c"), optimizations="basic")
@@ -232,9 +229,11 @@ def _emit(printer, name, argnames, dummies, replacements, reduced, shape, *, bat
         lines.append(f"    {sym} = {printer.doprint(expr)}")
     size = int(np.prod(shape)) if shape else 1
     if batch:
-        bshape = " + ".join(
-            [f"_np.broadcast_shapes({', '.join(f'{an}.shape[:-1]' for an in argnames)})"]
-        ) if argnames else "()"
+        bshape = (
+            " + ".join([f"_np.broadcast_shapes({', '.join(f'{an}.shape[:-1]' for an in argnames)})"])
+            if argnames
+            else "()"
+        )
         lines.append(f"    _bs = {bshape}")
         lines.append(f"    _out = _np.empty(_bs + ({size},))")
         for i, e in enumerate(reduced):

@@ -293,7 +293,9 @@ def _auxiliary_loops(layout: ChainLayout, auxiliary) -> dict[int, TrackingLoop]:
 def _plan_check(plan, dim: int) -> None:
     for attr in ("z", "v", "t0", "tf"):
         if not hasattr(plan, attr):
-            raise TypeError(f"plan must provide z(t), v(t), t0 and tf (see hierflat.planning); got {type(plan).__name__}")
+            raise TypeError(
+                f"plan must provide z(t), v(t), t0 and tf (see hierflat.planning); got {type(plan).__name__}"
+            )
     z0 = np.asarray(plan.z(plan.t0), dtype=float).ravel()
     if z0.size != dim:
         raise ValueError(f"the plan has {z0.size} components; the abstraction has {dim} abstract states")
@@ -460,7 +462,8 @@ class ThreeLevelController(_HierarchyBase):
                 per = arr
                 if len(per) != len(abstracted_names):
                     raise ValueError(
-                        f"tracking_gains has {len(per)} gain lists for {len(abstracted_names)} outputs {abstracted_names}"
+                        f"tracking_gains has {len(per)} gain lists for "
+                        f"{len(abstracted_names)} outputs {abstracted_names}"
                     )
         gains = []
         for nm, g, i in zip(abstracted_names, per, lay.abstracted):
@@ -529,4 +532,3 @@ class ThreeLevelController(_HierarchyBase):
         """The command w from the measured extended state and ξ_d."""
         xi = self.linearization.T(x_measured)
         return self.linearization.w(x_measured, self.flat_input(t, xi, xi_d))
-

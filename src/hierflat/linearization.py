@@ -775,4 +775,3 @@ def feedback_linearize(
             f"smallest prolongation."
         )
     return _build(system, ext, spec_names, an, singular_tol)
-

@@ -46,7 +46,7 @@ def plot_result(result, states: Sequence[str] | None = None, *, labels=None, ax=
         a.set_ylabel(lab.get(nm, nm))
         a.grid(alpha=0.3)
         a.legend(fontsize=7, loc="best")
-    for a in axes[len(names):]:
+    for a in axes[len(names) :]:
         a.set_visible(False)
     for a in axes[max(0, len(names) - ncol) : len(names)]:
         a.set_xlabel("t [s]")

@@ -166,8 +166,7 @@ class ControlAffineSystem:
         clash = (set(states) & set(inputs)) | ((set(states) | set(inputs)) & set(params))
         if clash:
             raise ModelError(
-                "symbols declared twice (as state, input or parameter): "
-                + ", ".join(sorted(str(s) for s in clash))
+                "symbols declared twice (as state, input or parameter): " + ", ".join(sorted(str(s) for s in clash))
             )
         allowed = set(states) | set(params)
         inputs_set = set(inputs)
@@ -454,6 +453,5 @@ def as_linear_system(sys) -> LinearSystem:
     if isinstance(sys, (tuple, list)) and len(sys) == 3:
         return LinearSystem(*sys)
     raise TypeError(
-        f"expected a hierflat.LinearSystem, a python-control StateSpace or an (A, B, C) tuple, "
-        f"got {type(sys).__name__}"
+        f"expected a hierflat.LinearSystem, a python-control StateSpace or an (A, B, C) tuple, got {type(sys).__name__}"
     )
