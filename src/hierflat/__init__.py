@@ -10,7 +10,7 @@ The pipeline (see the README and ``../shared/GUIDE.md``)::
     plant + controller --simulate--> Result (trajectories, bound check, status)
 """
 
-from . import models, noise, planning
+from . import models, noise, planning, scenario
 from .abstraction import Abstraction, AbstractionReport, abstract
 from .controllers import Interface, ThreeLevelController, TrackingLoop, TwoLevelController, hurwitz_gains
 from .errors import InfeasibleLMIError, ModelError, NotLinearizableError, SingularityError
@@ -25,6 +25,7 @@ from .linearization import (
 from .noise import ConstantBias, GaussianNoise, UniformNoise
 from .planning import InfeasiblePlanError, Plan, check_plan, constrained, polynomial, polynomial_from_states, straight_line
 from .simfunction import Certificate, SimulationFunction, certify_lemma1, simulation_function
+from .scenario import Scenario, ScenarioError, load_scenarios, run_file
 from .simulation import Result, Status, simulate
 from .systems import ControlAffineSystem, LinearSystem, as_linear_system
 
@@ -72,6 +73,12 @@ __all__ = [
     "UniformNoise",
     "GaussianNoise",
     "models",
+    # scenarios (YAML)
+    "scenario",
+    "Scenario",
+    "ScenarioError",
+    "load_scenarios",
+    "run_file",
     # errors
     "ModelError",
     "NotLinearizableError",

@@ -31,6 +31,19 @@ def _parser() -> argparse.ArgumentParser:
         metavar="README",
         help="afterwards, rewrite the headline block of this README (Fig. 4 and the table) from the run",
     )
+    run = sub.add_parser("run", help="run the scenarios of a YAML file (writes <name>.png, <name>.json, report.md)")
+    run.add_argument("file", help="scenario file (YAML), or the name of a shipped one (e.g. paper_quadrotor)")
+    run.add_argument(
+        "--scenario",
+        "-s",
+        action="extend",
+        nargs="+",
+        metavar="NAME",
+        default=None,
+        help="run only these scenarios (repeatable; default: all)",
+    )
+    run.add_argument("--out", default=None, help="output folder (default: results/<file name>)")
+    run.add_argument("--quiet", action="store_true", help="no progress lines")
     return p
 
 
@@ -47,6 +60,10 @@ def main(argv: list[str] | None = None) -> int:
             update_readme(summary, args.out, readme, figure_dir=readme.parent / "docs" / "figures")
             print(f"updated the headline block of {readme}")
         return 0
+    if args.command == "run":
+        from .scenario import cli_run
+
+        return cli_run(args)
     return 2  # pragma: no cover - argparse enforces the choices
 
 
