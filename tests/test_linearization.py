@@ -12,13 +12,15 @@ from hierflat.systems import ControlAffineSystem
 
 
 @pytest.fixture(scope="module")
-def simplified():
-    return feedback_linearize(quadrotor.simplified_model(), prolong={"w1": 2})
+def simplified(quad_design):
+    """The small-yaw model prolonged {"w1": 2} (shared session fixture, see conftest)."""
+    return quad_design
 
 
 @pytest.fixture(scope="module")
-def full():
-    return feedback_linearize(quadrotor.full_model(), prolong={"w1": 2})
+def full(quad_exact):
+    """The full model (13) prolonged {"w1": 2}."""
+    return quad_exact
 
 
 # ------------------------------------------------------------------ the paper's quadrotor
