@@ -52,9 +52,7 @@ def inv(lin):
 def quad_plan(lin, inv):
     """The constrained plan of Section IV's boundary states: thrust in [0.5, 15], tilt <= 0.3 rad."""
     cons = [bounds_constraint("w1", 0.5, 15.0), tilt_constraint(0.3)]
-    plan = constrained(
-        lin, X0, XF, 0.0, 20.0, outputs=XYZ, fixed=YAW0, constraints=cons, grid=101, inverse=inv
-    )
+    plan = constrained(lin, X0, XF, 0.0, 20.0, outputs=XYZ, fixed=YAW0, constraints=cons, grid=101, inverse=inv)
     return plan, cons
 
 
@@ -161,12 +159,8 @@ def test_polynomial_from_states_honours_xi_blocks_exactly(lin):
         for col, name in enumerate(names):
             i = lin.system.output_names.index(name)
             r = lin.relative_degrees[i]
-            np.testing.assert_allclose(
-                plan.derivatives(0.0, r - 1)[:, col], xi0[offs[i] : offs[i] + r], atol=1e-9
-            )
-            np.testing.assert_allclose(
-                plan.derivatives(20.0, r - 1)[:, col], xif[offs[i] : offs[i] + r], atol=1e-9
-            )
+            np.testing.assert_allclose(plan.derivatives(0.0, r - 1)[:, col], xi0[offs[i] : offs[i] + r], atol=1e-9)
+            np.testing.assert_allclose(plan.derivatives(20.0, r - 1)[:, col], xif[offs[i] : offs[i] + r], atol=1e-9)
     assert polynomial_from_states(lin, X0, XF, 0, 20).names == ("x", "y", "z", "phi")
     assert polynomial_from_states(lin, X0, XF, 0, 20, outputs=XYZ).degree == 7  # 2 r - 1 with r = 4
 
@@ -325,9 +319,7 @@ def test_bad_input_errors(lin):
     with pytest.raises(ValueError, match=r"fixed=\{'phi': 0.0\}"):
         constrained(lin, X0, XF, 0, 20, outputs=XYZ)
     with pytest.raises(ValueError, match="neither a state nor an input"):
-        constrained(
-            lin, X0, XF, 0, 20, outputs=XYZ, fixed=YAW0, constraints=[bounds_constraint("thrust", 0, 1)]
-        )
+        constrained(lin, X0, XF, 0, 20, outputs=XYZ, fixed=YAW0, constraints=[bounds_constraint("thrust", 0, 1)])
     with pytest.raises(ValueError, match="degree >= 7"):
         constrained(lin, X0, XF, 0, 20, outputs=XYZ, fixed=YAW0, degree=5)
     with pytest.raises(ValueError, match="lo < hi"):

@@ -78,9 +78,7 @@ def simulate(sf: SimulationFunction, v, xi0, z0, T: float, n_eval: int = 600):
         xi, z = s[:n], s[n : n + p]
         vt = v(t)
         u = sf.interface(vt, z, xi)
-        return np.concatenate(
-            [A @ xi + B @ u, F @ z + G @ vt, [-lam * s[-1] + lam * gg * np.linalg.norm(vt)]]
-        )
+        return np.concatenate([A @ xi + B @ u, F @ z + G @ vt, [-lam * s[-1] + lam * gg * np.linalg.norm(vt)]])
 
     s0 = np.concatenate([xi0, z0, [sf.value(z0, xi0)]])
     t_eval = np.linspace(0, T, n_eval)
@@ -312,9 +310,7 @@ def test_every_design_returned_is_certified():
             designs.append(simulation_function(sys, decay=lam))
             designs.append(simulation_function(sys, decay=lam, R="zero_lag"))
             designs.append(simulation_function(sys, abstract(sys, P=np.eye(n)), decay=lam))
-        designs.append(
-            simulation_function(LinearSystem.brunovsky([2, 3]), decay=lam, region=(-4 * lam, 3 * lam))
-        )
+        designs.append(simulation_function(LinearSystem.brunovsky([2, 3]), decay=lam, region=(-4 * lam, 3 * lam)))
     for sf in designs:
         cert = sf.certificate()
         assert cert.passed, cert.message

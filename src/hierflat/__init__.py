@@ -13,6 +13,7 @@ The pipeline (see the README and ``../shared/GUIDE.md``)::
 from . import models, noise, planning, scenario
 from .abstraction import Abstraction, AbstractionReport, abstract
 from .controllers import Interface, ThreeLevelController, TrackingLoop, TwoLevelController, hurwitz_gains
+from .engine import BatchResult, RunSpec, simulate_batch
 from .errors import InfeasibleLMIError, ModelError, NotLinearizableError, SingularityError
 from .linearization import (
     Linearization,
@@ -23,10 +24,19 @@ from .linearization import (
     relative_degrees,
 )
 from .noise import ConstantBias, GaussianNoise, UniformNoise
-from .planning import InfeasiblePlanError, Plan, check_plan, constrained, polynomial, polynomial_from_states, straight_line
-from .simfunction import Certificate, SimulationFunction, certify_lemma1, simulation_function
+from .planning import (
+    InfeasiblePlanError,
+    Plan,
+    check_plan,
+    constrained,
+    polynomial,
+    polynomial_from_states,
+    straight_line,
+)
 from .scenario import Scenario, ScenarioError, load_scenarios, run_file
+from .simfunction import Certificate, SimulationFunction, certify_lemma1, simulation_function
 from .simulation import Result, Status, simulate
+from .sweeps import SweepResult, plot_sweep, sweep
 from .systems import ControlAffineSystem, LinearSystem, as_linear_system
 
 __version__ = "0.1.0"
@@ -73,6 +83,13 @@ __all__ = [
     "UniformNoise",
     "GaussianNoise",
     "models",
+    "simulate_batch",
+    "RunSpec",
+    "BatchResult",
+    # sweeps
+    "sweep",
+    "SweepResult",
+    "plot_sweep",
     # scenarios (YAML)
     "scenario",
     "Scenario",

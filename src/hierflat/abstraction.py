@@ -289,9 +289,7 @@ class Abstraction:
         res["[Pi; E][P D] = I"] = (
             _rel_norm(left - np.eye(left.shape[0]), scale_l) if left.shape[0] == left.shape[1] else np.inf
         )
-        res["A P = P F - B Q"] = _rel_norm(
-            A @ P - P @ F + B @ Q, _n2(A) * _n2(P) + _n2(P) * _n2(F) + _n2(B) * _n2(Q)
-        )
+        res["A P = P F - B Q"] = _rel_norm(A @ P - P @ F + B @ Q, _n2(A) * _n2(P) + _n2(P) * _n2(F) + _n2(B) * _n2(Q))
         res["C = H Pi"] = _rel_norm(C - H @ Pi, _n2(C) + _n2(H) * _n2(Pi))
         res["H = C P"] = _rel_norm(H - C @ P, _n2(H) + _n2(C) * _n2(P))
         res["C D = 0"] = _rel_norm(C @ D, _n2(C) * _n2(D))
@@ -500,9 +498,7 @@ def abstract(
                 "built by LinearSystem.brunovsky); use form='theorem1' for a general linear system"
             )
         if P is not None:
-            raise ValueError(
-                "P cannot be given with form='theorem3' (Theorem 3 fixes P); use form='theorem1'"
-            )
+            raise ValueError("P cannot be given with form='theorem3' (Theorem 3 fixes P); use form='theorem1'")
         first = [c[0] for c in chains]
         rest = sorted(set(range(n)) - set(first))
         Pm = np.eye(n)[:, first]

@@ -2,6 +2,8 @@
 
 * ``hierflat reproduce quadrotor [--quick] [--out DIR] [--readme README.md]`` — the paper's study;
 * ``hierflat run FILE.yaml [--scenario NAME ...] [--out DIR]`` — run scenarios from a file;
+* ``hierflat sweep FILE.yaml -g decay=1,3,10 -g noise_magnitude=0:1:11 [-o sweep.csv] [--scheduler tcp://..]``;
+* ``hierflat plot sweep.csv [-o map.png]`` — stability map and error distribution of a sweep;
 
 Also available as ``python -m hierflat``.
 """
@@ -44,6 +46,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--out", default=None, help="output folder (default: results/<file name>)")
     run.add_argument("--quiet", action="store_true", help="no progress lines")
+    from .sweeps import add_plot_arguments, add_sweep_arguments
+
+    add_sweep_arguments(
+        sub.add_parser("sweep", help="robustness sweep of a scenario: one CSV row per run, resumable, local or Dask")
+    )
+    add_plot_arguments(sub.add_parser("plot", help="stability map and error distribution of a sweep file"))
     return p
 
 
@@ -64,6 +72,14 @@ def main(argv: list[str] | None = None) -> int:
         from .scenario import cli_run
 
         return cli_run(args)
+    if args.command == "sweep":
+        from .sweeps import cli_sweep
+
+        return cli_sweep(args)
+    if args.command == "plot":
+        from .sweeps import cli_plot
+
+        return cli_plot(args)
     return 2  # pragma: no cover - argparse enforces the choices
 
 

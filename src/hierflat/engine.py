@@ -1,45 +1,91 @@
 """The compiled closed-loop engine: generated kernels + a Dormand–Prince 5(4) integrator.
 
-For a (design linearization, plant) pair this module generates one Python
-module containing
+For a (design linearization, plant, layout) structure this module generates
+one Python module containing
 
-* scalar kernels for the plant's dynamics, the design's T(x) and its input
-  map ([det D, D, adj D, adj D·L_f^r h]), with common subexpressions shared;
+* scalar kernels for the plant's dynamics and outputs, and one kernel for the
+  design's T(x) together with its input map ([det D, D, adj D, adj D·L_f^r h]),
+  so that the trigonometry they share is computed once (common subexpressions
+  shared by :func:`sympy.cse`);
 * the closed loop of Figs. 1 and 2 (abstract system from a polynomial plan,
   interface (4), flat reference system and tracking loop (12), auxiliary
   loops, compensator of the prolongation, input map), written once in
-  ``_LOOP`` below with the model's structure as constants;
+  ``_LOOP`` below with the model's dimensions as constants and every
+  per-run number (K, R, P, Q, plan coefficients, gains, disturbance, ...) in
+  one flat parameter vector;
 * an adaptive Dormand–Prince 5(4) integrator with error control and
   continuous (dense) output, which restarts at the sample instants of the
-  measurement noise and never returns to Python inside a run.
+  measurement noise and never returns to Python inside a run; at every
+  output time it evaluates the run's figures of merit on the fly
+  (‖y − η‖, ‖y_d − η‖, ‖y − y_d‖, peak |w_j| and |x_i|);
+* :func:`integrate_batch`, the same integrator run over many runs of one
+  structure in one call, in parallel over runs (``numba.prange``).
 
 The module is compiled with numba and written to a cache folder keyed on a
 hash of its source (``$HIERFLAT_CACHE_DIR``, default ``~/.cache/hierflat``),
 so compilation is paid once per model across processes.  The generated code
-is deterministic: the cache never changes results.
+is deterministic: the cache never changes results, and a run gives the same
+numbers alone, in a batch, or on another worker.
+
+:func:`simulate_batch` is the public entry point for many runs;
+:func:`hierflat.simulation.simulate` uses the same kernels for one run.
 """
 
 from __future__ import annotations
 
 import hashlib
 import importlib.util
+import math
 import os
+import re
 import sys
 import threading
+import time
+import weakref
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .codegen import kernel_source
+from .controllers import ThreeLevelController
 
-__all__ = ["ClosedLoopKernels", "kernels_for", "cache_dir", "plan_polynomial", "SUPPORTED"]
+__all__ = [
+    "ClosedLoopKernels",
+    "RunSpec",
+    "BatchResult",
+    "simulate_batch",
+    "kernels_for",
+    "structure_key",
+    "cache_dir",
+    "plan_polynomial",
+    "run_single",
+    "unsupported_reason",
+    "SUPPORTED",
+    "STATUS_CODES",
+]
 
 #: What the compiled engine handles; anything else runs on scipy.
-SUPPORTED = "polynomial plans (straight line, polynomial, constrained), constant auxiliary references, constant disturbances"
+SUPPORTED = (
+    "polynomial plans (straight line, polynomial, constrained), constant auxiliary references, constant disturbances"
+)
+
+#: Integrator status codes and their meaning.
+STATUS_CODES = {
+    0: "ok",
+    1: "singular: the decoupling matrix became singular",
+    2: "diverged: the state diverged",
+    3: "diverged: the step size fell below machine precision",
+    4: "singular: the trajectory crossed the singular set (det D changed sign within the last step)",
+}
 
 _LOCK = threading.Lock()
 _LOADED: dict[str, object] = {}  # module cache of this process (keyed by source hash; results do not depend on it)
+
+# indices of the per-run statistics vector written by the kernels
+_S_MAXOUT, _S_LASTOUT, _S_MAXREF, _S_LASTREF, _S_MAXTRK, _S_LASTTRK, _S_NSING, _S_TLAST = range(8)
+_S_PEAKS = 8
 
 
 def cache_dir() -> Path:
@@ -49,175 +95,268 @@ def cache_dir() -> Path:
     return base / "kernels"
 
 
-_LOOP = r'''
+_LOOP = r"""
+# Dormand-Prince 5(4): nodes and the stage matrix (row 6 holds the 5th-order weights: FSAL)
+DP_C = np.array([0.0, 0.2, 0.3, 0.8, 8.0 / 9.0, 1.0, 1.0])
+DP_A = np.array([
+    [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    [0.2, 0.0, 0.0, 0.0, 0.0, 0.0],
+    [3.0 / 40.0, 9.0 / 40.0, 0.0, 0.0, 0.0, 0.0],
+    [44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0, 0.0, 0.0, 0.0],
+    [19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, -212.0 / 729.0, 0.0, 0.0],
+    [9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, 49.0 / 176.0, -5103.0 / 18656.0, 0.0],
+    [35.0 / 384.0, 0.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0],
+])
+
+# Everything a run touches in its hot loop lives in one private float64 buffer B (work areas at the
+# B_* offsets, then the run's parameter vector at P_*), and the kernels take B plus integer offsets:
+# no arrays are passed between functions in the hot path, so no reference counts are touched there
+# and parallel runs share no cache lines.
+
 @njit(cache=True)
-def _command(t, s, off, mats, sc, w_ext, uv, xm, xi, vals, u, z, zd, v, xa):
-    """Commands w_ext (and the interface output uv) at (t, s); returns 1 if singular."""
-    Rm, Qm, Km, Pm, Gp, Fm, plan_c, aux_g, aux_ref, trk_g, Ad, Bd, dist = mats
-    three = sc[2] > 0.5
+def _plan(t, B):
+    # z and dz/dt of the polynomial plan at t (centred basis sigma = (t - centre) / half-width)
+    nc = int(B[P_NC])
+    hw = B[P_HW]
+    sig = (t - B[P_TC]) / hw
+    for j in range(PZ):
+        base = P_COEF + j * nc
+        acc = 0.0
+        dacc = 0.0
+        for k in range(nc - 1, -1, -1):
+            c = B[base + k]
+            acc = acc * sig + c
+            if k > 0:
+                dacc = dacc * sig + k * c
+        B[W_Z + j] = acc
+        B[W_ZD + j] = dacc / hw
+
+
+@njit(cache=True)
+def _command(t, B, s0, o0):
+    # commands w_ext (B[W_WEXT:]) and interface output u_v (B[W_UV:]) at (t, s = B[s0:]) with the
+    # measurement offset B[o0:]; returns 1 if singular.  z(t) (B[W_Z:]) is valid even then.
+    _plan(t, B)
+    three = B[P_THREE] > 0.5
     for i in range(N):
-        xm[i] = s[i] + off[i]
-    design_T(xm, xi)
-    design_in(xm, vals)
-    det = vals[0]
-    scale = 1.0
+        B[B_XM + i] = B[s0 + i] + B[o0 + i]
+    design_Tin(B, B_XM, B_DV)
+    det = B[B_DV + N]
+    # singular where |det D| <= tol * prod_i ||row_i D|| (compared squared: no square roots)
+    scale2 = 1.0
     for i in range(M):
         acc = 0.0
         for j in range(M):
-            d = vals[1 + i * M + j]
+            d = B[B_DV + N + 1 + i * M + j]
             acc += d * d
-        scale *= math.sqrt(acc)
-    if not (abs(det) > sc[1] * scale):
+        scale2 *= acc
+    tol = B[P_STOL]
+    if not (det * det > tol * tol * scale2):
         return 1
-    # abstract system: z and dz/dt of the polynomial plan in sigma = (t - centre)/half-width,
-    # then v = G+(dz/dt - F z)
-    sig = (t - sc[0]) / sc[3]
-    ncoef = plan_c.shape[1]
+    # abstract system: v = G+ (dz/dt - F z)
     for j in range(PZ):
-        acc = 0.0
-        dacc = 0.0
-        for k in range(ncoef - 1, -1, -1):
-            acc = acc * sig + plan_c[j, k]
-            if k > 0:
-                dacc = dacc * sig + k * plan_c[j, k]
-        z[j] = acc
-        zd[j] = dacc / sc[3]
-    for j in range(PZ):
-        acc = zd[j]
+        acc = B[W_ZD + j]
         for k in range(PZ):
-            acc -= Fm[j, k] * z[k]
-        xa[j] = acc  # temporary
+            acc -= B[P_F + j * PZ + k] * B[W_Z + k]
+        B[W_TMP + j] = acc
     for i in range(KV):
         acc = 0.0
         for j in range(PZ):
-            acc += Gp[i, j] * xa[j]
-        v[i] = acc
+            acc += B[P_GP + i * PZ + j] * B[W_TMP + j]
+        B[W_V + i] = acc
     # the interface (4) acts on xi_d (three-level) or on the measured xi (two-level)
     for i in range(NABS):
-        xa[i] = s[N + i] if three else xi[ABS_XI[i]]
+        pz = 0.0
+        for k in range(PZ):
+            pz += B[P_P + i * PZ + k] * B[W_Z + k]
+        xa = B[s0 + N + i] if three else B[B_DV + ABS_XI[i]]
+        B[W_XA + i] = xa
+        B[W_E + i] = xa - pz
     for i in range(MABS):
         acc = 0.0
         for j in range(KV):
-            acc += Rm[i, j] * v[j]
+            acc += B[P_R + i * KV + j] * B[W_V + j]
         for j in range(PZ):
-            acc += Qm[i, j] * z[j]
+            acc += B[P_Q + i * PZ + j] * B[W_Z + j]
         for j in range(NABS):
-            pz = 0.0
-            for k in range(PZ):
-                pz += Pm[j, k] * z[k]
-            acc += Km[i, j] * (xa[j] - pz)
-        uv[i] = acc
+            acc += B[P_K + i * NABS + j] * B[W_E + j]
+        B[W_UV + i] = acc
     for i in range(MABS):
-        ui = uv[i]
+        ui = B[W_UV + i]
         if three:  # tracking loop (12): u^F = y_d^(r) - sum_k k_k e^(k)
             o = CH_OFF[i]
             for k in range(CH_R[i]):
-                ui -= trk_g[i, k] * (xi[ABS_XI[o + k]] - xa[o + k])
-        u[ABS_U[i]] = ui
+                ui -= B[P_TRK + i * RMAX + k] * (B[B_DV + ABS_XI[o + k]] - B[W_XA + o + k])
+        B[W_U + ABS_U[i]] = ui
     for i in range(NAUX):
         o = AUX_OFF[i]
         r = AUX_R[i]
-        ui = aux_ref[i, r]
+        ui = B[P_AUXR + i * (RMAX + 1) + r]
         for k in range(r):
-            ui -= aux_g[i, k] * (xi[o + k] - aux_ref[i, k])
-        u[AUX_U[i]] = ui
+            ui -= B[P_AUXG + i * RMAX + k] * (B[B_DV + o + k] - B[P_AUXR + i * (RMAX + 1) + k])
+        B[W_U + AUX_U[i]] = ui
     # input map w = a + b u = (adj D (u - L_f^r h)) / det
     for i in range(M):
-        acc = -vals[1 + 2 * M * M + i]
+        acc = -B[B_DV + N + 1 + 2 * M * M + i]
         for j in range(M):
-            acc += vals[1 + M * M + i * M + j] * u[j]
-        w_ext[i] = acc / det
+            acc += B[B_DV + N + 1 + M * M + i * M + j] * B[W_U + j]
+        B[W_WEXT + i] = acc / det
     return 0
 
 
 @njit(cache=True)
-def _rhs(t, s, off, mats, sc, out, wk):
-    w_ext, uv, xm, xi, vals, u, z, zd, v, xa, wp = wk
-    if _command(t, s, off, mats, sc, w_ext, uv, xm, xi, vals, u, z, zd, v, xa):
+def _rhs(t, B, s0, out0):
+    # closed-loop derivative at (t, B[s0:]) into B[out0:], with the offset B[B_OFF:]; 1 if singular
+    if _command(t, B, s0, B_OFF):
         return 1
-    dist = mats[12]
     for j in range(M):
-        wp[j] = (s[SRC[j]] if SRC[j] >= 0 else w_ext[j]) + dist[0, j]
-    plant_f(s, wp, out)
+        if SRC[j] >= 0:
+            B[B_WP + j] = B[s0 + SRC[j]] + B[P_DIST + j]
+        else:
+            B[B_WP + j] = B[W_WEXT + j] + B[P_DIST + j]
+    plant_f(B, s0, B_WP, out0)
     for j in range(M):
         if SRC[j] >= 0:
             for k in range(SRC[j], ENDS[j]):
-                out[k] = s[k + 1]
-            out[ENDS[j]] = w_ext[j]
-    if sc[2] > 0.5:
-        Ad = mats[10]
-        Bd = mats[11]
+                B[out0 + k] = B[s0 + k + 1]
+            B[out0 + ENDS[j]] = B[W_WEXT + j]
+    if B[P_THREE] > 0.5:
         for i in range(NABS):
             acc = 0.0
             for j in range(NABS):
-                acc += Ad[i, j] * s[N + j]
+                acc += B[P_AD + i * NABS + j] * B[s0 + N + j]
             for j in range(MABS):
-                acc += Bd[i, j] * uv[j]
-            out[N + i] = acc
+                acc += B[P_BD + i * MABS + j] * B[W_UV + j]
+            B[out0 + N + i] = acc
     return 0
 
 
 @njit(cache=True)
-def _work(ns):
-    return (np.empty(M), np.empty(MABS), np.empty(N), np.empty(N), np.empty(NVALS), np.empty(M),
-            np.empty(PZ), np.empty(PZ), np.empty(KV), np.empty(max(NABS, PZ)), np.empty(M))
+def _observe(t, B, s0, ns):
+    # figures of merit at an output time (state B[s0:], offset B[B_OFFO:]): errors (max and last),
+    # peak |w_j|, peak |x_i|; the state is copied to B[B_XL:]
+    code = _command(t, B, s0, B_OFFO)
+    three = B[P_THREE] > 0.5
+    plant_h(B, s0, B_HO)
+    e_out = 0.0
+    e_ref = 0.0
+    e_trk = 0.0
+    for i in range(MABS):
+        eta = 0.0
+        for k in range(PZ):
+            eta += B[P_H + i * PZ + k] * B[W_Z + k]
+        y = B[B_HO + ABS_U[i]]
+        d = y - eta
+        e_out += d * d
+        if three:
+            yd = 0.0
+            for j in range(NABS):
+                yd += B[P_CR + i * NABS + j] * B[s0 + N + j]
+            d = yd - eta
+            e_ref += d * d
+            d = y - yd
+            e_trk += d * d
+    e_out = math.sqrt(e_out)
+    B[B_ST + 1] = e_out
+    if e_out > B[B_ST + 0] or not (e_out == e_out):
+        B[B_ST + 0] = e_out
+    if three:
+        e_ref = math.sqrt(e_ref)
+        e_trk = math.sqrt(e_trk)
+        B[B_ST + 3] = e_ref
+        B[B_ST + 5] = e_trk
+        if e_ref > B[B_ST + 2] or not (e_ref == e_ref):
+            B[B_ST + 2] = e_ref
+        if e_trk > B[B_ST + 4] or not (e_trk == e_trk):
+            B[B_ST + 4] = e_trk
+    if code:
+        B[B_ST + 6] += 1.0
+    B[B_ST + 7] = t
+    for j in range(M):
+        if SRC[j] >= 0:
+            a = abs(B[s0 + SRC[j]] + B[P_DIST + j])
+        elif code == 0:
+            a = abs(B[W_WEXT + j] + B[P_DIST + j])
+        else:
+            continue
+        if a > B[B_ST + 8 + j]:
+            B[B_ST + 8 + j] = a
+    for i in range(N):
+        a = abs(B[s0 + i])
+        if a > B[B_ST + 8 + M + i]:
+            B[B_ST + 8 + M + i] = a
+    for i in range(ns):
+        B[B_XL + i] = B[s0 + i]
+    return code
 
 
 @njit(cache=True)
-def _norm(e, y0, y1, rtol, atol, ns):
+def _norm(B, e0, a0, b0, rtol, atol, ns):
     acc = 0.0
     for i in range(ns):
-        sc_ = atol + rtol * max(abs(y0[i]), abs(y1[i]))
-        q = e[i] / sc_
+        sc_ = atol + rtol * max(abs(B[a0 + i]), abs(B[b0 + i]))
+        q = B[e0 + i] / sc_
         acc += q * q
     return math.sqrt(acc / ns)
 
 
 @njit(cache=True)
-def integrate(y0, breaks, offsets, t_out, rtol, atol, max_step, div_limit, mats, sc, Y):
-    """Dormand-Prince 5(4) with dense output over the noise segments.
-
-    Returns (status, t_reached, outputs_written, rhs_evaluations):
-    status 0 ok, 1 singular, 2 diverged, 3 step size underflow, 4 det D changed sign (singular set crossed).
-    """
-    ns = y0.size
-    wk = _work(ns)
-    y = y0.copy()
-    ynew = np.empty(ns)
-    yt = np.empty(ns)
-    k1 = np.empty(ns); k2 = np.empty(ns); k3 = np.empty(ns); k4 = np.empty(ns)
-    k5 = np.empty(ns); k6 = np.empty(ns); k7 = np.empty(ns); err = np.empty(ns)
+def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, prm, Y, W, UV, store, st, xl):
+    # Dormand-Prince 5(4) with dense output over the noise segments of one run.
+    # Returns (status, t_reached, outputs_written, rhs_evaluations): status 0 ok, 1 singular,
+    # 2 diverged, 3 step size underflow, 4 det D changed sign (the singular set was crossed).
+    B = np.zeros(P_BASE + prm.size + 16)  # 16: padding, as B_PAD
+    for i in range(prm.size):
+        B[P_BASE + i] = prm[i]
+    for i in range(ns):
+        B[B_Y + i] = y0[i]
     nfev = 0
     nout = 0
     t = breaks[0]
     nt = t_out.size
+    oseg = 0  # segment of the offset in force at the next output time: last break <= t_out
     while nout < nt and t_out[nout] <= t:
-        for i in range(ns):
-            Y[nout, i] = y[i]
+        tq = t_out[nout]
+        while oseg + 1 < nseg and breaks[oseg + 1] <= tq:
+            oseg += 1
+        for i in range(N):
+            B[B_OFFO + i] = offsets[oseg, i]
+        code = _observe(tq, B, B_Y, ns)
+        if store:
+            for i in range(ns):
+                Y[nout, i] = B[B_Y + i]
+            for j in range(M):
+                W[nout, j] = np.nan if code else B[W_WEXT + j]
+            for j in range(MABS):
+                UV[nout, j] = np.nan if code else B[W_UV + j]
         nout += 1
     h = 0.0
     det_prev = 0.0  # sign of det D along the accepted steps: a change means the singular set was crossed
-    for seg in range(breaks.size - 1):
+    status = 0
+    for seg in range(nseg):
         tb = breaks[seg + 1]
-        off = offsets[seg]
-        if _rhs(t, y, off, mats, sc, k1, wk):
-            return 1, t, nout, nfev
+        for i in range(N):
+            B[B_OFF + i] = offsets[seg, i]
+        if _rhs(t, B, B_Y, B_K1):
+            status = 1
+            break
         nfev += 1
         if det_prev == 0.0:
-            det_prev = wk[4][0]
+            det_prev = B[B_DV + N]
         if h <= 0.0:  # initial step (Hairer & Wanner, II.4)
-            d0 = _norm(y, y, y, rtol, atol, ns)
-            d1 = _norm(k1, y, y, rtol, atol, ns)
+            d0 = _norm(B, B_Y, B_Y, B_Y, rtol, atol, ns)
+            d1 = _norm(B, B_K1, B_Y, B_Y, rtol, atol, ns)
             h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
             h0 = min(h0, tb - t)
             for i in range(ns):
-                yt[i] = y[i] + h0 * k1[i]
-            if _rhs(t + h0, yt, off, mats, sc, k2, wk):
-                return 1, t, nout, nfev
+                B[B_YT + i] = B[B_Y + i] + h0 * B[B_K1 + i]
+            if _rhs(t + h0, B, B_YT, B_K2):
+                status = 1
+                break
             nfev += 1
             for i in range(ns):
-                err[i] = (k2[i] - k1[i]) / h0
-            d2 = _norm(err, y, y, rtol, atol, ns)
+                B[B_ERR + i] = (B[B_K2 + i] - B[B_K1 + i]) / h0
+            d2 = _norm(B, B_ERR, B_Y, B_Y, rtol, atol, ns)
             mx = max(d1, d2)
             h1 = max(1e-6, h0 * 1e-3) if mx <= 1e-15 else (0.01 / mx) ** 0.2
             h = min(100.0 * h0, h1)
@@ -225,73 +364,87 @@ def integrate(y0, breaks, offsets, t_out, rtol, atol, max_step, div_limit, mats,
         while t < tb:
             steps += 1
             if steps > 1000000:
-                return 3, t, nout, nfev
+                status = 3
+                break
             h = min(h, max_step)
             h_prop = h
             last = False
             if t + h >= tb - 1e-12 * max(1.0, abs(tb)):
                 h = tb - t
                 last = True
+            # the six new stages of Dormand-Prince 5(4) (FSAL: k1 is the last stage of the previous step);
+            # stage s evaluates at y + h sum_j A[s, j] k_j, and the last one at the 5th-order solution
+            st_ = 0
+            for sg in range(1, 7):
+                for i in range(ns):
+                    acc = 0.0
+                    for j in range(sg):
+                        acc += DP_A[sg, j] * B[B_K1 + j * NSM + i]
+                    B[B_YT + i] = B[B_Y + i] + h * acc
+                st_ += _rhs(t + DP_C[sg] * h, B, B_YT, B_K1 + sg * NSM)
             for i in range(ns):
-                yt[i] = y[i] + h * (0.2 * k1[i])
-            st = _rhs(t + 0.2 * h, yt, off, mats, sc, k2, wk)
-            for i in range(ns):
-                yt[i] = y[i] + h * (3.0 / 40.0 * k1[i] + 9.0 / 40.0 * k2[i])
-            st += _rhs(t + 0.3 * h, yt, off, mats, sc, k3, wk)
-            for i in range(ns):
-                yt[i] = y[i] + h * (44.0 / 45.0 * k1[i] - 56.0 / 15.0 * k2[i] + 32.0 / 9.0 * k3[i])
-            st += _rhs(t + 0.8 * h, yt, off, mats, sc, k4, wk)
-            for i in range(ns):
-                yt[i] = y[i] + h * (19372.0 / 6561.0 * k1[i] - 25360.0 / 2187.0 * k2[i]
-                                    + 64448.0 / 6561.0 * k3[i] - 212.0 / 729.0 * k4[i])
-            st += _rhs(t + 8.0 / 9.0 * h, yt, off, mats, sc, k5, wk)
-            for i in range(ns):
-                yt[i] = y[i] + h * (9017.0 / 3168.0 * k1[i] - 355.0 / 33.0 * k2[i] + 46732.0 / 5247.0 * k3[i]
-                                    + 49.0 / 176.0 * k4[i] - 5103.0 / 18656.0 * k5[i])
-            st += _rhs(t + h, yt, off, mats, sc, k6, wk)
-            for i in range(ns):
-                ynew[i] = y[i] + h * (35.0 / 384.0 * k1[i] + 500.0 / 1113.0 * k3[i] + 125.0 / 192.0 * k4[i]
-                                      - 2187.0 / 6784.0 * k5[i] + 11.0 / 84.0 * k6[i])
-            st += _rhs(t + h, ynew, off, mats, sc, k7, wk)
+                B[B_YN + i] = B[B_YT + i]
             nfev += 6
-            if st > 0:
+            if st_ > 0:
                 # a stage hit the singular set: retry smaller, give up below a tiny step
                 if h < 1e-10 * max(1.0, abs(t)):
-                    return 1, t, nout, nfev
+                    status = 1
+                    break
                 h *= 0.25
                 continue
+            det_new = B[B_DV + N]  # the last stage was evaluated at (t + h, ynew)
             for i in range(ns):
-                err[i] = h * (71.0 / 57600.0 * k1[i] - 71.0 / 16695.0 * k3[i] + 71.0 / 1920.0 * k4[i]
-                              - 17253.0 / 339200.0 * k5[i] + 22.0 / 525.0 * k6[i] - 1.0 / 40.0 * k7[i])
-            en = _norm(err, y, ynew, rtol, atol, ns)
+                B[B_ERR + i] = h * (71.0 / 57600.0 * B[B_K1 + i] - 71.0 / 16695.0 * B[B_K3 + i]
+                                    + 71.0 / 1920.0 * B[B_K4 + i] - 17253.0 / 339200.0 * B[B_K5 + i]
+                                    + 22.0 / 525.0 * B[B_K6 + i] - 1.0 / 40.0 * B[B_K7 + i])
+            en = _norm(B, B_ERR, B_Y, B_YN, rtol, atol, ns)
             if not (en == en):  # NaN
-                return 2, t, nout, nfev
+                status = 2
+                break
             if en <= 1.0:
                 tnew = tb if last else t + h
                 # dense output (Hairer's contd5) for the requested times in (t, tnew]
                 while nout < nt and t_out[nout] <= tnew:
-                    th = (t_out[nout] - t) / h
+                    tq = t_out[nout]
+                    th = (tq - t) / h
                     th1 = 1.0 - th
                     for i in range(ns):
-                        ydiff = ynew[i] - y[i]
-                        bspl = h * k1[i] - ydiff
-                        r5 = h * (-12715105075.0 / 11282082432.0 * k1[i] + 87487479700.0 / 32700410799.0 * k3[i]
-                                  - 10690763975.0 / 1880347072.0 * k4[i] + 701980252875.0 / 199316789632.0 * k5[i]
-                                  - 1453857185.0 / 822651844.0 * k6[i] + 69997945.0 / 29380423.0 * k7[i])
-                        Y[nout, i] = y[i] + th * (ydiff + th1 * (bspl + th * (ydiff - h * k7[i] - bspl + th1 * r5)))
+                        k1 = B[B_K1 + i]
+                        ydiff = B[B_YN + i] - B[B_Y + i]
+                        bspl = h * k1 - ydiff
+                        r5 = h * (-12715105075.0 / 11282082432.0 * k1 + 87487479700.0 / 32700410799.0 * B[B_K3 + i]
+                                  - 10690763975.0 / 1880347072.0 * B[B_K4 + i]
+                                  + 701980252875.0 / 199316789632.0 * B[B_K5 + i]
+                                  - 1453857185.0 / 822651844.0 * B[B_K6 + i] + 69997945.0 / 29380423.0 * B[B_K7 + i])
+                        B[B_YT + i] = B[B_Y + i] + th * (ydiff + th1 * (bspl + th * (ydiff - h * B[B_K7 + i] - bspl
+                                                                                      + th1 * r5)))
+                    while oseg + 1 < nseg and breaks[oseg + 1] <= tq:
+                        oseg += 1
+                    for i in range(N):
+                        B[B_OFFO + i] = offsets[oseg, i]
+                    code = _observe(tq, B, B_YT, ns)
+                    if store:
+                        for i in range(ns):
+                            Y[nout, i] = B[B_YT + i]
+                        for j in range(M):
+                            W[nout, j] = np.nan if code else B[W_WEXT + j]
+                        for j in range(MABS):
+                            UV[nout, j] = np.nan if code else B[W_UV + j]
                     nout += 1
                 bad = False
                 for i in range(ns):
-                    y[i] = ynew[i]
-                    k1[i] = k7[i]
-                    if not (abs(ynew[i]) < div_limit):
+                    yn = B[B_YN + i]
+                    B[B_Y + i] = yn
+                    B[B_K1 + i] = B[B_K7 + i]
+                    if not (abs(yn) < div_limit):
                         bad = True
                 t = tnew
                 if bad:
-                    return 2, t, nout, nfev
-                det_new = wk[4][0]  # the last stage was evaluated at (t, y)
+                    status = 2
+                    break
                 if det_new * det_prev < 0.0:
-                    return 4, t, nout, nfev
+                    status = 4
+                    break
                 det_prev = det_new
                 fac = 0.9 * en ** -0.2 if en > 0.0 else 10.0
                 h = h * min(10.0, max(0.2, fac))
@@ -300,42 +453,132 @@ def integrate(y0, breaks, offsets, t_out, rtol, atol, max_step, div_limit, mats,
             else:
                 h = h * max(0.2, 0.9 * en ** -0.2)
                 if h < 1e-14 * max(1.0, abs(t)):
-                    return 3, t, nout, nfev
-    return 0, t, nout, nfev
+                    status = 3
+                    break
+        if status:
+            break
+    for i in range(st.size):
+        st[i] = B[B_ST + i]
+    for i in range(ns):
+        xl[i] = B[B_XL + i]
+    return status, t, nout, nfev
 
 
 @njit(cache=True)
-def commands(T, S, seg, offsets, mats, sc, W, UV):
-    """w_ext (and u_v) at output times; NaN where singular."""
-    wk = _work(S.shape[1])
-    w_ext, uv, xm, xi, vals, u, z, zd, v, xa, wp = wk
-    for k in range(T.size):
-        if _command(T[k], S[k], offsets[seg[k]], mats, sc, w_ext, uv, xm, xi, vals, u, z, zd, v, xa):
-            for j in range(M):
-                W[k, j] = np.nan
-            for j in range(MABS):
-                UV[k, j] = np.nan
-        else:
-            for j in range(M):
-                W[k, j] = w_ext[j]
-            for j in range(MABS):
-                UV[k, j] = uv[j]
-'''
+def integrate(ns, y0, breaks, offsets, t_out, rtol, atol, max_step, div_limit, prm, Y, W, UV, st, xl):
+    # one run, trajectory stored: (status, t_reached, outputs_written, rhs_evaluations)
+    store = Y.shape[0] > 0  # a run-time flag, so that one compiled _run serves both entry points
+    return _run(ns, y0, breaks, offsets.shape[0], offsets, t_out, rtol, atol, max_step, div_limit, prm,
+                Y, W, UV, store, st, xl)
+
+
+@njit(cache=True, parallel=True)
+def integrate_batch(NS, Y0, BRK, NSEG, OFFS, t_out, rtol, atol, max_step, div_limit, PRM, CODE, TSTOP, NOUT,
+                    NFEV, ST, XL):
+    # many runs of this structure, in parallel over runs; only the statistics are kept
+    for r in prange(Y0.shape[0]):
+        Yd = np.empty((0, Y0.shape[1]))
+        Wd = np.empty((0, M))
+        Ud = np.empty((0, MABS))
+        c, tr, no, nf = _run(NS[r], Y0[r], BRK[r], NSEG[r], OFFS[r], t_out, rtol, atol, max_step, div_limit,
+                             PRM[r], Yd, Wd, Ud, Yd.shape[0] > 0, ST[r], XL[r])
+        CODE[r] = c
+        TSTOP[r] = tr
+        NOUT[r] = no
+        NFEV[r] = nf
+"""
 
 
 def _array_literal(a) -> str:
     return "np.array([" + ", ".join(str(int(v)) for v in a) + "], dtype=np.int64)"
 
 
-def _module_source(lin, plant, layout) -> str:
+_ARG_RE = re.compile(r"\b_x(\d+)\[(\d+)\]")
+_OUT_RE = re.compile(r"^(\s+)out\[(\d+)\] = ", re.MULTILINE)
+
+
+def _buffer_kernel(source: str) -> str:
+    """Rewrite a :func:`~hierflat.codegen.kernel_source` kernel to read and write the run buffer ``B``.
+
+    ``def f(_x0, _x1, out)`` with ``_x0[i]`` and ``out[k] = ...`` becomes
+    ``def f(B, _x0, _x1, out)`` with ``B[_x0 + i]`` and ``B[out + k] = ...``:
+    the arguments are offsets into ``B``.
+    """
+    head, body = source.split("\n", 1)
+    if not head.startswith("def ") or "(" not in head:
+        raise ValueError(f"unexpected kernel source header {head!r}")
+    name, args = head[4:].split("(", 1)
+    head = f"def {name}(B, {args}"
+    body = _ARG_RE.sub(lambda mo: f"B[_x{mo.group(1)} + {mo.group(2)}]", body)
+    body = _OUT_RE.sub(lambda mo: f"{mo.group(1)}B[out + {mo.group(2)}] = ", body)
+    if re.search(r"\bout\[|\b_x\d+\[", body):
+        raise ValueError(f"kernel {name}: unexpected use of its arguments; cannot place it in the run buffer")
+    return head + "\n" + body
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Sizes of the structure and the offsets of the parameter vector and the run buffer."""
+
+    n: int
+    m: int
+    nabs: int
+    mabs: int
+    naux: int
+    pz: int
+    kv: int
+    ny: int
+    rmax: int
+    prm: dict  # name -> offset in the parameter vector
+    buf: dict  # name -> offset in the run buffer (P_BASE: where the parameter vector starts)
+    nprm: int  # parameters before the plan coefficients
+    nstats: int
+
+
+def _layout(n, m, nabs, mabs, naux, pz, kv, ny, rmax) -> _Layout:
+    sizes = [
+        ("R", mabs * kv), ("Q", mabs * pz), ("K", mabs * nabs), ("P", nabs * pz), ("GP", kv * pz),
+        ("F", pz * pz), ("H", mabs * pz), ("CR", mabs * nabs), ("AD", nabs * nabs), ("BD", nabs * mabs),
+        ("AUXG", naux * rmax), ("AUXR", naux * (rmax + 1)), ("TRK", mabs * rmax), ("DIST", m),
+        ("TC", 1), ("HW", 1), ("STOL", 1), ("THREE", 1), ("NC", 1),
+    ]  # fmt: skip
+    prm, k = {}, 0
+    for name, size in sizes:
+        prm[name] = k
+        k += size
+    prm["COEF"] = k
+    nvals = 1 + 2 * m * m + m
+    ns = n + nabs
+    nstats = _S_PEAKS + m + n
+    regions = [
+        ("B_PAD", 16),  # keeps the hot start of a run's buffer off the cache lines of its neighbours
+        ("B_XM", n), ("B_DV", n + nvals), ("B_WP", m), ("B_HO", ny),
+        ("W_U", m), ("W_Z", pz), ("W_ZD", pz), ("W_TMP", pz), ("W_V", kv), ("W_XA", nabs), ("W_E", nabs),
+        ("W_UV", mabs), ("W_WEXT", m),
+        ("B_OFF", n), ("B_OFFO", n), ("B_Y", ns), ("B_YN", ns), ("B_YT", ns),
+        ("B_K1", ns), ("B_K2", ns), ("B_K3", ns), ("B_K4", ns), ("B_K5", ns), ("B_K6", ns), ("B_K7", ns),
+        ("B_ERR", ns), ("B_ST", nstats), ("B_XL", ns),
+    ]  # fmt: skip
+    buf, w = {}, 0
+    for name, size in regions:
+        buf[name] = w
+        w += size
+    buf["P_BASE"] = w
+    buf["NSM"] = ns
+    return _Layout(n, m, nabs, mabs, naux, pz, kv, ny, rmax, prm, buf, k, nstats)
+
+
+def _module_source(lin, plant, layout, pz: int, kv: int) -> tuple[str, _Layout]:
     from .linearization import prolong
 
     ext_plant = prolong(plant, dict(lin.prolongation))
     ext = lin.extended_system
     n, n0, m = ext.n, plant.n, ext.m
     plant_src, _ = kernel_source(plant.rhs, [plant.states, plant.inputs], name="plant_f", subs=dict(plant.params))
-    T_src, _ = kernel_source(lin.T_expr, [ext.states], name="design_T", subs=dict(ext.params))
-    in_src, _ = kernel_source(list(lin._input_exprs), [ext.states], name="design_in", subs=dict(ext.params))
+    h_src, _ = kernel_source(list(plant.outputs), [plant.states], name="plant_h", subs=dict(plant.params))
+    tin_src, _ = kernel_source(
+        list(lin.T_expr) + list(lin._input_exprs), [ext.states], name="design_Tin", subs=dict(ext.params)
+    )
     src = np.full(m, -1)
     ends = np.full(m, -1)
     k = n0
@@ -350,27 +593,33 @@ def _module_source(lin, plant, layout) -> str:
     ch_r = [layout.degrees[i] for i in layout.abstracted]
     ch_off = np.cumsum([0] + ch_r[:-1])
     aux = list(layout.auxiliary)
+    rmax = max(list(layout.degrees) + [1])
+    lay = _layout(n, m, int(abs_xi.size), len(layout.abstracted), len(aux), pz, kv, plant.p, rmax)
     consts = {
         "N": n,
         "N0": n0,
         "M": m,
         "NVALS": 1 + 2 * m * m + m,
-        "NABS": int(abs_xi.size),
-        "MABS": len(layout.abstracted),
-        "NAUX": len(aux),
+        "NABS": lay.nabs,
+        "MABS": lay.mabs,
+        "NAUX": lay.naux,
+        "PZ": pz,
+        "KV": kv,
+        "NY": plant.p,
+        "RMAX": rmax,
     }
     lines = [
         "# generated by hierflat.engine: closed-loop kernels for",
         f"#   design: {lin.system.name} {dict(lin.prolongation)}; plant: {plant.name}",
         "import math",
         "import numpy as np",
-        "from numba import njit",
+        "from numba import njit, prange",
         "",
     ]
     lines += [f"{k_} = {v_}" for k_, v_ in consts.items()]
+    lines += [f"{k_} = {v_}" for k_, v_ in lay.buf.items()]
+    lines += [f"P_{k_} = P_BASE + {v_}" for k_, v_ in lay.prm.items()]
     lines += [
-        "PZ = __PZ__",
-        "KV = __KV__",
         f"ABS_XI = {_array_literal(abs_xi)}",
         f"ABS_U = {_array_literal(layout.abstracted)}",
         f"CH_OFF = {_array_literal(ch_off)}",
@@ -382,10 +631,10 @@ def _module_source(lin, plant, layout) -> str:
         f"ENDS = {_array_literal(ends)}",
         "",
     ]
-    for ksrc in (plant_src, T_src, in_src):
+    for ksrc in (plant_src, h_src, tin_src):
         lines.append("@njit(cache=True)")
-        lines.append(ksrc)
-    return "\n".join(lines) + _LOOP
+        lines.append(_buffer_kernel(ksrc))
+    return "\n".join(lines) + _LOOP, lay
 
 
 def _load(source: str):
@@ -398,7 +647,7 @@ def _load(source: str):
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / f"hf_{key}.py"
         if not path.exists() or path.read_text() != source:
-            tmp = path.with_suffix(f".tmp{os.getpid()}")
+            tmp = path.with_suffix(f".tmp{os.getpid()}.{threading.get_ident()}")
             tmp.write_text(source)
             os.replace(tmp, path)
         name = f"hierflat_kernels_{key}"
@@ -410,14 +659,28 @@ def _load(source: str):
         return mod
 
 
-def plan_polynomial(plan, max_degree: int = 40):
-    """A polynomial plan as ``(centre, half_width, coefficients)``, or None if it is not polynomial.
+# --------------------------------------------------------------------------- plans
+def _memo(owner, key, obj, make):
+    """``make()`` memoized in ``owner._engine_memo`` under (key, id(obj)), valid while ``obj`` lives.
 
-    ``z(t) = Σ_k c_k σ^k`` with ``σ = (t − centre) / half_width`` on the plan's
-    interval (well conditioned for high degrees).  The coefficients come from
-    the plan's exact derivatives at the centre and are checked against
-    ``plan.z`` and ``plan.v`` at several times.
+    The value is a deterministic function of the (immutable) ``obj``; the memo never changes results.
     """
+    memo = getattr(owner, "_engine_memo", None)
+    if memo is None:
+        return make()
+    k = (key, id(obj))
+    hit = memo.get(k)
+    if hit is not None and hit[0]() is obj:
+        return hit[1]
+    value = make()
+    try:  # the entry goes when obj does
+        memo[k] = (weakref.ref(obj, lambda _ref, m=memo, k=k: m.pop(k, None)), value)
+    except TypeError:  # not weak-referenceable: do not memoize
+        pass
+    return value
+
+
+def _plan_polynomial(plan, max_degree: int = 40):
     t0, tf = float(plan.t0), float(plan.tf)
     tc, hw = 0.5 * (t0 + tf), 0.5 * (tf - t0)
     z0 = np.atleast_1d(np.asarray(plan.z(tc), dtype=float))
@@ -438,65 +701,155 @@ def plan_polynomial(plan, max_degree: int = 40):
     if coef is None:
         coef = np.stack([z0, np.atleast_1d(np.asarray(plan.v(tc), dtype=float)) * hw], axis=1)
     P = np.polynomial.polynomial
-    for t in t0 + (tf - t0) * np.array([0.0, 0.13, 0.37, 0.5, 0.71, 0.94, 1.0]):
-        sig = (t - tc) / hw
-        ref = np.atleast_1d(np.asarray(plan.z(t), dtype=float))
-        if not np.allclose(P.polyval(sig, coef.T), ref, rtol=1e-9, atol=1e-9 * (1 + np.max(np.abs(ref)))):
+    ts = t0 + (tf - t0) * np.array([0.0, 0.13, 0.37, 0.5, 0.71, 0.94, 1.0])
+    try:
+        refs = np.asarray(plan.z(ts), dtype=float).reshape(ts.size, p)
+        drefs = np.asarray(plan.v(ts), dtype=float).reshape(ts.size, p)
+    except (TypeError, ValueError):
+        refs = np.array([np.atleast_1d(np.asarray(plan.z(t), dtype=float)) for t in ts])
+        drefs = np.array([np.atleast_1d(np.asarray(plan.v(t), dtype=float)) for t in ts])
+    sig = (ts - tc) / hw
+    vals = P.polyval(sig, coef.T).T  # (len(ts), p)
+    dvals = (P.polyval(sig, P.polyder(coef.T)).T / hw) if coef.shape[1] > 1 else np.zeros_like(drefs)
+    for ref, val, dref, dval in zip(refs, vals, drefs, dvals):
+        if not np.allclose(val, ref, rtol=1e-9, atol=1e-9 * (1 + np.max(np.abs(ref)))):
             return None
-        dref = np.atleast_1d(np.asarray(plan.v(t), dtype=float))
-        dval = P.polyval(sig, P.polyder(coef.T)) / hw if coef.shape[1] > 1 else 0 * dref
         if not np.allclose(dval, dref, rtol=1e-8, atol=1e-8 * (1 + np.max(np.abs(dref)))):
             return None
-    return tc, hw, np.ascontiguousarray(coef)
+    coef = np.ascontiguousarray(coef)
+    coef.setflags(write=False)
+    return tc, hw, coef
 
 
+def plan_polynomial(plan, max_degree: int = 40):
+    """A polynomial plan as ``(centre, half_width, coefficients)``, or None if it is not polynomial.
+
+    ``z(t) = Σ_k c_k σ^k`` with ``σ = (t − centre) / half_width`` on the plan's
+    interval (well conditioned for high degrees).  The coefficients come from
+    the plan's exact derivatives at the centre and are checked against
+    ``plan.z`` and ``plan.v`` at several times.
+
+    Examples
+    --------
+    >>> from hierflat.planning import straight_line
+    >>> tc, hw, c = plan_polynomial(straight_line([0.0], [2.0], 0.0, 2.0))
+    >>> tc, hw, c.tolist()
+    (1.0, 1.0, [[1.0, 1.0]])
+    """
+    return _plan_polynomial(plan, max_degree)
+
+
+def _controller_plan(controller):
+    """plan_polynomial of a controller's plan, memoized on its linearization while the plan lives."""
+    plan = controller.plan
+    return _memo(controller.linearization, "plan_polynomial", plan, lambda: _plan_polynomial(plan))
+
+
+# --------------------------------------------------------------------------- kernels
 @dataclass(frozen=True, eq=False)
 class ClosedLoopKernels:
-    """The compiled module for one (design, plant, layout) and how to feed it."""
+    """The compiled module for one (design, plant, layout) structure and how to feed it.
+
+    Attributes
+    ----------
+    module : module
+        The generated, numba-compiled module (``integrate``, ``integrate_batch``).
+    source : str
+        Its source (what the cache is keyed on).
+    sizes : _Layout
+        Dimensions and the offsets of the parameter vector.
+    """
 
     module: object
     source: str
+    sizes: _Layout
 
-    def mats(self, controller, dist) -> tuple:
+    def parameters(self, controller, disturbance=None) -> np.ndarray:
+        """The flat parameter vector of one run (see ``_LOOP``): gains, matrices, plan, disturbance."""
+        lay = self.sizes
         sf = controller.simulation_function
         ab = sf.abstraction
-        lay = controller.layout
-        m = controller.linearization.m
-        tc, hw, coef = plan_polynomial(controller.plan)
-        aux = list(lay.auxiliary)
-        rmax = max([lay.degrees[i] for i in range(len(lay.degrees))] + [1])
-        aux_g = np.zeros((max(len(aux), 1), rmax))
-        aux_ref = np.zeros((max(len(aux), 1), rmax + 1))
-        for k, i in enumerate(aux):
+        cl = controller.layout
+        poly = _controller_plan(controller)
+        if poly is None:
+            raise ValueError(
+                "the compiled engine needs a polynomial plan (straight line, polynomial, constrained); "
+                "use simulate(..., method='RK45') for this plan"
+            )
+        tc, hw, coef = poly
+        nc = coef.shape[1]
+        prm = np.zeros(lay.nprm + lay.pz * nc)
+        o = lay.prm
+
+        def put(name, a, rows, cols):
+            a = np.asarray(a, dtype=float)
+            if a.shape != (rows, cols):
+                raise ValueError(f"engine: {name} has shape {a.shape}, expected {(rows, cols)}")
+            prm[o[name] : o[name] + rows * cols] = a.ravel()
+
+        put("R", sf.R, lay.mabs, lay.kv)
+        put("Q", ab.Q, lay.mabs, lay.pz)
+        put("K", sf.K, lay.mabs, lay.nabs)
+        put("P", ab.P, lay.nabs, lay.pz)
+        put("GP", np.linalg.pinv(ab.G), lay.kv, lay.pz)
+        put("F", ab.F, lay.pz, lay.pz)
+        put("H", ab.H, lay.mabs, lay.pz)
+        rs = ab.system
+        put("CR", rs.C, lay.mabs, lay.nabs)
+        put("AD", rs.A, lay.nabs, lay.nabs)
+        put("BD", rs.B, lay.nabs, lay.mabs)
+        rmax = lay.rmax
+        for k, i in enumerate(cl.auxiliary):
             loop = controller.auxiliary[i]
-            aux_g[k, : loop.order] = loop.gains
-            aux_ref[k, : loop.order + 1] = loop.reference_derivatives(0.0)
-        trk = np.zeros((max(len(lay.abstracted), 1), rmax))
+            prm[o["AUXG"] + k * rmax : o["AUXG"] + k * rmax + loop.order] = loop.gains
+            a = o["AUXR"] + k * (rmax + 1)
+            prm[a : a + loop.order + 1] = loop.reference_derivatives(0.0)
         gains = getattr(controller, "tracking_gains", None)
         if gains is not None:
             for k, g in enumerate(gains):
-                trk[k, : g.size] = g
-        rs = ab.system
-        d = np.zeros((1, m)) if dist is None else np.asarray(dist, dtype=float).reshape(1, m)
-        c = np.ascontiguousarray
-        return (
-            c(sf.R, dtype=float), c(ab.Q, dtype=float), c(sf.K, dtype=float), c(ab.P, dtype=float),
-            c(np.linalg.pinv(ab.G)), c(ab.F, dtype=float), c(coef), aux_g, aux_ref, trk,
-            c(rs.A, dtype=float), c(rs.B, dtype=float), d,
-        ), (tc, hw)
+                prm[o["TRK"] + k * rmax : o["TRK"] + k * rmax + g.size] = g
+        if disturbance is not None:
+            d = np.asarray(disturbance, dtype=float).ravel()
+            if d.shape != (lay.m,) or not np.all(np.isfinite(d)):
+                raise ValueError(f"disturbance must be {lay.m} finite numbers (one per plant input)")
+            prm[o["DIST"] : o["DIST"] + lay.m] = d
+        prm[o["TC"]] = tc
+        prm[o["HW"]] = hw
+        prm[o["STOL"]] = controller.linearization.singular_tol
+        prm[o["THREE"]] = 1.0 if isinstance(controller, ThreeLevelController) else 0.0
+        prm[o["NC"]] = nc
+        prm[o["COEF"] :] = coef.ravel()
+        return prm
+
+    @property
+    def n_stats(self) -> int:
+        return self.sizes.nstats
+
+
+def structure_key(controller, plant) -> tuple:
+    """What decides the generated code: runs with equal keys share one compiled batch."""
+    ab = controller.simulation_function.abstraction
+    lin = controller.linearization
+    return (id(lin), plant.fingerprint, controller.layout, ab.p, ab.k)
 
 
 def kernels_for(controller, plant) -> ClosedLoopKernels:
-    """Generate (or fetch from the cache) the compiled closed loop for ``controller`` on ``plant``."""
+    """Generate (or fetch from the cache) the compiled closed loop for ``controller`` on ``plant``.
+
+    Examples
+    --------
+    >>> kern = kernels_for(controller, plant)               # doctest: +SKIP
+    >>> kern.parameters(controller).shape                   # doctest: +SKIP
+    (369,)
+    """
     ab = controller.simulation_function.abstraction
     lin = controller.linearization
-    key = (plant.fingerprint, controller.layout, ab.p, ab.k)
+    key = ("kernels", plant.fingerprint, controller.layout, ab.p, ab.k)
     hit = lin._engine_memo.get(key)
     if hit is not None:
         return hit
-    source = _module_source(lin, plant, controller.layout)
-    source = source.replace("__PZ__", str(ab.p)).replace("__KV__", str(ab.k))
-    kern = ClosedLoopKernels(_load(source), source)
+    source, lay = _module_source(lin, plant, controller.layout, ab.p, ab.k)
+    kern = ClosedLoopKernels(_load(source), source, lay)
     lin._engine_memo[key] = kern
     return kern
 
@@ -510,10 +863,487 @@ def unsupported_reason(controller, disturbance, t_end: float | None = None) -> s
             return "a time-varying auxiliary reference"
     if t_end is not None and t_end > float(controller.plan.tf):
         return "a plan held beyond its end time"
-    if plan_polynomial(controller.plan) is None:
+    if _controller_plan(controller) is None:
         return "a plan that is not polynomial"
     try:
         import numba  # noqa: F401
     except ImportError:  # pragma: no cover - numba is a dependency
         return "numba is not installed"
+    if controller.simulation_function.abstraction.H.shape[0] != len(controller.layout.abstracted):
+        return "an abstraction whose output η does not match the abstracted outputs one to one"
     return None
+
+
+# --------------------------------------------------------------------------- one run (used by simulate)
+def run_single(kern: ClosedLoopKernels, prm, y0, breaks, offsets, times, rtol, atol, max_step, div_limit):
+    """Integrate one run and keep its trajectory: ``(code, t_stop, nfev, T, S, W, UV, stats)``.
+
+    ``S`` holds the integrator state at the output times reached (extended
+    plant state, then ξ_d for the three-level hierarchy); ``W`` the commands
+    (NaN where singular), ``UV`` the interface output.
+    """
+    lay = kern.sizes
+    y0 = np.ascontiguousarray(y0, dtype=float)
+    ns = y0.size
+    nt = times.size
+    Y = np.empty((nt, ns))
+    W = np.empty((nt, lay.m))
+    UV = np.empty((nt, lay.mabs))
+    st = np.zeros(kern.n_stats)
+    xl = np.zeros(ns)
+    code, t_stop, nout, nfev = kern.module.integrate(
+        ns,
+        y0,
+        np.ascontiguousarray(breaks, dtype=float),
+        np.ascontiguousarray(offsets, dtype=float),
+        np.ascontiguousarray(times, dtype=float),
+        float(rtol),
+        float(atol),
+        float(min(max_step, 1e300)),
+        float(div_limit),
+        prm,
+        Y,
+        W,
+        UV,
+        st,
+        xl,
+    )
+    return int(code), float(t_stop), int(nfev), times[:nout], Y[:nout], W[:nout], UV[:nout], st
+
+
+# --------------------------------------------------------------------------- batches
+@dataclass(frozen=True, eq=False)
+class RunSpec:
+    """One run of a batch: a controller, a start state and what disturbs it.
+
+    Parameters
+    ----------
+    controller : TwoLevelController or ThreeLevelController
+        All runs of a batch must share one model structure (the same design
+        linearization, plant and abstracted outputs); gains, λ, plan and
+        architecture may differ.
+    x0 : array_like
+        Extended start state (plant states, then compensator states).
+    noise : ConstantBias, UniformNoise, GaussianNoise or None
+    disturbance : array (m,) or None
+        Constant input disturbance.
+
+    Examples
+    --------
+    >>> runs = [RunSpec(ctl, x0, noise=ConstantBias(a)) for a in (0.0, 0.1)]   # doctest: +SKIP
+    """
+
+    controller: object
+    x0: object
+    noise: object = None
+    disturbance: object = None
+
+
+def _ro(a):
+    arr = np.array(a)
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class BatchResult:
+    """Outcome of :func:`simulate_batch`: one entry per run, in the order given.
+
+    The figures of merit are those of :class:`~hierflat.simulation.Result`,
+    evaluated inside the compiled kernel at the same output times (default
+    100 per unit time): ``max_output_error[i]`` equals
+    ``simulate(...).max_output_error`` of run ``i``, and so on.  Arrays are
+    read-only; NaN where a quantity does not apply (three-level errors of a
+    two-level run) or where a run stopped before its first output.
+
+    Attributes
+    ----------
+    status : tuple of Status
+    message : tuple of str
+    t_stop : (R,) ndarray
+        Time the integration reached.
+    t_final : (R,) ndarray
+        The last output time reached (``Result.t[-1]``).
+    x_final : (R, n) ndarray
+        Extended plant state at ``t_final`` (``Result.x[-1]``).
+    xi_d_final : (R, n_abs) ndarray
+        ξ_d at ``t_final`` (three-level; NaN otherwise).
+    max_output_error, final_output_error : (R,) ndarray
+        ‖y − η‖ over the abstracted outputs.
+    max_reference_error, max_tracking_error, final_tracking_error : (R,) ndarray
+        Three-level: ‖y_d − η‖ and ‖y − y_d‖.
+    bound : (R,) ndarray
+        Bound (7) of each run, as computed by :func:`~hierflat.simulation.simulate`.
+    bound_held : (R,) bool ndarray
+        As ``Result.bound_held``: the bounded error stayed below the bound at
+        every output time reached (check ``status`` for runs that stopped).
+    peak_inputs : (R, m) ndarray
+        max |w_j| of the inputs reaching the plant, over the output times.
+    peak_states : (R, n) ndarray
+        max |x_i| of the extended plant state, over the output times.
+    singular_outputs : (R,) ndarray of int
+        Output times at which the input map was singular (commands NaN there).
+    rhs_evaluations : (R,) ndarray of int
+    architecture : tuple of str
+    state_names, input_names : tuple of str
+    method : str
+    wall_time : float
+        Seconds for the whole call (preparation included).
+    integration_time : float
+        Seconds spent in the compiled kernels.
+    """
+
+    status: tuple
+    message: tuple
+    t_stop: np.ndarray
+    t_final: np.ndarray
+    x_final: np.ndarray
+    xi_d_final: np.ndarray
+    max_output_error: np.ndarray
+    final_output_error: np.ndarray
+    max_reference_error: np.ndarray
+    max_tracking_error: np.ndarray
+    final_tracking_error: np.ndarray
+    bound: np.ndarray
+    bound_held: np.ndarray
+    peak_inputs: np.ndarray
+    peak_states: np.ndarray
+    singular_outputs: np.ndarray
+    rhs_evaluations: np.ndarray
+    architecture: tuple
+    state_names: tuple
+    input_names: tuple
+    method: str
+    wall_time: float = 0.0
+    integration_time: float = 0.0
+
+    def __post_init__(self):
+        for k in ("t_stop", "t_final", "x_final", "xi_d_final", "max_output_error", "final_output_error",
+                  "max_reference_error", "max_tracking_error", "final_tracking_error", "bound", "bound_held",
+                  "peak_inputs", "peak_states", "singular_outputs", "rhs_evaluations"):  # fmt: skip
+            object.__setattr__(self, k, _ro(getattr(self, k)))
+
+    def __len__(self) -> int:
+        return len(self.status)
+
+    @property
+    def ok(self) -> np.ndarray:
+        """True for the runs that reached the end of t_span."""
+        return np.array([s.value == "ok" for s in self.status], dtype=bool)
+
+    def to_pandas(self):
+        """A ``pandas.DataFrame`` with one row per run."""
+        import pandas as pd
+
+        cols = {
+            "status": [s.value for s in self.status],
+            "message": list(self.message),
+            "architecture": list(self.architecture),
+            "t_stop": self.t_stop,
+            "max_output_error": self.max_output_error,
+            "final_output_error": self.final_output_error,
+            "max_reference_error": self.max_reference_error,
+            "max_tracking_error": self.max_tracking_error,
+            "bound": self.bound,
+            "bound_held": self.bound_held,
+            "rhs_evaluations": self.rhs_evaluations,
+        }
+        for j, nm in enumerate(self.input_names):
+            cols[f"peak_{nm}"] = self.peak_inputs[:, j]
+        for i, nm in enumerate(self.state_names):
+            cols[f"peak_abs_{nm}"] = self.peak_states[:, i]
+        return pd.DataFrame(cols)
+
+
+def _output_times(t_eval, t0: float, tf: float) -> np.ndarray:
+    from .simulation import _output_times as ot
+
+    return ot(t_eval, t0, tf)
+
+
+def simulate_batch(
+    plant,
+    runs: Sequence[RunSpec],
+    t_span: tuple[float, float],
+    *,
+    t_eval=None,
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+    noise_on_compensator: bool = False,
+    divergence_limit: float = 1e6,
+    max_step: float = math.inf,
+    threads: int | None = None,
+    chunk_size: int | None = None,
+) -> BatchResult:
+    """Integrate many runs of one model structure in one compiled, parallel call.
+
+    Every run is integrated by the same Dormand–Prince 5(4) as
+    :func:`~hierflat.simulation.simulate` (method ``"compiled"``), so run
+    ``i`` gives the numbers ``simulate(plant, runs[i].controller, runs[i].x0,
+    t_span, noise=..., ...)`` gives, without the trajectories: errors, bound
+    (7), peaks and status are evaluated inside the kernel at the output times.
+
+    Parameters
+    ----------
+    plant : ControlAffineSystem
+        The true plant, shared by all runs.
+    runs : sequence of RunSpec
+        The runs; their controllers must share one design linearization and
+        layout (see :func:`structure_key`).  Gains, λ, plan, architecture,
+        start state, noise and disturbance may differ.
+    t_span : (t0, tf)
+    t_eval : int or array, optional
+        Output times at which errors and peaks are evaluated (as for
+        :func:`~hierflat.simulation.simulate`; default 100 per unit time).
+    rtol, atol, noise_on_compensator, divergence_limit, max_step
+        As for :func:`~hierflat.simulation.simulate`.
+    threads : int, optional
+        Number of threads (default: numba's, usually all cores).
+    chunk_size : int, optional
+        Runs per kernel call (default: sized so the noise offsets of a chunk
+        take at most about 32 MB).
+
+    Returns
+    -------
+    BatchResult
+
+    Raises
+    ------
+    ValueError
+        Runs of different structures, a scenario the compiled engine does not
+        support (see :data:`SUPPORTED`), bad dimensions.
+
+    Examples
+    --------
+    >>> from hierflat.noise import ConstantBias
+    >>> runs = [RunSpec(ctl, x0, noise=ConstantBias(a)) for a in np.linspace(0, 0.5, 100)]  # doctest: +SKIP
+    >>> out = simulate_batch(plant, runs, (0.0, 20.0))                                       # doctest: +SKIP
+    >>> out.max_output_error.shape                                                             # doctest: +SKIP
+    (100,)
+    """
+    wall0 = time.perf_counter()
+    from .noise import noise_schedule
+    from .simulation import Status, _check_inputs, _v_sup
+
+    runs = list(runs)
+    if not runs:
+        raise ValueError("runs is empty; give at least one RunSpec")
+    for i, r in enumerate(runs):
+        if not isinstance(r, RunSpec):
+            raise TypeError(
+                f"runs[{i}] must be a RunSpec(controller, x0, noise=None, disturbance=None), got {type(r).__name__}"
+            )
+    if not (divergence_limit > 0):
+        raise ValueError("divergence_limit must be positive")
+    first = runs[0].controller
+    lin = first.linearization
+    x0s, t0, tf = [], None, None
+    skey = None
+    for i, r in enumerate(runs):
+        try:
+            x0, t0, tf = _check_inputs(r.controller, r.x0, t_span)
+        except ValueError as exc:
+            raise ValueError(f"runs[{i}]: {exc}") from None
+        x0s.append(x0)
+        key = structure_key(r.controller, plant)
+        skey = key if skey is None else skey
+        if key != skey:
+            raise ValueError(
+                f"runs[{i}] has a different model structure (design linearization, plant or abstracted "
+                f"outputs) from runs[0]; split the runs into batches of one structure (hierflat.sweeps does)"
+            )
+        reason = unsupported_reason(r.controller, r.disturbance, tf)
+        if reason is not None:
+            raise ValueError(f"runs[{i}]: the compiled engine does not support {reason} (it handles {SUPPORTED})")
+    kern = kernels_for(first, plant)
+    lay = kern.sizes
+    n = lin.n
+    times = _output_times(t_eval, t0, tf)
+    mask = np.ones(n, dtype=bool)
+    if not noise_on_compensator:
+        mask[plant.n :] = False
+    R = len(runs)
+
+    # per controller: parameters, z0, sup ||v|| (shared by the runs of one controller)
+    per_ctl: dict[int, tuple] = {}
+
+    def ctl_info(ctl):
+        hit = per_ctl.get(id(ctl))
+        if hit is None:
+            prm = kern.parameters(ctl, None)
+            hit = (ctl, prm, np.asarray(ctl.abstract_state(t0), dtype=float), _v_sup(ctl, t0, tf, times))
+            per_ctl[id(ctl)] = hit
+        return hit
+
+    nabs = lay.nabs
+    NS = np.empty(R, dtype=np.int64)
+    bounds = np.empty(R)
+    arch = []
+    status = [None] * R
+    message = [""] * R
+    sched = []
+    prms = []
+    y0s = []
+    for i, r in enumerate(runs):
+        ctl = r.controller
+        three = isinstance(ctl, ThreeLevelController)
+        arch.append("three-level" if three else "two-level")
+        _, prm0, z0, v_sup = ctl_info(ctl)
+        prm = prm0
+        if r.disturbance is not None:
+            prm = prm0.copy()
+            d = np.asarray(r.disturbance, dtype=float).ravel()
+            if d.shape != (lay.m,) or not np.all(np.isfinite(d)):
+                raise ValueError(f"runs[{i}]: disturbance must be {lay.m} finite numbers (one per plant input)")
+            prm[lay.prm["DIST"] : lay.prm["DIST"] + lay.m] = d
+        try:
+            breaks, offsets = noise_schedule(r.noise, n, t0, tf, mask)
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"runs[{i}]: {exc}") from None
+        x0 = x0s[i]
+        sf = ctl.simulation_function
+        if three:
+            c0 = ctl.initial_state(x0 + offsets[0])
+            y0 = np.concatenate([x0, c0])
+            xi0 = c0
+        else:
+            y0 = x0
+            xi0 = lin.T(x0)[ctl.layout.abstract_xi]
+        bounds[i] = sf.bound(z0, xi0, v_sup)
+        NS[i] = y0.size
+        sched.append((breaks, offsets))
+        prms.append(prm)
+        y0s.append(y0)
+
+    nsmax = n + nabs
+    nst = kern.n_stats
+    CODE = np.zeros(R, dtype=np.int64)
+    TSTOP = np.zeros(R)
+    NOUT = np.zeros(R, dtype=np.int64)
+    NFEV = np.zeros(R, dtype=np.int64)
+    ST = np.zeros((R, nst))
+    XL = np.full((R, nsmax), np.nan)
+    kmax_all = max(b.size - 1 for b, _ in sched)
+    if chunk_size is None:
+        chunk_size = max(8, int(32e6 // (8 * max(kmax_all, 1) * n)))
+    chunk_size = max(1, int(chunk_size))
+    nprm = max(p.size for p in prms)
+    t_int = 0.0
+    import numba
+
+    old_threads = numba.get_num_threads()
+    if threads is not None:
+        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+    try:
+        for a in range(0, R, chunk_size):
+            idx = range(a, min(R, a + chunk_size))
+            c = len(idx)
+            kmax = max(sched[i][0].size - 1 for i in idx)
+            Y0 = np.zeros((c, nsmax))
+            BRK = np.empty((c, kmax + 1))
+            NSEG = np.empty(c, dtype=np.int64)
+            OFFS = np.zeros((c, kmax, n))
+            PRM = np.zeros((c, nprm))
+            for k, i in enumerate(idx):
+                br, off = sched[i]
+                BRK[k, : br.size] = br
+                BRK[k, br.size :] = br[-1]
+                NSEG[k] = br.size - 1
+                OFFS[k, : off.shape[0]] = off
+                Y0[k, : y0s[i].size] = y0s[i]
+                PRM[k, : prms[i].size] = prms[i]
+            sl = slice(a, a + c)
+            ti = time.perf_counter()
+            with numba.parallel_chunksize(1):
+                kern.module.integrate_batch(
+                    NS[sl].copy(),
+                    Y0,
+                    BRK,
+                    NSEG,
+                    OFFS,
+                    np.ascontiguousarray(times, dtype=float),
+                    float(rtol),
+                    float(atol),
+                    float(min(max_step, 1e300)),
+                    float(divergence_limit),
+                    PRM,
+                    CODE[sl],
+                    TSTOP[sl],
+                    NOUT[sl],
+                    NFEV[sl],
+                    ST[sl],
+                    XL[sl],
+                )
+            t_int += time.perf_counter() - ti
+    finally:
+        if threads is not None:
+            numba.set_num_threads(old_threads)
+
+    m = lay.m
+    none = NOUT == 0
+    three_mask = np.array([a_ == "three-level" for a_ in arch])
+    nan = np.nan
+    max_out = np.where(none, nan, ST[:, _S_MAXOUT])
+    fin_out = np.where(none, nan, ST[:, _S_LASTOUT])
+    max_ref = np.where(none | ~three_mask, nan, ST[:, _S_MAXREF])
+    max_trk = np.where(none | ~three_mask, nan, ST[:, _S_MAXTRK])
+    fin_trk = np.where(none | ~three_mask, nan, ST[:, _S_LASTTRK])
+    bounded = np.where(three_mask, ST[:, _S_MAXREF], ST[:, _S_MAXOUT])
+    held = (~none) & (bounded <= bounds * (1 + 1e-6) + 1e-9)
+    peak_w = np.where(none[:, None], nan, ST[:, _S_PEAKS : _S_PEAKS + m])
+    peak_x = np.where(none[:, None], nan, ST[:, _S_PEAKS + m : _S_PEAKS + m + n])
+    kinds = {0: Status.OK, 1: Status.SINGULAR, 2: Status.DIVERGED, 3: Status.DIVERGED, 4: Status.SINGULAR}
+    for i in range(R):
+        code = int(CODE[i])
+        status[i] = kinds[code]
+        if code:
+            msg = f"{status[i].value} at t = {TSTOP[i]:.6g}: {STATUS_CODES[code].split(': ', 1)[1]}"
+            if status[i] is Status.SINGULAR:
+                msg += f" (singular where {lin.singular_condition})"
+                if TSTOP[i] <= t0:
+                    msg += "; the start state is on the singular set"
+            if code == 2:
+                msg += f" (non-finite, or |x| beyond divergence_limit = {divergence_limit:g})"
+            message[i] = msg
+    xi_d = np.full((R, nabs), nan)
+    if np.any(three_mask):
+        xi_d[three_mask] = XL[three_mask, n : n + nabs]
+    xi_d[none] = nan
+    x_fin = XL[:, :n].copy()
+    x_fin[none] = nan
+    ext = _names(plant, lin)
+    return BatchResult(
+        status=tuple(status),
+        message=tuple(message),
+        t_stop=TSTOP,
+        t_final=np.where(none, nan, ST[:, _S_TLAST]),
+        x_final=x_fin,
+        xi_d_final=xi_d,
+        max_output_error=max_out,
+        final_output_error=fin_out,
+        max_reference_error=max_ref,
+        max_tracking_error=max_trk,
+        final_tracking_error=fin_trk,
+        bound=bounds,
+        bound_held=held,
+        peak_inputs=peak_w,
+        peak_states=peak_x,
+        singular_outputs=ST[:, _S_NSING].astype(np.int64),
+        rhs_evaluations=NFEV,
+        architecture=tuple(arch),
+        state_names=ext[0],
+        input_names=ext[1],
+        method="compiled (Dormand-Prince 5(4), batch)",
+        wall_time=time.perf_counter() - wall0,
+        integration_time=t_int,
+    )
+
+
+def _names(plant, lin) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(extended state names, plant input names) of a structure (memoized with the kernels)."""
+    key = ("names", plant.fingerprint)
+    hit = lin._engine_memo.get(key)
+    if hit is None:
+        hit = (tuple(plant.state_names) + tuple(lin.compensator_states), tuple(plant.input_names))
+        lin._engine_memo[key] = hit
+    return hit

@@ -123,9 +123,7 @@ def _check_interval(t0, tf) -> tuple[float, float]:
     if not (math.isfinite(t0f) and math.isfinite(tff)):
         raise ValueError(f"t0 and tf must be finite, got t0={t0f}, tf={tff}")
     if not tff > t0f:
-        raise ValueError(
-            f"the plan needs tf > t0, got t0={t0f:g}, tf={tff:g}; swap them or lengthen the interval"
-        )
+        raise ValueError(f"the plan needs tf > t0, got t0={t0f:g}, tf={tff:g}; swap them or lengthen the interval")
     return t0f, tff
 
 
@@ -136,9 +134,7 @@ def _check_names(names, dim: int) -> tuple[str, ...] | None:
         names = (names,)
     names = tuple(str(n) for n in names)
     if len(names) != dim:
-        raise ValueError(
-            f"names has {len(names)} entries for a plan of dimension {dim}: give one name per component"
-        )
+        raise ValueError(f"names has {len(names)} entries for a plan of dimension {dim}: give one name per component")
     if len(set(names)) != len(names):
         raise ValueError(f"names must be distinct, got {names}")
     return names
@@ -486,9 +482,7 @@ def polynomial(start, end, t0: float, tf: float, *, names=None, hold: bool = Fal
     a = _as_bc(start, "start")
     b = _as_bc(end, "end")
     if a.shape[1] != b.shape[1]:
-        raise ValueError(
-            f"start and end must have the same number of components, got {a.shape[1]} and {b.shape[1]}"
-        )
+        raise ValueError(f"start and end must have the same number of components, got {a.shape[1]} and {b.shape[1]}")
     duration = tf - t0
     coeffs = np.stack([_hermite_coeffs(a[:, i], b[:, i], duration) for i in range(a.shape[1])], axis=1)
     return PolynomialPlan(t0=t0, tf=tf, coeffs=coeffs, names=names, hold=hold)
@@ -510,9 +504,7 @@ def _resolve_outputs(lin: Linearization, outputs) -> tuple[int, ...]:
         elif str(o) in names:
             idx.append(names.index(str(o)))
         else:
-            raise ValueError(
-                f"{o!r} is not a flat output of {lin.system.name}; the flat outputs are {list(names)}"
-            )
+            raise ValueError(f"{o!r} is not a flat output of {lin.system.name}; the flat outputs are {list(names)}")
     if len(set(idx)) != len(idx):
         raise ValueError(f"outputs lists a flat output twice: {list(outputs)}")
     if not idx:
@@ -706,9 +698,7 @@ class FlatInverse:
         xi = np.asarray(xi, dtype=float)
         guess = np.asarray(guess, dtype=float)
         if xi.shape[-1:] != (n,) or guess.shape[-1:] != (n,):
-            raise ValueError(
-                f"xi and guess must have length {n} on the last axis, got {xi.shape} and {guess.shape}"
-            )
+            raise ValueError(f"xi and guess must have length {n} on the last axis, got {xi.shape} and {guess.shape}")
         shape = np.broadcast_shapes(xi.shape, guess.shape)
         xi2 = np.broadcast_to(xi, shape).reshape(-1, n)
         x = np.array(np.broadcast_to(guess, shape).reshape(-1, n))
@@ -1080,15 +1070,9 @@ class PlanReport:
 
     def extrema(self) -> dict[str, tuple[float, float]]:
         """``{name: (min, max)}`` for every state and input along the grid."""
-        out = {
-            n: (float(lo), float(hi))
-            for n, lo, hi in zip(self.state_names, self.x_min, self.x_max, strict=True)
-        }
+        out = {n: (float(lo), float(hi)) for n, lo, hi in zip(self.state_names, self.x_min, self.x_max, strict=True)}
         out.update(
-            {
-                n: (float(lo), float(hi))
-                for n, lo, hi in zip(self.input_names, self.w_min, self.w_max, strict=True)
-            }
+            {n: (float(lo), float(hi)) for n, lo, hi in zip(self.input_names, self.w_min, self.w_max, strict=True)}
         )
         return out
 
@@ -1117,9 +1101,7 @@ def _fixed_specs(lin: Linearization, planned: tuple[int, ...], fixed) -> dict[in
             raise ValueError(f"flat output {names[i]!r} is both planned and fixed; drop it from one of them")
         if isinstance(val, Plan):
             if val.dim != 1:
-                raise ValueError(
-                    f"fixed[{names[i]!r}] must be a plan of dimension 1, got dimension {val.dim}"
-                )
+                raise ValueError(f"fixed[{names[i]!r}] must be a plan of dimension 1, got dimension {val.dim}")
             spec[i] = val
         else:
             try:
@@ -1185,9 +1167,7 @@ def _grid(grid, t0: float, tf: float) -> np.ndarray:
         return np.linspace(t0, tf, int(grid))
     g = np.asarray(grid, dtype=float)
     if g.ndim != 1 or g.size < 2 or not np.all(np.isfinite(g)) or not np.all(np.diff(g) > 0):
-        raise ValueError(
-            "grid must be a number of points (int >= 2) or an increasing 1-d array of finite times"
-        )
+        raise ValueError("grid must be a number of points (int >= 2) or an increasing 1-d array of finite times")
     tol = 1e-9 * max(1.0, tf - t0, abs(t0), abs(tf))
     if g[0] < t0 - tol or g[-1] > tf + tol:
         raise ValueError(f"grid times must lie in [t0, tf] = [{t0:g}, {tf:g}], got [{g[0]:g}, {g[-1]:g}]")
@@ -1627,9 +1607,7 @@ def constrained(
         k += B.shape[1]
     for col, i in enumerate(idx):
         r = rs[i]
-        c0 += _cost_factor(duration, r) * float(
-            np.sum(wq * npoly.polyval(sq, npoly.polyder(p0[:, col], r)) ** 2)
-        )
+        c0 += _cost_factor(duration, r) * float(np.sum(wq * npoly.polyval(sq, npoly.polyder(p0[:, col], r)) ** 2))
     cost_scale = max(c0, 1e-12)
 
     def cost(c):
@@ -1759,9 +1737,7 @@ def constrained(
             np.zeros(nfree),
             jac=cost_grad,
             method="SLSQP",
-            constraints=[
-                {"type": "ineq", "fun": lambda c: -evaluate(c)[0], "jac": lambda c: -evaluate(c)[1]}
-            ],
+            constraints=[{"type": "ineq", "fun": lambda c: -evaluate(c)[0], "jac": lambda c: -evaluate(c)[1]}],
             options={"maxiter": int(max_iter), "ftol": 1e-10},
         )
         c_opt, nit, msg = res.x, int(res.nit), str(res.message)
@@ -1797,6 +1773,4 @@ def constrained(
             f"no feasible plan found after {nit} SLSQP iterations ({msg}): {where}. {_suggestions()}",
             report=report,
         )
-    return ConstrainedPlan(
-        t0=t0, tf=tf, coeffs=coeffs, names=names, hold=hold, report=report, fixed=fixed_named
-    )
+    return ConstrainedPlan(t0=t0, tf=tf, coeffs=coeffs, names=names, hold=hold, report=report, fixed=fixed_named)

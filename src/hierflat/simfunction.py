@@ -222,9 +222,7 @@ def certify_lemma1(
         problems.append("M is not symmetric positive definite")
     else:
         if not ratio <= 1 + tol:
-            problems.append(
-                f"M ≽ CᵀC fails (max ‖Ce‖²/eᵀMe = {ratio:.10g} > 1; λmin(M − CᵀC) = {min_out:.3g})"
-            )
+            problems.append(f"M ≽ CᵀC fails (max ‖Ce‖²/eᵀMe = {ratio:.10g} > 1; λmin(M − CᵀC) = {min_out:.3g})")
         if not cert >= lam * (1 - tol):
             problems.append(
                 f"the decay inequality (A+BK)ᵀM + M(A+BK) ≼ −2λM fails: M certifies decay "
@@ -283,8 +281,7 @@ def zero_lag_R(linear_system: SystemLike, abstraction: Abstraction, K: ArrayLike
     K = np.asarray(K, dtype=float)
     if sys.p != sys.m:
         raise ValueError(
-            f"R='zero_lag' needs as many outputs as inputs (got {sys.p} outputs, {sys.m} inputs); "
-            f"use R='min_gamma'"
+            f"R='zero_lag' needs as many outputs as inputs (got {sys.p} outputs, {sys.m} inputs); use R='min_gamma'"
         )
     Acl = sys.A + sys.B @ K
     PG = abstraction.P @ abstraction.G
@@ -782,8 +779,7 @@ def _check_pos(value, name: str) -> float:
 def _check_abstraction(sys: LinearSystem, ab: Abstraction, tol: float) -> None:
     if not isinstance(ab, Abstraction):
         raise TypeError(
-            f"abstraction must be a hierflat Abstraction (from hierflat.abstraction.abstract), "
-            f"got {type(ab).__name__}"
+            f"abstraction must be a hierflat Abstraction (from hierflat.abstraction.abstract), got {type(ab).__name__}"
         )
     same = (
         ab.system.A.shape == sys.A.shape
@@ -957,17 +953,14 @@ def simulation_function(
             raise ValueError(f"R must be 'min_gamma', 'zero_lag' or an {m} x {k} array, got {R!r}")
         if R == "zero_lag" and sys.p != m:
             raise ValueError(
-                f"R='zero_lag' needs as many outputs as inputs (got {sys.p} outputs, {m} inputs); "
-                f"use R='min_gamma'"
+                f"R='zero_lag' needs as many outputs as inputs (got {sys.p} outputs, {m} inputs); use R='min_gamma'"
             )
     else:
         R = np.array(R, dtype=float)
         if R.ndim == 1 and m == 1:
             R = R[None, :]
         if R.shape != (m, k) or not np.all(np.isfinite(R)):
-            raise ValueError(
-                f"R must be a finite {m} x {k} matrix (inputs x abstract inputs), got shape {R.shape}"
-            )
+            raise ValueError(f"R must be a finite {m} x {k} matrix (inputs x abstract inputs), got shape {R.shape}")
     if K is None:
         if region is None:
             region = (-3.0 * lam, 2.0 * lam)

@@ -119,7 +119,20 @@ class Result:
     rhs_evaluations: int = field(compare=False, default=0)
 
     def __post_init__(self):
-        for k in ("t", "x", "y", "eta", "xi", "xi_d", "y_d", "w", "w_ext", "output_error", "reference_error", "tracking_error"):
+        for k in (
+            "t",
+            "x",
+            "y",
+            "eta",
+            "xi",
+            "xi_d",
+            "y_d",
+            "w",
+            "w_ext",
+            "output_error",
+            "reference_error",
+            "tracking_error",
+        ):
             object.__setattr__(self, k, _ro(getattr(self, k)))
 
     @property
@@ -167,7 +180,9 @@ class Result:
             cols["tracking_error"] = self.tracking_error
         return pd.DataFrame(cols, index=pd.Index(self.t, name="t"))
 
-    def plot(self, states: Sequence[str] | None = None, *, labels: dict | None = None, ax=None, title: str | None = None):
+    def plot(
+        self, states: Sequence[str] | None = None, *, labels: dict | None = None, ax=None, title: str | None = None
+    ):
         """The paper's figure style: chosen states against t, planned outputs dashed.
 
         Parameters
@@ -218,8 +233,20 @@ class PlantLoop:
 
     @classmethod
     def build(cls, plant: ControlAffineSystem, design) -> PlantLoop:
+        """The plant prolonged as ``design`` (a Linearization) was; memoized on the design (immutable)."""
         if not isinstance(plant, ControlAffineSystem):
             raise TypeError(f"plant must be a ControlAffineSystem, got {type(plant).__name__}")
+        memo = getattr(design, "_engine_memo", None)
+        key = ("plant_loop", plant.fingerprint)
+        if memo is not None and key in memo:
+            return memo[key]
+        loop = cls._build(plant, design)
+        if memo is not None:
+            memo[key] = loop
+        return loop
+
+    @classmethod
+    def _build(cls, plant: ControlAffineSystem, design) -> PlantLoop:
         dsys = design.system
         if plant.state_names != dsys.state_names:
             raise ModelError(
@@ -358,10 +385,20 @@ def _plan_values(controller, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _v_sup(controller, t0: float, tf: float, times: np.ndarray) -> float:
-    """sup ‖v(t)‖ over the run, evaluated on a fine grid and the output times."""
-    grid = np.union1d(np.linspace(t0, tf, 2001), times)
-    _, V = _plan_values(controller, grid)
-    return float(np.max(np.linalg.norm(V, axis=-1)))
+    """sup ‖v(t)‖ over the run, evaluated on a fine grid and the output times (memoized per plan)."""
+    import hashlib
+
+    from .engine import _memo
+
+    def compute() -> float:
+        grid = np.union1d(np.linspace(t0, tf, 2001), times)
+        _, V = _plan_values(controller, grid)
+        return float(np.max(np.linalg.norm(V, axis=-1)))
+
+    digest = hashlib.blake2b(np.ascontiguousarray(times, dtype=float).tobytes(), digest_size=16).hexdigest()
+    ab = controller.simulation_function.abstraction
+    key = ("v_sup", float(t0), float(tf), digest, id(ab))
+    return _memo(controller.linearization, key, controller.plan, compute)
 
 
 def simulate(
@@ -488,8 +525,25 @@ def simulate(
         reason = unsupported_reason(controller, disturbance, tf)
         if reason is None:
             return _simulate_compiled(
-                plant, loop, controller, x0, c0, t0, tf, times, breaks, offsets, disturbance, three,
-                rtol, atol, max_step, divergence_limit, noise, dist, wall0,
+                plant,
+                loop,
+                controller,
+                x0,
+                c0,
+                t0,
+                tf,
+                times,
+                breaks,
+                offsets,
+                disturbance,
+                three,
+                rtol,
+                atol,
+                max_step,
+                divergence_limit,
+                noise,
+                dist,
+                wall0,
             )
         if method == "compiled":
             raise ValueError(
@@ -560,9 +614,28 @@ def simulate(
 
     T = np.array(out_t)
     S = np.array(out_s).reshape(len(out_t), -1)
-    return _assemble(controller, loop, T, S, nc, three, breaks, offsets, dist, status, message, t_stop,
-                     noise, method if isinstance(method, str) else method.__name__, x0, t0, tf, times,
-                     time.perf_counter() - wall0, counter[0])
+    return _assemble(
+        controller,
+        loop,
+        T,
+        S,
+        nc,
+        three,
+        breaks,
+        offsets,
+        dist,
+        status,
+        message,
+        t_stop,
+        noise,
+        method if isinstance(method, str) else method.__name__,
+        x0,
+        t0,
+        tf,
+        times,
+        time.perf_counter() - wall0,
+        counter[0],
+    )
 
 
 def _supported() -> str:
@@ -580,40 +653,91 @@ _ENGINE_STATUS = {
 }
 
 
-def _simulate_compiled(plant, loop, controller, x0, c0, t0, tf, times, breaks, offsets, disturbance, three,
-                       rtol, atol, max_step, divergence_limit, noise, dist, wall0) -> Result:
-    from .engine import kernels_for
+def _simulate_compiled(
+    plant,
+    loop,
+    controller,
+    x0,
+    c0,
+    t0,
+    tf,
+    times,
+    breaks,
+    offsets,
+    disturbance,
+    three,
+    rtol,
+    atol,
+    max_step,
+    divergence_limit,
+    noise,
+    dist,
+    wall0,
+) -> Result:
+    from .engine import kernels_for, run_single
 
     lin = controller.linearization
     kern = kernels_for(controller, plant)
     dconst = None if disturbance is None else np.asarray(disturbance, dtype=float)
-    mats, (tc, hw) = kern.mats(controller, dconst)
-    sc = np.array([tc, lin.singular_tol, 1.0 if three else 0.0, hw])
-    y0 = np.ascontiguousarray(np.concatenate([x0, c0]))
-    Y = np.full((times.size, y0.size), np.nan)
-    code, t_stop, nout, nfev = kern.module.integrate(
-        y0, np.ascontiguousarray(breaks, dtype=float), np.ascontiguousarray(offsets, dtype=float),
-        np.ascontiguousarray(times, dtype=float), float(rtol), float(atol), float(min(max_step, 1e300)),
-        float(divergence_limit), mats, sc, Y,
+    prm = kern.parameters(controller, dconst)
+    y0 = np.concatenate([x0, c0])
+    code, t_stop, nfev, T, S, W, _, _ = run_single(
+        kern, prm, y0, breaks, offsets, times, rtol, atol, max_step, divergence_limit
     )
-    T, S = times[:nout], Y[:nout]
-    seg = np.clip(np.searchsorted(breaks, T, side="right") - 1, 0, offsets.shape[0] - 1).astype(np.int64)
-    W = np.empty((nout, lin.m))
-    UV = np.empty((nout, len(controller.layout.abstracted)))
-    kern.module.commands(T, S, seg, offsets, mats, sc, W, UV)
-    status, what = _ENGINE_STATUS[int(code)]
+    status, what = _ENGINE_STATUS[code]
     message = "" if status is Status.OK else f"{status.value} at t = {t_stop:.6g}: {what}"
     if status is Status.SINGULAR:
         message += f" (singular where {lin.singular_condition})"
-    if int(code) == 2:
+    if code == 2:
         message += f" (non-finite, or |x| beyond divergence_limit = {divergence_limit:g})"
-    return _assemble(controller, loop, T, S, c0.size, three, breaks, offsets, dist, status, message, t_stop,
-                     noise, "compiled (Dormand-Prince 5(4))", x0, t0, tf, times,
-                     time.perf_counter() - wall0, int(nfev), w_ext=W)
+    return _assemble(
+        controller,
+        loop,
+        T,
+        S,
+        c0.size,
+        three,
+        breaks,
+        offsets,
+        dist,
+        status,
+        message,
+        t_stop,
+        noise,
+        "compiled (Dormand-Prince 5(4))",
+        x0,
+        t0,
+        tf,
+        times,
+        time.perf_counter() - wall0,
+        nfev,
+        w_ext=W,
+    )
 
 
-def _assemble(controller, loop, T, S, nc, three, breaks, offsets, dist, status, message, t_stop, noise,
-              method_name, x0, t0, tf, times, wall, nfev, w_ext=None) -> Result:
+def _assemble(
+    controller,
+    loop,
+    T,
+    S,
+    nc,
+    three,
+    breaks,
+    offsets,
+    dist,
+    status,
+    message,
+    t_stop,
+    noise,
+    method_name,
+    x0,
+    t0,
+    tf,
+    times,
+    wall,
+    nfev,
+    w_ext=None,
+) -> Result:
     lin = controller.linearization
     lay = controller.layout
     X = S[:, : loop.n] if S.size else np.zeros((0, loop.n))

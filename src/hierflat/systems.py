@@ -294,12 +294,14 @@ class ControlAffineSystem:
         """Number of outputs."""
         return self.outputs.shape[0]
 
-    @property
+    @cached_property
     def state_names(self) -> tuple[str, ...]:
+        """Names of the states, in order."""
         return tuple(str(s) for s in self.states)
 
-    @property
+    @cached_property
     def input_names(self) -> tuple[str, ...]:
+        """Names of the inputs, in order."""
         return tuple(str(s) for s in self.inputs)
 
     @property

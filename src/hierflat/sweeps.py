@@ -1,0 +1,1461 @@
+"""Robustness sweeps: thousands of scenario variations, one CSV row per run.
+
+:func:`sweep` runs a grid (or a random sample) of variations of a
+:class:`~hierflat.scenario.Scenario` — λ, gains, noise kind and magnitude,
+seed, initial-state perturbation, architecture — and appends one row per run
+to a CSV file as runs finish: the parameters, the status, the final and
+maximum output error, bound (7) and whether it held, peak inputs and states,
+and the wall time.  Every row carries a stable ``run_key`` (a hash of the
+base scenario and the run's parameters), so an interrupted sweep resumes
+where it stopped and re-running a finished sweep does no work.  A run that
+fails (singular, diverged, or an exception such as an infeasible LMI while
+designing) is recorded with its status and never stops the sweep.
+
+Execution (``executor=``):
+
+* ``"batch"`` — in this process: runs that share a design are integrated
+  together by the compiled batch kernel
+  (:func:`hierflat.engine.simulate_batch`), in parallel over runs;
+* ``"processes"`` — local worker processes, each running batches;
+* ``"dask"`` — a Dask cluster (``scheduler="tcp://host:8786"`` or a
+  ``distributed.Client``), each task a batch;
+* ``"auto"`` (default) — ``"dask"`` when a scheduler is given, else
+  ``"batch"`` up to 2,000 pending runs and ``"processes"`` beyond.
+
+Every executor runs the same batches through the same code, so a sweep gives
+identical rows (the wall time aside) wherever it runs.
+
+Grid parameters
+---------------
+``decay``
+    λ of eq. (3) (positive numbers).
+``K``
+    ``"synthesize"``, a gain matrix or ``{"per_chain": [...], "scale": s}``.
+``architecture``
+    ``"two-level"`` or ``"three-level"`` (``two_level``/``three_level`` accepted).
+``noise_kind``, ``noise_magnitude``, ``noise_rate``, ``seed``
+    Measurement noise: ``"none"``, ``"constant"`` (a bias of
+    ``noise_magnitude`` on every measured state), ``"uniform"`` (in
+    ``[-a, a]``) or ``"gaussian"`` (std ``a``), sampled at ``noise_rate`` Hz
+    (default: the base scenario's, else 100) with seed ``seed``.
+``noise``
+    A whole noise specification, as in a scenario file.
+``x0_offset.<state>``
+    Added to that component of the start state (e.g. ``x0_offset.z``).
+``x0_perturbation``, ``x0_seed``
+    A uniform random perturbation in ``[-a, a]`` of every plant state, drawn
+    with ``x0_seed`` (default: ``seed``, else 0).
+any other scenario field
+    ``tracking_gains``, ``R``, ``region``, ``plan``, ``disturbance``, ... —
+    passed to :meth:`Scenario.with_changes`.
+
+Start-state perturbations are applied to the run, not to the plan: the plan
+is the one the base scenario makes from its own ``x0`` (an initial-state
+error, as in the paper's x(t0) versus x_e(t0)).
+
+Columns of the file
+-------------------
+``run_key``, ``scenario``, one column per grid parameter (JSON for lists and
+mappings), then ``status`` (``ok``, ``diverged``, ``singular``, ``error``),
+``error_type`` and ``message`` (why a run failed, e.g. ``InfeasibleLMIError``
+when Lemma 1 has no solution for that λ and K), ``architecture``,
+``final_error`` and ``max_error`` (‖y − η‖ at the last and worst output
+time), ``bound`` (eq. 7), ``bound_held`` (the run finished and its bounded
+error stayed below the bound: ‖y − η‖ two-level, ‖y_d − η‖ three-level),
+``max_tracking_error`` and ``final_tracking_error`` (three-level ‖y − y_d‖),
+``t_stop``, ``peak_<input>`` (max |w_j| reaching the plant), ``peak_abs_<state>``
+(max |x_i| of each plant state: attitude, velocities, ...),
+``rhs_evaluations`` and ``wall_time`` (seconds; for runs integrated together,
+the batch's time shared in proportion to their right-hand-side evaluations).
+Errors and peaks are evaluated at the scenario's output times (``solver.t_eval``;
+default 100 per unit time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import io
+import itertools
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "sweep",
+    "SweepResult",
+    "AccuracyCheck",
+    "check_sample",
+    "expand_grid",
+    "run_key",
+    "parse_grid",
+    "load_sweep",
+    "plot_sweep",
+    "add_sweep_arguments",
+    "add_plot_arguments",
+    "cli_sweep",
+    "cli_plot",
+]
+
+_NOISE_KINDS = ("none", "constant", "uniform", "gaussian")
+_RUN_LEVEL = ("noise", "noise_kind", "noise_magnitude", "noise_rate", "seed", "x0", "x0_perturbation", "x0_seed")
+_NOT_IN_GRID = ("name", "description", "noise_on_compensator", "solver", "model", "design_model")
+#: Pending runs up to which ``executor="auto"`` stays in this process.
+AUTO_BATCH_LIMIT = 2000
+_STATUSES = ("ok", "diverged", "singular", "error")
+
+
+# =========================================================================== results
+@dataclass(frozen=True)
+class SweepResult:
+    """What :func:`sweep` did.
+
+    Attributes
+    ----------
+    path : Path
+        The CSV file (one row per run).
+    runs : int
+        Distinct runs in the sweep.
+    skipped : int
+        Runs already in the file when the sweep started (not run again).
+    computed : int
+        Runs computed by this call.
+    failed : int
+        Of those, runs whose status is not ``ok``.
+    executor : str
+        How they ran.
+    wall_time : float
+        Seconds this call took.
+    """
+
+    path: Path
+    runs: int
+    skipped: int
+    computed: int
+    failed: int
+    executor: str
+    wall_time: float
+
+    def to_pandas(self):
+        """The whole sweep file as a ``pandas.DataFrame``."""
+        return load_sweep(self.path)
+
+    def __str__(self) -> str:
+        return (
+            f"sweep {self.path}: {self.runs} runs ({self.skipped} already done, {self.computed} computed, "
+            f"{self.failed} not ok) with {self.executor} in {self.wall_time:.2f} s"
+        )
+
+
+@dataclass(frozen=True)
+class AccuracyCheck:
+    """Sweep rows compared with a tight-tolerance reference solution (see :func:`check_sample`).
+
+    Attributes
+    ----------
+    run_keys : tuple of str
+        The rows checked.
+    max_final_error_deviation, max_max_error_deviation : float
+        Largest ``|row − reference|`` of the final and the maximum output error.
+    status_agrees : bool
+        Whether every checked row has the reference's status.
+    tolerance : float
+    passed : bool
+    reference : str
+        The reference method and tolerances.
+    """
+
+    run_keys: tuple[str, ...]
+    max_final_error_deviation: float
+    max_max_error_deviation: float
+    status_agrees: bool
+    tolerance: float
+    passed: bool
+    reference: str
+
+    def __str__(self) -> str:
+        return (
+            f"accuracy check on {len(self.run_keys)} runs against {self.reference}: "
+            f"max |final error - ref| = {self.max_final_error_deviation:.2e}, "
+            f"max |max error - ref| = {self.max_max_error_deviation:.2e}, statuses agree: {self.status_agrees} "
+            f"-> {'passed' if self.passed else 'FAILED'} (tolerance {self.tolerance:g})"
+        )
+
+
+# =========================================================================== the base scenario
+def _resolve_base(base, scenario: str | None):
+    from .scenario import BuiltScenario, Scenario, load_scenarios
+
+    if isinstance(base, BuiltScenario):
+        base = base.scenario
+    if isinstance(base, Scenario):
+        if scenario is not None and scenario != base.name:
+            raise ValueError(f"scenario={scenario!r} was given with a Scenario named {base.name!r}; drop scenario=")
+        return base
+    if isinstance(base, (str, Path)) or hasattr(base, "__fspath__"):
+        scen = load_scenarios(base)
+        if scenario is None:
+            if len(scen) != 1:
+                raise ValueError(
+                    f"{base} holds {len(scen)} scenarios ({', '.join(scen)}); say which to sweep with "
+                    f"scenario='name' (--scenario NAME on the command line)"
+                )
+            return next(iter(scen.values()))
+        if scenario not in scen:
+            raise ValueError(f"no scenario {scenario!r} in {base}; scenarios: {', '.join(scen)}")
+        return scen[scenario]
+    raise TypeError(
+        f"base must be a Scenario, a BuiltScenario, or a scenario file path/shipped name (with scenario=...), "
+        f"got {type(base).__name__}"
+    )
+
+
+def _base_fingerprint(base) -> str:
+    data = {"name": base.name, "scenario": base.to_dict()}
+    return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+# =========================================================================== grids
+def _fail(param: str, msg: str) -> ValueError:
+    return ValueError(f"grid parameter {param!r}: {msg}")
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def _plain(v):
+    if isinstance(v, np.ndarray):
+        return _plain(v.tolist())
+    if isinstance(v, (np.floating,)):
+        return float(v)
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, Mapping):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v
+
+
+def _check_value(param: str, v, base):
+    """Validate one grid value; returns it in plain form.  Design-level values are tried on ``base``."""
+    v = _plain(v)
+    if param == "decay":
+        if not (_is_num(v) and math.isfinite(v) and v > 0):
+            raise _fail(param, f"values must be positive numbers (λ of eq. 3), got {v!r}")
+        return float(v)
+    if param in ("noise_magnitude", "x0_perturbation"):
+        if not (_is_num(v) and math.isfinite(v) and v >= 0):
+            raise _fail(param, f"values must be numbers >= 0, got {v!r}")
+        return float(v)
+    if param == "noise_rate":
+        if not (_is_num(v) and math.isfinite(v) and v > 0):
+            raise _fail(param, f"values must be positive sample rates in Hz, got {v!r}")
+        return float(v)
+    if param in ("seed", "x0_seed"):
+        if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 0):
+            raise _fail(param, f"values must be integers >= 0, got {v!r}")
+        return int(v)
+    if param == "noise_kind":
+        if v not in _NOISE_KINDS:
+            raise _fail(param, f"values must be one of {', '.join(_NOISE_KINDS)}, got {v!r}")
+        return v
+    if param.startswith("x0_offset."):
+        if not (_is_num(v) and math.isfinite(v)):
+            raise _fail(param, f"values must be finite numbers, got {v!r}")
+        return float(v)
+    if param == "architecture" and isinstance(v, str):
+        v = v.replace("_", "-")
+    # a scenario field: let the scenario layer validate it
+    from .scenario import ScenarioError
+
+    trial = {param: v}
+    if param in ("tracking_gains", "xi_d0"):  # three-level fields: valid for the three-level runs of the grid
+        trial["architecture"] = "three-level"
+    try:
+        base.with_changes(**_design_changes(trial))
+    except ScenarioError as exc:
+        # reject the value itself; a clash with another field may be resolved by another swept
+        # parameter, and otherwise becomes the status of the runs concerned
+        if param in exc.path.replace("[", ".").split("."):
+            raise _fail(param, f"value {v!r} is not valid: {exc}") from None
+    return v
+
+
+def _check_param(param, base) -> None:
+    from .scenario import _FIELDS
+
+    if not isinstance(param, str) or not param:
+        raise ValueError(f"grid keys must be parameter names (strings), got {param!r}")
+    if param in _RUN_LEVEL or param.startswith("x0_offset."):
+        return
+    if param in _NOT_IN_GRID or param not in _FIELDS:
+        import difflib
+
+        known = ["decay", "K", "architecture", "noise_kind", "noise_magnitude", "noise_rate", "seed", "noise",
+                 "x0_offset.<state>", "x0_perturbation", "x0_seed"]  # fmt: skip
+        others = [f for f in _FIELDS if f not in known and f not in _NOT_IN_GRID]
+        close = difflib.get_close_matches(param, known + others, n=1)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        why = "cannot be swept" if param in _NOT_IN_GRID else "is not a sweep parameter"
+        raise ValueError(f"grid parameter {param!r} {why}; {hint}parameters: {', '.join(known + others)}")
+
+
+def _distribution(param: str, spec: Mapping, rng, n: int):
+    if len(spec) != 1:
+        raise _fail(param, f"a distribution is one of {{'uniform': [lo, hi]}}, {{'loguniform': [lo, hi]}}, "
+                           f"{{'randint': [lo, hi]}}, got {dict(spec)!r}")  # fmt: skip
+    ((kind, lim),) = spec.items()
+    if kind not in ("uniform", "loguniform", "randint") or not (isinstance(lim, (list, tuple)) and len(lim) == 2):
+        raise _fail(param, f"unknown distribution {dict(spec)!r}; use uniform, loguniform or randint with [lo, hi]")
+    lo, hi = lim
+    if not (_is_num(lo) and _is_num(hi) and hi >= lo):
+        raise _fail(param, f"distribution limits must be numbers with hi >= lo, got {lim!r}")
+    if kind == "uniform":
+        return [float(x) for x in rng.uniform(lo, hi, n)]
+    if kind == "loguniform":
+        if lo <= 0:
+            raise _fail(param, f"loguniform needs lo > 0, got {lim!r}")
+        return [float(x) for x in np.exp(rng.uniform(np.log(lo), np.log(hi), n))]
+    return [int(x) for x in rng.integers(int(lo), int(hi) + 1, n)]
+
+
+def expand_grid(base, grid: Mapping[str, Any] | None = None, samples: int | None = None, *, seed: int = 0):
+    """The runs of a sweep: ``[(run_key, params), ...]`` in a deterministic order, duplicates removed.
+
+    Parameters
+    ----------
+    base : Scenario
+    grid : mapping of parameter name to a list of values
+        A full factorial grid (the product of the lists), or with ``samples``,
+        the values to draw from: a list (uniform choice) or a distribution
+        ``{"uniform": [lo, hi]}``, ``{"loguniform": [lo, hi]}``,
+        ``{"randint": [lo, hi]}``.
+    samples : int, optional
+        Draw this many runs at random instead of the full grid.
+    seed : int
+        Seed of the random sample.
+
+    Raises
+    ------
+    ValueError
+        A bad grid; the message names the parameter.
+
+    Examples
+    --------
+    >>> runs = expand_grid(base, {"decay": [1.0, 3.0], "noise_magnitude": [0.0, 0.1]})   # doctest: +SKIP
+    >>> len(runs), runs[0][1]                                                            # doctest: +SKIP
+    (4, {'decay': 1.0, 'noise_magnitude': 0.0})
+    """
+    grid = {} if grid is None else grid
+    if not isinstance(grid, Mapping):
+        raise TypeError(f"grid must be a mapping of parameter name to a list of values, got {type(grid).__name__}")
+    params = list(grid)
+    for p in params:
+        _check_param(p, base)
+    if ("noise" in grid) and any(k in grid for k in ("noise_kind", "noise_magnitude", "noise_rate")):
+        raise ValueError("grid parameter 'noise' cannot be combined with noise_kind/noise_magnitude/noise_rate; "
+                         "use one form")  # fmt: skip
+    if "x0" in grid and ("x0_perturbation" in grid or any(p.startswith("x0_offset.") for p in grid)):
+        raise ValueError("grid parameter 'x0' cannot be combined with x0_offset.* or x0_perturbation; use one form")
+    if samples is not None:
+        if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
+            raise ValueError(f"samples must be a positive integer (the number of random runs), got {samples!r}")
+        if not grid:
+            raise ValueError("samples needs a grid to draw from: give grid={'decay': {'uniform': [1, 5]}, ...}")
+    columns: dict[str, list] = {}
+    rng = np.random.default_rng(seed)
+    for p in params:
+        vals = grid[p]
+        if isinstance(vals, Mapping) and samples is not None:
+            columns[p] = [_check_value(p, v, base) for v in _distribution(p, vals, rng, int(samples))]
+            continue
+        if isinstance(vals, Mapping):
+            raise _fail(p, f"a distribution ({dict(vals)!r}) needs samples=N (random sampling); a full grid "
+                           f"takes a list of values")  # fmt: skip
+        if isinstance(vals, (str, bytes)) or not isinstance(vals, (list, tuple, np.ndarray, range)):
+            raise _fail(p, f"expected a list of values, got {vals!r}; write {p}: [{vals!r}] for one value")
+        vals = list(vals)
+        if not vals:
+            raise _fail(p, "the list of values is empty; give at least one value")
+        checked = []
+        memo: dict[str, Any] = {}
+        for v in vals:
+            k = json.dumps(_plain(v), sort_keys=True, default=str)
+            if k not in memo:
+                memo[k] = _check_value(p, v, base)
+            checked.append(memo[k])
+        if samples is not None:
+            idx = rng.integers(0, len(checked), int(samples))
+            columns[p] = [checked[i] for i in idx]
+        else:
+            columns[p] = checked
+    if samples is not None:
+        combos = [tuple(columns[p][i] for p in params) for i in range(int(samples))]
+    else:
+        combos = list(itertools.product(*(columns[p] for p in params))) if params else [()]
+    fp = _base_fingerprint(base)
+    out, seen = [], set()
+    for combo in combos:
+        prm = dict(zip(params, combo))
+        key = run_key(fp, prm)
+        if key in seen:
+            continue
+        seen.add(key)
+        out.append((key, prm))
+    return out
+
+
+def run_key(base_fingerprint: str, params: Mapping[str, Any]) -> str:
+    """The stable key of a run: a hash of the base scenario's fingerprint and the run's parameters."""
+    text = json.dumps({"base": base_fingerprint, "params": _plain(dict(params))}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _split(params: Mapping[str, Any]) -> tuple[dict, dict]:
+    design, run = {}, {}
+    for k, v in params.items():
+        if k in _RUN_LEVEL or k.startswith("x0_offset."):
+            run[k] = v
+        else:
+            design[k] = v
+    return design, run
+
+
+# =========================================================================== running one batch
+def _noise_for(run: Mapping[str, Any], base_noise):
+    """The noise object of a run (None: no noise) from its parameters and the scenario's noise."""
+    from .noise import ConstantBias, GaussianNoise, UniformNoise
+    from .scenario import _as_data
+
+    if "noise" in run:
+        spec = run["noise"]
+        if spec is None:
+            return None
+        kind = spec.get("kind")
+        if kind == "constant":
+            return ConstantBias(spec["value"])
+        if kind == "uniform":
+            return UniformNoise(spec["magnitude"], rate=float(spec.get("rate", 100.0)), seed=int(spec.get("seed", 0)))
+        return GaussianNoise(spec["std"], rate=float(spec.get("rate", 100.0)), seed=int(spec.get("seed", 0)))
+    keys = ("noise_kind", "noise_magnitude", "noise_rate", "seed")
+    if not any(k in run for k in keys):
+        return base_noise
+    bspec = _as_data(base_noise) if base_noise is not None else {}
+    kind = run.get("noise_kind", bspec.get("kind"))
+    if kind is None:
+        raise ValueError(
+            "the base scenario has no noise and the grid gives no noise_kind; add noise_kind to the grid "
+            "(none, constant, uniform, gaussian)"
+        )
+    if kind == "none":
+        return None
+    amp_key = {"constant": "value", "uniform": "magnitude", "gaussian": "std"}[kind]
+    if "noise_magnitude" in run:
+        amp = run["noise_magnitude"]
+    elif bspec.get("kind") == kind:
+        amp = bspec[amp_key]
+    else:
+        raise ValueError(f"noise_kind {kind!r} needs a magnitude: add noise_magnitude to the grid")
+    rate = float(run.get("noise_rate", bspec.get("rate", 100.0)))
+    seed = int(run.get("seed", bspec.get("seed", 0)))
+    if kind == "constant":
+        return ConstantBias(amp)
+    if kind == "uniform":
+        return UniformNoise(amp, rate=rate, seed=seed)
+    return GaussianNoise(amp, rate=rate, seed=seed)
+
+
+def _x0_for(run: Mapping[str, Any], built, names: Sequence[str] | None = None) -> np.ndarray:
+    """The start state of a run: the scenario's x0 with the run's offsets and perturbation."""
+    x0 = np.array(built.x0, dtype=float)
+    names = list(built.linearization.extended_system.state_names) if names is None else list(names)
+    if "x0" in run:
+        v = np.asarray(run["x0"], dtype=float).ravel()
+        if v.size != x0.size:
+            raise ValueError(f"grid parameter 'x0': has {v.size} components, expected {x0.size} ({names})")
+        return v
+    for k, v in run.items():
+        if k.startswith("x0_offset."):
+            nm = k.split(".", 1)[1]
+            if nm not in names:
+                raise ValueError(f"grid parameter {k!r}: no state {nm!r}; states: {names}")
+            x0[names.index(nm)] += float(v)
+    a = float(run.get("x0_perturbation", 0.0))
+    if a > 0:
+        rng = np.random.default_rng(int(run.get("x0_seed", run.get("seed", 0))))
+        n0 = built.plant.n
+        x0[:n0] += rng.uniform(-a, a, n0)
+    return x0
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, (bool, np.bool_)):
+        return "True" if v else "False"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, str):
+        return v
+    return json.dumps(_plain(v), sort_keys=True)
+
+
+def _fmt_param(v) -> str:
+    """A parameter value as a CSV cell: JSON, except a word that JSON would not read back as itself."""
+    v = _plain(v)
+    if isinstance(v, str):
+        try:
+            json.loads(v)
+        except ValueError:
+            return v
+    return json.dumps(v, sort_keys=True)
+
+
+def _parse_param(cell: str):
+    try:
+        return json.loads(cell)
+    except ValueError:
+        return cell
+
+
+def _read_rows(path) -> list[dict]:
+    """The complete rows of a sweep file as dicts, parameters parsed back (``row["params"]``)."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        reader = csv.reader(fh)
+        header = next(reader)
+        i_status = header.index("status")
+        params = header[2:i_status]
+        out = []
+        for cells in reader:
+            if len(cells) != len(header):
+                continue
+            row = dict(zip(header, cells))
+            row["params"] = {k: _parse_param(row[k]) for k in params}
+            out.append(row)
+    return out
+
+
+def _design_changes(design: Mapping[str, Any]) -> dict:
+    """The scenario changes of a design; a two-level design drops the three-level-only fields."""
+    changes = dict(design)
+    if changes.get("architecture") == "two-level":
+        changes.setdefault("tracking_gains", None)
+        changes.setdefault("xi_d0", None)
+        if changes["tracking_gains"] is not None and "tracking_gains" in design:
+            changes["tracking_gains"] = None  # swept for the three-level runs; not used by two-level ones
+    return changes
+
+
+def _error_row(key, params, exc: BaseException, wall: float) -> dict:
+    cause = exc.__cause__ if exc.__cause__ is not None else exc
+    return {
+        "run_key": key,
+        "params": params,
+        "status": "error",
+        "error_type": type(cause).__name__,
+        "message": f"{type(exc).__name__}: {exc}".replace("\n", " "),
+        "wall_time": wall,
+    }
+
+
+def _result_row(key, params, *, status, message, arch, final, mx, bound, held, max_trk, fin_trk, t_stop,
+                peaks_w, peaks_x, nfev, wall) -> dict:  # fmt: skip
+    return {
+        "run_key": key,
+        "params": params,
+        "status": status,
+        "error_type": "",
+        "message": message.replace("\n", " "),
+        "architecture": arch,
+        "final_error": final,
+        "max_error": mx,
+        "bound": bound,
+        "bound_held": bool(held) and status == "ok",
+        "max_tracking_error": max_trk,
+        "final_tracking_error": fin_trk,
+        "t_stop": t_stop,
+        "peak_inputs": [float(v) for v in peaks_w],
+        "peak_states": [float(v) for v in peaks_x],
+        "rhs_evaluations": int(nfev),
+        "wall_time": wall,
+    }
+
+
+def _run_group(scenario, design: Mapping, runs: Sequence[tuple[str, dict]], cache: dict, threads: int | None,
+               on_rows=None) -> list[dict]:  # fmt: skip
+    """Build one design and run its runs (compiled batch when possible); one row dict per run."""
+    from .engine import RunSpec, simulate_batch, unsupported_reason
+    from .simulation import Status
+
+    rows: list[dict] = []
+    t0 = time.perf_counter()
+    try:
+        sc = scenario.with_changes(**_design_changes(design)) if design else scenario
+        built = sc.build(cache)
+    except Exception as exc:  # a design failure is this group's status, never the sweep's end
+        wall = (time.perf_counter() - t0) / max(len(runs), 1)
+        rows = [_error_row(k, p, exc, wall) for k, p in runs]
+        if on_rows is not None:
+            on_rows(rows)
+        return rows
+    kw = built.simulate_kwargs
+    n_plant = built.plant.n
+    names = built.linearization.extended_system.state_names
+    prepared = []
+    for k, p in runs:
+        t1 = time.perf_counter()
+        try:
+            _, run = _split(p)
+            prepared.append((k, p, _x0_for(run, built, names), _noise_for(run, kw["noise"])))
+        except Exception as exc:
+            rows.append(_error_row(k, p, exc, time.perf_counter() - t1))
+    ctl = built.controller
+    compiled = kw["method"] in ("auto", "compiled")
+    compiled = compiled and unsupported_reason(ctl, kw["disturbance"], built.t_span[1]) is None
+    if compiled and prepared:
+        specs = [RunSpec(ctl, x0, noise=nz, disturbance=kw["disturbance"]) for _, _, x0, nz in prepared]
+        t1 = time.perf_counter()
+        try:
+            res = simulate_batch(
+                built.plant,
+                specs,
+                built.t_span,
+                t_eval=kw["t_eval"],
+                rtol=kw["rtol"],
+                atol=kw["atol"],
+                noise_on_compensator=kw["noise_on_compensator"],
+                divergence_limit=kw["divergence_limit"],
+                max_step=kw["max_step"],
+                threads=threads,
+            )
+        except Exception:  # e.g. a bad noise value in one run: run them one by one to find it
+            compiled = False
+        else:
+            wall = time.perf_counter() - t1
+            share = res.rhs_evaluations / max(int(res.rhs_evaluations.sum()), 1)
+            for i, (k, p, _, _) in enumerate(prepared):
+                rows.append(_result_row(
+                    k, p, status=res.status[i].value, message=res.message[i], arch=res.architecture[i],
+                    final=res.final_output_error[i], mx=res.max_output_error[i], bound=res.bound[i],
+                    held=res.bound_held[i], max_trk=res.max_tracking_error[i], fin_trk=res.final_tracking_error[i],
+                    t_stop=res.t_stop[i], peaks_w=res.peak_inputs[i], peaks_x=res.peak_states[i, :n_plant],
+                    nfev=res.rhs_evaluations[i], wall=wall * share[i],
+                ))  # fmt: skip
+    if not compiled:
+        from .errors import SingularityError
+
+        for k, p, x0, nz in prepared:
+            t1 = time.perf_counter()
+            try:
+                r = built.run(x0=x0, noise=nz)
+            except SingularityError as exc:
+                rows.append({**_error_row(k, p, exc, time.perf_counter() - t1), "status": "singular"})
+                continue
+            except Exception as exc:
+                rows.append(_error_row(k, p, exc, time.perf_counter() - t1))
+                continue
+            three = r.tracking_error is not None
+            rows.append(_result_row(
+                k, p, status=r.status.value, message=r.message, arch=r.architecture, final=r.final_output_error,
+                mx=r.max_output_error, bound=r.bound, held=r.bound_held and r.status is Status.OK,
+                max_trk=r.max_tracking_error if three else math.nan,
+                fin_trk=float(r.tracking_error[-1]) if three and r.tracking_error.size else math.nan,
+                t_stop=r.t_stop,
+                peaks_w=np.nanmax(np.abs(r.w), axis=0) if r.w.shape[0] else np.full(r.w.shape[1], math.nan),
+                peaks_x=np.max(np.abs(r.x[:, :n_plant]), axis=0) if r.x.shape[0] else np.full(n_plant, math.nan),
+                nfev=r.rhs_evaluations, wall=time.perf_counter() - t1,
+            ))  # fmt: skip
+    if on_rows is not None:
+        on_rows(rows)
+    return rows
+
+
+#: Design cache of a worker process (processes and Dask executors): linearizations and simulation
+#: functions are deterministic functions of their keys, so the cache never changes results.
+_WORKER_CACHE: dict = {}
+
+
+def _run_task(task: Mapping[str, Any]) -> list[dict]:
+    """A worker's unit of work: one design, a chunk of its runs (processes and Dask executors)."""
+    from .scenario import Scenario
+
+    sc = Scenario.from_dict(task["name"], task["data"], source=task["source"])
+    key = task["cache_key"]
+    if key not in _WORKER_CACHE and len(_WORKER_CACHE) >= 4:  # long-lived workers: keep the last few sweeps
+        _WORKER_CACHE.pop(next(iter(_WORKER_CACHE)))
+    cache = _WORKER_CACHE.setdefault(key, {})
+    return _run_group(sc, task["design"], task["runs"], cache, threads=1)
+
+
+# =========================================================================== the CSV file
+class _Sheet:
+    """The sweep file, held under an exclusive lock: existing run keys, then complete rows appended, flushed.
+
+    A partial last line (a write cut off by a kill) is dropped when the file is opened.
+    """
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._fh = None
+        self._writer = None
+        self._created = False
+
+    def open(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._created = not self.path.exists()
+        self._fh = open(self.path, "a", newline="", encoding="utf-8")
+        try:
+            import fcntl
+
+            fcntl.flock(self._fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except ImportError:  # pragma: no cover - not on POSIX: no lock
+            pass
+        except OSError:
+            self._fh.close()
+            self._fh = None
+            raise RuntimeError(f"another sweep is writing {self.path}; wait for it or write to another file") from None
+
+    def existing(self, params: list[str]) -> tuple[list[str] | None, set[str]]:
+        """Header and run keys of the complete rows already in the file."""
+        raw = self.path.read_bytes()
+        complete = raw if raw.endswith(b"\n") or not raw else raw[: raw.rfind(b"\n") + 1]
+        if len(complete) != len(raw):  # an interrupted write: drop the partial last line
+            with open(self.path, "r+b") as fh:
+                fh.truncate(len(complete))
+        reader = csv.reader(io.StringIO(complete.decode("utf-8")))
+        header = next(reader, None)
+        if header is None:
+            return None, set()
+        ok = len(header) > 2 and header[:2] == ["run_key", "scenario"] and "status" in header
+        if not ok or header[2 : header.index("status")] != list(params):
+            got = header[2 : header.index("status")] if ok else header[:4]
+            raise ValueError(
+                f"{self.path} holds another sweep (parameters {got}, this one sweeps {list(params)}); write to "
+                f"another file (out=...) or delete it"
+            )
+        return header, {row[0] for row in reader if len(row) == len(header)}
+
+    def start(self, columns: list[str], header: list[str] | None) -> None:
+        if header is not None and header != columns:
+            raise ValueError(
+                f"{self.path} holds a sweep with other columns ({len(header)}) than this one ({len(columns)}: the "
+                f"model's inputs and states differ); write to another file (out=...) or delete it"
+            )
+        self._writer = csv.writer(self._fh, lineterminator="\n")
+        if header is None:
+            self._writer.writerow(columns)
+            self._fh.flush()
+
+    def append(self, cells: list[list[str]]) -> None:
+        for c in cells:
+            self._writer.writerow(c)
+        self._fh.flush()
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+            if self._created and self.path.stat().st_size == 0:  # nothing was written: leave no file behind
+                self.path.unlink()
+
+
+_RESULT_COLUMNS = ("status", "error_type", "message", "architecture", "final_error", "max_error", "bound",
+                   "bound_held", "max_tracking_error", "final_tracking_error", "t_stop")  # fmt: skip
+
+
+def _result_columns(params: Sequence[str]) -> list[str]:
+    # a swept architecture is already a parameter column
+    return [c for c in _RESULT_COLUMNS if c not in params]
+
+
+def _columns(params: list[str], input_names, state_names) -> list[str]:
+    cols = ["run_key", "scenario", *params, *_result_columns(params)]
+    cols += [f"peak_{nm}" for nm in input_names]
+    cols += [f"peak_abs_{nm}" for nm in state_names]
+    cols += ["rhs_evaluations", "wall_time"]
+    return cols
+
+
+def _cells(row: dict, scen_name: str, params: list[str], n_in: int, n_st: int) -> list[str]:
+    p = row["params"]
+    out = [row["run_key"], scen_name, *[_fmt_param(p.get(k)) for k in params]]
+    failed = "architecture" not in row  # the run failed before it could run
+    vals = {"status": row["status"], "error_type": row["error_type"], "message": row["message"]}
+    if not failed:
+        vals.update(
+            architecture=row["architecture"], final_error=_fmt(row["final_error"]), max_error=_fmt(row["max_error"]),
+            bound=_fmt(row["bound"]), bound_held=_fmt(row["bound_held"]),
+            max_tracking_error=_fmt(row["max_tracking_error"]),
+            final_tracking_error=_fmt(row["final_tracking_error"]), t_stop=_fmt(row["t_stop"]),
+        )  # fmt: skip
+    out += [vals.get(c, "") for c in _result_columns(params)]
+    out += [""] * (n_in + n_st) if failed else [_fmt(v) for v in (*row["peak_inputs"], *row["peak_states"])]
+    out += ["" if failed else _fmt(row["rhs_evaluations"]), _fmt(row["wall_time"])]
+    return out
+
+
+def load_sweep(path):
+    """A sweep file as a ``pandas.DataFrame`` (one row per run).
+
+    Examples
+    --------
+    >>> df = load_sweep("sweep.csv")                           # doctest: +SKIP
+    >>> df.groupby("decay")["max_error"].max()                 # doctest: +SKIP
+    """
+    import pandas as pd
+
+    return pd.read_csv(path, keep_default_na=True)
+
+
+# =========================================================================== progress
+class _Progress:
+    """A plain-text progress line on stderr: done/total, rate and ETA."""
+
+    def __init__(self, total: int, enabled: bool, label: str = "sweep", stream=None):
+        self.total = total
+        self.done = 0
+        self.enabled = enabled and total > 0
+        self.stream = stream if stream is not None else sys.stderr
+        self.label = label
+        self.t0 = time.perf_counter()
+        self._last = 0.0
+
+    def _tty(self) -> bool:
+        return bool(getattr(self.stream, "isatty", lambda: False)())
+
+    def update(self, k: int) -> None:
+        self.done += k
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        tty = self._tty()
+        if now - self._last < (0.2 if tty else 5.0) and self.done < self.total:
+            return
+        self._last = now
+        el = max(now - self.t0, 1e-9)
+        rate = self.done / el
+        eta = (self.total - self.done) / rate if rate > 0 else math.inf
+        pct = 100.0 * self.done / self.total
+        line = f"{self.label}: {self.done}/{self.total} runs ({pct:5.1f}%) {rate:8.1f} runs/s, ETA {eta:6.1f} s"
+        # on a terminal the line is rewritten in place; in a log, one line every few seconds
+        self.stream.write(f"\r{line} " if tty else f"{line}\n")
+        self.stream.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            end = f"{self.label}: {self.done}/{self.total} runs in {time.perf_counter() - self.t0:.2f} s"
+            self.stream.write(f"\r{end}{' ' * 30}\n" if self._tty() else f"{end}\n")
+            self.stream.flush()
+
+
+# =========================================================================== sweep
+def sweep(
+    base,
+    grid: Mapping[str, Any] | None = None,
+    samples: int | None = None,
+    *,
+    out,
+    scenario: str | None = None,
+    executor: str = "auto",
+    scheduler=None,
+    workers: int | None = None,
+    progress: bool = True,
+    seed: int = 0,
+    chunk_size: int | None = None,
+    cache: dict | None = None,
+) -> SweepResult:
+    """Run a grid (or a random sample) of variations of a scenario; one CSV row per run.
+
+    Parameters
+    ----------
+    base : Scenario, BuiltScenario, or path / shipped name of a scenario file
+        The scenario the variations start from (with ``scenario=`` naming it
+        inside a file that holds several).
+    grid : mapping of parameter name to list of values, optional
+        See the module documentation for the parameters; the sweep is the
+        product of the lists.  None: the base scenario alone.
+    samples : int, optional
+        Draw this many runs at random from the grid instead (lists are drawn
+        from uniformly; ``{"uniform": [lo, hi]}``, ``{"loguniform": [lo, hi]}``
+        and ``{"randint": [lo, hi]}`` are distributions), with ``seed``.
+    out : path
+        The CSV file.  Rows already in it (same base and parameters: same
+        ``run_key``) are not run again; new rows are appended and flushed as
+        runs finish.
+    scenario : str, optional
+        Which scenario of the file ``base`` names.
+    executor : {"auto", "batch", "processes", "dask"}
+        Where the runs execute (see the module documentation).
+    scheduler : str or distributed.Client, optional
+        The Dask scheduler (``"tcp://host:8786"``); implies ``executor="dask"``.
+    workers : int, optional
+        Worker processes for ``"processes"`` (default: the number of CPUs).
+    progress : bool
+        A progress line with rate and ETA on stderr.
+    seed : int
+        Seed of ``samples``.
+    chunk_size : int, optional
+        Runs per batch task (default: 256 in this process; sized to give each
+        worker several tasks otherwise).
+    cache : dict, optional
+        Reuse designs (models, linearizations, simulation functions) across
+        calls, as for :meth:`Scenario.build`; it never changes results.
+
+    Returns
+    -------
+    SweepResult
+
+    Raises
+    ------
+    ValueError
+        A bad grid (the message names the parameter), or a file holding
+        another sweep.
+    ScenarioError
+        If the base scenario itself does not build.
+    RuntimeError
+        If another sweep is writing ``out``.
+
+    Examples
+    --------
+    >>> from hierflat.sweeps import sweep
+    >>> res = sweep("paper_quadrotor", {"decay": [1, 3, 5], "noise_kind": ["uniform"],
+    ...             "noise_magnitude": [0.0, 0.1, 0.3], "seed": [0, 1]},
+    ...             scenario="two_level", out="sweep.csv")                    # doctest: +SKIP
+    >>> res.computed, res.to_pandas()["max_error"].max()                     # doctest: +SKIP
+    (18, 0.92)
+    """
+    wall0 = time.perf_counter()
+    if executor not in ("auto", "batch", "processes", "dask"):
+        raise ValueError(f"executor must be 'auto', 'batch', 'processes' or 'dask', got {executor!r}")
+    if scheduler is not None and executor not in ("auto", "dask"):
+        raise ValueError(f"scheduler= is for executor='dask' (got executor={executor!r}); drop one of them")
+    if executor == "dask" and scheduler is None:
+        raise ValueError(
+            "executor='dask' needs scheduler='tcp://host:port' (start one with `dask scheduler` and "
+            "`dask worker tcp://host:port`), or use executor='processes' on this machine"
+        )
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1):
+        raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    base = _resolve_base(base, scenario)
+    runs = expand_grid(base, grid, samples, seed=seed)
+    params = list(grid or {})
+    path = Path(out)
+
+    sheet = _Sheet(path)
+    sheet.open()
+    try:
+        return _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progress, chunk_size, cache,
+                             wall0)  # fmt: skip
+    finally:
+        sheet.close()
+
+
+def _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progress, chunk_size, cache, wall0):
+    """The body of :func:`sweep`, with the file locked."""
+    path = sheet.path
+    header, done = sheet.existing(params)
+    pending = [(k, p) for k, p in runs if k not in done]
+    skipped = len(runs) - len(pending)
+    if executor == "auto":
+        executor = "dask" if scheduler is not None else ("batch" if len(pending) <= AUTO_BATCH_LIMIT else "processes")
+    if not pending:  # a finished sweep: nothing to build or run
+        return SweepResult(path, len(runs), skipped, 0, 0, executor, time.perf_counter() - wall0)
+    # names for the columns: the base scenario's plant
+    cache = {} if cache is None else cache
+    built0 = base.build(cache)
+    inputs = tuple(built0.plant.input_names)
+    states = tuple(built0.plant.state_names)
+    names = list(built0.linearization.extended_system.state_names)
+    for prm in params:
+        if prm.startswith("x0_offset.") and prm.split(".", 1)[1] not in names:
+            raise ValueError(f"grid parameter {prm!r}: {base.name} has no state {prm.split('.', 1)[1]!r}; "
+                             f"states: {', '.join(names)}")  # fmt: skip
+    noise_keys = ("noise", "noise_kind", "noise_magnitude", "noise_rate", "seed")
+    seen_noise = set()
+    for _, p in pending:  # a noise the runs cannot have is a bad grid, not a column of failed rows
+        spec = {k: p[k] for k in noise_keys if k in p}
+        sk = json.dumps(_plain(spec), sort_keys=True, default=str)
+        if sk in seen_noise:
+            continue
+        seen_noise.add(sk)
+        if "x0_perturbation" in p and set(spec) == {"seed"}:
+            continue
+        try:
+            _noise_for(spec, built0.simulate_kwargs["noise"])
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"grid parameters {sorted(spec)}: {exc}") from None
+    sheet.start(_columns(params, inputs, states), header)
+
+    # group by design (everything but the run-level parameters), keep the grid's order within a group
+    groups: dict[str, tuple[dict, list]] = {}
+    for k, p in pending:
+        design, _ = _split(p)
+        gk = json.dumps(_plain(design), sort_keys=True, default=str)
+        groups.setdefault(gk, (design, []))[1].append((k, p))
+
+    counts = {"failed": 0, "done": 0}
+    bar = _Progress(len(pending), progress)
+    n_in, n_st = len(inputs), len(states)
+
+    def write(rows):
+        sheet.append([_cells(r, base.name, params, n_in, n_st) for r in rows])
+        counts["done"] += len(rows)
+        counts["failed"] += sum(r["status"] != "ok" for r in rows)
+        bar.update(len(rows))
+
+    try:
+        if executor == "batch":
+            size = chunk_size or 256
+            for design, members in groups.values():
+                for a in range(0, len(members), size):
+                    _run_group(base, design, members[a : a + size], cache, threads=None, on_rows=write)
+        else:
+            nworkers = workers or os.cpu_count() or 1
+            size = chunk_size or max(8, min(256, math.ceil(len(pending) / (4 * nworkers))))
+            data = base.to_dict()
+            ckey = _base_fingerprint(base)
+            tasks = [
+                {
+                    "name": base.name,
+                    "data": data,
+                    "source": base.source,
+                    "design": design,
+                    "runs": members[a : a + size],
+                    "cache_key": ckey,
+                }  # fmt: skip
+                for design, members in groups.values()
+                for a in range(0, len(members), size)
+            ]
+            if executor == "processes":
+                _run_processes(tasks, nworkers, write)
+            else:
+                _run_dask(tasks, scheduler, write)
+    finally:
+        bar.close()
+    wall = time.perf_counter() - wall0
+    return SweepResult(path, len(runs), skipped, counts["done"], counts["failed"], executor, wall)
+
+
+def _run_processes(tasks, nworkers: int, write) -> None:
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    # spawn: a clean interpreter per worker (forking a process whose OpenMP pool is running is unsafe)
+    ctx = mp.get_context("spawn")
+    with cf.ProcessPoolExecutor(max_workers=nworkers, mp_context=ctx) as pool:
+        futures = {pool.submit(_run_task, t): t for t in tasks}
+        for fut in cf.as_completed(futures):
+            t = futures[fut]
+            try:
+                rows = fut.result()
+            except Exception as exc:  # a worker died: record its runs, go on
+                rows = [_error_row(k, p, exc, 0.0) for k, p in t["runs"]]
+            write(rows)
+
+
+def _run_dask(tasks, scheduler, write) -> None:
+    try:
+        import distributed
+    except ImportError:  # pragma: no cover - an optional dependency
+        raise ImportError(
+            "executor='dask' needs dask's distributed scheduler: pip install 'dask[distributed]'"
+        ) from None
+    own = not isinstance(scheduler, distributed.Client)
+    client = distributed.Client(scheduler) if own else scheduler
+    try:
+        futures = [client.submit(_run_task, t, pure=False) for t in tasks]
+        by_key = {f.key: t for f, t in zip(futures, tasks)}
+        for fut in distributed.as_completed(futures):
+            try:
+                rows = fut.result()
+            except Exception as exc:  # a worker died or the task failed: record its runs, go on
+                rows = [_error_row(k, p, exc, 0.0) for k, p in by_key[fut.key]["runs"]]
+            write(rows)
+    finally:
+        if own:
+            client.close()
+
+
+# =========================================================================== accuracy check
+def check_sample(
+    base,
+    path,
+    n: int = 5,
+    *,
+    scenario: str | None = None,
+    seed: int = 0,
+    rtol: float = 1e-11,
+    atol: float = 1e-13,
+    tolerance: float = 1e-6,
+    keys: Sequence[str] | None = None,
+) -> AccuracyCheck:
+    """Re-run a sample of a sweep's rows with scipy's DOP853 at tight tolerances and compare.
+
+    Parameters
+    ----------
+    base, scenario
+        The sweep's base scenario (as for :func:`sweep`).
+    path : path
+        The sweep file.
+    n : int
+        How many rows (drawn with ``seed`` among the rows that did not fail
+        to build).
+    rtol, atol : float
+        Tolerances of the reference solution.
+    tolerance : float
+        Largest accepted ``|row − reference|`` of the final and maximum
+        output errors (relative to ``max(1, |reference|)``).
+    keys : sequence of str, optional
+        Check these run keys instead of a random sample.
+
+    Returns
+    -------
+    AccuracyCheck
+
+    Examples
+    --------
+    >>> print(check_sample("paper_quadrotor", "sweep.csv", n=3, scenario="two_level"))   # doctest: +SKIP
+    """
+    from .errors import SingularityError
+
+    base = _resolve_base(base, scenario)
+    rows = _read_rows(path)
+    fp = _base_fingerprint(base)
+    usable = [r for r in rows if r["status"] != "error"]
+    if keys is None:
+        rng = np.random.default_rng(seed)
+        pick = rng.choice(len(usable), size=min(n, len(usable)), replace=False) if usable else []
+        sel = [usable[int(i)] for i in sorted(pick)]
+    else:
+        want = set(keys)
+        sel = [r for r in usable if r["run_key"] in want]
+    dev_f = dev_m = 0.0
+    agree = True
+    cache: dict = {}
+    for row in sel:
+        p = row["params"]
+        if run_key(fp, p) != row["run_key"]:
+            raise ValueError(f"run {row['run_key']} of {path} does not come from this base scenario ({base.name})")
+        design, run = _split(p)
+        sc = base.with_changes(**_design_changes(design)) if design else base
+        built = sc.build(cache)
+        try:
+            ref = built.run(x0=_x0_for(run, built), noise=_noise_for(run, built.simulate_kwargs["noise"]),
+                            method="DOP853", rtol=rtol, atol=atol)  # fmt: skip
+        except SingularityError:
+            agree &= row["status"] == "singular"
+            continue
+        agree &= ref.status.value == row["status"]
+        if ref.ok and row["status"] == "ok":
+            dev_f = max(dev_f, abs(float(row["final_error"]) - ref.final_output_error)
+                        / max(1.0, abs(ref.final_output_error)))  # fmt: skip
+            dev_m = max(dev_m, abs(float(row["max_error"]) - ref.max_output_error)
+                        / max(1.0, abs(ref.max_output_error)))  # fmt: skip
+    passed = bool(agree and dev_f <= tolerance and dev_m <= tolerance)
+    return AccuracyCheck(tuple(r["run_key"] for r in sel), dev_f, dev_m, bool(agree), tolerance, passed,
+                         f"scipy DOP853 (rtol {rtol:g}, atol {atol:g})")  # fmt: skip
+
+
+# =========================================================================== plots
+_FAIL_STYLE = {"diverged": ("x", "tab:red"), "singular": ("^", "tab:purple"), "error": ("s", "black")}
+
+
+def plot_sweep(path, out_png=None, *, x: str = "decay", y: str = "noise_magnitude", color: str = "max_error",
+               title: str | None = None):  # fmt: skip
+    """Stability map and error distribution of a sweep file.
+
+    Left: a map over ``x`` × ``y`` (default λ × noise magnitude); each cell's
+    colour is the worst ``color`` (default the maximum output error) over the
+    runs in it (seeds, ...), log scale; cells where a run failed are marked
+    by the failure kind (diverged, singular, error).  Right: the distribution
+    of the maximum error relative to bound (7) for the runs that finished
+    (≤ 1: the bound held), with the count of each status.
+
+    Parameters
+    ----------
+    path : path
+        A sweep file (CSV).
+    out_png : path, optional
+        Where to save the figure.
+    x, y : str
+        Columns of the map; a missing or constant ``y`` gives a one-row map.
+    color : str
+        Numeric column coloured on the map.
+    title : str, optional
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+
+    Examples
+    --------
+    >>> fig = plot_sweep("sweep.csv", "sweep.png")            # doctest: +SKIP
+    """
+    import matplotlib
+
+    if out_png is not None and matplotlib.get_backend().lower() not in ("agg", "pdf", "svg", "ps", "cairo"):
+        try:
+            import matplotlib.pyplot as plt_
+
+            plt_.switch_backend("Agg")
+        except Exception:  # pragma: no cover
+            pass
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    df = load_sweep(path)
+    if df.empty:
+        raise ValueError(f"{path} holds no runs yet; run the sweep first")
+    for col in (x, color):
+        if col not in df.columns:
+            raise ValueError(f"{path} has no column {col!r}; columns: {', '.join(df.columns)}")
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.5))
+    has_y = y in df.columns and df[y].nunique(dropna=False) > 1
+    xs = df[x]
+    ys = df[y] if has_y else np.zeros(len(df))
+    xv = sorted(set(xs.tolist()), key=_sort_key)
+    yv = sorted(set(list(ys)), key=_sort_key)
+    xi = {v: i for i, v in enumerate(xv)}
+    yi = {v: i for i, v in enumerate(yv)}
+    val = np.full((len(yv), len(xv)), np.nan)
+    fail: dict[tuple[int, int], str] = {}
+    for (_, row), yy in zip(df.iterrows(), ys):
+        i, j = yi[yy], xi[row[x]]
+        st = row["status"]
+        if st != "ok":
+            prev = fail.get((i, j))
+            order = {"error": 3, "diverged": 2, "singular": 1}
+            if prev is None or order.get(st, 0) > order.get(prev, 0):
+                fail[(i, j)] = st
+            continue
+        c = row[color]
+        if c == c and (val[i, j] != val[i, j] or c > val[i, j]):
+            val[i, j] = c
+    pos = val[np.isfinite(val) & (val > 0)]
+    norm = LogNorm(vmin=pos.min(), vmax=max(pos.max(), pos.min() * 1.0001)) if pos.size else None
+    im = ax0.imshow(np.where(val > 0, val, np.nan), origin="lower", aspect="auto", cmap="viridis", norm=norm)
+    if pos.size:
+        fig.colorbar(im, ax=ax0, label=f"worst {color} (runs that finished)")
+    seen = set()
+    for (i, j), st in fail.items():
+        mk, col = _FAIL_STYLE.get(st, ("o", "gray"))
+        ax0.scatter([j], [i], marker=mk, color=col, s=80, label=st if st not in seen else None, zorder=3)
+        seen.add(st)
+    if seen:
+        ax0.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=len(seen), fontsize=8,
+                   title="a run in the cell failed", title_fontsize=8, frameon=False)  # fmt: skip
+    ax0.set_xticks(range(len(xv)))
+    ax0.set_xticklabels([_label(v) for v in xv], rotation=45 if len(xv) > 8 else 0, fontsize=8)
+    ax0.set_yticks(range(len(yv)))
+    ax0.set_yticklabels([_label(v) for v in yv] if has_y else [""], fontsize=8)
+    ax0.set_xlabel("λ" if x == "decay" else x)
+    ax0.set_ylabel(y if has_y else "")
+    ax0.set_title("stability map")
+    okr = df[df["status"] == "ok"]
+    ratio = (okr["max_error"] / okr["bound"]).to_numpy(dtype=float) if "bound" in okr else np.array([])
+    ratio = ratio[np.isfinite(ratio)]
+    counts = df["status"].value_counts().to_dict()
+    label = ", ".join(f"{k}: {counts[k]}" for k in _STATUSES if k in counts)
+    if ratio.size:
+        ax1.hist(ratio, bins=min(50, max(5, ratio.size // 5)), color="tab:blue", alpha=0.8)
+        ax1.axvline(1.0, color="tab:red", ls="--", label="bound (7)")
+        ax1.legend(fontsize=8)
+    ax1.set_xlabel("max ‖y − η‖ / bound (7)")
+    ax1.set_ylabel("runs")
+    ax1.set_title(f"error distribution ({label})", fontsize=10)
+    fig.suptitle(title or f"sweep {Path(path).name}: {len(df)} runs")
+    fig.tight_layout()
+    if out_png is not None:
+        fig.savefig(out_png, dpi=110)
+    return fig
+
+
+def _sort_key(v):
+    if isinstance(v, (int, float, np.integer, np.floating)) and not (isinstance(v, float) and math.isnan(v)):
+        return (0, float(v), "")
+    return (1, 0.0, str(v))
+
+
+def _label(v) -> str:
+    if isinstance(v, (float, np.floating)):
+        return f"{v:g}"
+    return str(v)
+
+
+# =========================================================================== command line
+def _parse_value(text: str):
+    t = text.strip()
+    if t.lower() in ("none", "null"):
+        return None
+    try:
+        return json.loads(t)
+    except ValueError:
+        return t
+
+
+def parse_grid(items: Sequence[str]) -> dict[str, list]:
+    """``["decay=1,3,5", "noise_magnitude=0:0.7:8", "K=synthesize"]`` -> a grid mapping.
+
+    ``KEY=V1,V2,...`` lists values (numbers, words, or JSON such as
+    ``[[...]]``); ``KEY=LO:HI:N`` gives N evenly spaced numbers; ``KEY=[...]``
+    is a JSON list.
+
+    Examples
+    --------
+    >>> parse_grid(["decay=1,3", "noise_magnitude=0:0.2:3", "noise_kind=uniform"])
+    {'decay': [1, 3], 'noise_magnitude': [0.0, 0.1, 0.2], 'noise_kind': ['uniform']}
+    """
+    grid: dict[str, list] = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"--grid {item!r}: expected KEY=V1,V2,... (e.g. decay=1,3,5 or noise_magnitude=0:0.7:8)")
+        key, text = item.split("=", 1)
+        key, text = key.strip(), text.strip()
+        if not key or not text:
+            raise ValueError(f"--grid {item!r}: expected KEY=V1,V2,... with a name and at least one value")
+        parts = text.split(":")
+        if len(parts) == 3 and all(_is_num(_parse_value(q)) for q in parts):
+            lo, hi, num = (_parse_value(q) for q in parts)
+            if not (isinstance(num, int) and num >= 1):
+                raise ValueError(f"--grid {item!r}: LO:HI:N needs an integer N >= 1")
+            vals = [float(v) for v in np.linspace(lo, hi, num)]
+        elif text.startswith("["):
+            vals = _parse_value(text)
+            if not isinstance(vals, list):
+                raise ValueError(f"--grid {item!r}: not a JSON list")
+        else:
+            vals = [_parse_value(v) for v in _split_top(text)]
+        grid.setdefault(key, []).extend(vals)
+    return grid
+
+
+def _split_top(text: str) -> list[str]:
+    """Split on commas outside brackets and braces."""
+    out, depth, cur = [], 0, ""
+    for ch in text:
+        if ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        if ch == "," and depth == 0:
+            out.append(cur)
+            cur = ""
+        else:
+            cur += ch
+    out.append(cur)
+    return [s for s in out if s.strip()]
+
+
+def add_sweep_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the arguments of ``hierflat sweep`` to ``parser`` (see :func:`cli_sweep`)."""
+    parser.add_argument("file", help="scenario file (YAML), or the name of a shipped one (e.g. paper_quadrotor)")
+    parser.add_argument("--scenario", "-s", default=None, metavar="NAME",
+                        help="the scenario to vary (needed when the file holds several)")  # fmt: skip
+    parser.add_argument("--grid", "-g", action="append", default=[], metavar="KEY=VALUES",
+                        help="a swept parameter: KEY=V1,V2,... or KEY=LO:HI:N (repeatable), e.g. "
+                             "--grid decay=1,3,5 --grid noise_kind=uniform --grid noise_magnitude=0:0.7:8")  # fmt: skip
+    parser.add_argument("--grid-file", default=None, metavar="GRID.yaml",
+                        help="a YAML/JSON mapping parameter -> list of values (merged with --grid)")  # fmt: skip
+    parser.add_argument("--samples", type=int, default=None, metavar="N",
+                        help="draw N random runs from the grid instead of the full product")  # fmt: skip
+    parser.add_argument("--seed", type=int, default=0, help="seed of --samples (default 0)")
+    parser.add_argument("--out", "-o", default="sweep.csv", help="the sweep file (CSV; default sweep.csv)")
+    parser.add_argument("--executor", choices=["auto", "batch", "processes", "dask"], default="auto",
+                        help="where runs execute (default auto: batch here, processes for large sweeps, "
+                             "dask with --scheduler)")  # fmt: skip
+    parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="a Dask scheduler address")
+    parser.add_argument("--workers", type=int, default=None, help="worker processes for --executor processes")
+    parser.add_argument("--chunk-size", type=int, default=None, help="runs per batch task")
+    parser.add_argument("--quiet", action="store_true", help="no progress line")
+    return parser
+
+
+def cli_sweep(args: argparse.Namespace | Sequence[str] | None = None) -> int:
+    """``hierflat sweep FILE [--scenario NAME] --grid KEY=VALUES ... [--samples N] [--out sweep.csv]
+    [--executor ...] [--scheduler tcp://...]``.
+
+    Returns 0 when the sweep completed (failed runs are rows, not errors),
+    2 for a bad grid or scenario.
+
+    Examples
+    --------
+    >>> cli_sweep(["paper_quadrotor", "-s", "two_level", "--grid", "decay=1,3,5", "--out", "s.csv"])  # doctest: +SKIP
+    0
+    """
+    if args is None or not isinstance(args, argparse.Namespace):
+        parser = add_sweep_arguments(argparse.ArgumentParser(prog="hierflat sweep", description="robustness sweep"))
+        args = parser.parse_args(None if args is None else list(args))
+    from .scenario import ScenarioError
+
+    try:
+        grid = parse_grid(args.grid)
+        if args.grid_file:
+            import yaml
+
+            extra = yaml.safe_load(Path(args.grid_file).read_text(encoding="utf-8")) or {}
+            if not isinstance(extra, Mapping):
+                raise ValueError(f"{args.grid_file}: expected a mapping parameter -> list of values")
+            for k, v in extra.items():
+                grid.setdefault(k, []).extend(v if isinstance(v, list) else [v])
+        res = sweep(args.file, grid or None, args.samples, out=args.out, scenario=args.scenario,
+                    executor=args.executor, scheduler=args.scheduler, workers=args.workers,
+                    progress=not args.quiet, seed=args.seed, chunk_size=args.chunk_size)  # fmt: skip
+    except (ValueError, ScenarioError, OSError) as exc:
+        print(f"hierflat sweep: error: {exc}", file=sys.stderr)
+        return 2
+    print(res)
+    return 0
+
+
+def add_plot_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the arguments of ``hierflat plot`` to ``parser`` (see :func:`cli_plot`)."""
+    parser.add_argument("file", help="a sweep file (CSV) written by hierflat sweep")
+    parser.add_argument("--out", "-o", default=None, help="the figure (PNG; default: FILE with .png)")
+    parser.add_argument("--x", default="decay", help="column on the map's x axis (default decay)")
+    parser.add_argument("--y", default="noise_magnitude", help="column on the map's y axis (default noise_magnitude)")
+    parser.add_argument("--color", default="max_error", help="column coloured on the map (default max_error)")
+    return parser
+
+
+def cli_plot(args: argparse.Namespace | Sequence[str] | None = None) -> int:
+    """``hierflat plot sweep.csv [--out sweep.png] [--x decay] [--y noise_magnitude] [--color max_error]``.
+
+    Returns 0 on success, 2 when the file cannot be plotted.
+
+    Examples
+    --------
+    >>> cli_plot(["sweep.csv", "--out", "sweep.png"])     # doctest: +SKIP
+    0
+    """
+    if args is None or not isinstance(args, argparse.Namespace):
+        parser = add_plot_arguments(argparse.ArgumentParser(prog="hierflat plot", description="plot a sweep file"))
+        args = parser.parse_args(None if args is None else list(args))
+    out = args.out or str(Path(args.file).with_suffix(".png"))
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig = plot_sweep(args.file, out, x=args.x, y=args.y, color=args.color)
+        plt.close(fig)
+    except (ValueError, OSError, KeyError) as exc:
+        print(f"hierflat plot: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {out}")
+    return 0
