@@ -69,7 +69,9 @@ class StudySettings:
     noise_rate : float
         Sample-and-hold rate of the random noise (Hz).
     seed : int
-        Seed of the random noise.
+        Seed of the random noise in the stability map.
+    seeds : tuple of int
+        Seeds of the random noise in the noise-tolerance experiment (stable = stable for all).
     yaw_reference : float
         Yaw set point of the maneuver beyond the paper (rad).
     """
@@ -82,6 +84,7 @@ class StudySettings:
     error_limit: float = 10.0
     noise_rate: float = 100.0
     seed: int = 0
+    seeds: tuple[int, ...] = (0, 1, 2)
     yaw_reference: float = 0.8
 
     @classmethod
@@ -91,6 +94,7 @@ class StudySettings:
             magnitudes=(0.0, 0.1, 0.2, 0.4, 0.7, 1.0),
             map_lambdas=(1, 3, 10, 20),
             map_magnitudes=(0.0, 0.1, 0.4, 0.7),
+            seeds=(0,),
         )
 
     def definition(self) -> str:
@@ -148,12 +152,13 @@ def _outcome(res, settings: StudySettings) -> dict:
     return out
 
 
-def _noise(kind: str, a: float, settings: StudySettings) -> dict | None:
+def _noise(kind: str, a: float, settings: StudySettings, seed: int | None = None) -> dict | None:
     if a == 0:
         return None
     if kind == "constant":
         return {"kind": "constant", "value": float(a)}
-    return {"kind": "uniform", "magnitude": float(a), "rate": settings.noise_rate, "seed": settings.seed}
+    s = settings.seed if seed is None else int(seed)
+    return {"kind": "uniform", "magnitude": float(a), "rate": settings.noise_rate, "seed": s}
 
 
 def _noise_text(kind: str, settings: StudySettings) -> str:
@@ -554,7 +559,13 @@ def _lambda_section(doc, summary, two, three, cache, st) -> None:
         why = d2["runs"][list(st.lambdas).index(first)]["why"]
         text = (
             f"**Two-level: reproduced** — the largest λ afforded is {fmt(two_nom)}; at λ = {first:g} the run fails "
-            f"({why}). The cause is not the small-yaw simplification, which is exact at zero yaw: the interface "
+            f"({why}"
+            + (
+                "; the run itself completes with status ok, it only exceeds the attitude limit"
+                if why == "attitude"
+                else ""
+            )
+            + "). The cause is not the small-yaw simplification, which is exact at zero yaw: the interface "
             "gains grow like λ⁴ (K_b of a chain scales with λ^(r−j+1)), and correcting the initial error x_e(t0) − "
             "x(t0) that fast tilts the vehicle beyond the limit."
         )
@@ -580,40 +591,61 @@ def _lambda_section(doc, summary, two, three, cache, st) -> None:
 def _noise_section(doc, summary, two, three, cache, st) -> None:
     data = {}
     rows = []
+    models = (
+        ("constant", "constant", {}),
+        ("constant, compensator too", "constant", {"noise_on_compensator": True}),
+        ("uniform", "uniform", {}),
+    )
     for label, base in (("two-level", two), ("three-level", three)):
         lam = _PAPER_CLAIMS[label]["noise_lambda"]
         claim = _PAPER_CLAIMS[label]["noise_claim"]
         sc0 = base.with_changes(decay=lam, K="synthesize")
-        for kind in ("constant", "uniform"):
-            outs = [
-                _outcome(sc0.with_changes(noise=_noise(kind, float(a), st)).build(cache).run(), st)
-                for a in st.magnitudes
-            ]
-            best = _largest(st.magnitudes, [o["stable"] for o in outs])
-            data[f"{label}/{kind}"] = {
+        for name, kind, extra in models:
+            seeds = st.seeds if kind == "uniform" else (st.seed,)
+            outs, ok = [], []
+            for a in st.magnitudes:
+                per_seed = [
+                    _outcome(sc0.with_changes(noise=_noise(kind, float(a), st, seed), **extra).build(cache).run(), st)
+                    for seed in seeds
+                ]
+                outs.append(per_seed[0] if len(per_seed) == 1 else {"seeds": list(seeds), "runs": per_seed})
+                ok.append(all(o["stable"] for o in per_seed))
+            best = _largest(st.magnitudes, ok)
+            first = next((a for a, good in zip(st.magnitudes, ok) if not good), None)
+            data[f"{label}/{name}"] = {
                 "decay": lam,
-                "noise_model": _noise_text(kind, st),
+                "noise_model": _noise_text(kind, st)
+                + ("; the compensator states w1, w1_dot are biased too" if extra else ""),
+                "seeds": list(seeds),
                 "magnitudes": st.magnitudes,
+                "stable": ok,
                 "runs": outs,
                 "largest_stable": best,
+                "first_unstable": first,
                 "paper_claim": claim,
             }
             verdict = "reproduced" if best is not None and best >= claim else "not reproduced"
-            rows.append([label, fmt(lam), kind, fmt(best), fmt(claim), verdict])
+            rows.append([label, fmt(lam), name, fmt(best), fmt(first), fmt(claim), verdict])
     summary["noise_tolerance"] = data
     doc.h(1, "5. Claim: the largest measurement noise each architecture stays stable under")
     doc.p(
         'The paper: "the system remains stable with noise of magnitude up to 0.7 in all states with λ = 1.0" '
         '(two-level) and "up to 0.4 in all states with λ = 20" (three-level), without saying what the noise is. '
-        "Two noise models are run here, each on the paper's scenario with the synthesized design for that λ:"
+        "Three noise models are run here, each on the paper's scenario with the synthesized design for that λ:"
     )
-    doc.ul([f"**constant**: {_noise_text('constant', st)};", f"**uniform**: {_noise_text('uniform', st)}."])
+    doc.ul(
+        [
+            f"**constant**: {_noise_text('constant', st)};",
+            "**constant, compensator too**: the same bias also on w1 and w1_dot (which live in the controller, "
+            "so a bias there is not a measurement error; run to show how much the claim depends on it);",
+            f"**uniform**: {_noise_text('uniform', st)}; stable only if stable for every seed in {list(st.seeds)}.",
+        ]
+    )
     doc.p(st.definition() + " Magnitudes tried: " + ", ".join(f"{v:g}" for v in st.magnitudes) + ".")
-    doc.table(["architecture", "λ", "noise", "largest stable magnitude", "paper", "verdict"], rows)
+    doc.table(["architecture", "λ", "noise", "largest stable magnitude", "first unstable", "paper", "verdict"], rows)
     doc.p(
-        "Where the claim is not reproduced, possible reasons: the paper's noise model, gains for λ = 1 and 20, "
-        "and stability criterion are not given; a bias on the compensator states (which live in the controller) "
-        "or on angular rates changes the outcome markedly."
+        "The paper gives neither its noise model, nor gains for λ = 1 and λ = 20, nor its stability criterion, "
+        "so a verdict here is only as good as these stated choices; the JSON summary holds every run."
     )
 
 
