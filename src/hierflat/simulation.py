@@ -303,6 +303,31 @@ class PlantLoop:
         return out
 
 
+@dataclass(frozen=True, eq=False)
+class _Setup:
+    """Everything one run needs, checked once by :func:`simulate` and shared by both engines."""
+
+    plant: ControlAffineSystem
+    loop: PlantLoop
+    controller: object
+    three: bool
+    x0: np.ndarray
+    c0: np.ndarray
+    t0: float
+    tf: float
+    times: np.ndarray
+    breaks: np.ndarray
+    offsets: np.ndarray
+    disturbance: object
+    dist: Callable | None
+    noise: object
+    rtol: float
+    atol: float
+    max_step: float
+    divergence_limit: float
+    wall0: float
+
+
 # --------------------------------------------------------------------------- simulate
 def _disturbance_fn(disturbance, m: int) -> Callable[[float], np.ndarray] | None:
     if disturbance is None:
@@ -492,8 +517,28 @@ def simulate(
             value=exc.value,
         ) from None
     del w0
-    nc = c0.size
     state0 = np.concatenate([x0, c0])
+    setup = _Setup(
+        plant,
+        loop,
+        controller,
+        three,
+        x0,
+        c0,
+        t0,
+        tf,
+        times,
+        breaks,
+        offsets,
+        disturbance,
+        dist,
+        noise,
+        float(rtol),
+        float(atol),
+        float(max_step),
+        float(divergence_limit),
+        wall0,
+    )
     counter = [0]
     current = {"off": offsets[0]}
 
@@ -524,27 +569,7 @@ def simulate(
 
         reason = unsupported_reason(controller, disturbance, tf)
         if reason is None:
-            return _simulate_compiled(
-                plant,
-                loop,
-                controller,
-                x0,
-                c0,
-                t0,
-                tf,
-                times,
-                breaks,
-                offsets,
-                disturbance,
-                three,
-                rtol,
-                atol,
-                max_step,
-                divergence_limit,
-                noise,
-                dist,
-                wall0,
-            )
+            return _simulate_compiled(setup)
         if method == "compiled":
             raise ValueError(
                 f"the compiled engine does not support {reason}; use method='auto' or a scipy method "
@@ -614,28 +639,8 @@ def simulate(
 
     T = np.array(out_t)
     S = np.array(out_s).reshape(len(out_t), -1)
-    return _assemble(
-        controller,
-        loop,
-        T,
-        S,
-        nc,
-        three,
-        breaks,
-        offsets,
-        dist,
-        status,
-        message,
-        t_stop,
-        noise,
-        method if isinstance(method, str) else method.__name__,
-        x0,
-        t0,
-        tf,
-        times,
-        time.perf_counter() - wall0,
-        counter[0],
-    )
+    method_name = method if isinstance(method, str) else method.__name__
+    return _assemble(setup, T, S, status, message, t_stop, method_name, counter[0])
 
 
 def _supported() -> str:
@@ -653,36 +658,27 @@ _ENGINE_STATUS = {
 }
 
 
-def _simulate_compiled(
-    plant,
-    loop,
-    controller,
-    x0,
-    c0,
-    t0,
-    tf,
-    times,
-    breaks,
-    offsets,
-    disturbance,
-    three,
-    rtol,
-    atol,
-    max_step,
-    divergence_limit,
-    noise,
-    dist,
-    wall0,
-) -> Result:
+def _simulate_compiled(setup: _Setup) -> Result:
     from .engine import kernels_for, run_single
 
+    controller, plant, disturbance = setup.controller, setup.plant, setup.disturbance
+    divergence_limit = setup.divergence_limit
     lin = controller.linearization
     kern = kernels_for(controller, plant)
     dconst = None if disturbance is None else np.asarray(disturbance, dtype=float)
     prm = kern.parameters(controller, dconst)
-    y0 = np.concatenate([x0, c0])
+    y0 = np.concatenate([setup.x0, setup.c0])
     code, t_stop, nfev, T, S, W, _, _ = run_single(
-        kern, prm, y0, breaks, offsets, times, rtol, atol, max_step, divergence_limit
+        kern,
+        prm,
+        y0,
+        setup.breaks,
+        setup.offsets,
+        setup.times,
+        setup.rtol,
+        setup.atol,
+        setup.max_step,
+        divergence_limit,
     )
     status, what = _ENGINE_STATUS[code]
     message = "" if status is Status.OK else f"{status.value} at t = {t_stop:.6g}: {what}"
@@ -690,54 +686,14 @@ def _simulate_compiled(
         message += f" (singular where {lin.singular_condition})"
     if code == 2:
         message += f" (non-finite, or |x| beyond divergence_limit = {divergence_limit:g})"
-    return _assemble(
-        controller,
-        loop,
-        T,
-        S,
-        c0.size,
-        three,
-        breaks,
-        offsets,
-        dist,
-        status,
-        message,
-        t_stop,
-        noise,
-        "compiled (Dormand-Prince 5(4))",
-        x0,
-        t0,
-        tf,
-        times,
-        time.perf_counter() - wall0,
-        nfev,
-        w_ext=W,
-    )
+    return _assemble(setup, T, S, status, message, t_stop, "compiled (Dormand-Prince 5(4))", nfev, w_ext=W)
 
 
-def _assemble(
-    controller,
-    loop,
-    T,
-    S,
-    nc,
-    three,
-    breaks,
-    offsets,
-    dist,
-    status,
-    message,
-    t_stop,
-    noise,
-    method_name,
-    x0,
-    t0,
-    tf,
-    times,
-    wall,
-    nfev,
-    w_ext=None,
-) -> Result:
+def _assemble(setup: _Setup, T, S, status, message, t_stop, method_name, nfev, w_ext=None) -> Result:
+    """Post-process a run's states at the output times into a :class:`Result`."""
+    controller, loop, three = setup.controller, setup.loop, setup.three
+    breaks, offsets, dist, noise = setup.breaks, setup.offsets, setup.dist, setup.noise
+    x0, t0, tf, times = setup.x0, setup.t0, setup.tf, setup.times
     lin = controller.linearization
     lay = controller.layout
     X = S[:, : loop.n] if S.size else np.zeros((0, loop.n))
@@ -803,6 +759,6 @@ def _assemble(
         input_names=loop.plant.input_names,
         noise=noise.describe() if noise is not None else "none",
         method=method_name,
-        wall_time=wall,
-        rhs_evaluations=nfev,
+        wall_time=time.perf_counter() - setup.wall0,
+        rhs_evaluations=int(nfev),
     )
