@@ -214,3 +214,20 @@ def test_held_plan_beyond_its_end_uses_the_reference_loop(quad_design, paper_sf3
     assert res.method == "RK45" and res.ok
     with pytest.raises(ValueError, match="plan held beyond its end"):
         simulate(quadrotor.full_model(), ctl, quadrotor.PAPER_XE0, (0.0, 3.0), method="compiled")
+
+
+def test_kernels_numba_cannot_compile_fall_back_with_a_warning(monkeypatch, quad_design, paper_sf3):
+    import numba
+
+    import hierflat.engine as engine
+
+    def broken(*args, **kwargs):
+        raise numba.core.errors.TypingError("cannot type this model")
+
+    monkeypatch.setattr(engine, "kernels_for", broken)
+    ctl = TwoLevelController(quad_design, paper_sf3, straight_line([1, 2, 3], [5, 7, 8], 0.0, 1.0))
+    with pytest.warns(RuntimeWarning, match="could not compile"):
+        res = simulate(quadrotor.full_model(), ctl, quadrotor.PAPER_XE0, (0.0, 1.0), t_eval=11)
+    assert res.method == "RK45" and res.ok
+    with pytest.raises(RuntimeError, match="method='RK45'"):
+        simulate(quadrotor.full_model(), ctl, quadrotor.PAPER_XE0, (0.0, 1.0), method="compiled")

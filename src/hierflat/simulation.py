@@ -569,7 +569,25 @@ def simulate(
 
         reason = unsupported_reason(controller, disturbance, tf)
         if reason is None:
-            return _simulate_compiled(setup)
+            try:
+                return _simulate_compiled(setup)
+            except Exception as exc:  # numba could not type or compile the generated kernels
+                if not type(exc).__module__.startswith("numba"):
+                    raise
+                if method == "compiled":
+                    raise RuntimeError(
+                        f"the compiled engine could not compile this model's kernels ({type(exc).__name__}: "
+                        f"{str(exc).splitlines()[0] if str(exc) else ''}); run with method='RK45' instead"
+                    ) from exc
+                import warnings
+
+                warnings.warn(
+                    f"the compiled engine could not compile this model's kernels ({type(exc).__name__}); "
+                    "running the scipy RK45 reference loop instead",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+                reason = "kernels that numba could not compile"
         if method == "compiled":
             raise ValueError(
                 f"the compiled engine does not support {reason}; use method='auto' or a scipy method "
