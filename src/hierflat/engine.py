@@ -301,6 +301,25 @@ def _norm(B, e0, a0, b0, rtol, atol, ns):
 
 
 @njit(cache=True)
+def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV):
+    # observe the state at B[src:] at output time tq (with the offset of its noise segment) and
+    # store it; returns the segment index in force at tq
+    while oseg + 1 < nseg and breaks[oseg + 1] <= tq:
+        oseg += 1
+    for i in range(N):
+        B[B_OFFO + i] = offsets[oseg, i]
+    code = _observe(tq, B, src, ns)
+    if store:
+        for i in range(ns):
+            Y[nout, i] = B[src + i]
+        for j in range(M):
+            W[nout, j] = np.nan if code else B[W_WEXT + j]
+        for j in range(MABS):
+            UV[nout, j] = np.nan if code else B[W_UV + j]
+    return oseg
+
+
+@njit(cache=True)
 def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, prm, Y, W, UV, store, st, xl):
     # Dormand-Prince 5(4) with dense output over the noise segments of one run.
     # Returns (status, t_reached, outputs_written, rhs_evaluations): status 0 ok, 1 singular,
@@ -316,19 +335,7 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
     nt = t_out.size
     oseg = 0  # segment of the offset in force at the next output time: last break <= t_out
     while nout < nt and t_out[nout] <= t:
-        tq = t_out[nout]
-        while oseg + 1 < nseg and breaks[oseg + 1] <= tq:
-            oseg += 1
-        for i in range(N):
-            B[B_OFFO + i] = offsets[oseg, i]
-        code = _observe(tq, B, B_Y, ns)
-        if store:
-            for i in range(ns):
-                Y[nout, i] = B[B_Y + i]
-            for j in range(M):
-                W[nout, j] = np.nan if code else B[W_WEXT + j]
-            for j in range(MABS):
-                UV[nout, j] = np.nan if code else B[W_UV + j]
+        oseg = _record(t_out[nout], nout, oseg, nseg, breaks, offsets, B, B_Y, ns, store, Y, W, UV)
         nout += 1
     h = 0.0
     det_prev = 0.0  # sign of det D along the accepted steps: a change means the singular set was crossed
@@ -418,18 +425,7 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                                   - 1453857185.0 / 822651844.0 * B[B_K6 + i] + 69997945.0 / 29380423.0 * B[B_K7 + i])
                         B[B_YT + i] = B[B_Y + i] + th * (ydiff + th1 * (bspl + th * (ydiff - h * B[B_K7 + i] - bspl
                                                                                       + th1 * r5)))
-                    while oseg + 1 < nseg and breaks[oseg + 1] <= tq:
-                        oseg += 1
-                    for i in range(N):
-                        B[B_OFFO + i] = offsets[oseg, i]
-                    code = _observe(tq, B, B_YT, ns)
-                    if store:
-                        for i in range(ns):
-                            Y[nout, i] = B[B_YT + i]
-                        for j in range(M):
-                            W[nout, j] = np.nan if code else B[W_WEXT + j]
-                        for j in range(MABS):
-                            UV[nout, j] = np.nan if code else B[W_UV + j]
+                    oseg = _record(tq, nout, oseg, nseg, breaks, offsets, B, B_YT, ns, store, Y, W, UV)
                     nout += 1
                 bad = False
                 for i in range(ns):
