@@ -163,7 +163,6 @@ def test_disturbance_falls_back_to_scipy_and_changes_the_run(quad_design, paper_
     b = simulate(plant, ctl, quadrotor.PAPER_XE0, (0.0, 2.0), disturbance=lambda t: d, t_eval=21)
     assert a.method.startswith("compiled") and b.method == "RK45"
     np.testing.assert_allclose(a.x, b.x, atol=1e-6)
-    np.testing.assert_allclose(a.w[:, 1] - ctl(0.0, a.x[0])[1] * 0, a.w[:, 1])  # w includes d
     assert np.allclose(a.w[:, 1] - a.w_ext[:, 1], 0.01)
 
 
