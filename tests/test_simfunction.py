@@ -128,7 +128,12 @@ def test_bound7_and_decay_on_random_controllable_systems(seed, n, m, lam, r_rule
     v, v_inf = smooth_input(rng, ab.k, scale=float(rng.uniform(0.1, 2.0)), omega_max=3 * lam)
     xi0 = rng.normal(size=n)
     z0 = ab.Pi @ xi0 if rng.random() < 0.5 else rng.normal(size=ab.p)
-    check_trajectory(sf, v, v_inf, xi0, z0, T=6.0 / lam)
+    # Theorem 1 does not choose F: the abstract system ż = Fz + Gv may be strongly unstable (seed
+    # 1247324 gives F = 92). The bound holds for any horizon, but a random open-loop v then drives z to
+    # 1e40 and the test would compare rounding errors; keep e^{FT} within three e-folds.
+    growth = max(0.0, float(np.max(np.linalg.eigvals(ab.F).real))) if ab.p else 0.0
+    T = 6.0 / lam if growth == 0.0 else min(6.0 / lam, 3.0 / growth)
+    check_trajectory(sf, v, v_inf, xi0, z0, T=T)
 
 
 @settings(max_examples=30, deadline=None)
@@ -443,3 +448,16 @@ def test_zero_lag_needs_no_zero_at_origin():
     with pytest.raises(ValueError, match="zero at s = 0"):
         simulation_function((A, B, C), decay=0.5, R="zero_lag")
     assert simulation_function((A, B, C), decay=0.5).certificate().passed
+
+
+def test_bound7_on_a_system_whose_abstraction_is_unstable():
+    """The draw hypothesis found (F = 92): the bound holds over the horizon the states stay representable."""
+    sys = random_controllable(1247324, 2, 1)
+    ab = abstract(sys)
+    assert np.max(np.linalg.eigvals(ab.F).real) > 50
+    for lam in (0.5, 1.0):
+        sf = simulation_function(sys, ab, decay=lam)
+        rng = np.random.default_rng(1247324)
+        v, v_inf = smooth_input(rng, ab.k, scale=1.0, omega_max=3 * lam)
+        xi0 = rng.normal(size=sys.n)
+        check_trajectory(sf, v, v_inf, xi0, ab.Pi @ xi0, T=3.0 / float(np.max(np.linalg.eigvals(ab.F).real)))
