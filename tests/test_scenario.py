@@ -310,7 +310,7 @@ def with_entry(**changes) -> dict:
         (with_entry(prolong={"w1": 1.5}), r"scenarios\.s\.prolong\.w1: expected an integer >= 0, got 1\.5"),
         (with_entry(K={"per_chain": "big"}), r"scenarios\.s\.K\.per_chain: expected a list of numbers"),
         (with_entry(K={"gains": [1, 2]}), r"scenarios\.s\.K\.gains: unknown field; allowed: per_chain, scale"),
-        (with_entry(R="smallest"), r"scenarios\.s\.R: expected 'min_gamma', 'zero_lag'"),
+        (with_entry(R="smallest"), r"scenarios\.s\.R: expected 'auto', 'min_gamma', 'zero_lag'"),
         (with_entry(K=[[1.0, 2.0]], region=[-9, 6]), r"scenarios\.s\.region: .*only when K is synthesized"),
         (with_entry(x0=[0, 1, "two"]), r"scenarios\.s\.x0\[2\]: expected a finite number, got 'two'"),
         (with_entry(t_span=[5.0, 1.0]), r"scenarios\.s\.t_span: expected a pair \[t0, tf\] with tf > t0"),

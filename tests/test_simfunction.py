@@ -27,6 +27,7 @@ from hierflat.errors import InfeasibleLMIError
 from hierflat.simfunction import (
     SimulationFunction,
     certify_lemma1,
+    default_R_rule,
     min_gamma_R,
     simulation_function,
     zero_lag_R,
@@ -159,7 +160,7 @@ def test_bound7_and_decay_on_brunovsky_systems(rs, lam, seed, r_rule):
 def test_gamma_term_is_nearly_reached_with_constant_input():
     """Start on the relation (V0 = 0), v constant: ‖y − η‖ climbs to its steady value ≤ γ‖v‖."""
     sys = LinearSystem.brunovsky([4])
-    sf = simulation_function(sys, decay=3.0)
+    sf = simulation_function(sys, decay=3.0, R="min_gamma")
     v = np.array([0.25])
     err, V, bound = check_trajectory(sf, lambda t: v, 0.25, np.zeros(4), np.zeros(1), T=6.0)
     assert bound == pytest.approx(sf.gamma(0.25))
@@ -172,7 +173,7 @@ def test_gamma_term_is_nearly_reached_with_constant_input():
 @pytest.mark.parametrize("lam", [1.0, 3.0, 10.0, 20.0])
 def test_chain_design_certified(lam):
     sys = LinearSystem.brunovsky([4])
-    sf = simulation_function(sys, abstract(sys), decay=lam)
+    sf = simulation_function(sys, abstract(sys), decay=lam, R="min_gamma")
     cert = sf.certificate()
     assert cert.passed and cert.output_ratio <= 1 and cert.certified_decay >= lam
     assert cert.min_eig_output >= -1e-9 * np.abs(sf.M).max()
@@ -189,9 +190,9 @@ def test_chain_designs_are_time_scale_covariant():
     γ·λ is constant, R ∝ λ³ and k_j ∝ λ^{5−j} (exact for the optimal value, checked to solver accuracy)."""
     sys = LinearSystem.brunovsky([4])
     ab = abstract(sys)
-    ref = simulation_function(sys, ab, decay=1.0)
+    ref = simulation_function(sys, ab, decay=1.0, R="min_gamma")
     for lam in (3.0, 10.0, 20.0):
-        sf = simulation_function(sys, ab, decay=lam)
+        sf = simulation_function(sys, ab, decay=lam, R="min_gamma")
         assert sf.gamma_gain * lam == pytest.approx(ref.gamma_gain, rel=1e-4)
         assert sf.R[0, 0] / lam**3 == pytest.approx(ref.R[0, 0], rel=1e-4)
         # K is not unique at the optimum (γ does not pin every direction of (W, Y)), so the
@@ -213,7 +214,7 @@ def test_paper_gains_accepted_with_valid_M(lam):
     ab = abstract(sys)
     K = np.kron(np.eye(3), KB_PAPER[lam][None, :])
     assert np.max(np.linalg.eigvals(sys.A + sys.B @ K).real) < -lam
-    sf = simulation_function(sys, ab, decay=lam, K=K)
+    sf = simulation_function(sys, ab, decay=lam, R="min_gamma", K=K)
     cert = sf.certificate()
     assert cert.passed, cert.message
     assert sf.K_given and sf.region is None
@@ -244,7 +245,7 @@ def test_min_gamma_R_is_minimal():
     rng = np.random.default_rng(4)
     for seed in range(5):
         sys = random_controllable(seed, 4, 2)
-        sf = simulation_function(sys, decay=1.0)
+        sf = simulation_function(sys, decay=1.0, R="min_gamma")
         PG = sf.abstraction.P @ sf.abstraction.G
 
         def gam(R, B=sys.B, PG=PG, M=sf.M):
@@ -260,7 +261,7 @@ def test_min_gamma_R_is_minimal():
 def test_zero_lag_removes_ramp_lag():
     sys = LinearSystem.brunovsky([4])
     ab = abstract(sys)
-    mg = simulation_function(sys, ab, decay=3.0)
+    mg = simulation_function(sys, ab, decay=3.0, R="min_gamma")
     zl = simulation_function(sys, ab, decay=3.0, R="zero_lag")
     np.testing.assert_allclose(zl.K, mg.K)  # same K, different R
     assert zl.R[0, 0] == pytest.approx(-mg.K[0, 1], rel=1e-12)  # R = −k2 for a chain
@@ -273,6 +274,31 @@ def test_zero_lag_removes_ramp_lag():
         t, xi, z, _ = simulate(sf, lambda t: v, np.zeros(4), np.zeros(1), T=8.0)
         final = xi[-1, 0] - z[-1, 0]
         assert final == pytest.approx(expected, abs=1e-7)
+
+
+def test_default_R_tracks_a_moving_plan_without_lag():
+    """R="auto" (the default) is zero_lag where it exists: no steady error behind a ramp."""
+    sys = LinearSystem.brunovsky([4, 2])
+    sf = simulation_function(sys, decay=2.0)
+    assert sf.R_rule == "zero_lag" and sf.certificate().passed
+    np.testing.assert_allclose(sf.R, zero_lag_R(sys, sf.abstraction, sf.K))
+    v = np.array([0.7, -0.3])
+    assert np.abs(sf.steady_output_error(v)).max() < 1e-9
+    mg = simulation_function(sys, decay=2.0, R="min_gamma")
+    assert np.abs(mg.steady_output_error(v)).max() > 1e-2  # eq. (6) lags: the default is a real change
+
+
+def test_default_R_falls_back_to_eq6_where_zero_lag_does_not_exist():
+    """A zero at s = 0 (or more outputs than inputs) has no zero-lag R: "auto" gives eq. (6)."""
+    A = np.array([[0.0, 1.0], [-1.0, -2.0]])
+    B = np.array([[0.0], [1.0]])
+    C = np.array([[0.0, 1.0]])  # C(sI − A)⁻¹B = s/(s + 1)²: a transmission zero at s = 0
+    assert default_R_rule((A, B, C)) == "min_gamma"
+    with pytest.raises(ValueError, match="transmission zero at s = 0"):
+        zero_lag_R((A, B, C), abstract((A, B, C)), [[-2.0, -3.0]])
+    sf = simulation_function((A, B, C), decay=0.5)
+    assert sf.R_rule == "min_gamma" and sf.certificate().passed
+    assert default_R_rule((np.zeros((2, 2)), np.eye(2)[:, :1], np.eye(2))) == "min_gamma"  # p > m
 
 
 def test_zero_lag_on_random_system():
@@ -295,14 +321,14 @@ def test_given_R_is_used():
 def test_block_diagonal_quadrotor_design():
     sys = LinearSystem.brunovsky([4, 4, 4])
     ab = abstract(sys)
-    sf = simulation_function(sys, ab, decay=3.0)
-    one = simulation_function(LinearSystem.brunovsky([4]), decay=3.0)
+    sf = simulation_function(sys, ab, decay=3.0, R="min_gamma")
+    one = simulation_function(LinearSystem.brunovsky([4]), decay=3.0, R="min_gamma")
     assert sf.blocks == ((0, 1, 2, 3), (4, 5, 6, 7), (8, 9, 10, 11))
     np.testing.assert_allclose(sf.M, np.kron(np.eye(3), one.M))
     np.testing.assert_allclose(sf.K, np.kron(np.eye(3), one.K))
     np.testing.assert_allclose(sf.R, np.kron(np.eye(3), one.R))
     assert sf.gamma_gain == pytest.approx(one.gamma_gain)
-    whole = simulation_function(sys, ab, decay=3.0, split_blocks=False)
+    whole = simulation_function(sys, ab, decay=3.0, R="min_gamma", split_blocks=False)
     assert len(whole.blocks) == 1 and whole.certificate().passed
     assert whole.gamma_gain == pytest.approx(sf.gamma_gain, rel=1e-4)  # same optimum
 
@@ -405,7 +431,7 @@ def test_bad_inputs_raise_clear_errors():
         simulation_function(sys, decay=1.0, K=[[1.0, 2.0, 3.0]])
     with pytest.raises(ValueError, match="R must be a finite 1 x 1"):
         simulation_function(sys, decay=1.0, R=np.ones((2, 2)))
-    with pytest.raises(ValueError, match="R must be 'min_gamma', 'zero_lag'"):
+    with pytest.raises(ValueError, match="R must be 'auto', 'min_gamma', 'zero_lag'"):
         simulation_function(sys, decay=1.0, R="eq6")
     with pytest.raises(ValueError, match="lies right of"):
         simulation_function(sys, decay=1.0, region=(-0.5, 0.4))
@@ -447,7 +473,7 @@ def test_zero_lag_needs_no_zero_at_origin():
     C = np.array([[0.0, 1.0]])
     with pytest.raises(ValueError, match="zero at s = 0"):
         simulation_function((A, B, C), decay=0.5, R="zero_lag")
-    assert simulation_function((A, B, C), decay=0.5).certificate().passed
+    assert simulation_function((A, B, C), decay=0.5, R="min_gamma").certificate().passed
 
 
 def test_bound7_on_a_system_whose_abstraction_is_unstable():

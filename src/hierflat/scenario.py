@@ -43,8 +43,10 @@ outputs
 decay, K, R, region
     λ of eq. (3); K: ``synthesize`` (default), ``{per_chain: [...], scale: s}``
     (the same gains on every abstracted chain, block diagonal, the paper's
-    form) or a full matrix; R: ``min_gamma`` (eq. 6, default), ``zero_lag``,
-    a number (times the identity) or a matrix; ``region``: ``[centre, radius]``
+    form) or a full matrix; R: ``auto`` (default: ``zero_lag`` where it exists,
+    else ``min_gamma``), ``min_gamma`` (eq. 6, the paper's choice, which leaves
+    a steady lag behind a moving plan), ``zero_lag``, a number (times the
+    identity) or a matrix; ``region``: ``[centre, radius]``
     of the pole disk used when K is synthesized.
 tracking_gains, xi_d0
     Three-level only: the gains of eq. (12) (constant term first; one list for
@@ -520,12 +522,14 @@ def _v_K(at: _At, v):
 
 def _v_R(at: _At, v):
     if v is None:
-        return "min_gamma"
+        return "auto"
     if isinstance(v, str):
-        return _choice(at, v, ("min_gamma", "zero_lag"), "'min_gamma', 'zero_lag', a number or a matrix; one of")
+        return _choice(
+            at, v, ("auto", "min_gamma", "zero_lag"), "'auto', 'min_gamma', 'zero_lag', a number or a matrix; one of"
+        )
     if _is_number(v):
         return _number(at, v)
-    return _matrix(at, v, "'min_gamma', 'zero_lag', a number (times the identity) or a matrix")
+    return _matrix(at, v, "'auto', 'min_gamma', 'zero_lag', a number (times the identity) or a matrix")
 
 
 def _v_gains(at: _At, v, what: str) -> tuple[float, ...]:
@@ -769,7 +773,7 @@ class Scenario:
     prolong: Mapping[str, int] | str | None = None
     outputs: tuple[str, ...] | None = None
     K: Any = "synthesize"
-    R: Any = "min_gamma"
+    R: Any = "auto"
     region: tuple[float, float] | None = None
     tracking_gains: Any = None
     xi_d0: Any = None

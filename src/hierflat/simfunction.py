@@ -56,6 +56,7 @@ __all__ = [
     "SimulationFunction",
     "certify_lemma1",
     "simulation_function",
+    "default_R_rule",
     "min_gamma_R",
     "zero_lag_R",
 ]
@@ -253,6 +254,35 @@ def min_gamma_R(linear_system: SystemLike, abstraction: Abstraction, M: ArrayLik
     B = sys.B
     PG = abstraction.P @ abstraction.G
     return np.linalg.solve(B.T @ M @ B, B.T @ M @ PG)
+
+
+def default_R_rule(linear_system: SystemLike) -> Literal["min_gamma", "zero_lag"]:
+    """The interface rule ``R="auto"`` resolves to: ``"zero_lag"`` where it exists, else ``"min_gamma"``.
+
+    ``"zero_lag"`` (:func:`zero_lag_R`) needs ``C(A+BK)⁻¹B`` invertible, i.e. as many
+    outputs as inputs and no transmission zero of Σ1 at s = 0.  State feedback does
+    not move zeros, so this is decided from (A, B, C) alone, before any K is known:
+    the Rosenbrock matrix ``[[A, B], [C, 0]]`` must have full rank n + m.
+
+    Why this default: eq. (6) minimises the worst-case γ of bound (7) but leaves a
+    constant output lag behind a plan that moves at constant speed (for an
+    integrator chain the lag is proportional to the speed), so a run can end far
+    from its goal while the bound holds.  ``"zero_lag"`` follows such a plan with no
+    steady error at a somewhat larger γ.
+
+    Examples
+    --------
+    >>> default_R_rule(LinearSystem.brunovsky([4, 2]))
+    'zero_lag'
+    >>> default_R_rule((np.zeros((2, 2)), np.eye(2)[:, :1], np.eye(2)))   # 2 outputs, 1 input
+    'min_gamma'
+    """
+    sys = as_linear_system(linear_system)
+    if sys.p != sys.m:
+        return "min_gamma"
+    rosenbrock = np.block([[sys.A, sys.B], [sys.C, np.zeros((sys.p, sys.m))]])
+    full = np.linalg.matrix_rank(rosenbrock, tol=1e-9 * max(1.0, np.abs(rosenbrock).max())) == sys.n + sys.m
+    return "zero_lag" if full else "min_gamma"
 
 
 def zero_lag_R(linear_system: SystemLike, abstraction: Abstraction, K: ArrayLike) -> np.ndarray:
@@ -809,7 +839,7 @@ def simulation_function(
     *,
     decay: float,
     K: ArrayLike | None = None,
-    R: Literal["min_gamma", "zero_lag"] | ArrayLike | None = None,
+    R: Literal["auto", "min_gamma", "zero_lag"] | ArrayLike | None = None,
     region: tuple[float, float] | None = None,
     cond_bound: float | Literal["auto"] | None = "auto",
     split_blocks: bool = True,
@@ -874,9 +904,16 @@ def simulation_function(
         λ > 0 of eq. (3).
     K : (m, n) array_like, optional
         Feedback gain; synthesized when omitted.
-    R : {"min_gamma", "zero_lag"} or (m, k) array_like, optional
-        ``"min_gamma"`` (default, also for None): eq. (6),
-        ``R = (BᵀMB)⁻¹BᵀMPG``, the smallest worst-case γ for the M found.
+    R : {"auto", "min_gamma", "zero_lag"} or (m, k) array_like, optional
+        ``"auto"`` (default, also for None): ``"zero_lag"`` where it exists
+        (as many outputs as inputs and no transmission zero at s = 0, see
+        :func:`default_R_rule`), else ``"min_gamma"``.  The default tracks a
+        moving plan without a steady lag; the bound (7) then has a somewhat
+        larger γ.
+        ``"min_gamma"``: eq. (6), ``R = (BᵀMB)⁻¹BᵀMPG``, the smallest
+        worst-case γ for the M found, at the price of a constant output lag
+        behind a plan moving at constant speed (the paper's choice; name it
+        explicitly to reproduce the paper).
         ``"zero_lag"``: ``R = (C(A+BK)⁻¹B)⁻¹C(A+BK)⁻¹PG`` (see
         :func:`zero_lag_R`), zero steady output error under a constant v
         (no lag behind a straight-line plan) at a larger γ; K is that of the
@@ -912,7 +949,7 @@ def simulation_function(
     Examples
     --------
     >>> sys = LinearSystem.brunovsky([4])
-    >>> sf = simulation_function(sys, abstract(sys), decay=3.0)
+    >>> sf = simulation_function(sys, abstract(sys), decay=3.0, R="min_gamma")
     >>> sf.certificate().passed, round(sf.gamma_gain * 3.0, 3)
     (True, 2.25)
     >>> Kb = 1e3 * np.array([[-3.129, -1.678, -0.3294, -0.025]])   # paper, λ = 3
@@ -947,10 +984,12 @@ def simulation_function(
                 f"(Lemma 1 needs A + BK + λI Hurwitz); give a stabilizing K or let K be synthesized"
             )
     if R is None:
-        R = "min_gamma"
+        R = "auto"
     if isinstance(R, str):
-        if R not in ("min_gamma", "zero_lag"):
-            raise ValueError(f"R must be 'min_gamma', 'zero_lag' or an {m} x {k} array, got {R!r}")
+        if R not in ("auto", "min_gamma", "zero_lag"):
+            raise ValueError(f"R must be 'auto', 'min_gamma', 'zero_lag' or an {m} x {k} array, got {R!r}")
+        if R == "auto":
+            R = default_R_rule(sys)
         if R == "zero_lag" and sys.p != m:
             raise ValueError(
                 f"R='zero_lag' needs as many outputs as inputs (got {sys.p} outputs, {m} inputs); use R='min_gamma'"
