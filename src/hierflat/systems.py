@@ -19,14 +19,48 @@ from types import MappingProxyType
 import numpy as np
 import sympy as sp
 
+from ._safe_expr import parse_expression
 from .codegen import CompiledFunction, compile_exprs
 from .errors import ModelError
 
 __all__ = ["ControlAffineSystem", "LinearSystem", "as_linear_system"]
 
 
+#: Longest name accepted for a system, a state, an input or a parameter.
+_MAX_NAME = 200
+
+
+def _check_name(name, what: str, *, in_code: bool = False) -> str:
+    """Refuse names that could break generated source, reports or CSV headers.
+
+    Every name is refused when it holds a control or format character (a
+    newline, a tab, NUL, U+2028, ...) or is longer than ``_MAX_NAME``; a name
+    written into generated code (``in_code``: the system's name, in kernel
+    docstrings and comments) may also not hold a double quote or a backslash.
+    """
+    import unicodedata
+
+    name = str(name)
+    if len(name) > _MAX_NAME:
+        raise ModelError(f"{what} is {len(name)} characters long ({name[:40]!r}...); use a name of at most {_MAX_NAME}")
+    for i, ch in enumerate(name):
+        cat = unicodedata.category(ch)
+        if cat[0] == "C" or cat in ("Zl", "Zp"):
+            raise ModelError(
+                f"{what} {name!r} contains the control character U+{ord(ch):04X} at position {i}; names are "
+                f"written into generated code, reports and CSV files: use printable characters only"
+            )
+        if in_code and ch in '"\\':
+            raise ModelError(
+                f"{what} {name!r} contains {ch!r} at position {i}; the name is written into generated code: "
+                f"use letters, digits, spaces and punctuation other than double quotes and backslashes"
+            )
+    return name
+
+
 def _as_symbols(items, what: str) -> tuple[sp.Symbol, ...]:
     if isinstance(items, str):
+        _check_name(items, what)
         items = sp.symbols(items, seq=True)
     if isinstance(items, sp.Symbol):
         items = [items]
@@ -37,9 +71,10 @@ def _as_symbols(items, what: str) -> tuple[sp.Symbol, ...]:
     out = []
     for i, s in enumerate(items):
         if isinstance(s, str):
-            s = sp.Symbol(s)
+            s = sp.Symbol(_check_name(s, f"{what}[{i}]"))
         if not isinstance(s, sp.Symbol):
             raise ModelError(f"{what}[{i}] = {s!r} is not a sympy Symbol; declare it with sympy.symbols(...)")
+        _check_name(s.name, f"{what}[{i}]")
         out.append(s)
     if len(set(out)) != len(out):
         dup = sorted({str(s) for s in out if out.count(s) > 1})
@@ -47,9 +82,40 @@ def _as_symbols(items, what: str) -> tuple[sp.Symbol, ...]:
     return tuple(out)
 
 
-def _sympify_entry(e, where: str) -> sp.Expr:
+def _free_symbols(items) -> set[sp.Symbol]:
+    """Free symbols of the sympy entries of a (nested) list or matrix; strings are skipped."""
+    if isinstance(items, sp.Basic):
+        return set(items.free_symbols)
+    if isinstance(items, (list, tuple)):
+        out: set[sp.Symbol] = set()
+        for e in items:
+            out |= _free_symbols(e)
+        return out
+    return set()
+
+
+def _symbol_table(states, inputs, params, *exprs) -> dict[str, sp.Symbol]:
+    """The names text entries may use: states, inputs, parameters and the symbols of sympy entries."""
+    table: dict[str, sp.Symbol] = {}
+    for k in dict(params or {}):
+        if isinstance(k, str):
+            table.setdefault(k, sp.Symbol(_check_name(k, "params key")))
+    for e in exprs:
+        for s_ in _free_symbols(e):
+            table[s_.name] = s_
+    for k in dict(params or {}):
+        if isinstance(k, sp.Symbol):
+            table[k.name] = k
+    for s_ in (*states, *inputs):
+        table[s_.name] = s_
+    return table
+
+
+def _sympify_entry(e, where: str, symbols: Mapping[str, sp.Symbol] | None = None) -> sp.Expr:
+    if isinstance(e, str):  # text is parsed, never evaluated (sympify would run it through eval)
+        return parse_expression(e, symbols or {}, what=where)
     try:
-        ex = sp.sympify(e)
+        ex = sp.sympify(e, strict=True)  # strict: no fallback through str() and eval for unknown objects
     except (sp.SympifyError, TypeError) as exc:
         raise ModelError(f"{where} = {e!r} is not a sympy expression ({exc})") from None
     if not isinstance(ex, sp.Expr):
@@ -57,26 +123,33 @@ def _sympify_entry(e, where: str) -> sp.Expr:
     return ex
 
 
-def _as_column(items, n: int | None, what: str) -> sp.ImmutableMatrix:
+def _as_column(items, n: int | None, what: str, symbols: Mapping[str, sp.Symbol] | None = None) -> sp.ImmutableMatrix:
     if isinstance(items, sp.MatrixBase):
         if 1 not in items.shape:
             raise ModelError(f"{what} must be a vector, got a {items.shape[0]}x{items.shape[1]} matrix")
         items = list(items)
-    elif isinstance(items, (sp.Expr, int, float)):
+    elif isinstance(items, (sp.Expr, int, float, str)):
         items = [items]
-    items = [_sympify_entry(e, f"{what}[{i}]") for i, e in enumerate(items)]
+    items = [_sympify_entry(e, f"{what}[{i}]", symbols) for i, e in enumerate(items)]
     if n is not None and len(items) != n:
         raise ModelError(f"{what} has {len(items)} entries; expected {n} (one per state)")
     return sp.ImmutableMatrix(len(items), 1, items)
 
 
-def _as_matrix(items, n: int, m: int, what: str) -> sp.ImmutableMatrix:
+def _as_matrix(items, n: int, m: int, what: str, symbols: Mapping[str, sp.Symbol] | None = None) -> sp.ImmutableMatrix:
     if isinstance(items, sp.MatrixBase):
         mat = items
     else:
         rows = list(items)
         if m == 1 and rows and not isinstance(rows[0], (list, tuple, sp.MatrixBase)):
             rows = [[r] for r in rows]
+        # convert entries before sp.Matrix, which would sympify (eval) text entries itself
+        rows = [
+            [_sympify_entry(e, f"{what}[{i}, {j}]", symbols) for j, e in enumerate(r)]
+            if isinstance(r, (list, tuple))
+            else r
+            for i, r in enumerate(rows)
+        ]
         try:
             mat = sp.Matrix(rows)
         except Exception as exc:  # sympy raises several types for ragged input
@@ -86,7 +159,7 @@ def _as_matrix(items, n: int, m: int, what: str) -> sp.ImmutableMatrix:
             f"{what} has shape {mat.shape[0]}x{mat.shape[1]}; expected {n}x{m} "
             f"(one row per state, one column per input)"
         )
-    entries = [_sympify_entry(mat[i, j], f"{what}[{i}, {j}]") for i in range(n) for j in range(m)]
+    entries = [_sympify_entry(mat[i, j], f"{what}[{i}, {j}]", symbols) for i in range(n) for j in range(m)]
     return sp.ImmutableMatrix(n, m, entries)
 
 
@@ -145,15 +218,16 @@ class ControlAffineSystem:
         if not inputs:
             raise ModelError("inputs is empty; a control system needs at least one input")
         n, m = len(states), len(inputs)
-        f = _as_column(self.f, n, "f")
-        g = _as_matrix(self.g, n, m, "g")
-        h = _as_column(self.outputs, None, "outputs")
+        table = _symbol_table(states, inputs, self.params, self.f, self.g, self.outputs)
+        f = _as_column(self.f, n, "f", table)
+        g = _as_matrix(self.g, n, m, "g", table)
+        h = _as_column(self.outputs, None, "outputs", table)
         # a parameter given by name refers to the symbol of that name in the
         # expressions, whatever its assumptions (real=True, positive=True, ...)
         by_name = {str(s_): s_ for mat in (f, g, h) for s_ in mat.free_symbols}
         params = {}
         for k, v in dict(self.params or {}).items():
-            sym = by_name.get(k, sp.Symbol(k)) if isinstance(k, str) else k
+            sym = by_name.get(k, sp.Symbol(_check_name(k, "params key"))) if isinstance(k, str) else k
             if not isinstance(sym, sp.Symbol):
                 raise ModelError(f"params key {k!r} is not a sympy Symbol or a name")
             try:
@@ -198,7 +272,7 @@ class ControlAffineSystem:
         if self.output_names is None:
             onames = tuple(str(e) if isinstance(e, sp.Symbol) else f"y{i}" for i, e in enumerate(h))
         else:
-            onames = tuple(str(s) for s in self.output_names)
+            onames = tuple(_check_name(s, f"output_names[{i}]") for i, s in enumerate(self.output_names))
             if len(onames) != h.shape[0]:
                 raise ModelError(f"output_names has {len(onames)} names for {h.shape[0]} outputs")
         set_(self, "states", states)
@@ -208,7 +282,7 @@ class ControlAffineSystem:
         set_(self, "outputs", h)
         set_(self, "params", MappingProxyType(params))
         set_(self, "output_names", onames)
-        set_(self, "name", str(self.name))
+        set_(self, "name", _check_name(self.name, "name", in_code=True))
 
     # ----------------------------------------------------------------- construction
     @classmethod
@@ -238,7 +312,7 @@ class ControlAffineSystem:
         """
         st = _as_symbols(states, "states")
         ins = _as_symbols(inputs, "inputs")
-        F = _as_column(rhs, len(st), "rhs")
+        F = _as_column(rhs, len(st), "rhs", _symbol_table(st, ins, params, rhs, outputs))
         f_list, g_rows = [], []
         zero_in = {w: 0 for w in ins}
         for i, e in enumerate(F):
