@@ -29,11 +29,11 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from types import MappingProxyType
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from ._frozen import FrozenMap
 from .systems import LinearSystem, as_linear_system
 
 if TYPE_CHECKING:
@@ -312,7 +312,7 @@ class Abstraction:
         failed = [k for k, v in res.items() if not v <= tol]
         if rcond <= tol:
             failed.append("P injective")
-        return AbstractionReport(MappingProxyType(res), rcond, float(tol), not failed, tuple(failed))
+        return AbstractionReport(FrozenMap(res), rcond, float(tol), not failed, tuple(failed))
 
     def __repr__(self) -> str:
         return f"Abstraction(form={self.form!r}, n={self.n}, p={self.p}, k={self.k})"

@@ -23,6 +23,7 @@ from types import MappingProxyType
 
 import numpy as np
 
+from ._frozen import FrozenMap
 from .linearization import Linearization
 from .systems import LinearSystem
 
@@ -316,7 +317,7 @@ class _HierarchyBase:
         self.plan = plan
         self.interface = Interface.from_simulation_function(simulation_function)
         self.abstract_system = ab.abstract_system
-        self.auxiliary = MappingProxyType(_auxiliary_loops(self.layout, auxiliary))
+        self.auxiliary = FrozenMap(_auxiliary_loops(self.layout, auxiliary))
         self._G_pinv = np.linalg.pinv(ab.G)
         self._F = np.array(ab.F)
         self._xi_abs = self.layout.abstract_xi

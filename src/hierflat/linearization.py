@@ -25,6 +25,7 @@ from types import MappingProxyType
 import numpy as np
 import sympy as sp
 
+from ._frozen import FrozenMap
 from .codegen import CompiledFunction, compile_exprs
 from .errors import ModelError, NotLinearizableError, SingularityError
 from .systems import ControlAffineSystem, LinearSystem
@@ -446,6 +447,17 @@ class Linearization:
     # a memo of deterministic code generation, it never changes results
     _engine_memo: dict = field(repr=False, default_factory=dict, compare=False)
 
+    # ---------------------------------------------------------------- pickling
+    def __getstate__(self) -> dict:
+        """Everything but the engine memo (weak references to live objects); nothing is re-derived on load."""
+        state = dict(self.__dict__)
+        state.pop("_engine_memo", None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        object.__setattr__(self, "_engine_memo", {})
+
     # ---------------------------------------------------------------- sizes
     @property
     def n(self) -> int:
@@ -627,7 +639,7 @@ def _build(system, ext, spec_names, an: _Analysis, singular_tol: float) -> Linea
     return Linearization(
         system=system,
         extended_system=ext,
-        prolongation=MappingProxyType(dict(spec_names)),
+        prolongation=FrozenMap(spec_names),
         relative_degrees=an.relative_degrees,
         decoupling_matrix=D,
         decoupling_determinant=det,

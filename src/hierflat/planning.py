@@ -32,7 +32,6 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -41,6 +40,7 @@ from numpy.polynomial import Legendre, Polynomial
 from numpy.polynomial import polynomial as npoly
 from scipy import optimize
 
+from ._frozen import FrozenMap
 from .codegen import CompiledFunction, compile_exprs
 from .linearization import Linearization
 
@@ -1212,7 +1212,7 @@ def _make_report(
         nan_w = np.full((t.size, lin.m), np.nan)
         return PlanReport(
             feasible=False, worst=math.inf, worst_constraint="T^-1", worst_time=math.nan,
-            constraint_max=MappingProxyType({lbl: math.inf for lbl in labels}), min_singular_margin=0.0,
+            constraint_max=FrozenMap({lbl: math.inf for lbl in labels}), min_singular_margin=0.0,
             min_singular_margin_time=math.nan, grid=_readonly(t), x=_readonly(nan_x), w=_readonly(nan_w),
             x_min=_readonly(np.full(lin.n, np.nan)), x_max=_readonly(np.full(lin.n, np.nan)),
             w_min=_readonly(np.full(lin.m, np.nan)), w_max=_readonly(np.full(lin.m, np.nan)),
@@ -1238,7 +1238,7 @@ def _make_report(
         worst=worst,
         worst_constraint=worst_lbl,
         worst_time=worst_t,
-        constraint_max=MappingProxyType(cmax),
+        constraint_max=FrozenMap(cmax),
         min_singular_margin=float(margin[im]),
         min_singular_margin_time=float(t[im]),
         grid=_readonly(t),
@@ -1417,7 +1417,7 @@ class ConstrainedPlan(PolynomialPlan):
 
     def __post_init__(self):
         super().__post_init__()
-        object.__setattr__(self, "fixed", MappingProxyType(dict(self.fixed)))
+        object.__setattr__(self, "fixed", FrozenMap(self.fixed))
 
 
 def _suggestions() -> str:

@@ -14,11 +14,11 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from types import MappingProxyType
 
 import numpy as np
 import sympy as sp
 
+from ._frozen import FrozenMap
 from ._safe_expr import parse_expression
 from .codegen import CompiledFunction, compile_exprs
 from .errors import ModelError
@@ -27,7 +27,7 @@ __all__ = ["ControlAffineSystem", "LinearSystem", "as_linear_system"]
 
 
 #: Longest name accepted for a system, a state, an input or a parameter.
-_MAX_NAME = 200
+_MAX_NAME = 1000
 
 
 def _check_name(name, what: str, *, in_code: bool = False) -> str:
@@ -280,7 +280,7 @@ class ControlAffineSystem:
         set_(self, "f", f)
         set_(self, "g", g)
         set_(self, "outputs", h)
-        set_(self, "params", MappingProxyType(params))
+        set_(self, "params", FrozenMap(params))
         set_(self, "output_names", onames)
         set_(self, "name", _check_name(self.name, "name", in_code=True))
 
