@@ -49,3 +49,32 @@ def test_errors():
 def test_source_has_no_sympy():
     fn = compile_exprs(EXPRS, [[a, b, c]], subs={p: 0.5})
     assert "sympy" not in fn.source and "math.sin" in fn.source
+
+
+# ---------------------------------------------------------------- issue 9: pickling
+def test_pickle_roundtrip_gives_identical_outputs_and_keeps_the_check():
+    import pickle
+
+    fn = compile_exprs(EXPRS, [[a, b, c]], name="demo", subs={p: 0.5})
+    back = pickle.loads(pickle.dumps(fn))
+    pt = np.array([0.3, 1.7, -0.4])
+    pts = np.random.default_rng(3).uniform(0.1, 2.0, size=(5, 3))
+    assert back.name == fn.name and back.shape == fn.shape and back.source == fn.source
+    np.testing.assert_array_equal(back(pt), fn(pt))
+    np.testing.assert_array_equal(back(pts), fn(pts))
+    assert back.check == fn.check and back.checked_points == 3
+    assert back.verify().against == "recorded"
+
+
+def test_unpickling_tampered_source_is_refused():
+    import pickle
+
+    from hierflat.errors import CodegenMismatchError
+
+    fn = compile_exprs([a * b, a + b], [[a, b]], name="pair")
+    ctor, args = fn.__reduce__()
+    bad = (args[0], args[1], args[2], args[3].replace("_a0_0 + _a0_1", "_a0_0 - _a0_1"), *args[4:])
+    assert bad[3] != args[3]
+    payload = pickle.dumps(fn).replace(args[3].encode(), bad[3].encode())
+    with pytest.raises(CodegenMismatchError, match="entry 1"):
+        pickle.loads(payload)

@@ -1,22 +1,33 @@
-"""Compile sympy expressions into fast numeric callables.
+"""Compile sympy expressions into fast numeric callables, proven against the expressions.
 
 Symbolic work happens once, at construction.  This module turns the resulting
 expressions into plain Python functions (common subexpressions shared via
 :func:`sympy.cse`) so that nothing symbolic runs in the hot path:
 
 * a *scalar* kernel that unpacks one state into Python floats and uses the
-  :mod:`math` module (a few microseconds per call for the quadrotor), and
+  :mod:`math` module (a few microseconds per call for the quadrotor),
 * a *batch* kernel that uses NumPy on arrays of shape ``(..., n)`` and
-  broadcasts over the leading axes.
+  broadcasts over the leading axes, and
+* the source of a buffer kernel (:func:`kernel_source`) that
+  :mod:`hierflat.engine` compiles with numba.
 
 The generated source is kept on the returned object (``.source``) so it can be
 read, tested, or handed to a compiler later.
+
+Every piece of generated code is checked when it is built: each code path is
+evaluated at a few pseudo-random points and compared with a 30-digit
+evaluation of the sympy expressions themselves (not of the printed code), and a
+disagreement raises :class:`~hierflat.errors.CodegenMismatchError` naming the
+function, the entry and the printed code (see :func:`check_compiled`).  The
+record of that check is kept on the function (:attr:`CompiledFunction.check`).
 """
 
 from __future__ import annotations
 
+import hashlib
+import keyword
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,24 +35,154 @@ import sympy as sp
 from sympy.printing.numpy import NumPyPrinter
 from sympy.printing.pycode import PythonCodePrinter
 
-__all__ = ["CompiledFunction", "compile_exprs", "kernel_source"]
+from .errors import CodegenMismatchError
+
+__all__ = ["CodeCheck", "CompiledFunction", "check_compiled", "compile_exprs", "kernel_source"]
+
+# ---------------------------------------------------------------------------- check constants
+#: |code - reference| <= CHECK_TOL * (1 + |reference|) passes.  Double precision
+#: rounds each operation to 1.1e-16 (relative); a few hundred operations at the
+#: moderate check points accumulate well under 1e-12, so 1e-9 leaves three
+#: orders of magnitude for cancellation in intermediate sums, while any
+#: printing error (lost parentheses, a wrong power, integer division, a dropped
+#: factor) changes a value by a relative O(1) at a generic point.  The absolute
+#: part covers entries whose value is (near) zero, such as residuals.
+CHECK_TOL = 1e-9
+#: Number of check points per compiled function.
+CHECK_POINTS = 3
+#: Bounded number of draws to find points where the model is real and finite.
+_MAX_DRAWS = 40
+#: After this many draws, coordinates are drawn positive (domains such as sqrt(x), log(x)).
+_POSITIVE_AFTER = 12
+#: Digits of the reference evaluation.
+_REF_DIGITS = 30
+#: Relative perturbation of a point used to tell an ill-conditioned point from a bug.
+_PERTURB = 1e-12
+#: A point is ill-conditioned (rounding in double may legitimately exceed the
+#: tolerance) when perturbing its coordinates by a relative 1e-12 changes the
+#: model's value by more than 1e-7 (1 + |value|): a condition number above 1e5,
+#: at which the 1e-16 rounding of an intermediate result can grow past 1e-11.
+_ILL_CONDITIONED = 1e-7
+#: Largest magnitude of a reference value compared in double precision.
+_MAX_MAGNITUDE = 1e300
+#: Integers beyond this (and rationals with such a numerator or denominator) are
+#: printed as float literals: numba cannot type larger integer literals, and
+#: Python converts them to the same (correctly rounded) double anyway.
+_MAX_INT_LITERAL = 2**53
 
 
-class _MathPrinter(PythonCodePrinter):
+def _int_literal(p: int) -> str | None:
+    if abs(p) <= _MAX_INT_LITERAL:
+        return None
+    try:
+        return repr(float(p))
+    except OverflowError:  # beyond the double range: keep it exact, Python raises where it is used
+        return None
+
+
+class _LiteralsMixin:
+    """Float literals that round-trip exactly, and large integers as floats."""
+
+    def _print_Float(self, expr):
+        return repr(float(expr))
+
+    def _print_Integer(self, expr):
+        return _int_literal(int(expr.p)) or super()._print_Integer(expr)
+
+    def _print_Rational(self, expr):
+        if abs(expr.p) > _MAX_INT_LITERAL or expr.q > _MAX_INT_LITERAL:
+            return repr(float(expr))
+        return super()._print_Rational(expr)
+
+
+class _MathPrinter(_LiteralsMixin, PythonCodePrinter):
     """Python printer using :mod:`math`, with integer powers written as products."""
 
     def _print_Pow(self, expr, rational=False):
         base, exp = expr.as_base_exp()
         if exp.is_Integer and 1 < int(exp) <= 4:
             b = self.parenthesize(base, 100)
-            return "*".join([b] * int(exp))
+            # The product is wrapped in parentheses: it replaces one operand of
+            # ``**``, which binds tighter than ``/`` (``3/p**2`` must not become
+            # ``3/p*p``).
+            return "(" + "*".join([b] * int(exp)) + ")"
         return super()._print_Pow(expr, rational=rational)
+
+
+class _NumPyPrinter(_LiteralsMixin, NumPyPrinter):
+    """NumPy printer with exact float literals and large integers as floats."""
 
 
 def _arg_dummies(groups: Sequence[Sequence[sp.Symbol]]) -> list[list[sp.Symbol]]:
     return [[sp.Symbol(f"_a{g}_{i}") for i in range(len(grp))] for g, grp in enumerate(groups)]
 
 
+def _safe_label(name: str) -> str:
+    """``name`` for a file name label: printable, one line, bounded length."""
+    text = "".join(ch if ch.isprintable() else "?" for ch in str(name))
+    return text[:80]
+
+
+# ---------------------------------------------------------------------------- check record
+@dataclass(frozen=True)
+class CodeCheck:
+    """Record of the check of generated code against the expressions it came from.
+
+    Attributes
+    ----------
+    function : str
+        Name of the compiled function.
+    paths : tuple of str
+        The code paths compared (``"scalar"``, ``"batch"``, ``"kernel"``).
+    points : tuple
+        The check points: ``points[k][g]`` is the tuple of values of argument
+        group ``g`` at point ``k``.  Empty when no point was found where the
+        model is real and finite; then nothing was checked.
+    reference : tuple
+        ``reference[k]`` is the flattened value of the expressions at point
+        ``k`` (30-digit evaluation, rounded to double).
+    max_error : float
+        Largest ``|code - reference| / (1 + |reference|)`` over paths, points
+        and entries.
+    tolerance : float
+        The bound ``max_error`` had to stay below (:data:`CHECK_TOL`).
+    rejected : int
+        Draws rejected because the model was complex, infinite or undefined
+        there, the code could not evaluate it in double precision, or the point
+        was ill-conditioned.
+    against : str
+        ``"expressions"`` (compared with a fresh high-precision evaluation of
+        the sympy expressions) or ``"recorded"`` (compared with the reference
+        values recorded when the function was built, as after unpickling).
+    """
+
+    function: str
+    paths: tuple[str, ...]
+    points: tuple[tuple[tuple[float, ...], ...], ...]
+    reference: tuple[tuple[float, ...], ...]
+    max_error: float
+    tolerance: float
+    rejected: int
+    against: str
+
+    @property
+    def checked(self) -> bool:
+        """True when the code was compared with the model at one point or more."""
+        return bool(self.points)
+
+    def __str__(self) -> str:
+        if not self.checked:
+            return (
+                f"{self.function}: generated code NOT checked: no point found in {self.rejected} draws "
+                f"where the model is real and finite"
+            )
+        return (
+            f"{self.function}: {'/'.join(self.paths)} code equals the model at {len(self.points)} point(s) "
+            f"(max error {self.max_error:.1e} <= {self.tolerance:.0e}, against {self.against})"
+        )
+
+
+# ---------------------------------------------------------------------------- compiled function
 @dataclass(frozen=True, eq=False)
 class CompiledFunction:
     """A numeric function generated from sympy expressions.
@@ -50,6 +191,11 @@ class CompiledFunction:
     the scalar kernel and return an array of ``shape``; arguments with leading
     batch axes, ``(..., n_k)``, use the NumPy kernel and return
     ``(..., *shape)``.
+
+    It pickles: the kernels are rebuilt from their source texts and re-checked
+    against the reference values recorded when the function was built (the
+    sympy expressions themselves are not stored).  As with any pickle, loading
+    one runs code: load only pickles you trust.
 
     Attributes
     ----------
@@ -63,6 +209,9 @@ class CompiledFunction:
         The generated Python source of the scalar kernel.
     batch_source : str
         The generated Python source of the batch kernel.
+    check : CodeCheck
+        The check of both kernels against the expressions, made when the
+        function was built.
     """
 
     name: str
@@ -70,6 +219,7 @@ class CompiledFunction:
     arg_sizes: tuple[int, ...]
     source: str
     batch_source: str
+    check: CodeCheck = field(repr=False)
     _scalar: object = field(repr=False)
     _batch: object = field(repr=False)
 
@@ -97,6 +247,58 @@ class CompiledFunction:
         """The raw scalar kernel: no argument checks, 1-d float arrays only."""
         return self._scalar
 
+    @property
+    def checked_points(self) -> int:
+        """Number of points at which the generated code was compared with the model."""
+        return len(self.check.points)
+
+    def verify(self) -> CodeCheck:
+        """Re-run both kernels at the recorded check points against the recorded model values.
+
+        Returns
+        -------
+        CodeCheck
+            With ``against="recorded"``.
+
+        Raises
+        ------
+        CodegenMismatchError
+            If a kernel no longer gives the recorded values.
+        """
+        return _check_recorded(self)
+
+    def __reduce__(self):
+        return (
+            _rebuild,
+            (self.name, self.shape, self.arg_sizes, self.source, self.batch_source, self.check),
+        )
+
+
+def _load_kernels(name: str, scalar_src: str, batch_src: str):
+    label = _safe_label(name)
+    ns_s = {"math": math, "numpy": np, "_np": np, "inf": math.inf, "nan": math.nan}
+    ns_b = {"math": math, "numpy": np, "_np": np}
+    exec(compile(scalar_src, f"<hierflat:{label}>", "exec"), ns_s)
+    exec(compile(batch_src, f"<hierflat:{label}:batch>", "exec"), ns_b)
+    return ns_s["_kernel"], ns_b["_kernel"]
+
+
+def _rebuild(name, shape, arg_sizes, source, batch_source, check) -> CompiledFunction:
+    """Unpickle a :class:`CompiledFunction`: exec its sources, then re-check them against the recorded values."""
+    scalar, batch = _load_kernels(name, source, batch_source)
+    fn = CompiledFunction(
+        name=name,
+        shape=tuple(shape),
+        arg_sizes=tuple(arg_sizes),
+        source=source,
+        batch_source=batch_source,
+        check=check,
+        _scalar=scalar,
+        _batch=batch,
+    )
+    _check_recorded(fn)
+    return fn
+
 
 def compile_exprs(
     exprs,
@@ -107,6 +309,10 @@ def compile_exprs(
 ) -> CompiledFunction:
     """Compile a sympy expression, vector or matrix into a :class:`CompiledFunction`.
 
+    Both kernels are checked against a 30-digit evaluation of the expressions
+    at :data:`CHECK_POINTS` pseudo-random points before they are returned (see
+    :func:`check_compiled`).
+
     Parameters
     ----------
     exprs : sympy expression, Matrix, or sequence of expressions
@@ -116,13 +322,20 @@ def compile_exprs(
         The arguments of the generated function, one vector per group, for
         example ``[states]`` or ``[states, inputs]``.
     name : str
-        Name for messages and generated code.
+        Name for messages; it is embedded in the generated code only as an
+        escaped string literal.
     subs : dict, optional
         Substitutions applied before compiling (numeric parameter values).
 
     Returns
     -------
     CompiledFunction
+
+    Raises
+    ------
+    CodegenMismatchError
+        If the generated code disagrees with the expressions (a bug in this
+        module; please report it with the model).
 
     Examples
     --------
@@ -131,30 +344,47 @@ def compile_exprs(
     >>> fn = compile_exprs([sp.sin(x) * y, x + y], [[x, y]])
     >>> fn([0.0, 2.0]).tolist()
     [0.0, 2.0]
+    >>> fn.checked_points
+    3
     """
-    shape, dummies, replacements, reduced = _prepare(exprs, arg_groups, subs, name)
+    name = str(name)
+    shape, dummies, replacements, reduced, flat = _prepare(exprs, arg_groups, subs, name)
     sizes = tuple(len(g) for g in arg_groups)
     argnames = [f"_x{g}" for g in range(len(arg_groups))]
 
-    scalar_src = _emit(_MathPrinter(), name, argnames, dummies, replacements, reduced, shape, batch=False)
-    batch_src = _emit(NumPyPrinter(), name, argnames, dummies, replacements, reduced, shape, batch=True)
-    ns_s = {"math": math, "numpy": np, "_np": np, "inf": math.inf, "nan": math.nan}
-    ns_b = {"math": math, "numpy": np, "_np": np}
-    exec(compile(scalar_src, f"<hierflat:{name}>", "exec"), ns_s)
-    exec(compile(batch_src, f"<hierflat:{name}:batch>", "exec"), ns_b)
+    mp, npp = _MathPrinter(), _NumPyPrinter()
+    rep_s = [(str(s), mp.doprint(e)) for s, e in replacements]
+    ent_s = [mp.doprint(e) for e in reduced]
+    rep_b = [(str(s), npp.doprint(e)) for s, e in replacements]
+    ent_b = [npp.doprint(e) for e in reduced]
+    scalar_src = _emit(name, argnames, dummies, rep_s, ent_s, shape, batch=False)
+    batch_src = _emit(name, argnames, dummies, rep_b, ent_b, shape, batch=True)
+    scalar, batch = _load_kernels(name, scalar_src, batch_src)
+    check = _check_model(
+        name,
+        flat,
+        dummies,
+        shape,
+        point_paths={"scalar": _scalar_path(scalar)},
+        batch_paths={"batch": _batch_path(batch, sizes)},
+        entry_code={"scalar": ent_s, "batch": ent_b},
+        seed_text=scalar_src,
+        arg_groups=arg_groups,
+    )
     return CompiledFunction(
         name=name,
         shape=shape,
         arg_sizes=sizes,
         source=scalar_src,
         batch_source=batch_src,
-        _scalar=ns_s["_kernel"],
-        _batch=ns_b["_kernel"],
+        check=check,
+        _scalar=scalar,
+        _batch=batch,
     )
 
 
-def _prepare(exprs, arg_groups, subs, name):
-    """Shape, argument dummies and the CSE of ``exprs`` (parameters substituted)."""
+def _flatten(exprs, arg_groups, subs):
+    """Shape, argument dummies and the flat expressions (parameters substituted, arguments replaced)."""
     if isinstance(exprs, sp.MatrixBase):
         shape = tuple(int(s) for s in exprs.shape)
         flat = list(exprs)
@@ -166,14 +396,16 @@ def _prepare(exprs, arg_groups, subs, name):
         flat = [sp.sympify(exprs)]
     if len(shape) == 2 and shape[1] == 1 and not isinstance(exprs, (list, tuple)):
         shape = (shape[0],)
-
     dummies = _arg_dummies(arg_groups)
-    repl = {}
-    for grp, dgrp in zip(arg_groups, dummies):
-        for s, d in zip(grp, dgrp):
-            repl[s] = d
+    repl = {s: d for grp, dgrp in zip(arg_groups, dummies) for s, d in zip(grp, dgrp)}
     flat = [sp.sympify(e).xreplace(subs or {}).xreplace(repl) for e in flat]
-    allowed = set(repl.values())
+    return shape, dummies, flat
+
+
+def _prepare(exprs, arg_groups, subs, name):
+    """Shape, argument dummies, the CSE of ``exprs`` (parameters substituted) and the flat expressions."""
+    shape, dummies, flat = _flatten(exprs, arg_groups, subs)
+    allowed = {d for dgrp in dummies for d in dgrp}
     for i, e in enumerate(flat):
         extra = e.free_symbols - allowed
         if extra:
@@ -181,9 +413,8 @@ def _prepare(exprs, arg_groups, subs, name):
             raise ValueError(
                 f"{name}: entry {i} depends on symbols that are neither arguments nor given numeric values: {names}"
             )
-
     replacements, reduced = sp.cse(flat, symbols=sp.numbered_symbols("_c"), optimizations="basic")
-    return shape, dummies, replacements, reduced
+    return shape, dummies, replacements, reduced, flat
 
 
 def kernel_source(
@@ -196,10 +427,34 @@ def kernel_source(
     """Source of a scalar kernel ``name(arg0, ..., out)`` that writes the flattened result into ``out``.
 
     The code uses only :mod:`math` and indexing, so it compiles with numba
-    (``@njit``) as well as running as plain Python.  Returns the source and the
-    output shape.
+    (``@njit``) as well as running as plain Python.  Before it is returned,
+    the text is executed as plain Python and checked against a 30-digit
+    evaluation of the expressions (see :func:`check_compiled`); numba compiles
+    exactly this text.
+
+    Parameters
+    ----------
+    exprs, arg_groups, subs
+        As for :func:`compile_exprs`.
+    name : str
+        Name of the generated function: a Python identifier.
+
+    Returns
+    -------
+    source : str
+    shape : tuple of int
+        The output shape (``out`` holds the flattened output).
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not a Python identifier.
+    CodegenMismatchError
+        If the generated code disagrees with the expressions.
     """
-    shape, dummies, replacements, reduced = _prepare(exprs, arg_groups, subs, name)
+    if not (isinstance(name, str) and name.isidentifier() and not keyword.iskeyword(name)):
+        raise ValueError(f"kernel_source: name must be a Python identifier, got {name!r}; use letters, digits and _")
+    shape, dummies, replacements, reduced, flat = _prepare(exprs, arg_groups, subs, name)
     printer = _MathPrinter()
     argnames = [f"_x{g}" for g in range(len(arg_groups))]
     lines = [f"def {name}({', '.join(argnames + ['out'])}):"]
@@ -208,14 +463,31 @@ def kernel_source(
             lines.append(f"    {d} = {an}[{i}]")
     for sym, expr in replacements:
         lines.append(f"    {sym} = {printer.doprint(expr)}")
-    for i, e in enumerate(reduced):
-        lines.append(f"    out[{i}] = {printer.doprint(e)}")
+    entries = [printer.doprint(e) for e in reduced]
+    for i, code in enumerate(entries):
+        lines.append(f"    out[{i}] = {code}")
     lines.append("    return 0")
-    return "\n".join(lines) + "\n", shape
+    source = "\n".join(lines) + "\n"
+    ns = {"math": math}
+    exec(compile(source, f"<hierflat:kernel:{name}>", "exec"), ns)
+    _check_model(
+        name,
+        flat,
+        dummies,
+        shape,
+        point_paths={"kernel": _kernel_path(ns[name], len(flat))},
+        batch_paths={},
+        entry_code={"kernel": entries},
+        seed_text=source,
+        arg_groups=arg_groups,
+    )
+    return source, shape
 
 
-def _emit(printer, name, argnames, dummies, replacements, reduced, shape, *, batch):
-    lines = [f"def _kernel({', '.join(argnames)}):", f'    """{name} (generated by hierflat.codegen)"""']
+def _emit(name, argnames, dummies, replacements, entries, shape, *, batch):
+    # The name enters the code only as an escaped string literal (the docstring).
+    doc = repr(f"{name} (generated by hierflat.codegen)")
+    lines = [f"def _kernel({', '.join(argnames)}):", f"    {doc}"]
     for an, dgrp in zip(argnames, dummies):
         if not dgrp:
             continue
@@ -225,24 +497,346 @@ def _emit(printer, name, argnames, dummies, replacements, reduced, shape, *, bat
         else:
             lhs = ", ".join(str(d) for d in dgrp)
             lines.append(f"    {lhs}{',' if len(dgrp) == 1 else ''} = {an}.tolist()")
-    for sym, expr in replacements:
-        lines.append(f"    {sym} = {printer.doprint(expr)}")
+    for sym, code in replacements:
+        lines.append(f"    {sym} = {code}")
     size = int(np.prod(shape)) if shape else 1
     if batch:
-        bshape = (
-            " + ".join([f"_np.broadcast_shapes({', '.join(f'{an}.shape[:-1]' for an in argnames)})"])
-            if argnames
-            else "()"
-        )
+        bshape = f"_np.broadcast_shapes({', '.join(f'{an}.shape[:-1]' for an in argnames)})" if argnames else "()"
         lines.append(f"    _bs = {bshape}")
         lines.append(f"    _out = _np.empty(_bs + ({size},))")
-        for i, e in enumerate(reduced):
-            lines.append(f"    _out[..., {i}] = {printer.doprint(e)}")
+        for i, code in enumerate(entries):
+            lines.append(f"    _out[..., {i}] = {code}")
         lines.append(f"    return _out.reshape(_bs + {tuple(shape)!r})")
     else:
         if size == 1 and shape == ():
-            lines.append(f"    return float({printer.doprint(reduced[0])})")
+            lines.append(f"    return float({entries[0]})")
         else:
-            items = ", ".join(printer.doprint(e) for e in reduced)
-            lines.append(f"    return _np.array([{items}], dtype=float).reshape({tuple(shape)!r})")
+            lines.append(f"    return _np.array([{', '.join(entries)}], dtype=float).reshape({tuple(shape)!r})")
     return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------- the check
+# A point is a tuple with one tuple of floats per argument group.
+_Point = tuple[tuple[float, ...], ...]
+
+
+def _scalar_path(kernel) -> Callable[[_Point], np.ndarray]:
+    def run(point):
+        return np.asarray(kernel(*[np.array(g, dtype=float) for g in point]), dtype=float).reshape(-1)
+
+    return run
+
+
+def _batch_path(kernel, sizes) -> Callable[[list[_Point]], np.ndarray]:
+    def run(points):
+        k = len(points)
+        args = [np.array([p[g] for p in points], dtype=float).reshape(k, n) for g, n in enumerate(sizes)]
+        with np.errstate(all="ignore"):
+            return np.asarray(kernel(*args), dtype=float).reshape(k, -1)
+
+    return run
+
+
+def _kernel_path(kernel, size) -> Callable[[_Point], np.ndarray]:
+    def run(point):
+        out = np.empty(size)
+        kernel(*[np.array(g, dtype=float) for g in point], out)
+        return out
+
+    return run
+
+
+def _seed(text: str, salt: str = "") -> int:
+    return int.from_bytes(hashlib.sha256((salt + "\0" + text).encode()).digest()[:8], "little")
+
+
+def _draw(rng: np.random.Generator, sizes: Sequence[int], positive: bool) -> _Point:
+    """Coordinates of magnitude in [0.25, 2.5] (log-uniform), signs random unless ``positive``."""
+    point = []
+    for n in sizes:
+        mag = 10.0 ** rng.uniform(math.log10(0.25), math.log10(2.5), n)
+        sign = np.ones(n) if positive else rng.choice([-1.0, 1.0], n)
+        point.append(tuple(float(v) for v in sign * mag))
+    return tuple(point)
+
+
+def _reference_entry(expr, sub) -> float | None:
+    """30-digit value of ``expr`` at ``sub`` rounded to double, or None where it is not real and finite."""
+    try:
+        r = expr.xreplace(sub)
+        if not r.is_Number:
+            r = r.evalf(_REF_DIGITS)
+        c = complex(r)
+    except (TypeError, ValueError, ArithmeticError, AttributeError):
+        return None
+    if c.imag != 0.0 or not math.isfinite(c.real) or abs(c.real) > _MAX_MAGNITUDE:
+        return None
+    return c.real
+
+
+def _substitution(dummies, point) -> dict:
+    return {d: sp.Float(v, _REF_DIGITS) for dgrp, vals in zip(dummies, point) for d, v in zip(dgrp, vals)}
+
+
+def _reference(flat, dummies, point) -> list[float] | None:
+    sub = _substitution(dummies, point)
+    out = []
+    for e in flat:
+        r = _reference_entry(e, sub)
+        if r is None:
+            return None
+        out.append(r)
+    return out
+
+
+def _errors(values: np.ndarray, ref: Sequence[float]) -> np.ndarray:
+    """``|value - ref| / (1 + |ref|)``, infinite where the code gave a non-finite number."""
+    ref = np.asarray(ref, dtype=float)
+    with np.errstate(all="ignore"):
+        err = np.abs(values - ref) / (1.0 + np.abs(ref))
+    return np.where(np.isfinite(values), err, np.inf)
+
+
+def _ill_conditioned(expr, dummies, point, ref: float, rng: np.random.Generator) -> bool:
+    """Whether ``expr`` is too sensitive at ``point`` for double-precision code to meet the tolerance."""
+    for _ in range(2):
+        pert = tuple(
+            tuple(v * (1.0 + _PERTURB * s) for v, s in zip(vals, rng.choice([-1.0, 1.0], len(vals)))) for vals in point
+        )
+        r = _reference_entry(expr, _substitution(dummies, pert))
+        if r is None or abs(r - ref) > _ILL_CONDITIONED * (1.0 + abs(ref)):
+            return True
+    return False
+
+
+def _position(shape, i: int) -> tuple[int, ...]:
+    return tuple(int(v) for v in np.unravel_index(i, shape)) if shape else ()
+
+
+def _mismatch(name, path, shape, i, point, value, ref, code, expr=None, names=None) -> CodegenMismatchError:
+    pos = _position(shape, i)
+    where = f"entry {i}" + (f" (position {pos})" if len(shape) > 1 else "")
+    if names is not None:
+        at = ", ".join(f"{s} = {v!r}" for grp, vals in zip(names, point) for s, v in zip(grp, vals))
+    else:
+        at = str([list(g) for g in point])
+    expr_txt = ""
+    if expr is not None:
+        s = str(expr)
+        expr_txt = f"; the expression is {s if len(s) <= 300 else s[:300] + ' ...'}"
+    code_txt = code if len(code) <= 300 else code[:300] + " ..."
+    return CodegenMismatchError(
+        f"generated {path} code of {name!r} disagrees with its sympy expression: {where} at the point "
+        f"({at}) gives {float(value)!r}, the model gives {float(ref)!r} "
+        f"(tolerance {CHECK_TOL:g} * (1 + |model|)).  The printed code of that entry is `{code_txt}` "
+        f"(temporaries _c* are defined in the function's source){expr_txt}.  This is a bug in hierflat's "
+        f"code generation, not in your model: please report it with the model; rewriting the "
+        f"expression (sympy.expand or sympy.simplify) may avoid it meanwhile.",
+        function=name,
+        path=path,
+        entry=i,
+        position=pos,
+        point=point,
+        code_value=float(value),
+        reference_value=float(ref),
+        code=code,
+    )
+
+
+def _check_model(
+    name: str,
+    flat: Sequence[sp.Expr],
+    dummies: Sequence[Sequence[sp.Symbol]],
+    shape: tuple[int, ...],
+    *,
+    point_paths: dict[str, Callable[[_Point], np.ndarray]],
+    batch_paths: dict[str, Callable[[list[_Point]], np.ndarray]],
+    entry_code: dict[str, Sequence[str]],
+    seed_text: str,
+    arg_groups: Sequence[Sequence[sp.Symbol]] | None = None,
+    npoints: int = CHECK_POINTS,
+    seed: int | None = None,
+) -> CodeCheck:
+    """Compare every code path with a 30-digit evaluation of ``flat``; raise on a mismatch."""
+    sizes = [len(d) for d in dummies]
+    names = inverse = None
+    if arg_groups is not None:
+        names = [[str(s) for s in grp] for grp in arg_groups]
+        inverse = {d: s for grp, dgrp in zip(arg_groups, dummies) for s, d in zip(grp, dgrp)}
+
+    def fail(path, i, point, value, ref):
+        expr = flat[i].xreplace(inverse) if inverse else flat[i]
+        return _mismatch(name, path, shape, i, point, value, ref, entry_code[path][i], expr, names)
+
+    rng = np.random.default_rng(_seed(seed_text) if seed is None else seed)
+    points: list[_Point] = []
+    refs: list[list[float]] = []
+    worst = 0.0
+    rejected = 0
+    code_failure: Exception | None = None
+    for draw in range(_MAX_DRAWS):
+        if len(points) >= npoints:
+            break
+        point = _draw(rng, sizes, positive=draw >= _POSITIVE_AFTER)
+        ref = _reference(flat, dummies, point)
+        if ref is None:
+            rejected += 1
+            continue
+        ok, err = _compare_point(flat, dummies, point, ref, point_paths, rng, fail)
+        if ok is None:  # the code could not evaluate in double precision where the model is finite
+            rejected += 1
+            code_failure = err
+            continue
+        if not ok:  # ill-conditioned here
+            rejected += 1
+            continue
+        worst = max(worst, err)
+        points.append(point)
+        refs.append(ref)
+    if not points and code_failure is not None:
+        raise CodegenMismatchError(
+            f"generated code of {name!r} raised {type(code_failure).__name__}: {code_failure} at every check "
+            f"point where its sympy expression is real and finite ({rejected} draws).  This is a bug in "
+            f"hierflat's code generation or an expression that double precision cannot evaluate there; "
+            f"please report it with the model.",
+            function=name,
+        )
+    for path, run in batch_paths.items():
+        if not points:
+            break
+        values = run(points)
+        keep = []
+        for k, (point, ref) in enumerate(zip(points, refs)):
+            err = _errors(values[k], ref)
+            i = int(np.argmax(err))
+            if err[i] > CHECK_TOL:
+                if _ill_conditioned(flat[i], dummies, point, ref[i], rng):
+                    rejected += 1
+                    continue
+                raise fail(path, i, point, values[k][i], ref[i])
+            worst = max(worst, float(err[i]))
+            keep.append(k)
+        points = [points[k] for k in keep]
+        refs = [refs[k] for k in keep]
+    return CodeCheck(
+        function=name,
+        paths=tuple(point_paths) + tuple(batch_paths),
+        points=tuple(points),
+        reference=tuple(tuple(r) for r in refs),
+        max_error=worst,
+        tolerance=CHECK_TOL,
+        rejected=rejected,
+        against="expressions",
+    )
+
+
+def _compare_point(flat, dummies, point, ref, paths, rng, fail):
+    """(True, max error) when all paths agree, (False, _) at an ill-conditioned point, (None, exc) when code fails."""
+    worst = 0.0
+    for path, run in paths.items():
+        try:
+            values = run(point)
+        except (ArithmeticError, ValueError, TypeError) as exc:
+            return None, exc
+        err = _errors(values, ref)
+        i = int(np.argmax(err))
+        if err[i] > CHECK_TOL:
+            if _ill_conditioned(flat[i], dummies, point, ref[i], rng):
+                return False, 0.0
+            raise fail(path, i, point, values[i], ref[i])
+        worst = max(worst, float(err[i]))
+    return True, worst
+
+
+def _check_recorded(fn: CompiledFunction) -> CodeCheck:
+    """Compare both kernels of ``fn`` with the model values recorded at its check points."""
+    chk = fn.check
+    points = list(chk.points)
+    worst = 0.0
+    if points:
+        scalar = np.array([_scalar_path(fn._scalar)(p) for p in points])
+        batch = _batch_path(fn._batch, fn.arg_sizes)(points)
+        for path, values in (("scalar", scalar), ("batch", batch)):
+            for k, ref in enumerate(chk.reference):
+                err = _errors(values[k], ref)
+                i = int(np.argmax(err))
+                if err[i] > CHECK_TOL:
+                    raise _mismatch(
+                        fn.name, path, fn.shape, i, points[k], values[k][i], ref[i], "(see the function's source)"
+                    )
+                worst = max(worst, float(err[i]))
+    return CodeCheck(
+        function=fn.name,
+        paths=("scalar", "batch"),
+        points=chk.points,
+        reference=chk.reference,
+        max_error=worst,
+        tolerance=CHECK_TOL,
+        rejected=0,
+        against="recorded",
+    )
+
+
+def check_compiled(
+    fn: CompiledFunction,
+    exprs,
+    arg_groups: Sequence[Sequence[sp.Symbol]],
+    *,
+    subs: dict | None = None,
+    points: int = CHECK_POINTS,
+    seed: int | None = None,
+) -> CodeCheck:
+    """Check both kernels of ``fn`` against a fresh 30-digit evaluation of ``exprs``.
+
+    Points are drawn pseudo-randomly with coordinates of magnitude 0.25–2.5
+    (signs mixed, later draws positive), from ``seed`` or, by default, from a
+    hash of the generated source, so the check is reproducible.  Draws where
+    the expressions are complex, infinite or undefined, where the code cannot
+    evaluate them in double precision, or where an entry is so ill-conditioned
+    that double rounding may exceed the tolerance are rejected and re-drawn
+    (at most 40 draws).  If no point is found, the returned record says so
+    (``checked`` is False) rather than claiming a check.
+
+    Parameters
+    ----------
+    fn : CompiledFunction
+        The function to check.
+    exprs, arg_groups, subs
+        What ``fn`` was compiled from (as for :func:`compile_exprs`).
+    points : int
+        Number of check points.
+    seed : int, optional
+        Seed of the points; by default derived from the source.
+
+    Returns
+    -------
+    CodeCheck
+        With ``against="expressions"``.
+
+    Raises
+    ------
+    CodegenMismatchError
+        If a kernel disagrees with the expressions at a check point.
+    ValueError
+        If ``exprs`` do not match ``fn`` (other shape or argument sizes).
+    """
+    shape, dummies, flat = _flatten(exprs, arg_groups, subs)
+    if tuple(shape) != fn.shape or tuple(len(g) for g in arg_groups) != fn.arg_sizes:
+        raise ValueError(
+            f"check_compiled: {fn.name} has shape {fn.shape} and argument sizes {fn.arg_sizes}, the expressions "
+            f"given have shape {shape} and sizes {tuple(len(g) for g in arg_groups)}; pass what it was compiled from"
+        )
+    code = ["(see the function's source)"] * len(flat)
+    return _check_model(
+        fn.name,
+        flat,
+        dummies,
+        fn.shape,
+        point_paths={"scalar": _scalar_path(fn._scalar)},
+        batch_paths={"batch": _batch_path(fn._batch, fn.arg_sizes)},
+        entry_code={"scalar": code, "batch": code},
+        seed_text=fn.source,
+        arg_groups=arg_groups,
+        npoints=points,
+        seed=seed,
+    )

@@ -12,6 +12,7 @@ __all__ = [
     "SingularityError",
     "InfeasibleLMIError",
     "ModelError",
+    "CodegenMismatchError",
 ]
 
 
@@ -48,3 +49,53 @@ class SingularityError(ArithmeticError):
 
 class InfeasibleLMIError(RuntimeError):
     """A linear matrix inequality could not be satisfied."""
+
+
+class CodegenMismatchError(ArithmeticError):
+    """Generated numeric code disagrees with the sympy expressions it was generated from.
+
+    Raised when a compiled function is built (or re-checked) and one of its code
+    paths gives a different number than a high-precision evaluation of the model
+    at a check point.  This is a bug in hierflat's code generation, never in the
+    user's model.
+
+    Attributes
+    ----------
+    function : str
+        Name of the compiled function (for example ``"maglev.dynamics"``).
+    path : str
+        The code path that disagreed: ``"scalar"``, ``"batch"`` or ``"kernel"``.
+    entry : int
+        Index of the entry in the flattened output.
+    position : tuple of int
+        Position of that entry in the output (matrix row and column, ...).
+    point : tuple of tuple of float
+        The check point, one tuple per argument group.
+    code_value, reference_value : float
+        What the generated code gave and what the model gives.
+    code : str
+        The printed code of that entry.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        function: str = "",
+        path: str = "",
+        entry: int = -1,
+        position: tuple = (),
+        point: tuple = (),
+        code_value: float = float("nan"),
+        reference_value: float = float("nan"),
+        code: str = "",
+    ):
+        super().__init__(message)
+        self.function = function
+        self.path = path
+        self.entry = entry
+        self.position = position
+        self.point = point
+        self.code_value = code_value
+        self.reference_value = reference_value
+        self.code = code
