@@ -17,6 +17,7 @@ controller against a plant.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -29,6 +30,9 @@ from .systems import LinearSystem
 
 __all__ = [
     "hurwitz_gains",
+    "gains_from_poles",
+    "gain_poles",
+    "check_gain_order",
     "TrackingLoop",
     "Interface",
     "ChainLayout",
@@ -79,6 +83,150 @@ def hurwitz_gains(gains: Sequence[float], *, what: str = "gains") -> np.ndarray:
             f"{np.round(roots, 4).tolist()} are not all in the open left half-plane, so the loop is not "
             f"stable. Choose gains with a Hurwitz polynomial, e.g. all poles at -2: {example}."
         )
+    return _ro(c)
+
+
+def gain_poles(gains: Sequence[float]) -> np.ndarray:
+    """The closed-loop poles that gains, listed constant term first, give.
+
+    ``[c0, ..., c_{r-1}]`` stands for ``s^r + c_{r-1} s^{r-1} + ... + c0``
+    (see :func:`hurwitz_gains`); the poles are its roots, sorted by real part.
+
+    Examples
+    --------
+    >>> gain_poles([6, 11, 6]).real.round(9).tolist()
+    [-3.0, -2.0, -1.0]
+    """
+    c = np.asarray(gains, dtype=float).ravel()
+    roots = np.roots(np.concatenate([[1.0], c[::-1]])).astype(complex)
+    return roots[np.lexsort((roots.imag, roots.real))]
+
+
+def gains_from_poles(poles: Sequence[complex], *, what: str = "poles") -> np.ndarray:
+    """Tracking gains, constant term first, that place a chain's closed-loop poles.
+
+    The gains are the coefficients of ``Π (s − p_k)`` below the leading one,
+    listed constant term first: the form :func:`hurwitz_gains` and eq. (12) use.
+
+    Parameters
+    ----------
+    poles : sequence of complex
+        One pole per state of the chain (its relative degree), every one with
+        a negative real part, complex poles in conjugate pairs.
+    what : str
+        How to name the poles in error messages.
+
+    Returns
+    -------
+    ndarray
+        The gains (real, read-only).
+
+    Raises
+    ------
+    ValueError
+        For an empty list, a non-finite pole, a pole in the closed right
+        half-plane, or a complex pole without its conjugate.
+
+    Examples
+    --------
+    >>> gains_from_poles([-10, -10, -10]).tolist()
+    [1000.0, 300.0, 30.0]
+    >>> gains_from_poles([-1 + 2j, -1 - 2j]).tolist()
+    [5.0, 2.0]
+    """
+    try:
+        p = np.asarray(poles, dtype=complex).ravel()
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a list of numbers (complex allowed), got {poles!r}") from None
+    if p.size == 0 or not np.all(np.isfinite(p)):
+        raise ValueError(f"{what} must be a non-empty list of finite numbers, got {poles!r}")
+    bad = [complex(z) for z in p if not z.real < 0]
+    if bad:
+        raise ValueError(
+            f"{what} {_show_poles(p)} include {_show_poles(bad)}, not in the open left half-plane: the tracking "
+            f"loop would not be stable; give poles with negative real parts, e.g. {[-2.0] * p.size}"
+        )
+    left = list(p[p.imag != 0])
+    while left:
+        z = left.pop(0)
+        scale = max(abs(z), 1.0)
+        k = next((i for i, w in enumerate(left) if abs(w - np.conj(z)) <= 1e-9 * scale), None)
+        if k is None:
+            raise ValueError(
+                f"{what} {_show_poles(p)}: the complex pole {complex(z)} has no conjugate {complex(np.conj(z))}; "
+                f"complex poles come in conjugate pairs (the gains are real)"
+            )
+        left.pop(k)
+    coeffs = np.poly(p)
+    return _ro(np.real(coeffs[1:])[::-1])
+
+
+def _show_poles(poles) -> str:
+    out = []
+    for z in np.asarray(poles, dtype=complex).ravel():
+        out.append(f"{z.real:.4g}" if abs(z.imag) < 1e-3 * abs(z) else f"{z.real:.4g}{z.imag:+.4g}j")  # 4 digits shown
+    return "[" + ", ".join(out) + "]"
+
+
+def _spread(poles: np.ndarray) -> float:
+    mags = np.abs(poles)
+    return float(mags.max() / mags.min()) if mags.min() > 0 else math.inf
+
+
+#: A chain's poles may spread over this factor (fastest / slowest magnitude) before the order of its gains is
+#: questioned, and the reversed order must bring them this much closer together to be taken as the intent.
+GAIN_ORDER_SPREAD = 10.0
+
+
+def check_gain_order(gains: Sequence[float], *, what: str = "gains") -> np.ndarray:
+    """Refuse gains that look listed in reverse order (highest-order coefficient first).
+
+    hierflat lists gains constant term first (see :func:`hurwitz_gains`).  A
+    chain's gains are normally chosen to put its poles within a decade of each
+    other; read in the wrong order, the same numbers give one pole near ``−c0``
+    and the others slow (the reversed list of poles at −10 puts three of them
+    near −0.15), and such a list may still be Hurwitz, so the stability check
+    alone lets it pass.  The rule: the gains are refused when their poles
+    spread (fastest/slowest magnitude) over more than
+    :data:`GAIN_ORDER_SPREAD` while the reversed list is Hurwitz with a spread
+    at least :data:`GAIN_ORDER_SPREAD` times smaller.  A deliberately spread
+    design can always be given unambiguously as poles
+    (``tracking_poles=``).
+
+    Returns
+    -------
+    ndarray
+        The gains (read-only), when they pass.
+
+    Raises
+    ------
+    ValueError
+        Naming the poles of both orders and how to fix the list.
+
+    Examples
+    --------
+    >>> check_gain_order([1000, 300, 30]).tolist()
+    [1000.0, 300.0, 30.0]
+    >>> check_gain_order([30, 300, 1000])  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    ValueError: gains [30.0, 300.0, 1000.0] (constant term first) give poles [-999.7, ...the list looks reversed...
+    """
+    c = np.asarray(gains, dtype=float).ravel()
+    if c.size < 2 or not np.all(np.isfinite(c)):
+        return _ro(c)
+    given = gain_poles(c)
+    rev = gain_poles(c[::-1])
+    if np.all(given.real < 0) and np.all(rev.real < 0):
+        s_given, s_rev = _spread(given), _spread(rev)
+        if s_given > GAIN_ORDER_SPREAD and s_rev * GAIN_ORDER_SPREAD <= s_given:
+            raise ValueError(
+                f"{what} {c.tolist()} (constant term first) give poles {_show_poles(given)} (spread {s_given:.2g}x), "
+                f"but in reverse order, {c[::-1].tolist()}, they give {_show_poles(rev)} (spread {s_rev:.2g}x): "
+                f"the list looks reversed. Gains are listed constant term first ([c0, ..., c_{{r-1}}] for "
+                f"s^r + c_{{r-1}} s^{{r-1}} + ... + c0): reverse the list, or give the poles you want with "
+                f"tracking_poles=[...]"
+            )
     return _ro(c)
 
 
@@ -423,7 +571,13 @@ class ThreeLevelController(_HierarchyBase):
     tracking_gains : sequence, or sequence of sequences, or mapping name -> sequence
         Gains of eq. (12) per abstracted output, constant term first (the
         paper's ``[40, 70, 50, 12]``); one sequence is used for every output.
-        Each must give a Hurwitz polynomial (checked).
+        Each must give a Hurwitz polynomial, and gains that look listed in
+        reverse order are refused (see :func:`check_gain_order`).
+    tracking_poles : sequence, or sequence of sequences, or mapping name -> sequence
+        Instead of ``tracking_gains``: the closed-loop poles of each tracking
+        loop (one per state of the chain; negative real parts, complex poles
+        in conjugate pairs); the gains are computed from them
+        (:func:`gains_from_poles`).  Give exactly one of the two.
     outputs, auxiliary
         As for :class:`TwoLevelController`.
     xi_d0 : array_like or "measured"
@@ -440,8 +594,9 @@ class ThreeLevelController(_HierarchyBase):
         design_linearization,
         simulation_function,
         plan,
-        tracking_gains,
+        tracking_gains=None,
         *,
+        tracking_poles=None,
         outputs=None,
         auxiliary=None,
         xi_d0="measured",
@@ -450,29 +605,40 @@ class ThreeLevelController(_HierarchyBase):
         self.reference_system = simulation_function.abstraction.system
         lay = self.layout
         abstracted_names = [lay.names[i] for i in lay.abstracted]
-        if isinstance(tracking_gains, Mapping):
-            missing = set(abstracted_names) - set(tracking_gains)
+        if (tracking_gains is None) == (tracking_poles is None):
+            raise TypeError(
+                "ThreeLevelController needs tracking_gains=[c0, ..., c_{r-1}] (constant term first, e.g. the "
+                "paper's [40, 70, 50, 12]) or tracking_poles=[p1, ..., pr] (e.g. [-2, -2, -3, -3]); give exactly one"
+            )
+        label = "tracking_gains" if tracking_poles is None else "tracking_poles"
+        spec = tracking_gains if tracking_poles is None else tracking_poles
+        if isinstance(spec, Mapping):
+            missing = set(abstracted_names) - set(spec)
             if missing:
-                raise ValueError(f"tracking_gains has no gains for outputs {sorted(missing)}")
-            per = [tracking_gains[nm] for nm in abstracted_names]
+                raise ValueError(f"{label} has no entries for outputs {sorted(missing)}")
+            per = [spec[nm] for nm in abstracted_names]
         else:
-            arr = list(tracking_gains)
+            arr = list(spec)
             if arr and np.ndim(arr[0]) == 0:
                 per = [arr] * len(abstracted_names)
             else:
                 per = arr
                 if len(per) != len(abstracted_names):
                     raise ValueError(
-                        f"tracking_gains has {len(per)} gain lists for "
-                        f"{len(abstracted_names)} outputs {abstracted_names}"
+                        f"{label} has {len(per)} lists for {len(abstracted_names)} outputs {abstracted_names}"
                     )
         gains = []
         for nm, g, i in zip(abstracted_names, per, lay.abstracted):
-            g = hurwitz_gains(g, what=f"tracking gains for {nm}")
+            if tracking_poles is not None:
+                g = gains_from_poles(g, what=f"tracking poles for {nm}")
+            else:
+                g = hurwitz_gains(g, what=f"tracking gains for {nm}")
+                check_gain_order(g, what=f"tracking gains for {nm}")
             if g.size != lay.degrees[i]:
+                word = "gains, constant term first" if tracking_poles is None else "poles"
                 raise ValueError(
-                    f"tracking gains for {nm} have {g.size} entries; its chain has relative degree "
-                    f"{lay.degrees[i]}: give {lay.degrees[i]} gains, constant term first"
+                    f"{label} for {nm} have {g.size} entries; its chain has relative degree "
+                    f"{lay.degrees[i]}: give {lay.degrees[i]} {word}"
                 )
             gains.append(g)
         self.tracking_gains = tuple(gains)
@@ -491,6 +657,11 @@ class ThreeLevelController(_HierarchyBase):
                     f"(the whole flat state), got {arr.size}"
                 )
             self.xi_d0 = _ro(arr)
+
+    @property
+    def tracking_poles(self) -> tuple[np.ndarray, ...]:
+        """The closed-loop poles the tracking gains give, one array per abstracted chain."""
+        return tuple(gain_poles(g) for g in self.tracking_gains)
 
     @property
     def n_states(self) -> int:
