@@ -30,6 +30,7 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+import mpmath
 import numpy as np
 import sympy as sp
 from sympy.printing.numpy import NumPyPrinter
@@ -560,33 +561,121 @@ def _draw(rng: np.random.Generator, sizes: Sequence[int], positive: bool) -> _Po
     return tuple(point)
 
 
-def _reference_entry(expr, sub) -> float | None:
-    """30-digit value of ``expr`` at ``sub`` rounded to double, or None where it is not real and finite."""
-    try:
-        r = expr.xreplace(sub)
-        if not r.is_Number:
-            r = r.evalf(_REF_DIGITS)
-        c = complex(r)
-    except (TypeError, ValueError, ArithmeticError, AttributeError):
-        return None
-    if c.imag != 0.0 or not math.isfinite(c.real) or abs(c.real) > _MAX_MAGNITUDE:
-        return None
-    return c.real
+class _Invalid(Exception):
+    """The model is not real and finite at a point (or cannot be evaluated there)."""
 
 
-def _substitution(dummies, point) -> dict:
-    return {d: sp.Float(v, _REF_DIGITS) for dgrp, vals in zip(dummies, point) for d, v in zip(dgrp, vals)}
+def _relation(op: str, a, b) -> bool:
+    return {"<": a < b, "<=": a <= b, ">": a > b, ">=": a >= b, "==": a == b, "!=": a != b}[op]
 
 
-def _reference(flat, dummies, point) -> list[float] | None:
-    sub = _substitution(dummies, point)
-    out = []
-    for e in flat:
-        r = _reference_entry(e, sub)
-        if r is None:
+class _Reference:
+    """30-digit evaluation of sympy expression trees, independent of the code printers.
+
+    It walks the expression tree itself (shared subexpressions once per point)
+    in a private :mod:`mpmath` context, so neither mpmath's global precision
+    nor any printer is involved.  Node types it does not know are evaluated
+    by sympy (``evalf`` with 30 digits) after substitution.  A complex or
+    infinite intermediate value rejects the point (double-precision code could
+    not evaluate it either).
+    """
+
+    def __init__(self) -> None:
+        ctx = mpmath.MPContext()
+        ctx.dps = _REF_DIGITS
+        self.ctx = ctx
+        self.funcs = {
+            sp.sin: ctx.sin, sp.cos: ctx.cos, sp.tan: ctx.tan, sp.cot: ctx.cot, sp.sec: ctx.sec,
+            sp.csc: ctx.csc, sp.asin: ctx.asin, sp.acos: ctx.acos, sp.atan: ctx.atan, sp.sinh: ctx.sinh,
+            sp.cosh: ctx.cosh, sp.tanh: ctx.tanh, sp.asinh: ctx.asinh, sp.acosh: ctx.acosh,
+            sp.atanh: ctx.atanh, sp.exp: ctx.exp, sp.log: ctx.log, sp.Abs: ctx.fabs, sp.sign: ctx.sign,
+            sp.atan2: ctx.atan2, sp.floor: ctx.floor, sp.ceiling: ctx.ceil, sp.erf: ctx.erf,
+            sp.Max: max, sp.Min: min,
+        }  # fmt: skip
+
+    def point(self, flat, dummies, point) -> list[float] | None:
+        """Values of ``flat`` at ``point`` rounded to double, or None where one is not real and finite."""
+        ctx = self.ctx
+        sub = {d: ctx.mpf(v) for dgrp, vals in zip(dummies, point) for d, v in zip(dgrp, vals)}
+        memo: dict = {}
+        out = []
+        try:
+            for e in flat:
+                v = self._eval(e, sub, memo)
+                if isinstance(v, bool) or not isinstance(v, ctx.mpf) or not ctx.isfinite(v):
+                    return None
+                f = float(v)
+                if abs(f) > _MAX_MAGNITUDE:
+                    return None
+                out.append(f)
+        except (_Invalid, ArithmeticError, ValueError, TypeError):
             return None
-        out.append(r)
-    return out
+        return out
+
+    def _eval(self, e, sub, memo):
+        v = memo.get(e)
+        if v is None:
+            v = self._node(e, sub, memo)
+            if not isinstance(v, bool):
+                if isinstance(v, self.ctx.mpc):
+                    if v.imag != 0:
+                        raise _Invalid
+                    v = v.real
+                if not self.ctx.isfinite(v):
+                    raise _Invalid
+            memo[e] = v
+        return v
+
+    def _node(self, e, sub, memo):
+        ctx = self.ctx
+        if e.is_Symbol:
+            return sub[e]
+        if e.is_Integer:
+            return ctx.mpf(int(e))
+        if e.is_Rational:
+            return ctx.mpf(int(e.p)) / int(e.q)
+        if e.is_Float:
+            return ctx.mpf(e)
+        if e is sp.pi:
+            return ctx.pi
+        if e is sp.E:
+            return ctx.e
+        if e is sp.true or e is sp.false:
+            return bool(e)
+        args = e.args
+        if e.is_Add:
+            return ctx.fsum([self._eval(a, sub, memo) for a in args])
+        if e.is_Mul:
+            return ctx.fprod([self._eval(a, sub, memo) for a in args])
+        if e.is_Pow:
+            return ctx.power(self._eval(args[0], sub, memo), self._eval(args[1], sub, memo))
+        f = self.funcs.get(e.func)
+        if f is not None:
+            return f(*[self._eval(a, sub, memo) for a in args])
+        if isinstance(e, sp.Piecewise):
+            for value, cond in args:
+                if self._eval(cond, sub, memo):
+                    return self._eval(value, sub, memo)
+            raise _Invalid
+        if e.is_Relational:
+            return _relation(e.rel_op, self._eval(args[0], sub, memo), self._eval(args[1], sub, memo))
+        if isinstance(e, sp.And):
+            return all(self._eval(a, sub, memo) for a in args)
+        if isinstance(e, sp.Or):
+            return any(self._eval(a, sub, memo) for a in args)
+        if isinstance(e, sp.Not):
+            return not self._eval(args[0], sub, memo)
+        return self._sympy(e, sub)
+
+    def _sympy(self, e, sub):
+        """Fallback: sympy's own 30-digit evaluation of ``e`` at the point."""
+        r = e.xreplace({d: sp.Float(v, _REF_DIGITS) for d, v in sub.items()}).evalf(_REF_DIGITS)
+        if r is sp.true or r is sp.false:
+            return bool(r)
+        c = complex(r)
+        if c.imag != 0.0:
+            raise _Invalid
+        return self.ctx.mpf(r) if r.is_Float else self.ctx.mpf(c.real)
 
 
 def _errors(values: np.ndarray, ref: Sequence[float]) -> np.ndarray:
@@ -597,14 +686,14 @@ def _errors(values: np.ndarray, ref: Sequence[float]) -> np.ndarray:
     return np.where(np.isfinite(values), err, np.inf)
 
 
-def _ill_conditioned(expr, dummies, point, ref: float, rng: np.random.Generator) -> bool:
+def _ill_conditioned(reference: _Reference, expr, dummies, point, ref: float, rng: np.random.Generator) -> bool:
     """Whether ``expr`` is too sensitive at ``point`` for double-precision code to meet the tolerance."""
     for _ in range(2):
         pert = tuple(
             tuple(v * (1.0 + _PERTURB * s) for v, s in zip(vals, rng.choice([-1.0, 1.0], len(vals)))) for vals in point
         )
-        r = _reference_entry(expr, _substitution(dummies, pert))
-        if r is None or abs(r - ref) > _ILL_CONDITIONED * (1.0 + abs(ref)):
+        r = reference.point([expr], dummies, pert)
+        if r is None or abs(r[0] - ref) > _ILL_CONDITIONED * (1.0 + abs(ref)):
             return True
     return False
 
@@ -668,7 +757,8 @@ def _check_model(
         expr = flat[i].xreplace(inverse) if inverse else flat[i]
         return _mismatch(name, path, shape, i, point, value, ref, entry_code[path][i], expr, names)
 
-    rng = np.random.default_rng(_seed(seed_text) if seed is None else seed)
+    rng = np.random.default_rng(_seed(seed_text) if seed is None else [int(seed), _seed(seed_text)])
+    reference = _Reference()
     points: list[_Point] = []
     refs: list[list[float]] = []
     worst = 0.0
@@ -678,11 +768,11 @@ def _check_model(
         if len(points) >= npoints:
             break
         point = _draw(rng, sizes, positive=draw >= _POSITIVE_AFTER)
-        ref = _reference(flat, dummies, point)
+        ref = reference.point(flat, dummies, point)
         if ref is None:
             rejected += 1
             continue
-        ok, err = _compare_point(flat, dummies, point, ref, point_paths, rng, fail)
+        ok, err = _compare_point(reference, flat, dummies, point, ref, point_paths, rng, fail)
         if ok is None:  # the code could not evaluate in double precision where the model is finite
             rejected += 1
             code_failure = err
@@ -710,7 +800,7 @@ def _check_model(
             err = _errors(values[k], ref)
             i = int(np.argmax(err))
             if err[i] > CHECK_TOL:
-                if _ill_conditioned(flat[i], dummies, point, ref[i], rng):
+                if _ill_conditioned(reference, flat[i], dummies, point, ref[i], rng):
                     rejected += 1
                     continue
                 raise fail(path, i, point, values[k][i], ref[i])
@@ -730,7 +820,7 @@ def _check_model(
     )
 
 
-def _compare_point(flat, dummies, point, ref, paths, rng, fail):
+def _compare_point(reference, flat, dummies, point, ref, paths, rng, fail):
     """(True, max error) when all paths agree, (False, _) at an ill-conditioned point, (None, exc) when code fails."""
     worst = 0.0
     for path, run in paths.items():
@@ -741,7 +831,7 @@ def _compare_point(flat, dummies, point, ref, paths, rng, fail):
         err = _errors(values, ref)
         i = int(np.argmax(err))
         if err[i] > CHECK_TOL:
-            if _ill_conditioned(flat[i], dummies, point, ref[i], rng):
+            if _ill_conditioned(reference, flat[i], dummies, point, ref[i], rng):
                 return False, 0.0
             raise fail(path, i, point, values[i], ref[i])
         worst = max(worst, float(err[i]))
@@ -806,7 +896,9 @@ def check_compiled(
     points : int
         Number of check points.
     seed : int, optional
-        Seed of the points; by default derived from the source.
+        Seed of the points, mixed with a hash of the source (so functions
+        checked with one seed get different points); by default the points
+        are those drawn when the function was built.
 
     Returns
     -------

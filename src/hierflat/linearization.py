@@ -26,8 +26,8 @@ import numpy as np
 import sympy as sp
 
 from ._frozen import FrozenMap
-from .codegen import CompiledFunction, compile_exprs
-from .errors import ModelError, NotLinearizableError, SingularityError
+from .codegen import CodeCheck, CompiledFunction, check_compiled, compile_exprs
+from .errors import CodegenMismatchError, ModelError, NotLinearizableError, SingularityError
 from .systems import ControlAffineSystem, LinearSystem
 
 __all__ = [
@@ -378,16 +378,31 @@ class LinearizationCheck:
         False when the proof failed, None when not attempted.
     unproved_rows : tuple of int
         Rows of ξ for which the symbolic proof failed.
+    code_checks : tuple of CodeCheck
+        The generated code of T, of the input map (a, b) and of the residual,
+        compared with a 30-digit evaluation of their sympy expressions (see
+        :func:`hierflat.codegen.check_compiled`).
+    code_errors : tuple of str
+        Messages of the code checks that found a disagreement (empty when the
+        code equals the expressions).
     """
 
     max_residual: float
     points: int
     symbolic: bool | None
     unproved_rows: tuple[int, ...] = ()
+    code_checks: tuple[CodeCheck, ...] = ()
+    code_errors: tuple[str, ...] = ()
+
+    @property
+    def code_verified(self) -> bool:
+        """True when the generated code was compared with the expressions, at a point or more each, and agreed."""
+        return bool(self.code_checks) and not self.code_errors and all(c.checked for c in self.code_checks)
 
     @property
     def ok(self) -> bool:
-        return self.max_residual < 1e-8 and self.symbolic is not False
+        """The residual is below 1e-8, no symbolic proof failed, and no generated code disagrees with the model."""
+        return self.max_residual < 1e-8 and self.symbolic is not False and not self.code_errors
 
 
 @dataclass(frozen=True, eq=False)
@@ -568,7 +583,11 @@ class Linearization:
 
         Numerically at ``points`` random regular states and inputs; with
         ``symbolic=True`` also proved identically with sympy (seconds for the
-        quadrotor).
+        quadrotor).  The generated code is checked too, not only the
+        expressions: the kernels of T and of the input map (a, b), and the
+        residual's own kernel, are compared with a 30-digit evaluation of
+        their sympy expressions at points drawn from ``seed``
+        (:attr:`LinearizationCheck.code_checks`).
 
         Examples
         --------
@@ -578,7 +597,14 @@ class Linearization:
         """
         res, u = self.closed_loop_residual_expr()
         ext = self.extended_system
-        fn = compile_exprs(res, [ext.states, u], name=f"{self.system.name}.residual", subs=dict(ext.params))
+        code, code_errors = self._check_code(seed)
+        try:
+            fn = compile_exprs(res, [ext.states, u], name=f"{self.system.name}.residual", subs=dict(ext.params))
+        except CodegenMismatchError as exc:
+            return LinearizationCheck(
+                max_residual=math.inf, points=0, symbolic=None, code_checks=code, code_errors=(*code_errors, str(exc))
+            )
+        code = (*code, fn.check)
         rng = np.random.default_rng(seed)
         worst, used = 0.0, 0
         for _ in range(10 * points):
@@ -605,7 +631,27 @@ class Linearization:
                 if not (_proves_zero(e) or (exact and _proves_zero(sp.sympify(e).xreplace(exact))))
             )
             sym = not bad
-        return LinearizationCheck(max_residual=worst, points=used, symbolic=sym, unproved_rows=bad)
+        return LinearizationCheck(
+            max_residual=worst,
+            points=used,
+            symbolic=sym,
+            unproved_rows=bad,
+            code_checks=code,
+            code_errors=code_errors,
+        )
+
+    def _check_code(self, seed: int) -> tuple[tuple[CodeCheck, ...], tuple[str, ...]]:
+        """Compare the kernels of T and of the input map with their expressions (fresh points from ``seed``)."""
+        ext = self.extended_system
+        checks, errors = [], []
+        for fn, exprs in ((self._T, self.T_expr), (self._input_kernel, list(self._input_exprs))):
+            if not len(exprs):
+                continue
+            try:
+                checks.append(check_compiled(fn, exprs, [ext.states], subs=dict(ext.params), seed=seed))
+            except CodegenMismatchError as exc:
+                errors.append(str(exc))
+        return tuple(checks), tuple(errors)
 
     def is_singular(self, x) -> bool | np.ndarray:
         """Whether ``x`` lies on (numerically near) the singular set."""
