@@ -4,13 +4,14 @@ import copy
 import inspect
 import io
 import json
+import sys
 import textwrap
 
 import numpy as np
 import pytest
 
 from hierflat.controllers import ThreeLevelController, TwoLevelController
-from hierflat.models import quadrotor
+from hierflat.models import quadrotor, register_model, registered_models
 from hierflat.noise import ConstantBias, UniformNoise
 from hierflat.planning import straight_line
 from hierflat.scenario import (
@@ -187,6 +188,7 @@ def not_a_model():
 
 
 def test_user_model_from_module_function(tmp_path, monkeypatch):
+    """'module:function' needs the caller's opt-in; with it, the function is imported and called."""
     (tmp_path / "my_models_for_hierflat.py").write_text(USER_MODEL)
     monkeypatch.syspath_prepend(str(tmp_path))
     data = {
@@ -202,7 +204,13 @@ def test_user_model_from_module_function(tmp_path, monkeypatch):
             }
         }
     }
-    sc = load_scenarios(data)["mass"]
+    with pytest.raises(
+        ScenarioError, match=r"scenarios\.mass\.model: .*refused by default.*register_model.*--allow-import"
+    ):
+        load_scenarios(data)
+    assert "my_models_for_hierflat" not in sys.modules  # refused before anything was imported
+    sc = load_scenarios(data, allow_import=True)["mass"]
+    assert sc.allow_import and sc.with_changes(decay=2.0).allow_import  # the opt-in travels with the scenario
     built = sc.build()
     assert built.plant.name == "point mass with drag" and built.linearization.relative_degrees == (2, 2)
     res = built.run()
@@ -210,17 +218,52 @@ def test_user_model_from_module_function(tmp_path, monkeypatch):
     bad = copy.deepcopy(data)
     bad["scenarios"]["mass"]["model_params"] = {"dragg": 0.3}
     with pytest.raises(ScenarioError, match=r"scenarios\.mass\.model_params\.dragg: .*did you mean 'drag'"):
-        load_scenarios(bad)
+        load_scenarios(bad, allow_import=True)
     bad["scenarios"]["mass"]["model"] = "my_models_for_hierflat:point_mas"
     with pytest.raises(
         ScenarioError, match=r"scenarios\.mass\.model: .*no function 'point_mas'; did you mean 'point_mass'"
     ):
-        load_scenarios(bad)
+        load_scenarios(bad, allow_import=True)
     bad["scenarios"]["mass"]["model"] = "no_such_module_hierflat:f"
     with pytest.raises(ScenarioError, match="cannot import module 'no_such_module_hierflat'.*sys.path"):
-        load_scenarios(bad)
+        load_scenarios(bad, allow_import=True)
     with pytest.raises(ScenarioError, match=r"scenarios\.mass\.model: .*returned int.*ControlAffineSystem"):
         sc.with_changes(model="my_models_for_hierflat:not_a_model", model_params=None).build()
+
+
+def test_user_model_registered_by_name(tmp_path, monkeypatch):
+    """A function registered with register_model is usable by name, without any opt-in."""
+    (tmp_path / "my_registered_models_for_hierflat.py").write_text(
+        USER_MODEL + '\nhf.models.register_model("test.point_mass", point_mass, replace=True)\n'
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import my_registered_models_for_hierflat as mod
+
+    assert registered_models()["test.point_mass"].endswith("point_mass")
+    sc = Scenario.from_dict(
+        "mass",
+        {
+            "model": "test.point_mass",
+            "model_params": {"drag": 0.3},
+            "architecture": "two-level",
+            "decay": 1.0,
+            "x0": [0.2, -0.1, 0.0, 0.0],
+            "t_span": [0.0, 1.0],
+            "plan": {"kind": "straight_line", "z0": [0, 0], "zf": [1, 2]},
+        },
+    )
+    assert not sc.allow_import
+    assert sc.build().plant.name == "point mass with drag"
+    with pytest.raises(ScenarioError, match=r"model_params\.dragg: .*did you mean 'drag'"):
+        sc.with_changes(model_params={"dragg": 1.0})
+    with pytest.raises(ScenarioError, match=r"unknown model 'test.point_mas'; did you mean 'test.point_mass'"):
+        sc.with_changes(model="test.point_mas")
+    with pytest.raises(ValueError, match="already registered"):
+        register_model("test.point_mass", mod.not_a_model)
+    with pytest.raises(ValueError, match="shipped model"):
+        register_model("pvtol", mod.point_mass)
+    with pytest.raises(ValueError, match="not accepted"):
+        register_model("bad name\n", mod.point_mass)
 
 
 # --------------------------------------------------------------------------- bad input

@@ -26,9 +26,15 @@ holds the paper's two scenarios, commented field by field.
 Fields of a scenario
 --------------------
 model, design_model
-    A registry name (see :data:`MODELS`) or ``"package.module:function"``
-    naming a function that returns a :class:`~hierflat.systems.ControlAffineSystem`.
-    ``design_model`` (the model the controller is designed on) defaults to ``model``.
+    A registered model name: a shipped one (see :data:`MODELS`), one registered
+    from Python with :func:`hierflat.models.register_model`, or an entry point of
+    the group ``hierflat.models``.  ``"package.module:function"`` (a function that
+    returns a :class:`~hierflat.systems.ControlAffineSystem`) is accepted only
+    with an explicit opt-in (``load_scenarios(..., allow_import=True)``,
+    ``hierflat run --allow-import``), and never for the standard library,
+    builtins or private modules: a scenario file is data and cannot choose
+    code to run.  ``design_model`` (the model the controller is designed on)
+    defaults to ``model``.
 model_params, design_params
     Keyword arguments of the model functions (``{L: 3.0, g: 9.81}``); the
     design model gets ``model_params`` unless ``design_params`` is given.
@@ -48,10 +54,15 @@ decay, K, R, region
     a steady lag behind a moving plan), ``zero_lag``, a number (times the
     identity) or a matrix; ``region``: ``[centre, radius]``
     of the pole disk used when K is synthesized.
-tracking_gains, xi_d0
+tracking_gains, tracking_poles, xi_d0
     Three-level only: the gains of eq. (12) (constant term first; one list for
-    every chain, a list per chain, or a mapping output -> list) and the flat
-    reference's start: ``measured``, ``{T_of: [state]}`` or a flat state.
+    every chain, a list per chain, or a mapping output -> list), or instead
+    the closed-loop poles of each tracking loop (same shapes; numbers or
+    complex numbers written as text, ``"-2+1j"``, in conjugate pairs, all with
+    negative real part), and the flat reference's start: ``measured``,
+    ``{T_of: [state]}`` or a flat state.  Gains that look listed in reverse
+    order (the reversed list places the poles far closer together) are
+    refused; the report prints the poles the gains give.
 auxiliary
     ``{output: {gains: [...], reference: r}}`` for flat outputs outside the
     abstraction (default: the paper's yaw PD, reference 0).
@@ -68,11 +79,15 @@ solver
     ``{method, rtol, atol, t_eval, max_step, divergence_limit}`` of
     :func:`~hierflat.simulation.simulate`.
 
+File limits: at most 1 MiB of UTF-8 text, nested at most 32 levels deep, and
+no YAML anchors or aliases (``&name``, ``*name``: a 400-byte file of nested
+aliases expands into gigabytes); put shared settings under ``defaults``.
+
 Merging: ``defaults`` and a scenario are merged key by key, recursively for
 mappings; a mapping with a ``kind`` (plan, noise) is replaced, not merged,
 when the scenario changes its kind; ``null`` means "the default".  Fields
 that only apply to the three-level architecture (``tracking_gains``,
-``xi_d0``) may sit in ``defaults``: two-level scenarios ignore them there,
+``tracking_poles``, ``xi_d0``) may sit in ``defaults``: two-level scenarios ignore them there,
 but refuse them when set in the scenario itself.
 
 Examples
@@ -108,8 +123,17 @@ from typing import Any
 import numpy as np
 
 from .abstraction import Abstraction, abstract
-from .controllers import ChainLayout, ThreeLevelController, TrackingLoop, TwoLevelController, hurwitz_gains
+from .controllers import (
+    ChainLayout,
+    ThreeLevelController,
+    TrackingLoop,
+    TwoLevelController,
+    check_gain_order,
+    gains_from_poles,
+    hurwitz_gains,
+)
 from .linearization import Linearization, feedback_linearize
+from .models.catalog import ENTRY_POINT_GROUP, SHIPPED_MODELS, get_model, registered_models
 from .noise import ConstantBias, GaussianNoise, UniformNoise
 from .simfunction import SimulationFunction, simulation_function
 from .simulation import Result, simulate
@@ -124,19 +148,19 @@ __all__ = [
     "shipped_scenarios",
     "run_file",
     "add_run_arguments",
+    "add_allow_import_argument",
     "cli_run",
+    "MAX_FILE_BYTES",
+    "MAX_DEPTH",
 ]
 
-#: Registry of model names usable in ``model:`` / ``design_model:`` (read-only).
-MODELS: Mapping[str, str] = MappingProxyType(
-    {
-        "quadrotor.full": "hierflat.models.quadrotor:full_model",
-        "quadrotor.simplified": "hierflat.models.quadrotor:simplified_model",
-        "unicycle": "hierflat.models.catalog:unicycle",
-        "pvtol": "hierflat.models.catalog:pvtol",
-        "flexible_joint": "hierflat.models.catalog:flexible_joint",
-    }
-)
+#: The shipped model names usable in ``model:`` / ``design_model:`` (read-only); models registered with
+#: :func:`hierflat.models.register_model` or declared as entry points are usable too.
+MODELS: Mapping[str, str] = SHIPPED_MODELS
+
+#: Largest scenario file read (bytes) and deepest nesting of its mappings and lists.
+MAX_FILE_BYTES = 1 << 20
+MAX_DEPTH = 32
 
 _FIELDS = (
     "description",
@@ -152,6 +176,7 @@ _FIELDS = (
     "R",
     "region",
     "tracking_gains",
+    "tracking_poles",
     "xi_d0",
     "auxiliary",
     "x0",
@@ -163,14 +188,14 @@ _FIELDS = (
     "solver",
 )
 _REQUIRED = {
-    "model": "a model name (one of " + ", ".join(repr(k) for k in MODELS) + ") or 'package.module:function'",
+    "model": "a registered model name (shipped: " + ", ".join(repr(k) for k in MODELS) + ")",
     "architecture": "'two-level' or 'three-level'",
     "decay": "a positive number (λ of eq. 3), e.g. decay: 3.0",
     "x0": "a list of numbers (the extended start state), e.g. x0: [0, 0, 0, 1]",
     "t_span": "a pair [t0, tf] with tf > t0, e.g. t_span: [0, 20]",
     "plan": "a mapping with a kind, e.g. plan: {kind: straight_line, z0: [1, 2, 3], zf: [5, 7, 8]}",
 }
-_THREE_LEVEL_ONLY = ("tracking_gains", "xi_d0")
+_THREE_LEVEL_ONLY = ("tracking_gains", "tracking_poles", "xi_d0")
 _ARCHITECTURES = ("two-level", "three-level")
 _METHODS = ("auto", "compiled", "RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
 #: Defaults of the ``solver:`` mapping (those of :func:`hierflat.simulate`; null max_step = no limit).
@@ -406,22 +431,64 @@ def _plain(v):
 
 
 # =========================================================================== models
-def _resolve_model(at: _At, ref: str) -> Callable[..., ControlAffineSystem]:
-    """A registry name or 'package.module:function' -> the function (imported)."""
+_HOW_TO_REGISTER = (
+    "register the function from Python before loading the file (@hierflat.models.register_model('name') on it, "
+    "then model: name), or declare it as an entry point in the group '" + ENTRY_POINT_GROUP + "' of an installed "
+    "package"
+)
+
+
+def _refuse_import_target(at: _At, mod_name: str, fn_name: str) -> None:
+    """Refuse, before anything is imported, targets a scenario file may never name even with the opt-in."""
+    parts = mod_name.split(".")
+    top = parts[0]
+    if top == "builtins" or top in sys.builtin_module_names or top in sys.stdlib_module_names:
+        raise at.error(
+            f"refusing to import {mod_name}:{fn_name}: {top!r} is part of Python's standard library or its builtins, "
+            f"which hold no models but can run commands, read or delete files; name a registered model, or a "
+            f"function of your own package"
+        )
+    private = [p for p in (*parts, fn_name) if p.startswith("_")]
+    if private:
+        raise at.error(
+            f"refusing to import {mod_name}:{fn_name}: {private[0]!r} is private (starts with '_'); name a public "
+            f"model function"
+        )
+    if top == "hierflat" and parts[:2] != ["hierflat", "models"]:
+        raise at.error(
+            f"refusing to import {mod_name}:{fn_name}: only hierflat.models holds model functions; use a registered "
+            f"name ({', '.join(repr(k) for k in MODELS)})"
+        )
+
+
+def _resolve_model(at: _At, ref: str, allow_import: bool = False) -> Callable[..., ControlAffineSystem]:
+    """A registered model name -> its function; ``'package.module:function'`` only with ``allow_import``.
+
+    Nothing is imported for a refused reference: a scenario file cannot make
+    hierflat import or call code unless the caller opted in, and even then
+    never the standard library, builtins, private modules or hierflat internals.
+    """
     if not isinstance(ref, str) or not ref:
         raise at.expected(_REQUIRED["model"], ref)
-    target = MODELS.get(ref)
-    if target is None:
-        if ":" not in ref:
+    if ref in MODELS or ":" not in ref:
+        try:
+            return get_model(ref)
+        except KeyError:
+            known = list(registered_models())
             raise at.error(
-                f"unknown model {ref!r}; {_suggest(ref, list(MODELS))}expected one of "
-                f"{', '.join(repr(k) for k in MODELS)} or 'package.module:function' naming a function "
-                f"that returns a hierflat ControlAffineSystem"
-            )
-        target = ref
-    if not _MODEL_REF_RE.match(target):
-        raise at.expected("'package.module:function' (dotted module path, a colon, a function name)", ref)
-    mod_name, fn_name = target.split(":")
+                f"unknown model {ref!r}; {_suggest(ref, known)}registered models: "
+                f"{', '.join(repr(k) for k in known)}. To use a model of your own, {_HOW_TO_REGISTER}"
+            ) from None
+    if not _MODEL_REF_RE.match(ref):
+        raise at.expected("a registered model name, or 'package.module:function' (with allow_import)", ref)
+    mod_name, fn_name = ref.split(":")
+    if not allow_import:
+        raise at.error(
+            f"{ref!r} would import and call code named by the scenario file, which is refused by default "
+            f"(a scenario file is data). To use it, {_HOW_TO_REGISTER}; or, if you trust this file, opt in with "
+            f"'hierflat run --allow-import' / load_scenarios(..., allow_import=True)"
+        )
+    _refuse_import_target(at, mod_name, fn_name)
     try:
         module = importlib.import_module(mod_name)
     except ImportError as exc:
@@ -434,8 +501,17 @@ def _resolve_model(at: _At, ref: str) -> Callable[..., ControlAffineSystem]:
         public = [n for n in dir(module) if not n.startswith("_")]
         hint = _suggest(fn_name, public).strip()
         raise at.error(f"module {mod_name!r} has no function {fn_name!r}" + (f"; {hint}" if hint else ""))
-    if not callable(fn):
-        raise at.error(f"{target!r} is not callable; name a function that returns a ControlAffineSystem")
+    if not inspect.isfunction(fn):
+        raise at.error(
+            f"{ref!r} is a {type(fn).__name__}, not a Python function; name a function that returns a "
+            f"ControlAffineSystem"
+        )
+    mod_of_fn = getattr(fn, "__module__", "") or ""
+    if mod_of_fn.split(".")[0] in sys.stdlib_module_names or mod_of_fn.split(".")[0] == "builtins":
+        raise at.error(
+            f"refusing {ref!r}: it is {mod_of_fn}.{fn.__qualname__}, a function of the standard library; name a "
+            f"model function"
+        )
     return fn
 
 
@@ -536,7 +612,55 @@ def _v_gains(at: _At, v, what: str) -> tuple[float, ...]:
     g = _vector(at, v, form="a list of gains (constant term first), e.g. [40, 70, 50, 12]")
     with _blame(at):
         hurwitz_gains(g, what=what)
+        check_gain_order(g, what=what)
     return g
+
+
+_POLE_FORM = "a list of poles (numbers, or complex numbers as text such as '-2+1j'), e.g. [-2, -2, '-3+1j', '-3-1j']"
+
+
+def _pole(at: _At, v) -> complex:
+    if _is_number(v):
+        return complex(float(v))
+    if isinstance(v, str):
+        try:
+            z = complex(v.replace(" ", ""))  # complex() parses text; it evaluates nothing
+        except ValueError:
+            raise at.expected("a pole: a number or a complex number as text such as '-2+1j'", v) from None
+        if not (math.isfinite(z.real) and math.isfinite(z.imag)):
+            raise at.expected("a finite pole", v)
+        return z
+    raise at.expected("a pole: a number or a complex number as text such as '-2+1j'", v)
+
+
+def _pole_data(z: complex):
+    """A pole in the data form of the file: a float when real, else text like '-2+1j'."""
+    if z.imag == 0:
+        return float(z.real)
+    return f"{z.real:.17g}{z.imag:+.17g}j"
+
+
+def _v_poles(at: _At, v, what: str) -> tuple:
+    if not isinstance(v, (list, tuple)) or not v:
+        raise at.expected(_POLE_FORM, v)
+    poles = [_pole(at / i, p) for i, p in enumerate(v)]
+    with _blame(at):
+        gains_from_poles(poles, what=what)
+    return tuple(_pole_data(z) for z in poles)
+
+
+def _v_tracking_poles(at: _At, v):
+    form = "poles of the tracking loops: a list (every chain), a list per chain, or {output: list}"
+    if isinstance(v, Mapping):
+        _mapping(at, v, form)
+        if not v:
+            raise at.expected(form, v)
+        return MappingProxyType({k: _v_poles(at / k, p, f"tracking poles for {k}") for k, p in v.items()})
+    if not isinstance(v, (list, tuple)) or not v:
+        raise at.expected(form, v)
+    if all(isinstance(p, (list, tuple)) for p in v):
+        return tuple(_v_poles(at / i, p, "tracking poles") for i, p in enumerate(v))
+    return _v_poles(at, v, "tracking poles")
 
 
 def _v_tracking(at: _At, v):
@@ -776,6 +900,7 @@ class Scenario:
     R: Any = "auto"
     region: tuple[float, float] | None = None
     tracking_gains: Any = None
+    tracking_poles: Any = None
     xi_d0: Any = None
     auxiliary: Mapping[str, Mapping[str, Any]] | None = None
     noise: Mapping[str, Any] | None = None
@@ -783,11 +908,17 @@ class Scenario:
     disturbance: tuple[float, ...] | None = None
     solver: Mapping[str, Any] = field(default_factory=lambda: _SOLVER_DEFAULTS)
     source: str = field(default="<dict>", compare=False)
+    #: Whether ``model: "package.module:function"`` was allowed (an opt-in of the caller, never of the file).
+    allow_import: bool = field(default=False, compare=False)
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_dict(cls, name: str, data: Mapping[str, Any], *, source: str = "<dict>") -> Scenario:
+    def from_dict(
+        cls, name: str, data: Mapping[str, Any], *, source: str = "<dict>", allow_import: bool = False
+    ) -> Scenario:
         """Validate one scenario given as plain data (no ``defaults`` merging).
+
+        ``allow_import`` as for :func:`load_scenarios`.
 
         Examples
         --------
@@ -798,7 +929,8 @@ class Scenario:
         (1.0, 1.0)
         """
         src = _Source(source, {})
-        return _validate(name, data, _At(("scenarios", name), src, ("scenarios", name)), frozenset(), source)
+        at = _At(("scenarios", name), src, ("scenarios", name))
+        return _validate(name, data, at, frozenset(), source, allow_import=bool(allow_import))
 
     def to_dict(self) -> dict[str, Any]:
         """The scenario as plain data (lists and dicts), every field present: ``from_dict`` gives it back."""
@@ -835,7 +967,7 @@ class Scenario:
             raise ScenarioError(
                 f"with_changes: name must be letters, digits, '_', '-' or '.', got {name!r}", path="name"
             )
-        return Scenario.from_dict(name, data, source=self.source)
+        return Scenario.from_dict(name, data, source=self.source, allow_import=self.allow_import)
 
     # ------------------------------------------------------------------ helpers
     def __hash__(self) -> int:
@@ -890,7 +1022,7 @@ class Scenario:
         return _build(self, cache)
 
 
-def _validate(name, data, at: _At, inherited: frozenset, source: str) -> Scenario:
+def _validate(name, data, at: _At, inherited: frozenset, source: str, *, allow_import: bool = False) -> Scenario:
     if not isinstance(name, str) or not _NAME_RE.match(name):
         raise at.error("scenario names may hold letters, digits, '_', '-' and '.' (they name output files)")
     m = _mapping(at, data, "a mapping of scenario fields")
@@ -898,7 +1030,7 @@ def _validate(name, data, at: _At, inherited: frozenset, source: str) -> Scenari
     for k, form in _REQUIRED.items():
         if m.get(k) is None:
             raise (at / k).error(f"missing required field; expected {form}")
-    kw: dict[str, Any] = {"name": name, "source": source}
+    kw: dict[str, Any] = {"name": name, "source": source, "allow_import": allow_import}
     desc = m.get("description")
     if desc is not None and not isinstance(desc, str):
         raise (at / "description").expected("a string", desc)
@@ -908,12 +1040,12 @@ def _validate(name, data, at: _At, inherited: frozenset, source: str) -> Scenari
 
     # models: resolved (imported) now so that a wrong name fails at load time
     kw["model"] = _string(at / "model", m["model"], _REQUIRED["model"])
-    model_fn = _resolve_model(at / "model", kw["model"])
+    model_fn = _resolve_model(at / "model", kw["model"], allow_import)
     kw["model_params"] = _params(at / "model_params", m.get("model_params"))
     _check_params(at / "model_params", model_fn, kw["model_params"], f"model {kw['model']!r}")
     dm = m.get("design_model")
     kw["design_model"] = None if dm is None else _string(at / "design_model", dm, _REQUIRED["model"])
-    design_fn = model_fn if dm is None else _resolve_model(at / "design_model", dm)
+    design_fn = model_fn if dm is None else _resolve_model(at / "design_model", dm, allow_import)
     dp = m.get("design_params")
     kw["design_params"] = None if dp is None else _params(at / "design_params", dp)
     if kw["design_params"] is None:
@@ -954,12 +1086,25 @@ def _validate(name, data, at: _At, inherited: frozenset, source: str) -> Scenari
                 "loop of eq. 12); remove it or set architecture: three-level"
             )
     if three:
-        if m.get("tracking_gains") is None:
+        has_g, has_p = m.get("tracking_gains") is not None, m.get("tracking_poles") is not None
+        if has_g and has_p:  # one set in the scenario overrides the other inherited from defaults
+            g_inh, p_inh = "tracking_gains" in inherited, "tracking_poles" in inherited
+            if g_inh != p_inh:
+                has_g, has_p = p_inh, g_inh
+            else:
+                raise (at / "tracking_poles").error(
+                    "give tracking_gains or tracking_poles, not both (the poles determine the gains)"
+                )
+        if not (has_g or has_p):
             raise (at / "tracking_gains").error(
                 "missing required field for architecture: three-level; expected the gains of eq. (12), "
-                "constant term first, e.g. tracking_gains: [40, 70, 50, 12]"
+                "constant term first, e.g. tracking_gains: [40, 70, 50, 12], or the poles of the tracking "
+                "loops, e.g. tracking_poles: [-2, -2, -3, -3]"
             )
-        kw["tracking_gains"] = _v_tracking(at / "tracking_gains", m["tracking_gains"])
+        if has_g:
+            kw["tracking_gains"] = _v_tracking(at / "tracking_gains", m["tracking_gains"])
+        else:
+            kw["tracking_poles"] = _v_tracking_poles(at / "tracking_poles", m["tracking_poles"])
         kw["xi_d0"] = _v_xi_d0(at / "xi_d0", m.get("xi_d0"))
     kw["auxiliary"] = _v_auxiliary(at / "auxiliary", m.get("auxiliary"))
     kw["x0"] = _vector(at / "x0", m["x0"], form="a list of numbers (the extended start state)")
@@ -989,12 +1134,37 @@ def _merge(base, over):
     return over
 
 
-def _yaml_loader_class():
-    """A SafeLoader that reads 1e3 as a float (YAML 1.2), built per call (no global state)."""
+def _yaml_loader_class(name: str = "<text>"):
+    """A SafeLoader that reads 1e3 as a float (YAML 1.2), refuses anchors and aliases and bounds the nesting.
+
+    Built per call (no global state).  Refusing ``&anchor`` / ``*alias`` at composition, before anything is
+    expanded, is what makes a "billion laughs" file fail in microseconds instead of taking gigabytes.
+    """
     import yaml
 
     class Loader(yaml.SafeLoader):
-        pass
+        _depth = 0
+
+        def compose_node(self, parent, index):
+            event = self.peek_event()
+            line = event.start_mark.line + 1 if event.start_mark is not None else "?"
+            if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+                sign = "*" if isinstance(event, yaml.AliasEvent) else "&"
+                raise ScenarioError(
+                    f"{name}, line {line}: YAML anchors and aliases ({sign}{event.anchor}) are not accepted in "
+                    f"scenario files (a few hundred bytes of nested aliases expand into gigabytes); write the "
+                    f"values out, or put settings shared by several scenarios under defaults:"
+                )
+            self._depth += 1
+            try:
+                if self._depth > MAX_DEPTH:
+                    raise ScenarioError(
+                        f"{name}, line {line}: nested more than {MAX_DEPTH} levels deep; a scenario needs a few "
+                        f"levels (scenarios: name: field: value), so the file is not a scenario file"
+                    )
+                return super().compose_node(parent, index)
+            finally:
+                self._depth -= 1
 
     Loader.add_implicit_resolver(
         "tag:yaml.org,2002:float",
@@ -1009,7 +1179,7 @@ def _parse_yaml(text: str, name: str) -> tuple[Any, dict[tuple, int]]:
         import yaml
     except ImportError as exc:  # pragma: no cover - PyYAML is a dependency
         raise ScenarioError("reading scenario files needs PyYAML: pip install pyyaml") from exc
-    loader = _yaml_loader_class()(text)
+    loader = _yaml_loader_class(name)(text)
     lines: dict[tuple, int] = {}
 
     def walk(node, path):
@@ -1042,7 +1212,9 @@ def _parse_yaml(text: str, name: str) -> tuple[Any, dict[tuple, int]]:
         node = loader.get_single_node()
         data = None if node is None else walk(node, ())
     except yaml.YAMLError as exc:
-        raise ScenarioError(f"{name}: not valid YAML: {exc}") from exc
+        raise ScenarioError(f"{name}: not valid YAML: {exc}; fix the syntax at the line shown") from exc
+    except RecursionError:  # pragma: no cover - MAX_DEPTH keeps composition far below the limit
+        raise ScenarioError(f"{name}: nested too deeply to be a scenario file") from None
     finally:
         loader.dispose()
     lines[()] = 1
@@ -1050,6 +1222,8 @@ def _parse_yaml(text: str, name: str) -> tuple[Any, dict[tuple, int]]:
 
 
 def _paths(data, path=()) -> dict[tuple, None]:
+    if len(path) > MAX_DEPTH:
+        raise ScenarioError(f"{_dotted(path[:3])}...: nested more than {MAX_DEPTH} levels deep")
     out = {path: None}
     if isinstance(data, Mapping):
         for k, v in data.items():
@@ -1078,17 +1252,52 @@ def shipped_scenarios() -> list[str]:
     return sorted(p.name[: -len(".yaml")] for p in d.iterdir() if p.name.endswith(".yaml"))
 
 
+def _read_text(path: Path, label: str) -> str:
+    """The UTF-8 text of a scenario file, read with bounds: size, text (not binary) and encoding."""
+    try:
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ScenarioError(
+            f"cannot read scenario file {label}: {exc.strerror or exc}; check the path and its permissions"
+        ) from exc
+    if len(raw) > MAX_FILE_BYTES:
+        raise ScenarioError(
+            f"{label} is larger than {MAX_FILE_BYTES // 1024} KiB, far more than a scenario file needs; "
+            f"is it the right file? Split it into several scenario files"
+        )
+    if b"\x00" in raw:
+        raise ScenarioError(
+            f"{label} is a binary file, not a YAML scenario file (it holds NUL bytes); name a .yaml file"
+        )
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(
+            f"{label} is not UTF-8 text (byte {exc.start} is {raw[exc.start : exc.start + 1]!r}): is it a binary "
+            f"file? Save the scenario file as UTF-8"
+        ) from None
+
+
 def _read_source(source) -> tuple[Any, _Source, str]:
     if isinstance(source, Mapping):
-        return source, _Source("<dict>", _paths(source)), "<dict>"
+        try:
+            paths = _paths(source)
+        except RecursionError:
+            raise ScenarioError(
+                f"the scenario data is nested more than {MAX_DEPTH} levels deep (or refers to itself)"
+            ) from None
+        return source, _Source("<dict>", paths), "<dict>"
     if not isinstance(source, (str, Path)) and not hasattr(source, "__fspath__"):
         raise ScenarioError(
             f"source must be a path to a YAML file, the name of a shipped scenario file "
             f"({', '.join(shipped_scenarios())}) or a dict, got {type(source).__name__}"
         )
     p = Path(source)
+    if p.is_dir():
+        raise ScenarioError(f"{str(source)!r} is a folder; name a scenario file (YAML) in it")
     if p.is_file():
-        text = p.read_text(encoding="utf-8")
+        text = _read_text(p, str(p))
         return (*_yaml_with_lines(text, p.name), str(p))
     shipped = shipped_scenarios()
     stem = str(source).removesuffix(".yaml")
@@ -1106,7 +1315,7 @@ def _yaml_with_lines(text: str, name: str) -> tuple[Any, _Source]:
     return data, _Source(name, lines)
 
 
-def load_scenarios(source: str | Path | Mapping[str, Any]) -> dict[str, Scenario]:
+def load_scenarios(source: str | Path | Mapping[str, Any], *, allow_import: bool = False) -> dict[str, Scenario]:
     """Load and validate every scenario of a file (``defaults`` merged into each).
 
     Parameters
@@ -1115,6 +1324,14 @@ def load_scenarios(source: str | Path | Mapping[str, Any]) -> dict[str, Scenario
         A YAML file, the name of a shipped file (see :func:`shipped_scenarios`),
         or the parsed content as a dict with ``scenarios`` (and optionally
         ``defaults`` and ``description``).
+    allow_import : bool
+        Accept ``model: "package.module:function"``: hierflat then imports
+        that module and calls the function with ``model_params`` when the
+        scenario is built.  Off by default, since a scenario file is data: with
+        it off only registered models can be named (see
+        :func:`hierflat.models.register_model`).  Turn it on only for files you
+        trust; even then the standard library, builtins, private modules and
+        hierflat's own non-model modules are refused before anything is imported.
 
     Returns
     -------
@@ -1158,7 +1375,7 @@ def load_scenarios(source: str | Path | Mapping[str, Any]) -> dict[str, Scenario
         _mapping(at, raw, "a mapping of scenario fields")
         merged = _merge(defaults, raw)
         inherited = frozenset(k for k in defaults if k not in raw)
-        out[name] = _validate(name, merged, at, inherited, label)
+        out[name] = _validate(name, merged, at, inherited, label, allow_import=bool(allow_import))
     return out
 
 
@@ -1171,8 +1388,8 @@ def _cached(cache: MutableMapping, key: tuple, make: Callable[[], Any]):
     return value
 
 
-def _call_model(at: _At, ref: str, params: Mapping, params_at: _At) -> ControlAffineSystem:
-    fn = _resolve_model(at, ref)
+def _call_model(at: _At, ref: str, params: Mapping, params_at: _At, allow_import: bool) -> ControlAffineSystem:
+    fn = _resolve_model(at, ref, allow_import)
     with _blame(params_at, f"calling {ref} with {dict(params)}"):
         sys_ = fn(**{k: _plain(v) for k, v in params.items()})
     if not isinstance(sys_, ControlAffineSystem):
@@ -1327,11 +1544,14 @@ def _build_auxiliary(sc: Scenario, at: _At, layout: ChainLayout):
     return loops
 
 
-def _tracking_gains(sc: Scenario, at: _At, layout: ChainLayout):
-    a = at / "tracking_gains"
+def _tracking_gains(sc: Scenario, at: _At, layout: ChainLayout) -> dict[str, Any]:
+    """Keyword arguments of ThreeLevelController: ``tracking_gains=`` or ``tracking_poles=``, checked per chain."""
+    field_ = "tracking_gains" if sc.tracking_poles is None else "tracking_poles"
+    word = "gains" if field_ == "tracking_gains" else "poles"
+    a = at / field_
     names = [layout.names[i] for i in layout.abstracted]
     degs = [layout.degrees[i] for i in layout.abstracted]
-    tg = sc.tracking_gains
+    tg = getattr(sc, field_)
     if isinstance(tg, Mapping):
         for k in tg:
             if k not in names:
@@ -1340,18 +1560,21 @@ def _tracking_gains(sc: Scenario, at: _At, layout: ChainLayout):
                 )
         missing = [n for n in names if n not in tg]
         if missing:
-            raise a.error(f"has no gains for abstracted outputs {missing}")
+            raise a.error(f"has no {word} for abstracted outputs {missing}")
         per = [(a / n, tg[n]) for n in names]
     elif tg and isinstance(tg[0], tuple):
         if len(tg) != len(names):
-            raise a.error(f"has {len(tg)} gain lists for the {len(names)} abstracted outputs {names}")
+            raise a.error(f"has {len(tg)} {word[:-1]} lists for the {len(names)} abstracted outputs {names}")
         per = [(a / i, g) for i, g in enumerate(tg)]
     else:
         per = [(a, tg)] * len(names)
     for (where, g), r, nm in zip(per, degs, names):
         if len(g) != r:
-            raise where.error(f"has {len(g)} gains, but the chain of {nm!r} has relative degree {r}: give {r} gains")
-    return tg if not isinstance(tg, Mapping) else dict(tg)
+            raise where.error(f"has {len(g)} {word}, but the chain of {nm!r} has relative degree {r}: give {r} {word}")
+    if word == "gains":
+        return {"tracking_gains": tg if not isinstance(tg, Mapping) else dict(tg)}
+    poles = {nm: [_pole(where, z) for z in g] for (where, g), nm in zip(per, names)}
+    return {"tracking_poles": poles}
 
 
 def _build(sc: Scenario, cache: MutableMapping | None) -> BuiltScenario:
@@ -1365,14 +1588,14 @@ def _build(sc: Scenario, cache: MutableMapping | None) -> BuiltScenario:
     plant = _cached(
         cache,
         ("model", sc.model, _params_key(sc.model_params)),
-        lambda: _call_model(at / "model", sc.model, sc.model_params, at / "model_params"),
+        lambda: _call_model(at / "model", sc.model, sc.model_params, at / "model_params", sc.allow_import),
     )
     dparams_at = at / ("model_params" if sc.design_params is None else "design_params")
     dname = sc.design_model_name
     design = _cached(
         cache,
         ("model", dname, _params_key(sc.design_parameters)),
-        lambda: _call_model(at / "design_model", dname, sc.design_parameters, dparams_at),
+        lambda: _call_model(at / "design_model", dname, sc.design_parameters, dparams_at, sc.allow_import),
     )
     prolong = sc.prolong if not isinstance(sc.prolong, Mapping) else dict(sc.prolong)
     pkey = sc.prolong if not isinstance(sc.prolong, Mapping) else _params_key(sc.prolong)
@@ -1421,7 +1644,7 @@ def _build(sc: Scenario, cache: MutableMapping | None) -> BuiltScenario:
         if sc.architecture == "two-level":
             controller = TwoLevelController(lin, sf, plan, outputs=list(outputs), auxiliary=aux)
         else:
-            tg = _tracking_gains(sc, at, layout)
+            tracking = _tracking_gains(sc, at, layout)
             if isinstance(sc.xi_d0, Mapping):
                 xs = np.array(sc.xi_d0["T_of"], dtype=float)
                 if xs.size != lin.n:
@@ -1440,8 +1663,10 @@ def _build(sc: Scenario, cache: MutableMapping | None) -> BuiltScenario:
                     )
             else:
                 xi_d0 = "measured"
-            with _blame(at / "tracking_gains"):
-                controller = ThreeLevelController(lin, sf, plan, tg, outputs=list(outputs), auxiliary=aux, xi_d0=xi_d0)
+            with _blame(at / next(iter(tracking))):
+                controller = ThreeLevelController(
+                    lin, sf, plan, outputs=list(outputs), auxiliary=aux, xi_d0=xi_d0, **tracking
+                )
 
     measured = plant.n + (lin.n - lin.system.n if sc.noise_on_compensator else 0)
     noise = _noise_object(sc.noise)
@@ -1596,6 +1821,12 @@ def _record(sc: Scenario, built: BuiltScenario | None, res: Result | None, error
             "K": sf.K.tolist(),
             "R": sf.R.tolist(),
         }
+        ctl = built.controller
+        if isinstance(ctl, ThreeLevelController):
+            names = [built.layout.names[i] for i in built.layout.abstracted]
+            rec["design"]["tracking_gains"] = {n: g.tolist() for n, g in zip(names, ctl.tracking_gains)}
+            rec["design"]["tracking_poles"] = {n: [_pole_data(complex(z)) for z in p]
+                                               for n, p in zip(names, ctl.tracking_poles)}  # fmt: skip
     if res is not None:
         rec["result"] = {
             "status": res.status.value,
@@ -1625,6 +1856,13 @@ def _fmt(x, spec=".4g") -> str:
     return "–" if x is None else format(x, spec)
 
 
+def _show_pole_list(poles) -> str:
+    out = []
+    for z in (complex(str(p).replace(" ", "")) if isinstance(p, str) else complex(p) for p in poles):
+        out.append(f"{z.real:.4g}" if abs(z.imag) < 1e-3 * abs(z) else f"{z.real:.4g}{z.imag:+.4g}j")
+    return "[" + ", ".join(out) + "]"
+
+
 def _report(path: Path, label: str, records: list[dict], total: float) -> None:
     lines = [
         f"# Scenarios of `{label}`",
@@ -1649,6 +1887,10 @@ def _report(path: Path, label: str, records: list[dict], total: float) -> None:
         )
         if res["message"]:
             notes.append(f"- **{r['name']}**: {res['message']}")
+        poles = (r.get("design") or {}).get("tracking_poles")
+        if poles:
+            per = "; ".join(f"{n}: {_show_pole_list(p)}" for n, p in poles.items())
+            notes.append(f"- {r['name']}: tracking loops (eq. 12) place the poles {per}")
         if sc.get("description"):
             notes.append(f"- {r['name']}: {sc['description']}")
     lines += [
@@ -1673,6 +1915,7 @@ def run_file(
     *,
     cache: MutableMapping | None = None,
     keep_going: bool = False,
+    allow_import: bool = False,
 ) -> dict[str, Result]:
     """Run the scenarios of a file; write ``<name>.png``, ``<name>.json`` and ``report.md``.
 
@@ -1691,6 +1934,8 @@ def run_file(
     keep_going : bool
         When a scenario fails to build or run: record the error in its JSON
         and in the report and go on (True), or raise (False, the default).
+    allow_import : bool
+        As for :func:`load_scenarios` (``model: "package.module:function"``).
 
     Returns
     -------
@@ -1704,7 +1949,7 @@ def run_file(
     [2/2] three_level: ok, bound (7) = 0.06663 held, max ||y - eta|| = 1.518, max ||y - y_d|| = 1.555 (...)
     """
     t_all = time.perf_counter()
-    scenarios = load_scenarios(source)
+    scenarios = load_scenarios(source, allow_import=allow_import)
     label = next(iter(scenarios.values())).source
     if names is not None:
         if isinstance(names, str):
@@ -1771,6 +2016,18 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     )  # fmt: skip
     parser.add_argument("--out", default=None, help="output folder (default: results/<file name>)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    add_allow_import_argument(parser)
+    return parser
+
+
+def add_allow_import_argument(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add ``--allow-import`` (accept ``model: "package.module:function"`` in the file) to ``parser``."""
+    parser.add_argument(
+        "--allow-import",
+        action="store_true",
+        help="let the file name model functions as 'package.module:function' (imported and called; only for "
+        "files you trust; the standard library and builtins are refused even so). Default: registered models only",
+    )
     return parser
 
 
@@ -1805,11 +2062,12 @@ def cli_run(args: argparse.Namespace | Sequence[str] | None = None) -> int:
     stream = None if getattr(args, "quiet", False) else sys.stderr
     t0 = time.perf_counter()
     try:
-        results = run_file(args.file, out, names=args.scenario, stream=stream, keep_going=True)
+        allow = bool(getattr(args, "allow_import", False))
+        results = run_file(args.file, out, names=args.scenario, stream=stream, keep_going=True, allow_import=allow)
     except ScenarioError as exc:
         print(f"hierflat run: error: {exc}", file=sys.stderr)
         return 2
-    n_all = len(dict.fromkeys(args.scenario)) if args.scenario else len(load_scenarios(args.file))
+    n_all = len(dict.fromkeys(args.scenario)) if args.scenario else len(load_scenarios(args.file, allow_import=allow))
     failed = n_all - len(results)
     print(
         f"wrote {out}/report.md and {len(results)} figure(s) ({time.perf_counter() - t0:.1f} s)"

@@ -1,6 +1,16 @@
-"""Ready-made models: the paper's quadrotor and systems from the literature."""
+"""Ready-made models: the paper's quadrotor and systems from the literature, and the model registry."""
 
 from . import catalog, quadrotor
-from .catalog import flexible_joint, pvtol, unicycle
+from .catalog import SHIPPED_MODELS, flexible_joint, get_model, pvtol, register_model, registered_models, unicycle
 
-__all__ = ["quadrotor", "catalog", "flexible_joint", "unicycle", "pvtol"]
+__all__ = [
+    "quadrotor",
+    "catalog",
+    "flexible_joint",
+    "unicycle",
+    "pvtol",
+    "SHIPPED_MODELS",
+    "register_model",
+    "registered_models",
+    "get_model",
+]

@@ -9,15 +9,200 @@
   Sastry and Meyer (1992).  With ε = 0 it is the planar quadrotor and needs the
   thrust prolonged twice; with ε ≠ 0 the outputs (x, y) leave unstable zero
   dynamics and the model is *not* linearizable with them.
+
+It also holds the **model registry**: the names a scenario file may use in
+``model:`` and ``design_model:``.  These are the shipped models
+(:data:`SHIPPED_MODELS`), the functions registered from Python with
+:func:`register_model`, and those installed packages declare in the
+entry-point group ``hierflat.models``.  A scenario file is data: it can only
+name a registered model, never import code of its own choosing (the
+``module:function`` form needs an explicit opt-in, see
+:func:`hierflat.scenario.load_scenarios`).
 """
 
 from __future__ import annotations
+
+import importlib
+import re
+from collections.abc import Callable, Mapping
+from types import MappingProxyType
+from typing import TypeVar
 
 import sympy as sp
 
 from ..systems import ControlAffineSystem
 
-__all__ = ["flexible_joint", "unicycle", "pvtol"]
+__all__ = [
+    "flexible_joint",
+    "unicycle",
+    "pvtol",
+    "SHIPPED_MODELS",
+    "ENTRY_POINT_GROUP",
+    "register_model",
+    "registered_models",
+    "get_model",
+]
+
+#: Models shipped with hierflat: scenario name -> "module:function" inside hierflat.models.
+SHIPPED_MODELS: Mapping[str, str] = MappingProxyType(
+    {
+        "quadrotor.full": "hierflat.models.quadrotor:full_model",
+        "quadrotor.simplified": "hierflat.models.quadrotor:simplified_model",
+        "unicycle": "hierflat.models.catalog:unicycle",
+        "pvtol": "hierflat.models.catalog:pvtol",
+        "flexible_joint": "hierflat.models.catalog:flexible_joint",
+    }
+)
+
+#: Entry-point group in which installed packages declare models (name = "package.module:function").
+ENTRY_POINT_GROUP = "hierflat.models"
+
+_MODEL_NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*(?:[.-][A-Za-z0-9_]+)*$")
+
+# The registration table of this process: names -> functions registered with register_model.  It only
+# grows (a name cannot be re-bound to another function without replace=True), so a name that resolves
+# once keeps resolving to the same function.
+_REGISTERED: dict[str, Callable[..., ControlAffineSystem]] = {}
+
+_F = TypeVar("_F", bound=Callable[..., ControlAffineSystem])
+
+
+def register_model(name: str, function: _F | None = None, *, replace: bool = False):
+    """Register a model function under a name that scenario files can use (``model: name``).
+
+    Use it as a decorator, or call it with the function::
+
+        @hierflat.models.register_model("maglev")
+        def maglev(mass: float = 0.05) -> ControlAffineSystem: ...
+
+        register_model("maglev", maglev)
+
+    The function must return a :class:`~hierflat.systems.ControlAffineSystem`;
+    a scenario's ``model_params`` are passed to it as keyword arguments.
+    Register the model in the process that loads the scenarios (worker
+    processes of a sweep import the module that defines it, so put the
+    decorator in an importable module), or declare it as an entry point in
+    the group ``hierflat.models`` of an installed package.
+
+    Parameters
+    ----------
+    name : str
+        Letters, digits and ``_``, parts joined by ``.`` or ``-`` (``"lab.maglev"``).
+        The names of shipped models are reserved.
+    function : callable, optional
+        The model function; omitted, a decorator is returned.
+    replace : bool
+        Re-bind a name already registered to another function (default: refuse).
+
+    Returns
+    -------
+    callable
+        The function (unchanged), or a decorator when ``function`` is omitted.
+
+    Raises
+    ------
+    ValueError
+        For a malformed or reserved name, or a name already bound to another function.
+    TypeError
+        When ``function`` is not callable.
+
+    Examples
+    --------
+    >>> import sympy as sp
+    >>> from hierflat import ControlAffineSystem
+    >>> @register_model("doc.double_integrator", replace=True)
+    ... def double_integrator():
+    ...     x, v, u = sp.symbols("x v u")
+    ...     return ControlAffineSystem([x, v], [u], [v, 0], [0, 1], [x], name="double integrator")
+    >>> get_model("doc.double_integrator")().n
+    2
+    """
+    if not isinstance(name, str) or not _MODEL_NAME_RE.match(name):
+        raise ValueError(
+            f"model name {name!r} is not accepted: use letters, digits and '_', parts joined by '.' or '-' "
+            f"(e.g. 'lab.maglev')"
+        )
+    if name in SHIPPED_MODELS:
+        raise ValueError(f"{name!r} is the name of a shipped model; register yours under another name")
+
+    def decorate(fn: _F) -> _F:
+        if not callable(fn):
+            raise TypeError(f"register_model({name!r}) needs a function returning a ControlAffineSystem, got {fn!r}")
+        old = _REGISTERED.get(name)
+        if old is not None and old is not fn and not replace:
+            raise ValueError(
+                f"model name {name!r} is already registered (to {_describe(old)}); choose another name or pass "
+                f"replace=True"
+            )
+        _REGISTERED[name] = fn
+        return fn
+
+    return decorate if function is None else decorate(function)
+
+
+def _describe(fn) -> str:
+    return f"{getattr(fn, '__module__', '?')}.{getattr(fn, '__qualname__', repr(fn))}"
+
+
+def _entry_points() -> dict:
+    from importlib.metadata import entry_points
+
+    try:
+        eps = entry_points(group=ENTRY_POINT_GROUP)
+    except Exception:  # pragma: no cover - a broken installed distribution must not break hierflat
+        return {}
+    return {ep.name: ep for ep in eps}
+
+
+def registered_models() -> Mapping[str, str]:
+    """Every model name a scenario may use, with where its function comes from (read-only).
+
+    Shipped models first, then those registered with :func:`register_model`,
+    then entry points of the group ``hierflat.models`` (not loaded here).
+
+    Examples
+    --------
+    >>> registered_models()["pvtol"]
+    'hierflat.models.catalog:pvtol'
+    """
+    out: dict[str, str] = dict(SHIPPED_MODELS)
+    for k, fn in _REGISTERED.items():
+        out.setdefault(k, _describe(fn))
+    for k, ep in _entry_points().items():
+        out.setdefault(k, f"{ep.value} (entry point)")
+    return MappingProxyType(out)
+
+
+def get_model(name: str) -> Callable[..., ControlAffineSystem]:
+    """The function of a registered model name (shipped, registered, or entry point).
+
+    Raises
+    ------
+    KeyError
+        When no model has this name; the message lists the known names and
+        says how to register one.
+
+    Examples
+    --------
+    >>> get_model("unicycle")().name
+    'unicycle'
+    """
+    target = SHIPPED_MODELS.get(name)
+    if target is not None:
+        mod, fn = target.split(":")
+        return getattr(importlib.import_module(mod), fn)
+    if name in _REGISTERED:
+        return _REGISTERED[name]
+    ep = _entry_points().get(name) if isinstance(name, str) else None
+    if ep is not None:
+        fn = ep.load()
+        if not callable(fn):
+            raise KeyError(f"entry point {name!r} of group {ENTRY_POINT_GROUP!r} ({ep.value}) is not callable")
+        return fn
+    raise KeyError(
+        f"no model named {name!r}; known: {', '.join(registered_models())}. Register yours with "
+        f"@hierflat.models.register_model({name!r}) (or an entry point in the group {ENTRY_POINT_GROUP!r})"
+    )
 
 
 def flexible_joint(
