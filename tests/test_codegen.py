@@ -78,3 +78,208 @@ def test_unpickling_tampered_source_is_refused():
     payload = pickle.dumps(fn).replace(args[3].encode(), bad[3].encode())
     with pytest.raises(CodegenMismatchError, match="entry 1"):
         pickle.loads(payload)
+
+
+# ---------------------------------------------------------------- issue 9: printed code equals the model
+import math  # noqa: E402
+
+from hierflat.codegen import CHECK_TOL, check_compiled, kernel_source  # noqa: E402
+from hierflat.errors import CodegenMismatchError  # noqa: E402
+
+x, y, d, v, L = sp.symbols("x y d v L")
+
+
+def _three_paths(exprs, syms, point):
+    """Values of the scalar kernel, the batch kernel (a 3-row batch) and the kernel_source text run as Python."""
+    fn = compile_exprs(list(exprs), [syms], name="t")
+    src, _ = kernel_source(list(exprs), [syms], name="t")
+    ns = {"math": math}
+    exec(src, ns)
+    out = np.empty(len(exprs))
+    ns["t"](np.asarray(point, dtype=float), out)
+    batch = fn(np.tile(np.asarray(point, dtype=float), (3, 1)))
+    return fn(point), batch[2], out
+
+
+def _sympy_value(e, syms, point):
+    return float(sp.sympify(e).evalf(30, subs={s: sp.Float(float(val), 30) for s, val in zip(syms, point)}))
+
+
+def test_maglev_dynamics_divides_by_the_square():
+    from hierflat.systems import ControlAffineSystem
+
+    u = sp.Symbol("u")
+    sys_ = ControlAffineSystem(states=[p, v], inputs=[u], f=[v, 3 / p**2], g=[0, 1], outputs=[p])
+    np.testing.assert_allclose(sys_.dynamics([0.1, 0], [0]), [0.0, 300.0], rtol=1e-14)
+    np.testing.assert_allclose(
+        sys_.dynamics(np.array([[0.1, 0.0], [2.0, 1.0]]), np.zeros((2, 1))), [[0, 300], [1, 0.75]]
+    )
+    for vals in _three_paths([v, 3 / p**2], [p, v], [0.1, 0.0]):
+        np.testing.assert_allclose(vals, [0.0, 300.0], rtol=1e-14)
+
+
+BICYCLE_TERMS = {
+    "1/cos^2": (1 / sp.cos(d) ** 2, lambda vv, dd, LL: 1 / math.cos(dd) ** 2),
+    "dtan/dd": (sp.diff(sp.tan(d), d), lambda vv, dd, LL: 1 / math.cos(dd) ** 2),
+    "d(theta_dot)/dd": (sp.diff(v * sp.tan(d) / L, d), lambda vv, dd, LL: vv / (LL * math.cos(dd) ** 2)),
+    "theta_dot": (v * sp.tan(d) / L, lambda vv, dd, LL: vv * math.tan(dd) / LL),
+}
+
+
+@pytest.mark.parametrize("term", list(BICYCLE_TERMS))
+def test_bicycle_terms_through_every_path(term):
+    expr, closed_form = BICYCLE_TERMS[term]
+    for point in ([10.0, 0.3, 3.0], [4.0, -1.2, 2.5]):
+        want = closed_form(*point)
+        assert _sympy_value(expr, [v, d, L], point) == pytest.approx(want, rel=1e-13)
+        for vals in _three_paths([expr], [v, d, L], point):
+            assert vals[0] == pytest.approx(want, rel=1e-13)
+
+
+PRECEDENCE_CASES = [
+    3 / p**2, p**-3, -(x**3) / p**4, 1 / (x**2 * p**3), x**2 / (p**3 / (x + 1) ** 2), 1 / (1 / (1 / p**2 + x) ** 3),
+    sp.sqrt(p), p ** sp.Rational(-1, 2), p ** sp.Rational(3, 2), x ** sp.Rational(-3, 2), x ** sp.Rational(2, 3),
+    sp.sqrt(x**2 + p**2) ** 3, sp.exp(x) ** 2, sp.exp(-(x**2) / p**2), sp.sin(x) ** -2, 1 / sp.cos(d) ** 2,
+    (sp.sin(x) / sp.cos(p)) ** -3, sp.cos(x) ** 4 / sp.sin(p) ** 4, -(x**2), -1 / (x + p) ** 2, (-x) ** 3,
+    sp.Rational(1, 3) * x, sp.Rational(1, 3) + 0 * x, sp.Integer(10**30) * x, sp.Rational(10**30, 7) * x,
+    sp.Float(0.123456789012345678) * x, sp.Abs(x) / p**2, sp.sign(x) * p**2, sp.Piecewise((x, x > 0), (p**2, True)),
+    sp.atan2(x, p) ** 2, sp.tan(x) / p**3, 2**x, p**x, p ** sp.Float(2.5), sp.pi * x / p**2, sp.log(p**2),
+    sp.Max(x, p**2), sp.Min(x, p) ** 2,
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("expr", PRECEDENCE_CASES, ids=[str(e) for e in PRECEDENCE_CASES])
+def test_printed_precedence_in_every_path(expr):
+    syms = [p, x, d]
+    checked = 0
+    for point in ([0.7, -1.3, 0.4], [0.7, 1.3, 0.4], [2.1, 0.35, -0.8]):
+        ref = sp.sympify(expr).evalf(30, subs={s: sp.Float(val, 30) for s, val in zip(syms, point)})
+        if not ref.is_real:
+            continue
+        want = float(ref)
+        for vals in _three_paths([expr], syms, point):
+            assert vals[0] == pytest.approx(want, rel=1e-13, abs=1e-300)
+        checked += 1
+    assert checked >= 1
+
+
+def test_rationals_are_true_division_and_big_integers_print_as_floats():
+    fn = compile_exprs([sp.Rational(1, 3) * x, sp.Integer(10**30) * x], [[x]])
+    assert fn([3.0]).tolist() == pytest.approx([1.0, 3e30], rel=1e-15)
+    src, _ = kernel_source([sp.Integer(10**30) * x], [[x]], name="big")
+    assert "1000000000000000000000000000000" not in src and "1e+30" in src  # numba cannot type the integer
+
+
+def _old_print_pow(self, expr, rational=False):
+    """The printer before issue 9: a product without parentheses."""
+    from sympy.printing.pycode import PythonCodePrinter
+
+    base, exp = expr.as_base_exp()
+    if exp.is_Integer and 1 < int(exp) <= 4:
+        return "*".join([self.parenthesize(base, 100)] * int(exp))
+    return PythonCodePrinter._print_Pow(self, expr, rational=rational)
+
+
+def test_the_build_check_catches_the_original_printer_bug(monkeypatch):
+    from hierflat import codegen
+
+    monkeypatch.setattr(codegen._MathPrinter, "_print_Pow", _old_print_pow)
+    model = sp.Matrix([[v, 3 / p**2], [p, v**2]])
+    with pytest.raises(CodegenMismatchError) as info:
+        compile_exprs(model, [[p, v]], name="maglev.dynamics")
+    err = info.value
+    assert isinstance(err, ArithmeticError)
+    assert err.function == "maglev.dynamics" and err.path == "scalar"
+    assert err.entry == 1 and err.position == (0, 1)
+    assert "3/" in err.code and "(" not in err.code  # the bad printed code is named
+    pv = dict(zip(["p", "v"], err.point[0]))
+    assert err.reference_value == pytest.approx(3 / pv["p"] ** 2, rel=1e-12)
+    assert err.code_value == pytest.approx(3.0)  # 3/p*p
+    assert "maglev.dynamics" in str(err) and "entry 1 (position (0, 1))" in str(err)
+    with pytest.raises(CodegenMismatchError, match="kernel code of 'plant_f'"):
+        kernel_source([v, 3 / p**2], [[p, v]], name="plant_f")
+
+
+def test_check_record_and_recheck():
+    fn = compile_exprs(EXPRS, [[a, b, c]], name="demo", subs={p: 0.5})
+    chk = fn.check
+    assert chk.checked and fn.checked_points == 3 and chk.paths == ("scalar", "batch")
+    assert chk.against == "expressions" and chk.max_error <= CHECK_TOL
+    for point, ref in zip(chk.points, chk.reference):
+        np.testing.assert_allclose(np.ravel(reference(np.array(point[0]))), ref, rtol=1e-14)
+    again = check_compiled(fn, EXPRS, [[a, b, c]], subs={p: 0.5})
+    assert again.points == chk.points  # default: the build points (deterministic)
+    other = check_compiled(fn, EXPRS, [[a, b, c]], subs={p: 0.5}, seed=7)
+    assert other.checked and other.points != chk.points
+    with pytest.raises(ValueError, match="shape"):
+        check_compiled(fn, EXPRS[:, 0], [[a, b, c]], subs={p: 0.5})
+    # a kernel that no longer matches is named
+    object.__setattr__(fn, "_scalar", lambda x0: np.zeros((2, 2)))
+    with pytest.raises(CodegenMismatchError, match="scalar code of 'demo'"):
+        fn.verify()
+    with pytest.raises(CodegenMismatchError, match="scalar code of 'demo'"):
+        check_compiled(fn, EXPRS, [[a, b, c]], subs={p: 0.5})
+
+
+def test_no_valid_point_is_reported_not_claimed():
+    fn = compile_exprs([sp.sqrt(-(x**2) - 1)], [[x]], name="never_real")
+    assert not fn.check.checked and fn.checked_points == 0 and fn.check.rejected > 0
+    assert "NOT checked" in str(fn.check)
+
+
+def test_ill_conditioned_points_are_told_apart_from_bugs():
+    from hierflat.codegen import _ill_conditioned, _Reference
+
+    ref = _Reference()
+    dummies = [[x]]
+    expr = 1 / (x - 1)
+    rng = np.random.default_rng(0)
+    near = ((1.0 + 1e-11,),)
+    far = ((2.0,),)
+    assert _ill_conditioned(ref, expr, dummies, near, ref.point([expr], dummies, near)[0], rng)
+    assert not _ill_conditioned(ref, expr, dummies, far, ref.point([expr], dummies, far)[0], rng)
+
+
+def test_reference_rejects_complex_and_infinite_points():
+    from hierflat.codegen import _Reference
+
+    ref = _Reference()
+    assert ref.point([sp.sqrt(x)], [[x]], ((-1.0,),)) is None
+    assert ref.point([1 / x], [[x]], ((0.0,),)) is None
+    assert ref.point([sp.log(x)], [[x]], ((-2.0,),)) is None
+    assert ref.point([sp.sqrt(x)], [[x]], ((2.0,),)) == [pytest.approx(math.sqrt(2.0), rel=1e-16)]
+
+
+# ---------------------------------------------------------------- issue 9: names never become code
+def test_name_with_newline_and_quotes_does_not_run_code():
+    import builtins
+
+    evil = 'x"""\n    import builtins; builtins._hierflat_pwned = True\n    """\'\'\'\nimport os'
+    fn = compile_exprs([x * y, x + y], [[x, y]], name=evil)
+    assert fn([2.0, 3.0]).tolist() == [6.0, 5.0]
+    assert fn(np.array([[2.0, 3.0]])).tolist() == [[6.0, 5.0]]
+    assert not hasattr(builtins, "_hierflat_pwned")
+    assert fn.name == evil and fn.scalar_kernel.__doc__.startswith(evil)
+    assert "import builtins" not in fn.source.replace(repr(f"{evil} (generated by hierflat.codegen)"), "")
+    for bad in (evil, "plant f", "def", "1x"):
+        with pytest.raises(ValueError, match="identifier"):
+            kernel_source([x], [[x]], name=bad)
+
+
+# ---------------------------------------------------------------- issue 9: verify checks the code
+def test_linearization_verify_checks_the_generated_code():
+    from hierflat import feedback_linearize
+    from hierflat.models import flexible_joint
+
+    lin = feedback_linearize(flexible_joint())
+    chk = lin.verify()
+    assert chk.ok and chk.code_verified and not chk.code_errors
+    assert [c.function.rsplit(".", 1)[1] for c in chk.code_checks] == ["T", "input_map", "residual"]
+    assert all(c.checked and c.max_error <= CHECK_TOL for c in chk.code_checks)
+    # generated code that differs from the model is found by verify (and makes it fail)
+    T = lin.kernels["T"]
+    good = T.scalar_kernel
+    object.__setattr__(T, "_scalar", lambda x0: good(x0) * 1.001)
+    bad = lin.verify()
+    assert not bad.ok and not bad.code_verified
+    assert len(bad.code_errors) == 1 and ".T'" in bad.code_errors[0] and "scalar" in bad.code_errors[0]

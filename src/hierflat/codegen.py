@@ -24,6 +24,7 @@ record of that check is kept on the function (:attr:`CompiledFunction.check`).
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import keyword
 import math
@@ -277,8 +278,8 @@ class CompiledFunction:
 
 def _load_kernels(name: str, scalar_src: str, batch_src: str):
     label = _safe_label(name)
-    ns_s = {"math": math, "numpy": np, "_np": np, "inf": math.inf, "nan": math.nan}
-    ns_b = {"math": math, "numpy": np, "_np": np}
+    ns_s = {"math": math, "numpy": np, "_np": np, "functools": functools, "inf": math.inf, "nan": math.nan}
+    ns_b = {"math": math, "numpy": np, "_np": np, "functools": functools}  # Max/Min print as functools.reduce
     exec(compile(scalar_src, f"<hierflat:{label}>", "exec"), ns_s)
     exec(compile(batch_src, f"<hierflat:{label}:batch>", "exec"), ns_b)
     return ns_s["_kernel"], ns_b["_kernel"]
