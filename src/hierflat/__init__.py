@@ -102,3 +102,8 @@ __all__ = [
     "SingularityError",
     "InfeasibleLMIError",
 ]
+
+# designs persist: pickle for trusted transport, the design file (data only, verified on load) for exchange
+from .design_file import DesignFileError, DesignVerificationError, load_design, save_design  # noqa: E402
+
+__all__ += ["save_design", "load_design", "DesignFileError", "DesignVerificationError"]
