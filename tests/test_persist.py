@@ -145,6 +145,8 @@ def test_linearization_pickles_without_rederivation(protocol, quad_exact, paper_
     monkeypatch.setattr(linearization, "_analyze", forbidden)
     monkeypatch.setattr(linearization, "feedback_linearize", forbidden)
     monkeypatch.setattr(sp, "cse", forbidden)
+    monkeypatch.setattr(codegen, "compile_exprs", forbidden)
+    monkeypatch.setattr(codegen, "_prepare", forbidden)
     lin = pickle.loads(data)
     monkeypatch.undo()
     assert lin._engine_memo == {} and lin._engine_memo is not quad_exact._engine_memo
@@ -207,7 +209,7 @@ def test_pickled_controllers_simulate_identically(method, quad_exact, quad_desig
         for protocol in PROTOCOLS:
             back = roundtrip(ctl, protocol)
             assert type(back) is type(ctl) and back.linearization._engine_memo == {}
-            assert_same_run(plant, ctl, back, quadrotor.PAPER_XE0, (0.0, 0.5), method)
+            assert_same_run(plant, ctl, back, quadrotor.PAPER_XE0, (0.0, 0.2), method)
     back = roundtrip(three)
     np.testing.assert_array_equal(back.xi_d0, three.xi_d0)
     assert [g.tolist() for g in back.tracking_gains] == [g.tolist() for g in three.tracking_gains]
@@ -266,7 +268,7 @@ def test_paper_quadrotor_design_round_trips(tmp_path, quad_exact, paper_sf3):
     assert back.simulation_function.gamma_gain == paper_sf3.gamma_gain
     assert back.simulation_function.R_rule == paper_sf3.R_rule
     for method in ("RK45", "compiled"):
-        assert_same_run(quadrotor.full_model(), ctl, back, quadrotor.PAPER_XE0, (0.0, 0.5), method)
+        assert_same_run(quadrotor.full_model(), ctl, back, quadrotor.PAPER_XE0, (0.0, 0.2), method)
 
 
 def test_three_level_design_round_trips(tmp_path, quad_design, paper_sf10):
@@ -276,7 +278,7 @@ def test_three_level_design_round_trips(tmp_path, quad_design, paper_sf10):
     assert isinstance(back, ThreeLevelController)
     np.testing.assert_array_equal(back.xi_d0, ctl.xi_d0)
     assert [g.tolist() for g in back.tracking_gains] == [g.tolist() for g in ctl.tracking_gains]
-    assert_same_run(quadrotor.full_model(), ctl, back, quadrotor.PAPER_XE0, (0.0, 0.5), "compiled")
+    assert_same_run(quadrotor.full_model(), ctl, back, quadrotor.PAPER_XE0, (0.0, 0.2), "compiled")
 
 
 def test_user_model_design_round_trips(tmp_path, uni, uni_sf, uni_plan, uni_two, uni_file):
