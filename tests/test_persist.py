@@ -458,6 +458,10 @@ def test_malformed_files_give_clear_errors(tmp_path, uni_file):
     listed.write_text(json.dumps({"format": FORMAT, "version": 1, "kind": "system", "model": []}))
     with pytest.raises(DesignFileError, match="model: must be a JSON object"):
         load_design(listed)
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(DesignFileError, match="nested absurdly deep"):
+        load_design(deep)
     with pytest.raises(FileNotFoundError, match="does not exist"):
         load_design(tmp_path / "missing.json")
     bad_model = tampered(uni_file, tmp_path, lambda d: d["model"].update(f=["theta", "0", "omega"]))
