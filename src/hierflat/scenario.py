@@ -1182,7 +1182,14 @@ def _parse_yaml(text: str, name: str) -> tuple[Any, dict[tuple, int]]:
     loader = _yaml_loader_class(name)(text)
     lines: dict[tuple, int] = {}
 
+    plain_tags = ("tag:yaml.org,2002:map", "tag:yaml.org,2002:seq")
+
     def walk(node, path):
+        if isinstance(node, (yaml.MappingNode, yaml.SequenceNode)) and node.tag not in plain_tags:
+            raise ScenarioError(
+                f"{name}, line {node.start_mark.line + 1}: the YAML tag {node.tag!r} is not accepted in scenario "
+                f"files (they hold plain mappings, lists and values); remove the tag"
+            )
         if isinstance(node, yaml.MappingNode):
             loader.flatten_mapping(node)
             out = {}
@@ -2065,7 +2072,11 @@ def cli_run(args: argparse.Namespace | Sequence[str] | None = None) -> int:
         allow = bool(getattr(args, "allow_import", False))
         results = run_file(args.file, out, names=args.scenario, stream=stream, keep_going=True, allow_import=allow)
     except ScenarioError as exc:
-        print(f"hierflat run: error: {exc}", file=sys.stderr)
+        print(
+            f"hierflat: error: {exc}\n  fix: correct the field named above in the scenario file (its fields are "
+            f"described in the documentation of hierflat.scenario)",
+            file=sys.stderr,
+        )
         return 2
     n_all = len(dict.fromkeys(args.scenario)) if args.scenario else len(load_scenarios(args.file, allow_import=allow))
     failed = n_all - len(results)
