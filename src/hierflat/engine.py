@@ -23,7 +23,12 @@ one Python module containing
 
 The module is compiled with numba and written to a cache folder keyed on a
 hash of its source (``$HIERFLAT_CACHE_DIR``, default ``~/.cache/hierflat``),
-so compilation is paid once per model across processes.  The generated code
+so compilation is paid once per model across processes.  The cache is
+treated as code (:mod:`hierflat._cache`): its folders are private (0700,
+owned by the user, else refused with a warning and an in-memory compile),
+modules run from their verified source text, never from bytecode, numba's
+files are checked before they are unpickled, and a corrupt entry is named,
+removed and rebuilt.  The generated code
 is deterministic: the cache never changes results, and a run gives the same
 numbers alone, in a batch, or on another worker.
 
@@ -33,13 +38,8 @@ numbers alone, in a batch, or on another worker.
 
 from __future__ import annotations
 
-import hashlib
-import importlib.util
 import math
-import os
 import re
-import sys
-import threading
 import time
 import weakref
 from collections.abc import Sequence
@@ -80,8 +80,6 @@ STATUS_CODES = {
     4: "singular: the trajectory crossed the singular set (det D changed sign within the last step)",
 }
 
-_LOCK = threading.Lock()
-_LOADED: dict[str, object] = {}  # module cache of this process (keyed by source hash; results do not depend on it)
 
 # indices of the per-run statistics vector written by the kernels
 _S_MAXOUT, _S_LASTOUT, _S_MAXREF, _S_LASTREF, _S_MAXTRK, _S_LASTTRK, _S_NSING, _S_TLAST = range(8)
@@ -89,10 +87,13 @@ _S_PEAKS = 8
 
 
 def cache_dir() -> Path:
-    """Folder of the compiled-kernel cache (``$HIERFLAT_CACHE_DIR`` or ``~/.cache/hierflat``)."""
-    env = os.environ.get("HIERFLAT_CACHE_DIR")
-    base = Path(env) if env else Path.home() / ".cache" / "hierflat"
-    return base / "kernels"
+    """Folder of the compiled-kernel cache: ``$HIERFLAT_CACHE_DIR/kernels`` (default ``~/.cache/hierflat/kernels``).
+
+    What is checked before anything in it is used is described in :mod:`hierflat._cache`.
+    """
+    from ._cache import cache_dir as _cache_dir
+
+    return _cache_dir()
 
 
 _LOOP = r"""
@@ -634,25 +635,15 @@ def _module_source(lin, plant, layout, pz: int, kv: int) -> tuple[str, _Layout]:
 
 
 def _load(source: str):
-    key = hashlib.sha256(source.encode()).hexdigest()[:24]
-    with _LOCK:
-        mod = _LOADED.get(key)
-        if mod is not None:
-            return mod
-        folder = cache_dir()
-        folder.mkdir(parents=True, exist_ok=True)
-        path = folder / f"hf_{key}.py"
-        if not path.exists() or path.read_text() != source:
-            tmp = path.with_suffix(f".tmp{os.getpid()}.{threading.get_ident()}")
-            tmp.write_text(source)
-            os.replace(tmp, path)
-        name = f"hierflat_kernels_{key}"
-        spec = importlib.util.spec_from_file_location(name, path)
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
-        spec.loader.exec_module(mod)
-        _LOADED[key] = mod
-        return mod
+    """The compiled module generated as ``source``, through the verified kernel cache (:mod:`hierflat._cache`).
+
+    The module is executed from ``source`` itself (never from a bytecode file), numba caches its kernels
+    in a private folder it checks file by file, and an unusable cache means an in-memory compile with a
+    :class:`~hierflat._cache.CacheWarning`, never an error.
+    """
+    from ._cache import load_module
+
+    return load_module(source)
 
 
 # --------------------------------------------------------------------------- plans

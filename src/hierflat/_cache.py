@@ -1,0 +1,598 @@
+"""The compiled engine's kernel cache: a private folder, verified sources, numba's cache confined to it.
+
+:mod:`hierflat.engine` generates one Python module per closed-loop structure
+and compiles it with numba (``@njit(cache=True)``).  Compilation takes seconds,
+so the module and numba's compiled code are kept in a folder on disk,
+``$HIERFLAT_CACHE_DIR/kernels`` (default ``~/.cache/hierflat/kernels``), and
+reused by later processes.  Anything read back from that folder ends up as code
+run by this process: numba's index (``.nbi``) and data (``.nbc``) files are
+pickles, and the data files hold machine code.  So the cache is treated as
+code, not as data:
+
+* **The folders are private.**  The cache root, ``kernels`` and
+  ``kernels/__pycache__`` (where numba writes) are created with mode 0700.
+  Before use each must be a real folder (``kernels`` and ``__pycache__`` are
+  checked with :func:`os.lstat`, so a symbolic link is refused; the root may be
+  a link of yours to a folder of yours), owned by this process's effective
+  user, and not writable by its group or by others, and the process must be
+  able to write it.  Otherwise the disk cache is not used at all: one
+  :class:`CacheWarning` names the folder, what is wrong with it and how to fix
+  it, and the kernels are compiled in memory (numba's ``cache=False``), which
+  gives the same results, only a slower start.
+* **Generated modules come from their source text, never from bytecode.**  The
+  module is named after the SHA-256 of its source.  The ``.py`` file on disk is
+  read and compared with the source that was just generated (a mismatch is a
+  corrupt entry: named in a warning and rewritten); the module is then
+  executed from that verified text, ``compile(source, path, "exec")`` into a
+  fresh module object.  importlib is not involved, so no ``.pyc`` is ever read
+  or written, and a planted ``__pycache__/*.pyc`` is inert.  The ``.py`` file
+  exists for tracebacks and for people; it is never executed.
+* **numba's cache is pinned to the verified folder and every file is checked
+  before numba unpickles it.**  Each function that asks for ``cache=True`` gets
+  a numba cache object whose folder is ``kernels/__pycache__`` (whatever
+  ``NUMBA_CACHE_DIR`` says, and without numba's fall-back to
+  ``~/.cache/numba``), whose source stamp is the SHA-256 of the verified source
+  (so an index written for other source is ignored, as numba does), and which
+  opens every index and data file without following symbolic links and checks
+  the *opened* file (:func:`os.fstat`: a regular file, owned by this user, not
+  writable by group or others) before a byte of it is unpickled.  A file that
+  fails is refused, removed and rebuilt, with a warning naming it.  Files are
+  written with mode 0600 through a temporary file and :func:`os.replace`, so
+  two processes compiling the same kernel at once never see a half-written
+  file.
+* **A corrupt entry heals.**  A ``.py`` whose text is not the generated source,
+  an index or data file that cannot be unpickled or rebuilt (truncated,
+  garbage) is named in one warning, removed, and rebuilt; the run goes on.
+  A cache that cannot be created or written falls back to the in-memory
+  compile with one warning.
+
+What is still trusted: numba, LLVM and Python themselves; files in the private
+folder that *this user* wrote (numba's data files are machine code and carry no
+signature, so anything running as this user can change what later runs
+execute, as it can change the installed packages); and the folders above the
+cache root (if a folder above it is writable by someone else they can move the
+cache away, but the per-file checks still refuse any file they write).  On a
+platform without POSIX owners (Windows) the owner and mode checks are skipped;
+everything else holds.
+
+Warnings are emitted with :func:`warnings.warn`, so under Python's default
+filters a message is shown once per process.
+"""
+
+from __future__ import annotations
+
+import ast
+import contextlib
+import errno
+import functools
+import hashlib
+import io
+import linecache
+import os
+import pickle
+import stat
+import sys
+import threading
+import types
+import uuid
+import warnings
+from pathlib import Path
+
+__all__ = ["CacheWarning", "cache_root", "cache_dir", "folder_problem", "file_problem", "load_module"]
+
+_LOCK = threading.Lock()
+_LOADED: dict[str, types.ModuleType] = {}  # modules of this process, keyed by source hash (results never depend on it)
+
+_O_READ = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NONBLOCK", 0)
+_O_WRITE = (
+    os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+)  # fmt: skip
+
+
+class CacheWarning(UserWarning):
+    """The kernel cache was refused or could not be used, or one of its entries was corrupt.
+
+    The message names the folder or file and how to fix it; the run itself goes
+    on (compiling in memory, or rebuilding the entry) and its results are the
+    same as with a healthy cache.
+    """
+
+
+def cache_root() -> Path:
+    """The cache root: ``$HIERFLAT_CACHE_DIR``, or ``~/.cache/hierflat``."""
+    env = os.environ.get("HIERFLAT_CACHE_DIR")
+    base = Path(env).expanduser() if env else Path.home() / ".cache" / "hierflat"
+    return Path(os.path.abspath(base))
+
+
+def cache_dir(root: Path | None = None) -> Path:
+    """The folder of the generated kernel modules, ``<root>/kernels``; numba's files go to its ``__pycache__``."""
+    return (cache_root() if root is None else Path(root)) / "kernels"
+
+
+def _euid() -> int | None:
+    """The user the cache must belong to (None where the platform has no POSIX owners)."""
+    return os.geteuid() if hasattr(os, "geteuid") else None
+
+
+def _user(uid: int) -> str:
+    try:
+        import pwd
+
+        return f"uid {uid} ({pwd.getpwuid(uid).pw_name})"
+    except (ImportError, KeyError):
+        return f"uid {uid}"
+
+
+def _owner_mode_problem(st: os.stat_result, uid: int | None) -> str | None:
+    if uid is None:
+        return None
+    if st.st_uid != uid:
+        return f"is owned by {_user(st.st_uid)}, not by you ({_user(uid)})"
+    if st.st_mode & 0o022:
+        return f"is writable by its group or by others (mode {stat.S_IMODE(st.st_mode):04o})"
+    return None
+
+
+def folder_problem(path: str | os.PathLike, uid: int | None, *, follow_symlinks: bool = False) -> str | None:
+    """Why ``path`` is not a folder hierflat may load compiled code from (None if it may).
+
+    Parameters
+    ----------
+    path : path-like
+    uid : int or None
+        The user who must own it (normally the effective uid; None skips the
+        owner and mode checks, as on platforms without POSIX owners).
+    follow_symlinks : bool
+        Accept a symbolic link owned by ``uid`` and check the folder it points
+        to (used for the cache root only); otherwise a link is refused.
+
+    Returns
+    -------
+    str or None
+        A phrase such as ``"is writable by its group or by others (mode 0775)"``.
+    """
+    try:
+        lst = os.lstat(path)
+    except FileNotFoundError:
+        return "does not exist"
+    except OSError as exc:
+        return f"cannot be examined ({exc.strerror or exc})"
+    st = lst
+    if stat.S_ISLNK(lst.st_mode):
+        target = os.readlink(path)
+        if not follow_symlinks:
+            return f"is a symbolic link (to {target}), not a folder"
+        if uid is not None and lst.st_uid != uid:
+            return f"is a symbolic link (to {target}) owned by {_user(lst.st_uid)}, not by you ({_user(uid)})"
+        try:
+            st = os.stat(path)
+        except OSError as exc:
+            return f"is a symbolic link (to {target}) that cannot be followed ({exc.strerror or exc})"
+    if not stat.S_ISDIR(st.st_mode):
+        return "is not a folder"
+    return _owner_mode_problem(st, uid)
+
+
+def file_problem(st: os.stat_result, uid: int | None) -> str | None:
+    """Why a cache file (given its :func:`os.fstat`) must not be read (None if it may)."""
+    if not stat.S_ISREG(st.st_mode):
+        return "is not a regular file"
+    return _owner_mode_problem(st, uid)
+
+
+class _Refused(Exception):
+    """A cache file that must not be read: not ours, writable by others, or a link."""
+
+
+class _BadEntry(Exception):
+    """A cache file that was refused or is corrupt (path, reason)."""
+
+    def __init__(self, path: str, reason: str):
+        super().__init__(path, reason)
+        self.path = path
+        self.reason = reason
+
+
+def _read_trusted(path: str | os.PathLike, uid: int | None) -> bytes:
+    """The bytes of ``path`` if the opened file passes :func:`file_problem`; FileNotFoundError if it is absent."""
+    try:
+        fd = os.open(path, _O_READ)
+    except FileNotFoundError:
+        raise
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise _Refused("is a symbolic link") from None
+        raise
+    with os.fdopen(fd, "rb") as f:
+        problem = file_problem(os.fstat(f.fileno()), uid)
+        if problem is not None:
+            raise _Refused(problem)
+        return f.read()
+
+
+def _write_private(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` with mode 0600: a fresh temporary file, then :func:`os.replace`."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp")
+    fd = os.open(tmp, _O_WRITE, 0o600)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _warn(message: str) -> None:
+    warnings.warn(CacheWarning(message), stacklevel=3)
+
+
+def _make_private_dirs(path: Path) -> None:
+    """Create ``path`` and its missing parents with mode 0700 (existing folders are left as they are)."""
+    missing = []
+    p = path
+    while not os.path.lexists(p) and p.parent != p:
+        missing.append(p)
+        p = p.parent
+    for d in reversed(missing):
+        try:
+            os.mkdir(d, 0o700)
+        except FileExistsError:  # another process made it meanwhile; it is checked below
+            pass
+
+
+_IN_MEMORY = "this process compiles the kernels in memory without a disk cache (same results, a slower start)"
+
+
+def _prepare(root: Path, uid: int | None) -> tuple[Path, Path] | str:
+    """(kernels folder, numba folder) ready to use, or the warning that says why the disk cache is not used."""
+    kernels = cache_dir(root)
+    numba_dir = kernels / "__pycache__"
+    for folder, follow in ((root, True), (kernels, False), (numba_dir, False)):
+        # created one level at a time, so that nothing is made inside a folder that is then refused
+        try:
+            _make_private_dirs(folder)
+        except OSError as exc:
+            where = exc.filename if exc.filename else folder
+            return (
+                f"hierflat's kernel cache {root} cannot be created ({where}: {exc.strerror or exc}); {_IN_MEMORY}. "
+                f"Fix: set HIERFLAT_CACHE_DIR to a folder you can write, or remove what is in the way."
+            )
+        problem = folder_problem(folder, uid, follow_symlinks=follow)
+        if problem is None:
+            continue
+        if "owned by" in problem:
+            fix = f"set HIERFLAT_CACHE_DIR to a folder of your own, or remove {folder} so that hierflat recreates it"
+        elif "writable by" in problem:
+            fix = f"chmod 700 {folder} (or set HIERFLAT_CACHE_DIR to a folder only you can write)"
+        elif "symbolic link" in problem:
+            fix = f"remove the link {folder} so that hierflat creates a folder there, or set HIERFLAT_CACHE_DIR"
+        else:
+            fix = f"remove {folder}, or set HIERFLAT_CACHE_DIR to a folder of your own"
+        return (
+            f"hierflat's kernel cache folder {folder} {problem}; compiled code loaded from it could have been "
+            f"written by someone else, so {_IN_MEMORY}. Fix: {fix}."
+        )
+    probe = numba_dir / f".write-test-{os.getpid()}-{uuid.uuid4().hex[:12]}"
+    try:
+        _write_private(probe, b"")
+        os.unlink(probe)
+    except OSError as exc:
+        return (
+            f"hierflat's kernel cache folder {numba_dir} is not writable ({exc.strerror or exc}); {_IN_MEMORY}. "
+            f"Fix: chmod 700 {numba_dir}, or set HIERFLAT_CACHE_DIR to a folder you can write."
+        )
+    return kernels, numba_dir
+
+
+def _ensure_source(path: Path, data: bytes, uid: int | None) -> None:
+    """Make ``path`` hold exactly ``data`` (the generated source): a different or untrusted file is replaced."""
+    try:
+        current = _read_trusted(path, uid)
+    except FileNotFoundError:
+        current = None
+    except (_Refused, OSError) as exc:
+        _warn(f"hierflat's cached kernel {path} {exc}: refused, removed and rewritten from the generated source")
+        current = b""
+    else:
+        if current != data:
+            _warn(
+                f"corrupt cached kernel {path} (its text is not the generated source its name is the hash of): "
+                f"removed and rewritten; the kernels are rebuilt from the generated source"
+            )
+    if current != data:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(path)
+        _write_private(path, data)
+
+
+def _without_cache_flags(source: str, filename: str) -> tuple[types.CodeType, list[str]]:
+    """``source`` compiled with every ``cache=`` decorator argument set to False; names of the functions that had it.
+
+    The text is parsed, not edited: line numbers (which numba's cache files are
+    named after) and the functions' bytecode are those of the verified source.
+    """
+    tree = ast.parse(source, filename)
+    cached = []
+    for node in tree.body:
+        if not isinstance(node, ast.FunctionDef):
+            continue
+        for dec in node.decorator_list:
+            if not isinstance(dec, ast.Call):
+                continue
+            for kw in dec.keywords:
+                if kw.arg == "cache":
+                    if not (isinstance(kw.value, ast.Constant) and kw.value.value is False):
+                        cached.append(node.name)
+                    kw.value = ast.copy_location(ast.Constant(False), kw.value)
+    return compile(tree, filename, "exec", dont_inherit=True), cached
+
+
+@functools.cache
+def _numba_cache_class():
+    """numba's per-function cache, pinned to a verified folder and checking each file before unpickling it.
+
+    Built on numba's ``FunctionCache`` / ``IndexDataCacheFile``; returns None
+    when those are not as this module expects (the caller then compiles in
+    memory).
+    """
+    try:
+        from numba.core import caching
+        from numba.core.dispatcher import Dispatcher
+
+        base_cache = caching.FunctionCache
+        base_impl = caching.CompileResultCacheImpl
+        base_file = caching.IndexDataCacheFile
+        base_locator = caching._CacheLocator
+        for cls, names in (
+            (base_cache, ("load_overload", "save_overload", "_index_key", "enable")),
+            (base_impl, ("rebuild", "reduce", "check_cachable", "get_filename_base")),
+            (base_file, ("load", "save", "_load_index", "_load_data", "_open_for_write", "_data_path")),
+        ):
+            if not all(hasattr(cls, n) for n in names):
+                return None
+    except (ImportError, AttributeError):  # pragma: no cover - numba without these internals
+        return None
+
+    class Locator(base_locator):
+        def __init__(self, folder: str, py_file: str, lineno: int, stamp: bytes, uid: int | None):
+            self._cache_path = folder
+            self._py_file = py_file
+            self._lineno = lineno
+            self._stamp = stamp
+            self._uid = uid
+
+        def ensure_cache_path(self):
+            problem = folder_problem(self._cache_path, self._uid)
+            if problem is not None:
+                raise PermissionError(errno.EACCES, f"{self._cache_path} {problem}")
+
+        def get_cache_path(self):
+            return self._cache_path
+
+        def get_source_stamp(self):
+            return self._stamp
+
+        def get_disambiguator(self):
+            return str(self._lineno)
+
+        @classmethod
+        def from_function(cls, py_func, py_file):  # never offered to numba's own locator search
+            return None
+
+    class Impl(base_impl):
+        def __init__(self, py_func, locator):  # no locator search: the folder is hierflat's, verified
+            self._lineno = py_func.__code__.co_firstlineno
+            self._locator = locator
+            modname = os.path.splitext(os.path.basename(locator._py_file))[0]
+            fullname = f"{modname}.{py_func.__qualname__}"
+            self._filename_base = self.get_filename_base(fullname, getattr(sys, "abiflags", ""))
+
+    class IndexFile(base_file):
+        def __init__(self, cache_path, filename_base, source_stamp, uid):
+            super().__init__(cache_path=cache_path, filename_base=filename_base, source_stamp=source_stamp)
+            self._uid = uid
+            self.last_data_path = None
+
+        def _trusted(self, path):
+            try:
+                return _read_trusted(path, self._uid)
+            except FileNotFoundError:
+                raise
+            except _Refused as exc:
+                raise _BadEntry(path, f"{exc}: refused, not read") from None
+            except OSError as exc:
+                raise _BadEntry(path, f"cannot be read ({exc.strerror or exc})") from None
+
+        def _load_index(self):
+            path = self._index_path
+            try:
+                data = self._trusted(path)
+            except FileNotFoundError:
+                return {}
+            try:
+                f = io.BytesIO(data)
+                version = pickle.load(f)
+                if version != self._version:
+                    return {}
+                stamp, overloads = pickle.loads(f.read())
+                if not isinstance(overloads, dict):
+                    raise TypeError(f"the index holds a {type(overloads).__name__}, not a dict")
+            except Exception as exc:
+                raise _BadEntry(path, f"is corrupt ({type(exc).__name__}: {exc})") from None
+            return overloads if stamp == self._source_stamp else {}
+
+        def _load_data(self, name):
+            path = self._data_path(name)
+            self.last_data_path = path
+            data = self._trusted(path)  # FileNotFoundError: numba treats it as a miss
+            try:
+                return pickle.loads(data)
+            except Exception as exc:
+                raise _BadEntry(path, f"is corrupt ({type(exc).__name__}: {exc})") from None
+
+        @contextlib.contextmanager
+        def _open_for_write(self, filepath):
+            tmp = f"{filepath}.tmp.{uuid.uuid4().hex[:16]}"
+            fd = os.open(tmp, _O_WRITE, 0o600)
+            try:
+                with os.fdopen(fd, "wb") as f:
+                    yield f
+                os.replace(tmp, filepath)
+            except BaseException:
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)
+                raise
+
+    class VerifiedCache(base_cache):
+        def __init__(self, py_func, folder: str, py_file: str, stamp: bytes, uid: int | None):
+            # numba's Cache.__init__ minus the locator search (see Impl)
+            self._name = repr(py_func)
+            self._py_func = py_func
+            self._impl = Impl(py_func, Locator(folder, py_file, py_func.__code__.co_firstlineno, stamp, uid))
+            self._cache_path = folder
+            self._cache_file = IndexFile(folder, self._impl.filename_base, stamp, uid)
+            self.enable()
+
+        def _discard(self, bad: _BadEntry) -> None:
+            try:
+                os.unlink(bad.path)
+                done = "removed; it is rebuilt now"
+            except FileNotFoundError:
+                done = "already gone; it is rebuilt now"
+            except OSError as exc:
+                done = f"could not be removed ({exc.strerror or exc}); it is rebuilt in memory"
+            _warn(f"hierflat's kernel cache file {bad.path} {bad.reason}; {done}")
+
+        def load_overload(self, sig, target_context):
+            try:
+                return super().load_overload(sig, target_context)
+            except _BadEntry as bad:
+                self._discard(bad)
+                return None
+
+        def _load_overload(self, sig, target_context):
+            if not self._enabled:
+                return None
+            key = self._index_key(sig, target_context.codegen())
+            data = self._cache_file.load(key)
+            if data is None:
+                return None
+            try:
+                return self._impl.rebuild(target_context, data)
+            except Exception as exc:
+                path = self._cache_file.last_data_path or self._cache_file._index_path
+                raise _BadEntry(path, f"cannot be rebuilt ({type(exc).__name__}: {exc})") from None
+
+        def save_overload(self, sig, data):
+            for _attempt in range(2):
+                try:
+                    super().save_overload(sig, data)
+                    return
+                except _BadEntry as bad:  # the index went bad since it was read: drop it, write a fresh one
+                    self._discard(bad)
+                except OSError as exc:
+                    _warn(
+                        f"hierflat could not write compiled code to its kernel cache {self._cache_path} "
+                        f"({exc.strerror or exc}); this process uses the code compiled in memory. "
+                        f"Fix: make the folder writable, or set HIERFLAT_CACHE_DIR to a folder you can write."
+                    )
+                    self.disable()
+                    return
+
+    def install(module: types.ModuleType, names: list[str], folder: str, py_file: str, stamp: bytes, uid) -> None:
+        for name in names:
+            disp = module.__dict__.get(name)
+            if isinstance(disp, Dispatcher) and isinstance(getattr(disp, "_cache", None), caching.NullCache):
+                disp._cache = VerifiedCache(disp.py_func, folder, py_file, stamp, uid)
+
+    return install
+
+
+def _exec_module(source: str, key: str, disk: tuple[Path, Path, bytes, int | None] | None) -> types.ModuleType:
+    """Execute the verified ``source`` as a fresh module; with ``disk``, numba caches its functions there."""
+    name = f"hierflat_kernels_{key}"
+    if disk is None:
+        filename = f"<hierflat kernels {key}>"
+        # tracebacks and numba's error messages read source lines through linecache; mtime None: never evicted
+        linecache.cache[filename] = (len(source), None, source.splitlines(True), filename)
+    else:
+        filename = str(disk[0])
+    code, cached = _without_cache_flags(source, filename)
+    module = types.ModuleType(name)
+    module.__file__ = filename
+    sys.modules[name] = module
+    try:
+        exec(code, module.__dict__)
+    except BaseException:
+        sys.modules.pop(name, None)
+        raise
+    if disk is not None and cached:
+        install = _numba_cache_class()
+        if install is None:  # pragma: no cover - a numba whose cache internals differ
+            _warn(
+                "this numba's cache internals are not the ones hierflat checks files through; "
+                f"{_IN_MEMORY}. Fix: install a numba version hierflat supports."
+            )
+        else:
+            py_file, numba_dir, stamp, uid = disk
+            install(module, cached, str(numba_dir), str(py_file), stamp, uid)
+    return module
+
+
+def load_module(source: str, *, root: str | os.PathLike | None = None, memo: bool = True) -> types.ModuleType:
+    """The module generated as ``source``, loaded through the verified cache (see the module docstring).
+
+    Parameters
+    ----------
+    source : str
+        Generated Python source; its functions decorated with ``cache=True``
+        are cached by numba in the verified folder.
+    root : path-like, optional
+        Cache root (default :func:`cache_root`: ``$HIERFLAT_CACHE_DIR`` or
+        ``~/.cache/hierflat``).
+    memo : bool
+        Reuse a module this process already loaded for the same source.
+
+    Returns
+    -------
+    module
+
+    Warns
+    -----
+    CacheWarning
+        The cache folder was refused or cannot be used (the module is then
+        compiled in memory), or an entry was corrupt (it is rebuilt).
+    """
+    data = source.encode("utf-8")
+    digest = hashlib.sha256(data)
+    key = digest.hexdigest()[:24]
+    with _LOCK:
+        if memo:
+            hit = _LOADED.get(key)
+            if hit is not None:
+                return hit
+        base = cache_root() if root is None else Path(os.path.abspath(Path(root).expanduser()))
+        uid = _euid()
+        ready = _prepare(base, uid)
+        disk = None
+        if isinstance(ready, str):
+            _warn(ready)
+        else:
+            kernels, numba_dir = ready
+            path = kernels / f"hf_{key}.py"
+            try:
+                _ensure_source(path, data, uid)
+            except OSError as exc:
+                _warn(
+                    f"hierflat cannot write its cached kernel {path} ({exc.strerror or exc}); {_IN_MEMORY}. "
+                    f"Fix: make {kernels} writable, or set HIERFLAT_CACHE_DIR to a folder you can write."
+                )
+            else:
+                disk = (path, numba_dir, digest.digest(), uid)
+        module = _exec_module(source, key, disk)
+        if memo:
+            _LOADED[key] = module
+        return module
