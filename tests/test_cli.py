@@ -95,3 +95,192 @@ def test_linearization_example_runs():
     r = subprocess.run([sys.executable, str(ex)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "prolongation={'v': 1}" in r.stdout and "symbolic=True" in r.stdout
+
+
+# --------------------------------------------------------------------------- no tracebacks (issue 9, item 7)
+SMALL = """\
+scenarios:
+  hover:
+    model: pvtol
+    prolong: auto
+    architecture: two-level
+    decay: 1.0
+    x0: [0, 0, 0, 0, 0, 0, 1, 0]
+    t_span: [0, 1]
+    plan: {kind: straight_line, z0: [0, 0], zf: [1, 1]}
+"""
+
+EVIL = """\
+scenarios:
+  pwn:
+    model: "os:system"
+    model_params: {{command: "touch {sentinel}"}}
+    architecture: two-level
+    decay: 1
+    x0: [0]
+    t_span: [0, 1]
+    plan: {{kind: straight_line, z0: [0], zf: [1]}}
+"""
+
+# the "billion laughs": nine levels of nine aliases, 9**9 strings once expanded, from under 400 bytes
+BOMB = (
+    'a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]\n'
+    + "".join(f"{c}: &{c} [{','.join([f'*{p}'] * 9)}]\n" for p, c in zip("abcdefgh", "bcdefghi"))
+    + "scenarios: *i\n"
+)
+
+
+def _assert_clean_error(code, err, *needles):
+    assert code != 0
+    assert "Traceback" not in err, err
+    assert err.startswith("hierflat: error: ") and "\n  fix: " in err, err
+    for n in needles:
+        assert n in err, (n, err)
+
+
+@pytest.mark.parametrize(
+    ("content", "needles"),
+    [
+        pytest.param(bytes(range(256)) * 8, ["binary file"], id="binary"),
+        pytest.param(b"[" * 50_000 + b"]" * 50_000, ["nested more than"], id="deep-nesting"),
+        pytest.param(BOMB.encode(), ["anchors and aliases"], id="alias-bomb"),
+        pytest.param(b"scenarios: {a: [1, 2}\n", ["not valid YAML"], id="yaml-syntax"),
+        pytest.param("description: caf\u00e9\n".encode("latin-1"), ["not UTF-8"], id="latin-1"),
+    ],
+)
+def test_bad_files_print_cause_and_fix(tmp_path, capsys, content, needles):
+    f = tmp_path / "bad.yaml"
+    f.write_bytes(content)
+    code = main(["run", str(f), "--out", str(tmp_path / "out")])
+    _assert_clean_error(code, capsys.readouterr().err, *needles)
+    assert not (tmp_path / "out").exists()  # refused before anything was written
+
+
+@pytest.mark.parametrize("opt_in", [[], ["--allow-import"]])
+def test_malicious_scenario_is_refused_and_nothing_runs(tmp_path, capsys, opt_in):
+    sentinel = tmp_path / "sentinel"
+    f = tmp_path / "evil.yaml"
+    f.write_text(EVIL.format(sentinel=sentinel))
+    code = main(["run", str(f), "--out", str(tmp_path / "out"), *opt_in])
+    err = capsys.readouterr().err
+    _assert_clean_error(code, err, "scenarios.pwn.model")
+    assert ("standard library" in err) if opt_in else ("--allow-import" in err and "register_model" in err)
+    assert not sentinel.exists()
+
+
+def test_unwritable_out_folder(tmp_path, capsys, monkeypatch):
+    f = tmp_path / "s.yaml"
+    f.write_text(SMALL)
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    code = main(["run", str(f), "--out", str(blocker / "out")])  # a file where a folder must go
+    _assert_clean_error(code, capsys.readouterr().err, str(blocker))
+    # a permission error, as a read-only folder gives (root ignores chmod, so it is raised here)
+    from pathlib import Path
+
+    def refuse(self, *a, **k):
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(Path, "mkdir", refuse)
+    code = main(["run", str(f), "--out", str(tmp_path / "ro" / "out")])
+    _assert_clean_error(code, capsys.readouterr().err, "permission denied", "--out")
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "geteuid") or __import__("os").geteuid() == 0, reason="root")
+def test_read_only_out_folder(tmp_path, capsys):
+    f = tmp_path / "s.yaml"
+    f.write_text(SMALL)
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        code = main(["run", str(f), "--out", str(ro / "out")])
+    finally:
+        ro.chmod(0o700)
+    _assert_clean_error(code, capsys.readouterr().err, "permission denied")
+
+
+def test_missing_file_and_folder(tmp_path, capsys):
+    code = main(["run", str(tmp_path / "nope.yaml")])
+    _assert_clean_error(code, capsys.readouterr().err, "no scenario file")
+    code = main(["run", str(tmp_path)])
+    _assert_clean_error(code, capsys.readouterr().err, "is a folder")
+
+
+@pytest.mark.parametrize(
+    ("exc", "code", "needles"),
+    [
+        (RuntimeError("kernel compilation failed"), 1, ["kernel compilation failed", "--debug"]),
+        (UnicodeDecodeError("utf-8", b"\xff", 0, 1, "invalid start byte"), 2, ["not UTF-8"]),
+        (RecursionError("maximum recursion depth exceeded"), 2, ["nested too deeply"]),
+        (OSError(28, "No space left on device", "out/x.json"), 1, ["no space left", "free disk space"]),
+        (ImportError("No module named 'dask'", name="dask"), 1, ["pip install dask"]),
+        (MemoryError(), 1, ["out of memory", "t_eval"]),
+    ],
+)
+def test_environment_errors_print_cause_and_fix(tmp_path, capsys, monkeypatch, exc, code, needles):
+    import hierflat.scenario as scenario
+
+    def fail(*a, **k):
+        raise exc
+
+    monkeypatch.setattr(scenario, "run_file", fail)
+    f = tmp_path / "s.yaml"
+    f.write_text(SMALL)
+    assert main(["run", str(f), "--out", str(tmp_path / "out")]) == code
+    _assert_clean_error(code, capsys.readouterr().err, *needles)
+
+
+def test_yaml_error_from_a_sweep_grid_file(tmp_path, capsys):
+    grid = tmp_path / "grid.yaml"
+    grid.write_text("decay: [1, 2\n")
+    code = main(
+        ["sweep", "paper_quadrotor", "-s", "two_level", "--grid-file", str(grid), "-o", str(tmp_path / "s.csv")]
+    )
+    err = capsys.readouterr().err
+    assert code != 0 and "Traceback" not in err and "error" in err and "YAML" in err, err
+
+
+def test_interrupt_and_internal_errors(tmp_path, capsys, monkeypatch):
+    import hierflat.scenario as scenario
+
+    f = tmp_path / "s.yaml"
+    f.write_text(SMALL)
+    args = ["run", str(f), "--out", str(tmp_path / "out")]
+
+    def interrupt(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(scenario, "run_file", interrupt)
+    assert main(args) == 130
+    assert capsys.readouterr().err == "hierflat: interrupted\n"
+
+    def bug(*a, **k):
+        raise TypeError("unsupported operand type(s) for +: 'int' and 'str'")
+
+    monkeypatch.setattr(scenario, "run_file", bug)
+    monkeypatch.delenv("HIERFLAT_DEBUG", raising=False)
+    assert main(args) == 3
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.startswith("hierflat: internal error: TypeError: unsupported operand")
+    assert "--debug" in err and "report" in err and "test_cli.py" in err  # where it was raised
+    with pytest.raises(TypeError, match="unsupported operand"):  # --debug anywhere: the traceback is shown
+        main([*args, "--debug"])
+    monkeypatch.setenv("HIERFLAT_DEBUG", "1")
+    with pytest.raises(TypeError):
+        main(args)
+
+
+def test_console_script_never_prints_a_traceback(tmp_path):
+    """The real entry point, as a user runs it, on the malicious file and the alias bomb."""
+    sentinel = tmp_path / "sentinel"
+    (tmp_path / "evil.yaml").write_text(EVIL.format(sentinel=sentinel))
+    (tmp_path / "bomb.yaml").write_text(BOMB)
+    for name in ("evil.yaml", "bomb.yaml"):
+        r = subprocess.run(
+            [sys.executable, "-m", "hierflat", "run", name, "--out", "out"],
+            capture_output=True, text=True, cwd=tmp_path, timeout=120,
+        )  # fmt: skip
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert r.stderr.startswith("hierflat: error: ") and "fix:" in r.stderr
+    assert not sentinel.exists() and not (tmp_path / "out").exists()
