@@ -470,3 +470,24 @@ def test_tracking_fields_are_validated(tmp_path, tracking, match):
         return
     with pytest.raises(ScenarioError, match=match):
         load_scenarios(f)["s"].build()
+
+
+def test_three_level_controller_takes_poles_or_gains_not_both(tmp_path):
+    from hierflat.controllers import ThreeLevelController
+
+    built = load_scenarios(_three_level_file(tmp_path, "tracking_poles: [-2, -3]"))["s"].build()
+    lin, sf, plan = built.linearization, built.simulation_function, built.plan
+    by_poles = ThreeLevelController(lin, sf, plan, tracking_poles={"x": [-4, -5], "y": [-1 + 1j, -1 - 1j]})
+    np.testing.assert_allclose(by_poles.tracking_gains[0], [20.0, 9.0])
+    np.testing.assert_allclose(by_poles.tracking_gains[1], [2.0, 2.0])
+    np.testing.assert_allclose(np.sort_complex(by_poles.tracking_poles[1]), [-1 - 1j, -1 + 1j], atol=1e-12)
+    by_gains = ThreeLevelController(lin, sf, plan, [20.0, 9.0])
+    np.testing.assert_allclose(by_gains.tracking_poles[0].real, [-5.0, -4.0])
+    with pytest.raises(TypeError, match="give exactly one"):
+        ThreeLevelController(lin, sf, plan, [20.0, 9.0], tracking_poles=[-4, -5])
+    with pytest.raises(TypeError, match="give exactly one"):
+        ThreeLevelController(lin, sf, plan)
+    with pytest.raises(ValueError, match="looks reversed"):
+        ThreeLevelController(lin, sf, plan, [20.0, 100.0])  # poles at -10, listed highest order first
+    with pytest.raises(ValueError, match="relative degree 2: give 2 poles"):
+        ThreeLevelController(lin, sf, plan, tracking_poles=[-1, -2, -3])
