@@ -201,6 +201,28 @@ def test_garbage_source_file_is_named_rewritten_and_never_run(cache_copy):
     _assert_cache_heals(root, ref)
 
 
+def test_source_file_writable_by_others_is_replaced(cache_copy):
+    root, ref = cache_copy
+    py = root / "kernels" / f"hf_{KEY}.py"
+    os.chmod(py, 0o666)
+    _, out, msgs = _load(root)
+    assert len(msgs) == 1 and str(py) in msgs[0] and "mode 0666" in msgs[0] and "rewritten" in msgs[0]
+    np.testing.assert_array_equal(out, ref)
+    assert stat.S_IMODE(py.stat().st_mode) == 0o600 and py.read_text() == TINY
+    _assert_cache_heals(root, ref)
+
+
+def test_no_home_folder_compiles_in_memory(tiny_cache, monkeypatch):
+    _, ref = tiny_cache
+    monkeypatch.delenv("HIERFLAT_CACHE_DIR", raising=False)
+
+    def no_home():
+        raise RuntimeError("Could not determine home directory.")
+
+    monkeypatch.setattr(Path, "home", staticmethod(no_home))
+    _assert_in_memory_fallback(None, ref, "HIERFLAT_CACHE_DIR", "home directory")
+
+
 @pytest.mark.parametrize("ext", ["nbi", "nbc"])
 def test_truncated_numba_file_is_named_removed_and_rebuilt(cache_copy, ext):
     root, ref = cache_copy
@@ -307,7 +329,7 @@ def test_numba_file_owned_by_another_user_is_refused(cache_copy, tmp_path):
 
 # --------------------------------------------------------------------------- unusable caches fall back
 def _assert_in_memory_fallback(root, ref, *needles):
-    before = _listing(root) if Path(root).exists() else None
+    before = _listing(root) if root is not None and Path(root).exists() else None
     mod, out, msgs = _load(root)
     assert len(msgs) == 1, msgs
     for needle in needles:

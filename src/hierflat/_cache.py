@@ -574,9 +574,13 @@ def load_module(source: str, *, root: str | os.PathLike | None = None, memo: boo
             hit = _LOADED.get(key)
             if hit is not None:
                 return hit
-        base = cache_root() if root is None else Path(os.path.abspath(Path(root).expanduser()))
         uid = _euid()
-        ready = _prepare(base, uid)
+        try:
+            base = cache_root() if root is None else Path(os.path.abspath(Path(root).expanduser()))
+        except RuntimeError as exc:  # no home folder to put the default cache in
+            ready = f"hierflat has no kernel cache folder ({exc}); {_IN_MEMORY}. Fix: set HIERFLAT_CACHE_DIR."
+        else:
+            ready = _prepare(base, uid)
         disk = None
         if isinstance(ready, str):
             _warn(ready)
