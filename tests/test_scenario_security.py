@@ -491,3 +491,13 @@ def test_three_level_controller_takes_poles_or_gains_not_both(tmp_path):
         ThreeLevelController(lin, sf, plan, [20.0, 100.0])  # poles at -10, listed highest order first
     with pytest.raises(ValueError, match="relative degree 2: give 2 poles"):
         ThreeLevelController(lin, sf, plan, tracking_poles=[-1, -2, -3])
+
+
+def test_read_yaml_applies_the_same_bounds(tmp_path):
+    from hierflat.scenario import read_yaml
+
+    assert read_yaml(_write(tmp_path, "decay: [1, 3, 1e1]\n", "grid.yaml")) == {"decay": [1, 3, 10.0]}
+    with pytest.raises(ScenarioError, match="anchors and aliases"):
+        read_yaml(_write(tmp_path, BILLION_LAUGHS, "grid.yaml"))
+    with pytest.raises(ScenarioError, match="YAML tag"):
+        read_yaml(_write(tmp_path, "decay: !!python/tuple [1, 2]\n", "grid.yaml"))

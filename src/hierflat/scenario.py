@@ -150,6 +150,7 @@ __all__ = [
     "add_run_arguments",
     "add_allow_import_argument",
     "cli_run",
+    "read_yaml",
     "MAX_FILE_BYTES",
     "MAX_DEPTH",
 ]
@@ -1152,7 +1153,7 @@ def _yaml_loader_class(name: str = "<text>"):
                 sign = "*" if isinstance(event, yaml.AliasEvent) else "&"
                 raise ScenarioError(
                     f"{name}, line {line}: YAML anchors and aliases ({sign}{event.anchor}) are not accepted in "
-                    f"scenario files (a few hundred bytes of nested aliases expand into gigabytes); write the "
+                    f"scenario and grid files (a few hundred bytes of nested aliases expand into gigabytes); write the "
                     f"values out, or put settings shared by several scenarios under defaults:"
                 )
             self._depth += 1
@@ -1315,6 +1316,33 @@ def _read_source(source) -> tuple[Any, _Source, str]:
         f"no scenario file {str(source)!r}: it is neither a file nor a shipped scenario file; "
         f"{_suggest(stem, shipped)}shipped: {', '.join(shipped) or 'none'}"
     )
+
+
+def read_yaml(path: str | Path) -> Any:
+    """Read a YAML data file (a sweep's grid file, say) with the bounds of scenario files.
+
+    At most :data:`MAX_FILE_BYTES` of UTF-8 text, nested at most
+    :data:`MAX_DEPTH` levels, no anchors or aliases, no tags, no duplicate
+    keys; YAML 1.2 numbers (``1e3`` is a float).
+
+    Raises
+    ------
+    ScenarioError
+        Naming the file, the line where known, and the fix.
+
+    Examples
+    --------
+    >>> import pathlib, tempfile
+    >>> f = pathlib.Path(tempfile.mkdtemp()) / "grid.yaml"
+    >>> _ = f.write_text("decay: [1, 3, 1e1]")
+    >>> read_yaml(f)
+    {'decay': [1, 3, 10.0]}
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise ScenarioError(f"{str(path)!r} is a folder; name a YAML file")
+    data, _ = _parse_yaml(_read_text(p, str(p)), p.name)
+    return data
 
 
 def _yaml_with_lines(text: str, name: str) -> tuple[Any, _Source]:
