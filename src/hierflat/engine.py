@@ -50,6 +50,7 @@ import numpy as np
 
 from .codegen import kernel_source
 from .controllers import ThreeLevelController
+from .status import ENGINE_CODES, MAX_STEPS, MEMORY_LIMIT, Status, bound_held, check_memory
 
 __all__ = [
     "ClosedLoopKernels",
@@ -71,19 +72,15 @@ SUPPORTED = (
     "polynomial plans (straight line, polynomial, constrained), constant auxiliary references, constant disturbances"
 )
 
-#: Integrator status codes and their meaning.
-STATUS_CODES = {
-    0: "ok",
-    1: "singular: the decoupling matrix became singular",
-    2: "diverged: the state diverged",
-    3: "diverged: the step size fell below machine precision",
-    4: "singular: the trajectory crossed the singular set (det D changed sign within the last step)",
-}
+#: Integrator status codes and their meaning, as ``"status: what happened"`` (from the one table,
+#: :data:`hierflat.status.ENGINE_CODES`).
+STATUS_CODES = {code: (f"{st.value}: {what}" if what else st.value) for code, (st, what) in ENGINE_CODES.items()}
 
 
 # indices of the per-run statistics vector written by the kernels
 _S_MAXOUT, _S_LASTOUT, _S_MAXREF, _S_LASTREF, _S_MAXTRK, _S_LASTTRK, _S_NSING, _S_TLAST = range(8)
-_S_PEAKS = 8
+_S_INFO = 8  # (index of the state that diverged, its value, step size at underflow or step count)
+_S_PEAKS = 11
 
 
 def cache_dir() -> Path:
@@ -114,7 +111,7 @@ DP_A = np.array([
 # no arrays are passed between functions in the hot path, so no reference counts are touched there
 # and parallel runs share no cache lines.
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _plan(t, B):
     # z and dz/dt of the polynomial plan at t (centred basis sigma = (t - centre) / half-width)
     nc = int(B[P_NC])
@@ -133,7 +130,7 @@ def _plan(t, B):
         B[W_ZD + j] = dacc / hw
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _command(t, B, s0, o0):
     # commands w_ext (B[W_WEXT:]) and interface output u_v (B[W_UV:]) at (t, s = B[s0:]) with the
     # measurement offset B[o0:]; returns 1 if singular.  z(t) (B[W_Z:]) is valid even then.
@@ -205,7 +202,7 @@ def _command(t, B, s0, o0):
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _rhs(t, B, s0, out0):
     # closed-loop derivative at (t, B[s0:]) into B[out0:], with the offset B[B_OFF:]; 1 if singular
     if _command(t, B, s0, B_OFF):
@@ -232,11 +229,14 @@ def _rhs(t, B, s0, out0):
     return 0
 
 
-@njit(cache=True)
-def _observe(t, B, s0, ns):
+@njit(cache=True, error_model="numpy")
+def _observe(t, B, s0, ns, sing):
     # figures of merit at an output time (state B[s0:], offset B[B_OFFO:]): errors (max and last),
-    # peak |w_j|, peak |x_i|; the state is copied to B[B_XL:]
+    # peak |w_j|, peak |x_i|; the state is copied to B[B_XL:].  sing: the sample lies on the
+    # singular set (where a crossing was located), so its commands are undefined
     code = _command(t, B, s0, B_OFFO)
+    if sing:
+        code = 1
     three = B[P_THREE] > 0.5
     plant_h(B, s0, B_HO)
     e_out = 0.0
@@ -280,18 +280,18 @@ def _observe(t, B, s0, ns):
             a = abs(B[W_WEXT + j] + B[P_DIST + j])
         else:
             continue
-        if a > B[B_ST + 8 + j]:
-            B[B_ST + 8 + j] = a
+        if a > B[B_ST + S_PEAKS + j]:
+            B[B_ST + S_PEAKS + j] = a
     for i in range(N):
         a = abs(B[s0 + i])
-        if a > B[B_ST + 8 + M + i]:
-            B[B_ST + 8 + M + i] = a
+        if a > B[B_ST + S_PEAKS + M + i]:
+            B[B_ST + S_PEAKS + M + i] = a
     for i in range(ns):
         B[B_XL + i] = B[s0 + i]
     return code
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _norm(B, e0, a0, b0, rtol, atol, ns):
     acc = 0.0
     for i in range(ns):
@@ -301,16 +301,17 @@ def _norm(B, e0, a0, b0, rtol, atol, ns):
     return math.sqrt(acc / ns)
 
 
-@njit(cache=True)
-def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV):
+@njit(cache=True, error_model="numpy")
+def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, TT, sing):
     # observe the state at B[src:] at output time tq (with the offset of its noise segment) and
     # store it; returns the segment index in force at tq
     while oseg + 1 < nseg and breaks[oseg + 1] <= tq:
         oseg += 1
     for i in range(N):
         B[B_OFFO + i] = offsets[oseg, i]
-    code = _observe(tq, B, src, ns)
+    code = _observe(tq, B, src, ns, sing)
     if store:
+        TT[nout] = tq
         for i in range(ns):
             Y[nout, i] = B[src + i]
         for j in range(M):
@@ -320,23 +321,92 @@ def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV):
     return oseg
 
 
-@njit(cache=True)
-def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, prm, Y, W, UV, store, st, xl):
+@njit(cache=True, error_model="numpy")
+def _dense(B, t, h, th, ns, dst):
+    # Hairer's contd5 dense output of the step (t, t + h) at t + th h into B[dst:]
+    # (needs the step's stages: B_K1 is still its first stage, B_YN its end)
+    th1 = 1.0 - th
+    for i in range(ns):
+        k1 = B[B_K1 + i]
+        ydiff = B[B_YN + i] - B[B_Y + i]
+        bspl = h * k1 - ydiff
+        r5 = h * (-12715105075.0 / 11282082432.0 * k1 + 87487479700.0 / 32700410799.0 * B[B_K3 + i]
+                  - 10690763975.0 / 1880347072.0 * B[B_K4 + i]
+                  + 701980252875.0 / 199316789632.0 * B[B_K5 + i]
+                  - 1453857185.0 / 822651844.0 * B[B_K6 + i] + 69997945.0 / 29380423.0 * B[B_K7 + i])
+        B[dst + i] = B[B_Y + i] + th * (ydiff + th1 * (bspl + th * (ydiff - h * B[B_K7 + i] - bspl + th1 * r5)))
+
+
+@njit(cache=True, error_model="numpy")
+def _det_at(B, s0):
+    # det D of the design's input map at the measured state B[s0:] + B[B_OFF:]
+    for i in range(N):
+        B[B_XM + i] = B[s0 + i] + B[B_OFF + i]
+    design_Tin(B, B_XM, B_DV)
+    return B[B_DV + N]
+
+
+@njit(cache=True, error_model="numpy")
+def _crossing(B, t, h, ns, g0, g1):
+    # the singular-set crossing inside the accepted step (t, t + h), where det D changed sign from g0
+    # (at t) to g1 (at t + h): Illinois (modified regula falsi) on det D along the dense output, to
+    # a bracket of a few ulps of t.  Returns th in [0, 1]: the end of the final bracket on the
+    # side of g0, so the kept trajectory never passes the crossing.
+    a = 0.0
+    b = 1.0
+    ga = g0
+    gb = g1
+    side = 0
+    tol = 4.0 * 2.220446049250313e-16 * max(1.0, abs(t) + h) / h
+    for _ in range(200):
+        if b - a <= tol:
+            break
+        c = b - gb * (b - a) / (gb - ga) if gb != ga else 0.5 * (a + b)
+        if not (a < c < b):
+            c = 0.5 * (a + b)
+        _dense(B, t, h, c, ns, B_YT)
+        gc = _det_at(B, B_YT)
+        if gc == 0.0:
+            return c
+        if (gc > 0.0) == (ga > 0.0):
+            a = c
+            ga = gc
+            if side == -1:
+                gb *= 0.5
+            side = -1
+        else:
+            b = c
+            gb = gc
+            if side == 1:
+                ga *= 0.5
+            side = 1
+    return a
+
+
+@njit(cache=True, error_model="numpy")
+def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, prm, Y, W, UV, TT, store, st, xl):
     # Dormand-Prince 5(4) with dense output over the noise segments of one run.
-    # Returns (status, t_reached, outputs_written, rhs_evaluations): status 0 ok, 1 singular,
-    # 2 diverged, 3 step size underflow, 4 det D changed sign (the singular set was crossed).
+    # Returns (status, t_reached, outputs_written, rhs_evaluations) with the status codes of
+    # hierflat.status.ENGINE_CODES: 0 ok, 1 a stage on the singular set, 2 diverged, 3 step size
+    # underflow, 4 the singular set was crossed (located; the last output is the crossing),
+    # 5 too many steps.  st[S_INFO:] holds (state index, its value, step size or step count).
     B = np.zeros(P_BASE + prm.size + 16)  # 16: padding, as B_PAD
     for i in range(prm.size):
         B[P_BASE + i] = prm[i]
     for i in range(ns):
         B[B_Y + i] = y0[i]
+    B[B_ST + S_INFO] = -1.0
+    B[B_ST + S_INFO + 1] = np.nan
+    B[B_ST + S_INFO + 2] = np.nan
     nfev = 0
     nout = 0
     t = breaks[0]
     nt = t_out.size
+    t_rec = -np.inf  # time of the last output written
     oseg = 0  # segment of the offset in force at the next output time: last break <= t_out
     while nout < nt and t_out[nout] <= t:
-        oseg = _record(t_out[nout], nout, oseg, nseg, breaks, offsets, B, B_Y, ns, store, Y, W, UV)
+        oseg = _record(t_out[nout], nout, oseg, nseg, breaks, offsets, B, B_Y, ns, store, Y, W, UV, TT, False)
+        t_rec = t_out[nout]
         nout += 1
     h = 0.0
     det_prev = 0.0  # sign of det D along the accepted steps: a change means the singular set was crossed
@@ -349,12 +419,19 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
             status = 1
             break
         nfev += 1
-        if det_prev == 0.0:
-            det_prev = B[B_DV + N]
+        det_seg = B[B_DV + N]
+        if det_prev != 0.0 and det_seg * det_prev < 0.0:
+            # the measured state jumped across the singular set at this noise sample instant
+            if t_rec < t:
+                oseg = _record(t, nout, oseg, nseg, breaks, offsets, B, B_Y, ns, store, Y, W, UV, TT, True)
+                nout += 1
+            status = 4
+            break
+        det_prev = det_seg
         if h <= 0.0:  # initial step (Hairer & Wanner, II.4)
             d0 = _norm(B, B_Y, B_Y, B_Y, rtol, atol, ns)
             d1 = _norm(B, B_K1, B_Y, B_Y, rtol, atol, ns)
-            h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5) else 0.01 * d0 / d1
+            h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5 or not (d0 < np.inf and d1 < np.inf)) else 0.01 * d0 / d1
             h0 = min(h0, tb - t)
             for i in range(ns):
                 B[B_YT + i] = B[B_Y + i] + h0 * B[B_K1 + i]
@@ -366,13 +443,14 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                 B[B_ERR + i] = (B[B_K2 + i] - B[B_K1 + i]) / h0
             d2 = _norm(B, B_ERR, B_Y, B_Y, rtol, atol, ns)
             mx = max(d1, d2)
-            h1 = max(1e-6, h0 * 1e-3) if mx <= 1e-15 else (0.01 / mx) ** 0.2
+            h1 = max(1e-6, h0 * 1e-3) if (mx <= 1e-15 or not (mx < np.inf)) else (0.01 / mx) ** 0.2
             h = min(100.0 * h0, h1)
         steps = 0
         while t < tb:
             steps += 1
-            if steps > 1000000:
-                status = 3
+            if steps > MAX_STEPS:
+                status = 5
+                B[B_ST + S_INFO + 2] = steps - 1
                 break
             h = min(h, max_step)
             h_prop = h
@@ -406,41 +484,54 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                                     + 71.0 / 1920.0 * B[B_K4 + i] - 17253.0 / 339200.0 * B[B_K5 + i]
                                     + 22.0 / 525.0 * B[B_K6 + i] - 1.0 / 40.0 * B[B_K7 + i])
             en = _norm(B, B_ERR, B_Y, B_YN, rtol, atol, ns)
-            if not (en == en):  # NaN
+            if not (en == en):  # NaN: some stage or the new state is not finite
                 status = 2
+                for i in range(ns):
+                    if not (abs(B[B_YN + i]) < np.inf):
+                        B[B_ST + S_INFO] = i
+                        B[B_ST + S_INFO + 1] = B[B_YN + i]
+                        break
                 break
             if en <= 1.0:
                 tnew = tb if last else t + h
-                # dense output (Hairer's contd5) for the requested times in (t, tnew]
-                while nout < nt and t_out[nout] <= tnew:
-                    tq = t_out[nout]
-                    th = (tq - t) / h
-                    th1 = 1.0 - th
-                    for i in range(ns):
-                        k1 = B[B_K1 + i]
-                        ydiff = B[B_YN + i] - B[B_Y + i]
-                        bspl = h * k1 - ydiff
-                        r5 = h * (-12715105075.0 / 11282082432.0 * k1 + 87487479700.0 / 32700410799.0 * B[B_K3 + i]
-                                  - 10690763975.0 / 1880347072.0 * B[B_K4 + i]
-                                  + 701980252875.0 / 199316789632.0 * B[B_K5 + i]
-                                  - 1453857185.0 / 822651844.0 * B[B_K6 + i] + 69997945.0 / 29380423.0 * B[B_K7 + i])
-                        B[B_YT + i] = B[B_Y + i] + th * (ydiff + th1 * (bspl + th * (ydiff - h * B[B_K7 + i] - bspl
-                                                                                      + th1 * r5)))
-                    oseg = _record(tq, nout, oseg, nseg, breaks, offsets, B, B_YT, ns, store, Y, W, UV)
-                    nout += 1
-                bad = False
+                bad = -1
                 for i in range(ns):
-                    yn = B[B_YN + i]
-                    B[B_Y + i] = yn
-                    B[B_K1 + i] = B[B_K7 + i]
-                    if not (abs(yn) < div_limit):
-                        bad = True
-                t = tnew
-                if bad:
-                    status = 2
-                    break
-                if det_new * det_prev < 0.0:
+                    if not (abs(B[B_YN + i]) < div_limit):
+                        bad = i
+                        break
+                tend = tnew
+                cross = bad < 0 and det_new * det_prev < 0.0
+                if cross:  # locate the crossing on the dense output; the run ends there
+                    th = _crossing(B, t, h, ns, det_prev, det_new)
+                    tend = t + th * h
+                    if tend > tnew:
+                        tend = tnew
+                # dense output (Hairer's contd5) for the requested times in (t, tend]
+                while nout < nt and (t_out[nout] < tend or (not cross and t_out[nout] <= tend)):
+                    tq = t_out[nout]
+                    _dense(B, t, h, (tq - t) / h, ns, B_YT)
+                    oseg = _record(tq, nout, oseg, nseg, breaks, offsets, B, B_YT, ns, store, Y, W, UV, TT,
+                                   False)
+                    t_rec = tq
+                    nout += 1
+                if cross:
+                    _dense(B, t, h, (tend - t) / h, ns, B_YT)
+                    oseg = _record(tend, nout, oseg, nseg, breaks, offsets, B, B_YT, ns, store, Y, W, UV, TT,
+                                   True)
+                    nout += 1
+                    for i in range(ns):
+                        B[B_Y + i] = B[B_YT + i]
+                    t = tend
                     status = 4
+                    break
+                for i in range(ns):
+                    B[B_Y + i] = B[B_YN + i]
+                    B[B_K1 + i] = B[B_K7 + i]
+                t = tnew
+                if bad >= 0:
+                    status = 2
+                    B[B_ST + S_INFO] = bad
+                    B[B_ST + S_INFO + 1] = B[B_YN + bad]
                     break
                 det_prev = det_new
                 fac = 0.9 * en ** -0.2 if en > 0.0 else 10.0
@@ -451,6 +542,7 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                 h = h * max(0.2, 0.9 * en ** -0.2)
                 if h < 1e-14 * max(1.0, abs(t)):
                     status = 3
+                    B[B_ST + S_INFO + 2] = h
                     break
         if status:
             break
@@ -461,15 +553,16 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
     return status, t, nout, nfev
 
 
-@njit(cache=True)
-def integrate(ns, y0, breaks, offsets, t_out, rtol, atol, max_step, div_limit, prm, Y, W, UV, st, xl):
-    # one run, trajectory stored: (status, t_reached, outputs_written, rhs_evaluations)
+@njit(cache=True, error_model="numpy")
+def integrate(ns, y0, breaks, offsets, t_out, rtol, atol, max_step, div_limit, prm, Y, W, UV, TT, st, xl):
+    # one run, trajectory stored: (status, t_reached, outputs_written, rhs_evaluations); Y, W, UV
+    # and the output times TT have room for one sample more than t_out (a located crossing)
     store = Y.shape[0] > 0  # a run-time flag, so that one compiled _run serves both entry points
     return _run(ns, y0, breaks, offsets.shape[0], offsets, t_out, rtol, atol, max_step, div_limit, prm,
-                Y, W, UV, store, st, xl)
+                Y, W, UV, TT, store, st, xl)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def integrate_batch(NS, Y0, BRK, NSEG, OFFS, t_out, rtol, atol, max_step, div_limit, PRM, CODE, TSTOP, NOUT,
                     NFEV, ST, XL):
     # many runs of this structure, in parallel over runs; only the statistics are kept
@@ -477,8 +570,9 @@ def integrate_batch(NS, Y0, BRK, NSEG, OFFS, t_out, rtol, atol, max_step, div_li
         Yd = np.empty((0, Y0.shape[1]))
         Wd = np.empty((0, M))
         Ud = np.empty((0, MABS))
+        Td = np.empty(0)
         c, tr, no, nf = _run(NS[r], Y0[r], BRK[r], NSEG[r], OFFS[r], t_out, rtol, atol, max_step, div_limit,
-                             PRM[r], Yd, Wd, Ud, Yd.shape[0] > 0, ST[r], XL[r])
+                             PRM[r], Yd, Wd, Ud, Td, Yd.shape[0] > 0, ST[r], XL[r])
         CODE[r] = c
         TSTOP[r] = tr
         NOUT[r] = no
@@ -604,10 +698,14 @@ def _module_source(lin, plant, layout, pz: int, kv: int) -> tuple[str, _Layout]:
         "KV": kv,
         "NY": plant.p,
         "RMAX": rmax,
+        "S_INFO": _S_INFO,
+        "S_PEAKS": _S_PEAKS,
+        "MAX_STEPS": MAX_STEPS,
     }
     lines = [
         "# generated by hierflat.engine: closed-loop kernels for",
-        f"#   design: {lin.system.name} {dict(lin.prolongation)}; plant: {plant.name}",
+        # names are user text: ascii() escapes newlines (and everything else), so they stay one comment line
+        f"#   design: {ascii(str(lin.system.name))} {ascii(dict(lin.prolongation))}; plant: {ascii(str(plant.name))}",
         "import math",
         "import numpy as np",
         "from numba import njit, prange",
@@ -629,7 +727,7 @@ def _module_source(lin, plant, layout, pz: int, kv: int) -> tuple[str, _Layout]:
         "",
     ]
     for ksrc in (plant_src, h_src, tin_src):
-        lines.append("@njit(cache=True)")
+        lines.append('@njit(cache=True, error_model="numpy")')
         lines.append(_buffer_kernel(ksrc))
     return "\n".join(lines) + _LOOP, lay
 
@@ -865,17 +963,22 @@ def unsupported_reason(controller, disturbance, t_end: float | None = None) -> s
 def run_single(kern: ClosedLoopKernels, prm, y0, breaks, offsets, times, rtol, atol, max_step, div_limit):
     """Integrate one run and keep its trajectory: ``(code, t_stop, nfev, T, S, W, UV, stats)``.
 
-    ``S`` holds the integrator state at the output times reached (extended
-    plant state, then ξ_d for the three-level hierarchy); ``W`` the commands
-    (NaN where singular), ``UV`` the interface output.
+    ``code`` is one of :data:`hierflat.status.ENGINE_CODES`.  ``T`` holds the
+    output times reached: those of ``times`` up to ``t_stop`` and, when the
+    run crossed the singular set (code 4), the located crossing as its last
+    entry (equal to ``t_stop``).  ``S`` holds the integrator state there
+    (extended plant state, then ξ_d for the three-level hierarchy); ``W`` the
+    commands (NaN where singular, and at a crossing), ``UV`` the interface
+    output.
     """
     lay = kern.sizes
     y0 = np.ascontiguousarray(y0, dtype=float)
     ns = y0.size
-    nt = times.size
+    nt = times.size + 1  # room for a located crossing
     Y = np.empty((nt, ns))
     W = np.empty((nt, lay.m))
     UV = np.empty((nt, lay.mabs))
+    TT = np.empty(nt)
     st = np.zeros(kern.n_stats)
     xl = np.zeros(ns)
     code, t_stop, nout, nfev = kern.module.integrate(
@@ -892,10 +995,11 @@ def run_single(kern: ClosedLoopKernels, prm, y0, breaks, offsets, times, rtol, a
         Y,
         W,
         UV,
+        TT,
         st,
         xl,
     )
-    return int(code), float(t_stop), int(nfev), times[:nout], Y[:nout], W[:nout], UV[:nout], st
+    return int(code), float(t_stop), int(nfev), TT[:nout], Y[:nout], W[:nout], UV[:nout], st
 
 
 # --------------------------------------------------------------------------- batches
@@ -962,8 +1066,9 @@ class BatchResult:
     bound : (R,) ndarray
         Bound (7) of each run, as computed by :func:`~hierflat.simulation.simulate`.
     bound_held : (R,) bool ndarray
-        As ``Result.bound_held``: the bounded error stayed below the bound at
-        every output time reached (check ``status`` for runs that stopped).
+        As ``Result.bound_held`` (the one rule, :func:`hierflat.status.bound_held`):
+        True only for a run that finished (status ``ok``) with the bounded error
+        below the bound at every output time.
     peak_inputs : (R, m) ndarray
         max |w_j| of the inputs reaching the plant, over the output times.
     peak_states : (R, n) ndarray
@@ -978,6 +1083,8 @@ class BatchResult:
         Seconds for the whole call (preparation included).
     integration_time : float
         Seconds spent in the compiled kernels.
+    bound_initial, bound_gamma : (R,) ndarray
+        The two terms of bound (7): V(z0, ξ0) and γ(‖v‖∞) (as in ``Result``).
     """
 
     status: tuple
@@ -1003,12 +1110,17 @@ class BatchResult:
     method: str
     wall_time: float = 0.0
     integration_time: float = 0.0
+    bound_initial: np.ndarray | None = None
+    bound_gamma: np.ndarray | None = None
 
     def __post_init__(self):
         for k in ("t_stop", "t_final", "x_final", "xi_d_final", "max_output_error", "final_output_error",
                   "max_reference_error", "max_tracking_error", "final_tracking_error", "bound", "bound_held",
                   "peak_inputs", "peak_states", "singular_outputs", "rhs_evaluations"):  # fmt: skip
             object.__setattr__(self, k, _ro(getattr(self, k)))
+        for k in ("bound_initial", "bound_gamma"):
+            v = getattr(self, k)
+            object.__setattr__(self, k, _ro(np.full(len(self.status), np.nan) if v is None else np.asarray(v, float)))
 
     def __len__(self) -> int:
         return len(self.status)
@@ -1016,7 +1128,7 @@ class BatchResult:
     @property
     def ok(self) -> np.ndarray:
         """True for the runs that reached the end of t_span."""
-        return np.array([s.value == "ok" for s in self.status], dtype=bool)
+        return np.array([s is Status.OK for s in self.status], dtype=bool)
 
     def to_pandas(self):
         """A ``pandas.DataFrame`` with one row per run."""
@@ -1033,6 +1145,8 @@ class BatchResult:
             "max_tracking_error": self.max_tracking_error,
             "bound": self.bound,
             "bound_held": self.bound_held,
+            "bound_initial": self.bound_initial,
+            "bound_gamma": self.bound_gamma,
             "rhs_evaluations": self.rhs_evaluations,
         }
         for j, nm in enumerate(self.input_names):
@@ -1042,10 +1156,10 @@ class BatchResult:
         return pd.DataFrame(cols)
 
 
-def _output_times(t_eval, t0: float, tf: float) -> np.ndarray:
+def _output_times(t_eval, t0: float, tf: float, memory_limit: float | None = None) -> np.ndarray:
     from .simulation import _output_times as ot
 
-    return ot(t_eval, t0, tf)
+    return ot(t_eval, t0, tf, 8.0, memory_limit)
 
 
 def simulate_batch(
@@ -1058,9 +1172,10 @@ def simulate_batch(
     atol: float = 1e-10,
     noise_on_compensator: bool = False,
     divergence_limit: float = 1e6,
-    max_step: float = math.inf,
+    max_step: float | None = math.inf,
     threads: int | None = None,
     chunk_size: int | None = None,
+    memory_limit: float = MEMORY_LIMIT,
 ) -> BatchResult:
     """Integrate many runs of one model structure in one compiled, parallel call.
 
@@ -1083,22 +1198,30 @@ def simulate_batch(
         Output times at which errors and peaks are evaluated (as for
         :func:`~hierflat.simulation.simulate`; default 100 per unit time).
     rtol, atol, noise_on_compensator, divergence_limit, max_step
-        As for :func:`~hierflat.simulation.simulate`.
+        As for :func:`~hierflat.simulation.simulate` (checked the same way,
+        :func:`hierflat.status.check_solver_options`).
     threads : int, optional
         Number of threads (default: numba's, usually all cores).
     chunk_size : int, optional
         Runs per kernel call (default: sized so the noise offsets of a chunk
         take at most about 32 MB).
+    memory_limit : float
+        Bytes the noise schedules of all runs together may take (default
+        :data:`hierflat.status.MEMORY_LIMIT`, 2 GiB); more is refused with the
+        number needed.
 
     Returns
     -------
     BatchResult
+        Statuses as for :func:`~hierflat.simulation.simulate`:
+        :class:`hierflat.status.Status`.
 
     Raises
     ------
     ValueError
         Runs of different structures, a scenario the compiled engine does not
-        support (see :data:`SUPPORTED`), bad dimensions.
+        support (see :data:`SUPPORTED`), bad dimensions, bad solver options, or
+        noise schedules above ``memory_limit``.
 
     Examples
     --------
@@ -1109,8 +1232,9 @@ def simulate_batch(
     (100,)
     """
     wall0 = time.perf_counter()
-    from .noise import noise_schedule
-    from .simulation import Status, _check_inputs, _v_sup
+    from .noise import noise_schedule, schedule_bytes
+    from .simulation import _check_inputs, _v_sup, stop_message
+    from .status import SolverOptions, check_solver_options
 
     runs = list(runs)
     if not runs:
@@ -1120,15 +1244,14 @@ def simulate_batch(
             raise TypeError(
                 f"runs[{i}] must be a RunSpec(controller, x0, noise=None, disturbance=None), got {type(r).__name__}"
             )
-    if not (divergence_limit > 0):
-        raise ValueError("divergence_limit must be positive")
+    opts = check_solver_options(rtol, atol, max_step, divergence_limit)
     first = runs[0].controller
     lin = first.linearization
     x0s, t0, tf = [], None, None
     skey = None
     for i, r in enumerate(runs):
         try:
-            x0, t0, tf = _check_inputs(r.controller, r.x0, t_span)
+            x0, t0, tf = _check_inputs(r.controller, r.x0, t_span, opts.divergence_limit)
         except ValueError as exc:
             raise ValueError(f"runs[{i}]: {exc}") from None
         x0s.append(x0)
@@ -1145,7 +1268,14 @@ def simulate_batch(
     kern = kernels_for(first, plant)
     lay = kern.sizes
     n = lin.n
-    times = _output_times(t_eval, t0, tf)
+    times = _output_times(t_eval, t0, tf, memory_limit)
+    need = sum(schedule_bytes(r.noise, n, t0, tf) for r in runs)
+    check_memory(
+        need,
+        f"the noise schedules of {len(runs)} runs over [{t0:g}, {tf:g}]",
+        "lower the noise rate, shorten t_span or split the runs into smaller batches",
+        memory_limit,
+    )
     mask = np.ones(n, dtype=bool)
     if not noise_on_compensator:
         mask[plant.n :] = False
@@ -1165,6 +1295,8 @@ def simulate_batch(
     nabs = lay.nabs
     NS = np.empty(R, dtype=np.int64)
     bounds = np.empty(R)
+    b_init = np.empty(R)
+    b_gamma = np.empty(R)
     arch = []
     status = [None] * R
     message = [""] * R
@@ -1184,7 +1316,7 @@ def simulate_batch(
                 raise ValueError(f"runs[{i}]: disturbance must be {lay.m} finite numbers (one per plant input)")
             prm[lay.prm["DIST"] : lay.prm["DIST"] + lay.m] = d
         try:
-            breaks, offsets = noise_schedule(r.noise, n, t0, tf, mask)
+            breaks, offsets = noise_schedule(r.noise, n, t0, tf, mask, memory_limit=memory_limit)
         except (TypeError, ValueError) as exc:
             raise type(exc)(f"runs[{i}]: {exc}") from None
         x0 = x0s[i]
@@ -1197,6 +1329,8 @@ def simulate_batch(
             y0 = x0
             xi0 = lin.T(x0)[ctl.layout.abstract_xi]
         bounds[i] = sf.bound(z0, xi0, v_sup)
+        b_init[i] = sf.value(z0, xi0)
+        b_gamma[i] = sf.gamma(v_sup)
         NS[i] = y0.size
         sched.append((breaks, offsets))
         prms.append(prm)
@@ -1249,10 +1383,10 @@ def simulate_batch(
                     NSEG,
                     OFFS,
                     np.ascontiguousarray(times, dtype=float),
-                    float(rtol),
-                    float(atol),
-                    float(min(max_step, 1e300)),
-                    float(divergence_limit),
+                    opts.rtol,
+                    opts.atol,
+                    float(min(opts.max_step, 1e300)),
+                    opts.divergence_limit,
                     PRM,
                     CODE[sl],
                     TSTOP[sl],
@@ -1276,29 +1410,32 @@ def simulate_batch(
     max_trk = np.where(none | ~three_mask, nan, ST[:, _S_MAXTRK])
     fin_trk = np.where(none | ~three_mask, nan, ST[:, _S_LASTTRK])
     bounded = np.where(three_mask, ST[:, _S_MAXREF], ST[:, _S_MAXOUT])
-    held = (~none) & (bounded <= bounds * (1 + 1e-6) + 1e-9)
     peak_w = np.where(none[:, None], nan, ST[:, _S_PEAKS : _S_PEAKS + m])
     peak_x = np.where(none[:, None], nan, ST[:, _S_PEAKS + m : _S_PEAKS + m + n])
-    kinds = {0: Status.OK, 1: Status.SINGULAR, 2: Status.DIVERGED, 3: Status.DIVERGED, 4: Status.SINGULAR}
+    ext = _names(plant, lin)
+    so = SolverOptions(*opts)
     for i in range(R):
         code = int(CODE[i])
-        status[i] = kinds[code]
+        status[i] = ENGINE_CODES[code][0]
         if code:
-            msg = f"{status[i].value} at t = {TSTOP[i]:.6g}: {STATUS_CODES[code].split(': ', 1)[1]}"
-            if status[i] is Status.SINGULAR:
-                msg += f" (singular where {lin.singular_condition})"
-                if TSTOP[i] <= t0:
-                    msg += "; the start state is on the singular set"
-            if code == 2:
-                msg += f" (non-finite, or |x| beyond divergence_limit = {divergence_limit:g})"
-            message[i] = msg
+            message[i] = stop_message(
+                code,
+                float(TSTOP[i]),
+                index=int(ST[i, _S_INFO]),
+                value=float(ST[i, _S_INFO + 1]),
+                aux=float(ST[i, _S_INFO + 2]),
+                names=ext[0],
+                opts=so,
+                condition=lin.singular_condition,
+                t0=t0,
+            )
+    held = bound_held(status, np.where(none, nan, bounded), bounds)
     xi_d = np.full((R, nabs), nan)
     if np.any(three_mask):
         xi_d[three_mask] = XL[three_mask, n : n + nabs]
     xi_d[none] = nan
     x_fin = XL[:, :n].copy()
     x_fin[none] = nan
-    ext = _names(plant, lin)
     return BatchResult(
         status=tuple(status),
         message=tuple(message),
@@ -1323,6 +1460,8 @@ def simulate_batch(
         method="compiled (Dormand-Prince 5(4), batch)",
         wall_time=time.perf_counter() - wall0,
         integration_time=t_int,
+        bound_initial=b_init,
+        bound_gamma=b_gamma,
     )
 
 

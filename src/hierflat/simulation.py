@@ -5,13 +5,15 @@
 :class:`~hierflat.systems.ControlAffineSystem`, possibly a different model from
 the design one), prolonged exactly as the design was.  It returns a frozen
 :class:`Result` with the trajectories, the bound of eq. (7), whether it held,
-and a status (``ok``, ``diverged``, ``singular``) that keeps the partial
-trajectory when a run fails.
+and a status (:class:`~hierflat.status.Status`: ``ok``, ``diverged``,
+``singular``, ``integrator_failed``) that keeps the partial trajectory when a
+run fails.  The bound counts as held only for a run that finished
+(:func:`hierflat.status.bound_held`); a crossing of the singular set is
+located to the integrator's tolerance and the kept trajectory ends there.
 """
 
 from __future__ import annotations
 
-import enum
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -23,20 +25,19 @@ from .controllers import ThreeLevelController, TwoLevelController
 from .errors import ModelError, SingularityError
 from .linearization import prolong as prolong_system
 from .noise import noise_schedule
+from .status import (
+    ENGINE_CODES,
+    MAX_STEPS,
+    MEMORY_LIMIT,
+    SolverOptions,
+    Status,
+    bound_held,
+    check_memory,
+    check_solver_options,
+)
 from .systems import ControlAffineSystem
 
 __all__ = ["Status", "Result", "simulate", "PlantLoop"]
-
-
-class Status(str, enum.Enum):
-    """How a run ended."""
-
-    OK = "ok"
-    DIVERGED = "diverged"
-    SINGULAR = "singular"
-
-    def __str__(self) -> str:
-        return self.value
 
 
 def _ro(a):
@@ -82,13 +83,26 @@ class Result:
         max{V(z0, ξ0), γ(‖v‖∞)} of eq. (7), with ξ0 = T(x0) (two-level) or
         ξ_d(t0) (three-level) and ‖v‖∞ over the plan on the run's interval.
     bound_held : bool
-        Whether the bounded quantity (output_error for two-level, reference_error
-        for three-level) stayed below ``bound`` at every output time.
+        True only when the run finished over its whole horizon (status ``ok``)
+        and the bounded quantity (output_error for two-level, reference_error
+        for three-level) stayed below ``bound`` at every output time (see
+        :func:`hierflat.status.bound_held`).  A run that diverged, reached the
+        singular set or failed to integrate never holds its bound.
     status : Status
+        ``ok``, ``diverged``, ``singular`` or ``integrator_failed``.
     message : str
-        Why the run stopped early, with the time and the condition.
+        Why the run stopped early, with the time and the condition (the state
+        that diverged and its value; the option to change when the integrator
+        failed).
     t_stop : float
-        Time the integration reached.
+        Time the integration reached; for a crossing of the singular set, the
+        crossing (located to the integrator's tolerance), which is then also
+        the last entry of ``t``.
+    bound_initial : float
+        V(z0, ξ0): the start's term of bound (7), which the error forgets at
+        the rate λ.
+    bound_gamma : float
+        γ(‖v‖∞): the plan's term of bound (7), proportional to its speed.
     """
 
     t: np.ndarray
@@ -115,6 +129,8 @@ class Result:
     input_names: tuple[str, ...]
     noise: str
     method: str
+    bound_initial: float = math.nan
+    bound_gamma: float = math.nan
     wall_time: float = field(compare=False, default=0.0)
     rhs_evaluations: int = field(compare=False, default=0)
 
@@ -202,14 +218,51 @@ class Result:
 
         return plot_result(self, states=states, labels=labels, ax=ax, title=title)
 
+    @property
+    def bound_term(self) -> str:
+        """Which term of bound (7) is the larger: ``"initial"`` (V(z0, ξ0)) or ``"gamma"`` (γ(‖v‖∞))."""
+        return "initial" if self.bound_initial > self.bound_gamma else "gamma"
+
     def summary(self) -> str:
-        """One paragraph: status, bound, errors."""
+        """One paragraph: status, bound and what dominates it, errors against it.
+
+        Examples
+        --------
+        >>> print(res.summary())  # doctest: +SKIP
+        two-level run: ok at t = 4; bound (7) = 9.5, held: True; bound dominated by gamma(||v||inf) = 9.5,
+        the plan's speed term (V(z0, xi0) = 0.36, the start's term); final ||y - eta|| = 4.42 = 47% of
+        the bound; max ||y - eta|| = 4.5 = 47% of the bound
+        """
+        bounded = "||y_d - eta||" if self.reference_error is not None else "||y - eta||"
+        err = self.reference_error if self.reference_error is not None else self.output_error
+        fin = float(err[-1]) if err.size else math.nan
+        mx = float(np.max(err)) if err.size else math.nan
+
+        def share(e: float) -> str:
+            if not (self.bound > 0 and math.isfinite(e)):
+                return ""
+            return f" = {100 * e / self.bound:.3g}% of the bound"
+
         parts = [
             f"{self.architecture} run: {self.status.value} at t = {self.t_stop:g}",
-            f"bound (7) = {self.bound:.4g}, held: {self.bound_held}",
-            f"max ||y - eta|| = {self.max_output_error:.4g}, final = {self.final_output_error:.4g}",
+            f"bound (7) = {self.bound:.4g}, held: {self.bound_held}"
+            + ("" if self.ok else " (a run that stopped early never holds its bound)"),
         ]
+        if math.isfinite(self.bound_initial) and math.isfinite(self.bound_gamma):
+            if self.bound_term == "initial":
+                parts.append(
+                    f"bound dominated by V(z0, xi0) = {self.bound_initial:.4g}, the start's term, forgotten at "
+                    f"the rate lambda (gamma(||v||inf) = {self.bound_gamma:.4g}, the plan's speed term)"
+                )
+            else:
+                parts.append(
+                    f"bound dominated by gamma(||v||inf) = {self.bound_gamma:.4g}, the plan's speed term "
+                    f"(V(z0, xi0) = {self.bound_initial:.4g}, the start's term)"
+                )
+        parts.append(f"final {bounded} = {fin:.4g}{share(fin)}")
+        parts.append(f"max {bounded} = {mx:.4g}{share(mx)}")
         if self.tracking_error is not None:
+            parts.append(f"final ||y - eta|| = {self.final_output_error:.4g}")
             parts.append(f"max ||y - y_d|| = {self.max_tracking_error:.4g}")
         if self.message:
             parts.append(self.message)
@@ -347,20 +400,38 @@ def _disturbance_fn(disturbance, m: int) -> Callable[[float], np.ndarray] | None
     return lambda t: d
 
 
-def _output_times(t_eval, t0: float, tf: float) -> np.ndarray:
+def _output_times(t_eval, t0: float, tf: float, row_bytes: float = 8.0, memory_limit: float | None = None):
+    """The output grid of a run, refused before allocation when ``count * row_bytes`` exceeds the limit."""
+
+    def check(count: int) -> None:
+        check_memory(
+            float(count) * row_bytes,
+            f"an output grid of {count} times (about {row_bytes:.0f} bytes of results per time)",
+            "ask for fewer output times (t_eval as a count) or shorten t_span",
+            memory_limit,
+        )
+
     if t_eval is None:
-        return np.linspace(t0, tf, int(round((tf - t0) * 100)) + 1 if tf - t0 <= 1000 else 100001)
+        count = int(round((tf - t0) * 100)) + 1 if tf - t0 <= 1000 else 100001
+        check(count)
+        return np.linspace(t0, tf, count)
+    if isinstance(t_eval, (bool, np.bool_)):
+        raise TypeError("t_eval must be a count (integer >= 2), an array of times or None, not a bool")
     if isinstance(t_eval, (int, np.integer)):
         if t_eval < 2:
-            raise ValueError("t_eval as a count must be at least 2")
+            raise ValueError(f"t_eval as a count must be at least 2, got {t_eval}")
+        check(int(t_eval))
         return np.linspace(t0, tf, int(t_eval))
     te = np.asarray(t_eval, dtype=float).ravel()
-    if te.size == 0 or np.any(np.diff(te) < 0) or te[0] < t0 - 1e-12 or te[-1] > tf + 1e-12:
+    check(te.size)
+    if te.size == 0 or not np.all(np.isfinite(te)):
+        raise ValueError(f"t_eval must be finite, increasing times inside t_span = ({t0}, {tf})")
+    if np.any(np.diff(te) < 0) or te[0] < t0 - 1e-12 or te[-1] > tf + 1e-12:
         raise ValueError(f"t_eval must be increasing times inside t_span = ({t0}, {tf})")
     return te
 
 
-def _check_inputs(controller, x0, t_span):
+def _check_inputs(controller, x0, t_span, divergence_limit: float | None = None):
     if not isinstance(controller, (TwoLevelController, ThreeLevelController)):
         raise TypeError(
             f"controller must be a TwoLevelController or ThreeLevelController, got {type(controller).__name__}"
@@ -390,8 +461,31 @@ def _check_inputs(controller, x0, t_span):
             )
         raise ValueError(f"x0 has {x0.size} components; expected {lin.n}.{extra}")
     if not np.all(np.isfinite(x0)):
-        raise ValueError("x0 has non-finite entries")
+        bad = int(np.flatnonzero(~np.isfinite(x0))[0])
+        raise ValueError(f"x0 has non-finite entries: {_state_label(lin, bad)} = {x0[bad]}; give finite numbers")
+    if divergence_limit is not None and not np.all(np.abs(x0) < divergence_limit):
+        bad = int(np.flatnonzero(~(np.abs(x0) < divergence_limit))[0])
+        raise ValueError(
+            f"x0 starts outside the divergence limit: {_state_label(lin, bad)} = {x0[bad]:.6g}, and a run stops "
+            f"as diverged once a state leaves |x| < divergence_limit = {divergence_limit:g}; start inside the "
+            f"limit or raise divergence_limit (at most 1e150)"
+        )
     return x0, t0, tf
+
+
+def _state_label(lin, i: int) -> str:
+    names = tuple(lin.system.state_names) + tuple(lin.compensator_states)
+    return f"{names[i]} (x0[{i}])" if i < len(names) else f"x0[{i}]"
+
+
+def _row_bytes(loop, controller, three: bool) -> float:
+    """About how many bytes a run's results take per output time (trajectories and work arrays)."""
+    lay = controller.layout
+    n, m, p = loop.n, loop.plant.m, loop.plant.p
+    nabs = int(np.asarray(lay.abstract_xi).size) if three else 0
+    mabs = len(lay.abstracted)
+    ns = n + nabs
+    return 8.0 * (3 * ns + 2 * n + 2 * p + 4 * m + 4 * mabs + 8)
 
 
 def _plan_values(controller, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -440,7 +534,8 @@ def simulate(
     noise_on_compensator: bool = False,
     disturbance=None,
     divergence_limit: float = 1e6,
-    max_step: float = math.inf,
+    max_step: float | None = math.inf,
+    memory_limit: float = MEMORY_LIMIT,
 ) -> Result:
     """Run ``controller`` on ``plant`` from ``x0`` over ``t_span``.
 
@@ -465,7 +560,9 @@ def simulate(
         method name (``"RK45"``, ``"DOP853"``, ``"LSODA"``, ...) runs the
         reference Python loop with that solver.
     rtol, atol : float
-        Integration tolerances.
+        Integration tolerances: ``2.2e-14 <= rtol < 1`` (at least 100 machine
+        epsilons) and ``atol > 0``, both finite (see
+        :func:`hierflat.status.check_solver_options`).
     noise : ConstantBias, UniformNoise, GaussianNoise or None
         Measurement noise on the state the controller reads (see
         :mod:`hierflat.noise`).  Sampled noise is held between samples and the
@@ -477,34 +574,45 @@ def simulate(
         Added to the plant's inputs.
     divergence_limit : float
         A run whose state leaves ``|x| < divergence_limit`` (or becomes
-        non-finite) stops with status ``diverged``.
-    max_step : float
-        Largest integration step.
+        non-finite) stops with status ``diverged``; ``0 < divergence_limit <=
+        1e150``, and x0 must lie inside it.
+    max_step : float or None
+        Largest integration step, > 0 (``inf`` or None: no limit).
+    memory_limit : float
+        Bytes the output grid and the noise schedule may each take (default
+        :data:`hierflat.status.MEMORY_LIMIT`, 2 GiB); more is refused with the
+        number needed, before anything is allocated.
 
     Returns
     -------
     Result
+        Its ``status`` is ``ok``, ``diverged`` (the message names the state
+        and its value), ``singular`` (the kept trajectory ends at the located
+        crossing) or ``integrator_failed`` (step size underflow or too many
+        steps; the message says which option to change).
 
     Raises
     ------
     ValueError
-        Wrong dimensions, a plan that does not cover ``t_span``, bad options.
+        Wrong dimensions, a plan that does not cover ``t_span``, bad options
+        (tolerances, max_step, divergence_limit, NaN anywhere, x0 outside the
+        divergence limit), an output grid or noise schedule above
+        ``memory_limit``.
     SingularityError
         If the start state is on the singular set of the design's b(x).
     """
     wall0 = time.perf_counter()
-    x0, t0, tf = _check_inputs(controller, x0, t_span)
+    opts = check_solver_options(rtol, atol, max_step, divergence_limit)
+    x0, t0, tf = _check_inputs(controller, x0, t_span, opts.divergence_limit)
     lin = controller.linearization
     loop = PlantLoop.build(plant, lin)
     three = isinstance(controller, ThreeLevelController)
-    times = _output_times(t_eval, t0, tf)
+    times = _output_times(t_eval, t0, tf, _row_bytes(loop, controller, three), memory_limit)
     mask = np.ones(loop.n, dtype=bool)
     if not noise_on_compensator:
         mask[plant.n :] = False
-    breaks, offsets = noise_schedule(noise, loop.n, t0, tf, mask)
+    breaks, offsets = noise_schedule(noise, loop.n, t0, tf, mask, memory_limit=memory_limit)
     dist = _disturbance_fn(disturbance, plant.m)
-    if not (divergence_limit > 0):
-        raise ValueError("divergence_limit must be positive")
 
     xm0 = x0 + offsets[0]
     try:
@@ -533,10 +641,10 @@ def simulate(
         disturbance,
         dist,
         noise,
-        float(rtol),
-        float(atol),
-        float(max_step),
-        float(divergence_limit),
+        opts.rtol,
+        opts.atol,
+        opts.max_step,
+        opts.divergence_limit,
         wall0,
     )
     counter = [0]
@@ -597,68 +705,131 @@ def simulate(
     solver_cls = METHODS[method] if isinstance(method, str) else method
 
     out_t, out_s = [], []
-    status, message, t_stop = Status.OK, "", t0
+    code, info = 0, (-1, math.nan, math.nan)  # ENGINE_CODES code; (state index, its value, step info)
+    t_stop = t0
     det_kernel = lin.kernels["input"]
-    det_prev = [float(det_kernel(xm0)[0])]
+    limit = opts.divergence_limit
+
+    def det_at(y, off) -> float:
+        return float(det_kernel(y[: loop.n] + off)[0])
+
+    def keep(t, y):
+        out_t.append(float(t))
+        out_s.append(np.array(y, dtype=float))
+
+    undefined = ""  # why the closed loop could not be evaluated (an arithmetic error in the model)
+    det_prev = 0.0
     s = state0
     ti = 0  # next output time index
     for seg in range(len(breaks) - 1):
         ta, tb = breaks[seg], breaks[seg + 1]
-        current["off"] = offsets[seg]
-        solver = solver_cls(rhs, ta, s, tb, rtol=rtol, atol=atol, max_step=max_step)
+        off = offsets[seg]
+        current["off"] = off
         while ti < times.size and times[ti] <= ta + 1e-14 * max(1.0, abs(ta)) and (not out_t or times[ti] > out_t[-1]):
-            out_t.append(times[ti])
-            out_s.append(np.array(s))
+            keep(times[ti], s)
             ti += 1
-        failed = False
+        det_seg = det_at(s, off)
+        if det_prev != 0.0 and det_seg * det_prev < 0.0:
+            # the measured state jumped across the singular set at this noise sample instant
+            if not out_t or out_t[-1] < ta:
+                keep(ta, s)
+            code, t_stop = 4, ta
+            break
+        det_prev = det_seg
+        solver = solver_cls(rhs, ta, s, tb, rtol=opts.rtol, atol=opts.atol, max_step=opts.max_step)
+        steps = 0
         while solver.status == "running":
+            steps += 1
+            if steps > MAX_STEPS:
+                code, info = 5, (-1, math.nan, float(MAX_STEPS))
+                break
             t_prev = solver.t
             try:
-                msg = solver.step()
-            except SingularityError as exc:
-                status, failed = Status.SINGULAR, True
-                message = f"singular at t = {solver.t:.6g}: {exc}"
+                solver.step()
+            except SingularityError:
+                code = 1
+                break
+            except (ZeroDivisionError, OverflowError, FloatingPointError) as exc:
+                code, info = 2, (-1, math.nan, math.nan)
+                undefined = f"{type(exc).__name__}: {exc}"
                 break
             if solver.status == "failed":
-                status, failed = Status.DIVERGED, True
-                message = f"integrator failed at t = {solver.t:.6g}: {msg}"
+                code, info = 3, (-1, math.nan, float(getattr(solver, "h_abs", math.nan)))
                 break
             y = solver.y
-            if not np.all(np.isfinite(y)) or np.max(np.abs(y[: loop.n])) > divergence_limit:
-                status, failed = Status.DIVERGED, True
-                message = (
-                    f"diverged at t = {solver.t:.6g}: the state left |x| < {divergence_limit:g}"
-                    if np.all(np.isfinite(y))
-                    else f"diverged at t = {solver.t:.6g}: non-finite state"
-                )
-                break
-            det_now = float(det_kernel(solver.y[: loop.n] + current["off"])[0])
-            if det_prev[0] * det_now < 0.0:
-                status, failed = Status.SINGULAR, True
-                message = (
-                    f"singular at t = {solver.t:.6g}: the trajectory crossed the singular set "
-                    f"(det D changed sign within the last step; singular where {lin.singular_condition})"
-                )
-            det_prev[0] = det_now
+            bad = np.flatnonzero(~(np.abs(y) < limit))
+            det_now = det_at(y, off) if bad.size == 0 else math.nan
+            cross = bad.size == 0 and det_prev * det_now < 0.0
+            t_end = solver.t
             dense = None
-            while ti < times.size and times[ti] <= solver.t:
+            if cross:  # locate the crossing on the dense output; the run ends there
+                dense = solver.dense_output()
+                g = lambda tt, d=dense, o=off: det_at(d(tt), o)  # noqa: E731
+                t_end = _locate_crossing(g, t_prev, solver.t, det_prev, det_now)
+            while ti < times.size and (times[ti] < t_end or (not cross and times[ti] <= t_end)):
                 if times[ti] >= t_prev:
                     if dense is None:
                         dense = solver.dense_output()
-                    out_t.append(times[ti])
-                    out_s.append(dense(times[ti]))
+                    keep(times[ti], dense(times[ti]))
                 ti += 1
-            if failed:
+            if cross:
+                s = dense(t_end)
+                keep(t_end, s)
+                code, t_stop = 4, t_end
                 break
+            if bad.size:
+                i = int(bad[0])
+                code, info = 2, (i, float(y[i]), math.nan)
+                break
+            det_prev = det_now
+        if code == 4:
+            break
         t_stop = solver.t
         s = solver.y
-        if failed:
+        if code:
             break
 
     T = np.array(out_t)
     S = np.array(out_s).reshape(len(out_t), -1)
     method_name = method if isinstance(method, str) else method.__name__
-    return _assemble(setup, T, S, status, message, t_stop, method_name, counter[0])
+    message = _stop_message(setup, code, t_stop, *info)
+    if undefined:
+        message = (
+            f"diverged at t = {t_stop:.6g}: the closed loop could not be evaluated ({undefined}); the state "
+            f"reached a point where the model's equations are undefined"
+        )
+    return _assemble(setup, T, S, ENGINE_CODES[code][0], message, t_stop, method_name, counter[0], crossed=code == 4)
+
+
+def _locate_crossing(g, a: float, b: float, ga: float, gb: float) -> float:
+    """Where ``g`` (det D along a step's dense output) changes sign in ``[a, b]`` (``ga``, ``gb`` of opposite signs).
+
+    Illinois (modified regula falsi) to a bracket of a few ulps of ``b``; returns the end of the
+    final bracket on the side of ``ga``, so a trajectory kept up to it never passes the crossing.
+    The compiled engine runs the same iteration (``_crossing`` in :mod:`hierflat.engine`).
+    """
+    side = 0
+    tol = 4.0 * np.finfo(float).eps * max(1.0, abs(b))
+    for _ in range(200):
+        if b - a <= tol:
+            break
+        c = b - gb * (b - a) / (gb - ga) if gb != ga else 0.5 * (a + b)
+        if not (a < c < b):
+            c = 0.5 * (a + b)
+        gc = g(c)
+        if gc == 0.0:
+            return c
+        if (gc > 0.0) == (ga > 0.0):
+            a, ga = c, gc
+            if side == -1:
+                gb *= 0.5
+            side = -1
+        else:
+            b, gb = c, gc
+            if side == 1:
+                ga *= 0.5
+            side = 1
+    return a
 
 
 def _supported() -> str:
@@ -667,26 +838,73 @@ def _supported() -> str:
     return SUPPORTED
 
 
-_ENGINE_STATUS = {
-    0: (Status.OK, ""),
-    1: (Status.SINGULAR, "the decoupling matrix became singular"),
-    2: (Status.DIVERGED, "the state diverged"),
-    3: (Status.DIVERGED, "the step size fell below machine precision"),
-    4: (Status.SINGULAR, "the trajectory crossed the singular set (det D changed sign within the last step)"),
-}
+def _stop_message(setup: _Setup, code: int, t: float, index: int = -1, value: float = math.nan,
+                  aux: float = math.nan) -> str:  # fmt: skip
+    """Why a run stopped (empty for ``ok``), worded once for both engines and batches."""
+    return stop_message(
+        code,
+        t,
+        index=index,
+        value=value,
+        aux=aux,
+        names=tuple(setup.loop.extended.state_names),
+        opts=SolverOptions(setup.rtol, setup.atol, setup.max_step, setup.divergence_limit),
+        condition=setup.controller.linearization.singular_condition,
+        t0=setup.t0,
+    )
+
+
+def stop_message(code: int, t: float, *, index: int, value: float, aux: float, names: Sequence[str],
+                 opts: SolverOptions, condition: str, t0: float) -> str:  # fmt: skip
+    """The message of a run that ended with :data:`~hierflat.status.ENGINE_CODES` ``code`` at ``t``.
+
+    ``index`` and ``value``: the state that diverged (index past ``names``: ξ_d of the
+    three-level hierarchy); ``aux``: the step size at an underflow, or the step count.
+    """
+    status, what = ENGINE_CODES[code]
+    if status is Status.OK:
+        return ""
+    head = f"{status.value} at t = {t:.6g}: "
+    if code == 1:
+        msg = head + f"{what} (singular where {condition})"
+        if t <= t0:
+            msg += "; the start state is on the singular set"
+        return msg
+    if code == 4:
+        return head + (
+            f"{what} (det D changed sign; the crossing is located to the integrator's tolerance and the "
+            f"trajectory ends there; singular where {condition})"
+        )
+    if code == 2:
+        if index < 0:
+            return head + "the state became non-finite"
+        name = names[index] if index < len(names) else f"xi_d[{index - len(names)}]"
+        if not math.isfinite(value):
+            return head + f"state {name} became non-finite ({value})"
+        return head + f"state {name} = {value:.6g} left |x| < divergence_limit = {opts.divergence_limit:g}"
+    tol = f"rtol = {opts.rtol:g}, atol = {opts.atol:g}"
+    if code == 3:
+        h = f" (h = {aux:.3g})" if math.isfinite(aux) else ""
+        return head + (
+            f"{what}{h}: the integrator failed, this says nothing about the closed loop; loosen the tolerances "
+            f"({tol}) or, for a stiff loop, use an implicit scipy method (method='LSODA' or 'Radau')"
+        )
+    return head + (
+        f"{what} (more than {MAX_STEPS} in one noise segment): the integrator failed, this says nothing about "
+        f"the closed loop; loosen the tolerances ({tol}), raise max_step (now {opts.max_step:g}) if it is "
+        f"small, or lower the noise rate"
+    )
 
 
 def _simulate_compiled(setup: _Setup) -> Result:
-    from .engine import kernels_for, run_single
+    from .engine import _S_INFO, kernels_for, run_single
 
     controller, plant, disturbance = setup.controller, setup.plant, setup.disturbance
-    divergence_limit = setup.divergence_limit
-    lin = controller.linearization
     kern = kernels_for(controller, plant)
     dconst = None if disturbance is None else np.asarray(disturbance, dtype=float)
     prm = kern.parameters(controller, dconst)
     y0 = np.concatenate([setup.x0, setup.c0])
-    code, t_stop, nfev, T, S, W, _, _ = run_single(
+    code, t_stop, nfev, T, S, W, _, st = run_single(
         kern,
         prm,
         y0,
@@ -696,19 +914,20 @@ def _simulate_compiled(setup: _Setup) -> Result:
         setup.rtol,
         setup.atol,
         setup.max_step,
-        divergence_limit,
+        setup.divergence_limit,
     )
-    status, what = _ENGINE_STATUS[code]
-    message = "" if status is Status.OK else f"{status.value} at t = {t_stop:.6g}: {what}"
-    if status is Status.SINGULAR:
-        message += f" (singular where {lin.singular_condition})"
-    if code == 2:
-        message += f" (non-finite, or |x| beyond divergence_limit = {divergence_limit:g})"
+    info = (int(st[_S_INFO]), float(st[_S_INFO + 1]), float(st[_S_INFO + 2]))
+    message = _stop_message(setup, code, t_stop, *info)
+    status = ENGINE_CODES[code][0]
     return _assemble(setup, T, S, status, message, t_stop, "compiled (Dormand-Prince 5(4))", nfev, w_ext=W)
 
 
-def _assemble(setup: _Setup, T, S, status, message, t_stop, method_name, nfev, w_ext=None) -> Result:
-    """Post-process a run's states at the output times into a :class:`Result`."""
+def _assemble(setup: _Setup, T, S, status, message, t_stop, method_name, nfev, w_ext=None, crossed=False) -> Result:
+    """Post-process a run's states at the output times into a :class:`Result`.
+
+    ``crossed``: the last sample is a located crossing of the singular set, where the commands are
+    undefined (NaN, as the compiled engine records them).
+    """
     controller, loop, three = setup.controller, setup.loop, setup.three
     breaks, offsets, dist, noise = setup.breaks, setup.offsets, setup.dist, setup.noise
     x0, t0, tf, times = setup.x0, setup.t0, setup.tf, setup.times
@@ -726,6 +945,8 @@ def _assemble(setup: _Setup, T, S, status, message, t_stop, method_name, nfev, w
                 w_ext[k] = controller(T[k], Xm[k], C[k]) if three else controller(T[k], Xm[k])
             except SingularityError:
                 w_ext[k] = np.nan
+        if crossed and N:
+            w_ext[-1] = np.nan
     D = np.array([dist(t) for t in T]) if (dist is not None and N) else None
     W = loop.plant_inputs(X, w_ext, D) if N else np.zeros((0, loop.plant.m))
     Y = loop.plant.output(X[:, : loop.plant.n]) if N else np.zeros((0, loop.plant.p))
@@ -751,7 +972,7 @@ def _assemble(setup: _Setup, T, S, status, message, t_stop, method_name, nfev, w
         ref_err = trk_err = y_d = None
         bounded = out_err
     bound = float(sf.bound(z0, xi0, v_sup))
-    held = bool(N > 0 and np.all(bounded <= bound * (1 + 1e-6) + 1e-9))
+    held = bound_held(status, float(np.max(bounded)) if N else math.nan, bound)
     return Result(
         t=T,
         x=X,
@@ -777,6 +998,8 @@ def _assemble(setup: _Setup, T, S, status, message, t_stop, method_name, nfev, w
         input_names=loop.plant.input_names,
         noise=noise.describe() if noise is not None else "none",
         method=method_name,
+        bound_initial=float(sf.value(z0, xi0)),
+        bound_gamma=float(sf.gamma(v_sup)),
         wall_time=time.perf_counter() - setup.wall0,
         rhs_evaluations=int(nfev),
     )
