@@ -1,0 +1,234 @@
+"""Property test: every code path of random generated models equals sympy's 30-digit evaluation.
+
+Random expression trees over three symbols (sums, products, nested quotients,
+division by powers, negative and fractional exponents, powers of trig and exp
+functions, Abs, sign, atan2, rational and float constants) are put in random
+small models (vectors and matrices, one or two argument groups), compiled, and
+each code path -- the scalar kernel, the batch kernel on a ``(k, n)`` array and
+the :func:`~hierflat.codegen.kernel_source` text (what numba compiles) run as
+plain Python -- is compared with ``sympy.evalf(30)`` of the expression at random
+points where the model is real and finite.
+
+The reference here is sympy's own ``evalf`` (adaptive precision), independent of
+the evaluator hierflat uses for its build-time check.
+
+``derandomize=True`` and no example database: CI runs the same 200 models on
+every run and machine, so a failure is reproducible from the log alone (the
+seeded sequence is fixed by hypothesis's version); exploring further is a
+local matter of raising ``max_examples`` or dropping ``derandomize``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import sympy as sp
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from hierflat.codegen import compile_exprs, kernel_source
+
+X, Y, Z = sp.symbols("x y z")
+EXPONENTS = [
+    *(sp.Integer(k) for k in (-4, -3, -2, -1, 2, 3, 4, 5)),
+    *(sp.Rational(p, q) for p, q in ((1, 2), (-1, 2), (3, 2), (-3, 2), (1, 3), (2, 3))),
+    sp.Float(2.5),
+]
+FUNCS = [sp.sin, sp.cos, sp.tan, sp.exp, sp.sqrt, sp.Abs, sp.sign, sp.log, sp.atan]
+POWERED = [sp.sin, sp.cos, sp.tan, sp.exp]
+
+constants = st.one_of(
+    st.integers(-5, 5).map(sp.Integer),
+    st.tuples(st.integers(-7, 7), st.integers(2, 9)).map(lambda t: sp.Rational(*t)),
+    st.sampled_from([sp.pi, sp.E, sp.Integer(10**20), sp.Rational(1, 10**18)]),
+    st.floats(-3, 3, allow_nan=False, allow_infinity=False).map(sp.Float),
+)
+
+
+def _extend(children):
+    two = st.tuples(children, children)
+    return st.one_of(
+        two.map(lambda t: t[0] + t[1]),
+        two.map(lambda t: t[0] - t[1]),
+        two.map(lambda t: t[0] * t[1]),
+        two.map(lambda t: t[0] / t[1]),
+        st.tuples(children, st.sampled_from(EXPONENTS)).map(lambda t: t[0] ** t[1]),
+        st.tuples(children, children, st.sampled_from(EXPONENTS)).map(lambda t: t[0] / t[1] ** t[2]),
+        st.tuples(st.sampled_from(FUNCS), children).map(lambda t: t[0](t[1])),
+        st.tuples(st.sampled_from(POWERED), children, st.sampled_from([-3, -2, -1, 2, 3, 4])).map(
+            lambda t: t[0](t[1]) ** t[2]
+        ),
+        two.map(lambda t: -(t[0] ** 2) / (1 + t[1] ** 2)),
+        two.map(lambda t: sp.atan2(t[0], t[1])),
+    )
+
+
+def _expressions(symbols):
+    return st.recursive(
+        st.one_of(st.sampled_from(symbols), st.sampled_from(symbols), constants), _extend, max_leaves=10
+    )
+
+
+EXPRESSIONS = {2: _expressions([X, Y]), 3: _expressions([X, Y, Z])}
+GROUPS = {2: [[[X, Y]], [[X], [Y]]], 3: [[[X, Y, Z]], [[X, Y], [Z]], [[X], [Y, Z]]]}
+
+
+@st.composite
+def models(draw):
+    """(what compile_exprs gets, the flat entries, argument groups): 2 or 3 symbols, scalar, vector or matrix."""
+    nsym = draw(st.sampled_from([2, 3]))
+    groups = draw(st.sampled_from(GROUPS[nsym]))
+    expressions = EXPRESSIONS[nsym]
+    kind = draw(st.sampled_from(["scalar", "vector", "matrix"]))
+    if kind == "scalar":
+        exprs = draw(expressions)
+        entries = [exprs]
+    elif kind == "vector":
+        exprs = draw(st.lists(expressions, min_size=1, max_size=4))
+        entries = list(exprs)
+    else:
+        exprs = sp.Matrix(2, 2, draw(st.lists(expressions, min_size=4, max_size=4)))
+        entries = list(exprs)
+    return exprs, [sp.sympify(e) for e in entries], groups
+
+
+def _real_model(entries) -> bool:
+    """No infinite or complex constants (a real model; (-2)**(1/3) is complex in sympy and in Python)."""
+    for e in entries:
+        if e.has(sp.zoo, sp.nan, sp.oo, -sp.oo, sp.I):
+            return False
+        for node in sp.preorder_traversal(e):
+            if isinstance(node, sp.Expr) and not node.free_symbols and _real_finite(node.evalf(30)) is None:
+                return False
+    return True
+
+
+def _real_finite(value) -> float | None:
+    try:
+        c = complex(value)
+    except (TypeError, ValueError):
+        return None
+    if c.imag != 0.0 or not math.isfinite(c.real) or abs(c.real) > 1e300:
+        return None
+    return c.real
+
+
+def _subs(groups, point):
+    return {s: sp.Float(float(v), 30) for grp, vals in zip(groups, point) for s, v in zip(grp, vals)}
+
+
+def _scale(expr, sub) -> float | None:
+    """Largest |value| of a subexpression at the point; None when one is not real and finite there."""
+    biggest = 0.0
+    for node in sp.preorder_traversal(expr):
+        if isinstance(node, sp.Basic) and node.is_Boolean:
+            continue
+        val = _real_finite(node.evalf(30, subs=sub))
+        if val is None:
+            return None
+        biggest = max(biggest, abs(val))
+    return biggest
+
+
+def _agrees(code: float, ref: float, scale: float = 0.0) -> bool:
+    # 1e-9 (1 + |ref|) as the build check; plus double rounding of the largest intermediate
+    # (cancellation of big terms is the expression's conditioning, not a printing error)
+    return math.isfinite(code) and abs(code - ref) <= 1e-9 * (1 + abs(ref)) + 1e-12 * scale
+
+
+def _kernel_values(src, name, point, size):
+    ns = {"math": math}
+    exec(src, ns)
+    out = np.empty(size)
+    ns[name](*[np.array(g, dtype=float) for g in point], out)
+    return out
+
+
+coords = st.floats(-3.0, 3.0, allow_nan=False, allow_infinity=False).filter(lambda v: abs(v) > 1e-3)
+
+
+@settings(
+    max_examples=200,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.data_too_large],
+)
+@given(model=models(), raw_points=st.lists(st.lists(coords, min_size=3, max_size=3), min_size=3, max_size=3))
+def test_every_code_path_equals_sympy(model, raw_points):
+    exprs, entries, groups = model
+    assume(_real_model(entries))
+    sizes = [len(g) for g in groups]
+    offsets = np.cumsum([0, *sizes])
+    points = [tuple(tuple(raw[offsets[g] : offsets[g + 1]]) for g in range(len(groups))) for raw in raw_points]
+
+    fn = compile_exprs(exprs, groups, name="random")  # raises CodegenMismatchError if its own check fails
+    src, shape = kernel_source(exprs, groups, name="random_kernel")
+    assert shape == fn.shape
+    with np.errstate(all="ignore"):
+        batch = fn(*[np.array([pt[g] for pt in points]) for g in range(len(groups))])
+    batch = np.asarray(batch, dtype=float).reshape(len(points), -1)
+
+    compared = 0
+    for k, point in enumerate(points):
+        sub = _subs(groups, point)
+        refs = [_real_finite(e.evalf(30, subs=sub)) for e in entries]
+        if any(r is None for r in refs):
+            continue
+        try:
+            scalar = np.asarray(fn(*[np.array(g) for g in point]), dtype=float).ravel()
+            kern = _kernel_values(src, "random_kernel", point, len(entries))
+        except (ValueError, ZeroDivisionError, OverflowError, TypeError):
+            # double-precision code cannot evaluate here: only acceptable where an
+            # intermediate value is complex or not finite (the model's result is real)
+            assert any(_scale(e, sub) is None for e in entries), f"code failed where all is real: {entries}"
+            continue
+        for i, (e, ref) in enumerate(zip(entries, refs)):
+            for path, val in (("scalar", scalar[i]), ("batch", batch[k, i]), ("kernel", kern[i])):
+                if _agrees(float(val), ref):
+                    compared += 1
+                    continue
+                scale = _scale(e, sub)
+                if scale is None:  # complex or overflowing intermediate: double code may give nan there
+                    continue
+                assert _agrees(float(val), ref, scale), (
+                    f"{path} code of entry {i} = {e} at {point}: {val!r}, sympy: {ref!r}\n{fn.source}"
+                )
+                compared += 1
+    _COMPARED.append(compared)
+
+
+_COMPARED: list[int] = []  # values compared per example (read by the test below, never by the property)
+
+
+def test_the_property_compared_values():
+    """The property above is not vacuous: most examples compare values (run after it; pytest keeps file order)."""
+    if not _COMPARED:
+        pytest.skip("run together with test_every_code_path_equals_sympy")
+    assert len(_COMPARED) >= 200
+    assert sum(c > 0 for c in _COMPARED) >= 0.5 * len(_COMPARED)
+
+
+def test_the_property_check_detects_the_old_printer(monkeypatch):
+    """The comparison above fails for the printer bug of issue 9 (3/p**2 printed 3/p*p)."""
+    from sympy.printing.pycode import PythonCodePrinter
+
+    from hierflat import codegen
+
+    def old_pow(self, expr, rational=False):
+        base, exp = expr.as_base_exp()
+        if exp.is_Integer and 1 < int(exp) <= 4:
+            return "*".join([self.parenthesize(base, 100)] * int(exp))
+        return PythonCodePrinter._print_Pow(self, expr, rational=rational)
+
+    monkeypatch.setattr(codegen._MathPrinter, "_print_Pow", old_pow)
+    monkeypatch.setattr(codegen, "_check_model", lambda *a, **k: None)  # only the property's own comparison
+    expr = 3 / X**2
+    src, _ = kernel_source([expr], [[X]], name="k")
+    point = ((0.5,),)
+    ref = _real_finite(expr.evalf(30, subs=_subs([[X]], point)))
+    val = _kernel_values(src, "k", point, 1)[0]
+    assert val == pytest.approx(3.0) and ref == pytest.approx(12.0)
+    assert not _agrees(float(val), ref, _scale(expr, _subs([[X]], point)))
