@@ -69,6 +69,39 @@ error stayed below the bound: ‖y − η‖ two-level, ‖y_d − η‖ three-l
 the batch's time shared in proportion to their right-hand-side evaluations).
 Errors and peaks are evaluated at the scenario's output times (``solver.t_eval``;
 default 100 per unit time).
+
+Failures that are not results
+-----------------------------
+A row says how a *run* ended.  A failure of the machinery around it is never
+written as a row: a worker process that died (``BrokenProcessPool``, a lost
+Dask worker: ``KilledWorker``, ``CancelledError``, ``CommClosedError``), an
+``OSError`` of any kind (``PermissionError``, a full disk, ...), a
+``MemoryError``, an ``EOFError`` or a pickling error, an exception raised from
+inside the compiled-kernel cache, and Ctrl-C (``KeyboardInterrupt``).  The
+affected runs are retried (``retries=2`` more attempts by default; a broken
+process pool is replaced by a fresh one), and when a run still fails the sweep
+stops with :class:`SweepInfrastructureError`: the rows that finished stay in
+the file and running the same sweep again resumes.  A resume also re-runs rows
+that older versions of hierflat wrote with such an error as their status.
+Ctrl-C cancels the pending runs, terminates the worker processes at once and
+raises :class:`SweepInterrupted` (``hierflat sweep`` exits with code 130);
+workers also exit by themselves when the sweep's process dies.
+
+The file
+--------
+Before anything is written, the file is read and checked: it must be empty or
+a sweep file with the same parameter columns, its rows must come from the same
+base scenario (their run keys are recomputed), and every row must be
+complete.  A file that fails is left byte for byte as it was and the error says
+why.  Malformed rows (a missing or extra cell, an unknown status, a run key
+that does not match its parameters, a second row for one run) are reported
+with their line numbers; ``repair=True`` (``--repair``) rewrites the file
+without them, atomically (a new file renamed over the old one), and runs them
+again.  Each batch of rows is appended with one ``write`` of complete lines,
+so a crash leaves at most a torn last line; it is detected at resume, dropped
+and its run done again.  The file is locked while a sweep writes it; a second
+sweep on it fails with :class:`SweepLockedError`, naming the process that
+holds it where the platform says (Linux).
 """
 
 from __future__ import annotations
@@ -93,6 +126,10 @@ import numpy as np
 __all__ = [
     "sweep",
     "SweepResult",
+    "SweepInterrupted",
+    "SweepInfrastructureError",
+    "SweepFileError",
+    "SweepLockedError",
     "AccuracyCheck",
     "check_sample",
     "expand_grid",
@@ -111,7 +148,15 @@ _RUN_LEVEL = ("noise", "noise_kind", "noise_magnitude", "noise_rate", "seed", "x
 _NOT_IN_GRID = ("name", "description", "noise_on_compensator", "solver", "model", "design_model")
 #: Pending runs up to which ``executor="auto"`` stays in this process.
 AUTO_BATCH_LIMIT = 2000
-_STATUSES = ("ok", "diverged", "singular", "error")
+#: Extra attempts of a run whose attempt failed for a reason outside it (see the module documentation).
+DEFAULT_RETRIES = 2
+
+
+def _statuses() -> tuple[str, ...]:
+    """Every status a row can have: the run statuses of :class:`~hierflat.simulation.Status`, then ``error``."""
+    from .simulation import Status
+
+    return (*(s.value for s in Status), "error")
 
 
 # =========================================================================== results
@@ -135,6 +180,14 @@ class SweepResult:
         How they ran.
     wall_time : float
         Seconds this call took.
+    retried : int
+        Run attempts repeated by this call because an attempt failed for a
+        reason outside the run (a dead worker, an ``OSError``, ...); the rows
+        are those of the attempt that finished.
+    replaced : int
+        Rows found in the file that recorded such a failure as their status
+        (written by an older hierflat) or were malformed and repaired
+        (``repair=True``); they were removed and their runs done again.
     """
 
     path: Path
@@ -144,16 +197,132 @@ class SweepResult:
     failed: int
     executor: str
     wall_time: float
+    retried: int = 0
+    replaced: int = 0
 
     def to_pandas(self):
         """The whole sweep file as a ``pandas.DataFrame``."""
         return load_sweep(self.path)
 
     def __str__(self) -> str:
+        extra = f", {self.retried} run attempts repeated after infrastructure failures" if self.retried else ""
+        extra += f", {self.replaced} earlier rows replaced" if self.replaced else ""
         return (
             f"sweep {self.path}: {self.runs} runs ({self.skipped} already done, {self.computed} computed, "
-            f"{self.failed} not ok) with {self.executor} in {self.wall_time:.2f} s"
+            f"{self.failed} not ok{extra}) with {self.executor} in {self.wall_time:.2f} s"
         )
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """A sweep stopped by Ctrl-C (``KeyboardInterrupt``); the rows that finished are in the file.
+
+    Pending runs were cancelled and worker processes terminated.  Running the
+    same sweep again resumes where it stopped.
+
+    Attributes
+    ----------
+    path : Path
+        The sweep file.
+    done : int
+        Runs in the file (earlier calls and this one).
+    runs : int
+        Runs in the sweep.
+    """
+
+    def __init__(self, path: Path, done: int, runs: int):
+        super().__init__(
+            f"sweep interrupted: {done} of {runs} runs are in {path}; run the same sweep again to resume "
+            f"(finished runs are kept and not run again)"
+        )
+        self.path = Path(path)
+        self.done = done
+        self.runs = runs
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+    def __reduce__(self):
+        return (type(self), (self.path, self.done, self.runs))
+
+
+class SweepInfrastructureError(RuntimeError):
+    """A sweep stopped because runs kept failing for a reason outside them, after the retries.
+
+    A dead worker process, an ``OSError`` (permissions, a full disk, ...), a
+    ``MemoryError`` or a broken kernel cache is not a result of a run: it is
+    not written as a row.  The rows that finished are in the file; fix the
+    cause and run the same sweep again to resume.
+
+    Attributes
+    ----------
+    path : Path
+        The sweep file.
+    done, runs : int
+        Runs in the file, and in the sweep.
+    cause : str
+        The last failure, as ``"Type: message"``.
+    """
+
+    def __init__(self, path: Path, done: int, runs: int, cause: str, attempts: int):
+        super().__init__(
+            f"sweep stopped: a batch of runs failed {attempts} times for a reason outside the runs ({cause}); "
+            f"{done} of {runs} runs are in {path} and no failed attempt was written as a row. Fix the cause "
+            f"(permissions, free disk space or memory, the kernel cache folder) and run the same sweep again to "
+            f"resume"
+        )
+        self.path = Path(path)
+        self.done = done
+        self.runs = runs
+        self.cause = cause
+        self.attempts = attempts
+
+    def __reduce__(self):
+        return (type(self), (self.path, self.done, self.runs, self.cause, self.attempts))
+
+
+class SweepFileError(ValueError):
+    """The output file cannot take this sweep's rows: not a sweep file, another sweep, or malformed rows.
+
+    Nothing was written: the file is as it was.
+
+    Attributes
+    ----------
+    path : Path
+    lines : tuple of int
+        The malformed lines (1-based, the header is line 1), if that is the problem.
+    """
+
+    def __init__(self, message: str, path: Path, lines: Sequence[int] = ()):
+        super().__init__(message)
+        self.path = Path(path)
+        self.lines = tuple(lines)
+
+    def __reduce__(self):
+        return (type(self), (str(self), self.path, self.lines))
+
+
+class SweepLockedError(RuntimeError):
+    """Another sweep is writing the output file.
+
+    Attributes
+    ----------
+    path : Path
+    pid : int or None
+        The process holding the file, where the platform says (Linux).
+    """
+
+    def __init__(self, path: Path, pid: int | None = None, command: str = ""):
+        who = f" (process {pid}{': ' + command if command else ''})" if pid is not None else ""
+        super().__init__(
+            f"another sweep is writing {path}{who}; wait for it to finish or stop it, or write to another file "
+            f"(out=... / -o)"
+        )
+        self.path = Path(path)
+        self.pid = pid
+        self.command = command
+
+    def __reduce__(self):
+        return (type(self), (self.path, self.pid, self.command))
 
 
 @dataclass(frozen=True)
@@ -192,7 +361,7 @@ class AccuracyCheck:
 
 
 # =========================================================================== the base scenario
-def _resolve_base(base, scenario: str | None):
+def _resolve_base(base, scenario: str | None, allow_import: bool = False):
     from .scenario import BuiltScenario, Scenario, load_scenarios
 
     if isinstance(base, BuiltScenario):
@@ -202,7 +371,7 @@ def _resolve_base(base, scenario: str | None):
             raise ValueError(f"scenario={scenario!r} was given with a Scenario named {base.name!r}; drop scenario=")
         return base
     if isinstance(base, (str, Path)) or hasattr(base, "__fspath__"):
-        scen = load_scenarios(base)
+        scen = load_scenarios(base, allow_import=True) if allow_import else load_scenarios(base)
         if scenario is None:
             if len(scen) != 1:
                 raise ValueError(
@@ -432,6 +601,96 @@ def _split(params: Mapping[str, Any]) -> tuple[dict, dict]:
     return design, run
 
 
+# =========================================================================== failures that are not results
+def _builtin_oserror_names() -> set[str]:
+    import builtins
+
+    return {n for n, v in vars(builtins).items() if isinstance(v, type) and issubclass(v, OSError)}
+
+
+#: Names of the exception types that are failures of the machinery around a run, never a result of it.
+#: Rows of older files whose ``error_type`` (or the type at the start of ``message``) is one of these are
+#: run again at resume.
+INFRASTRUCTURE_ERRORS: frozenset[str] = frozenset(
+    _builtin_oserror_names()
+    | {
+        "MemoryError",
+        "KeyboardInterrupt",
+        "SystemExit",
+        "EOFError",
+        "PickleError",
+        "PicklingError",
+        "UnpicklingError",
+        "BrokenExecutor",
+        "BrokenProcessPool",
+        "BrokenThreadPool",
+        "CancelledError",
+        "FutureCancelledError",
+        "KilledWorker",
+        "CommClosedError",
+        "StreamClosedError",
+        "_RemoteTraceback",  # the cause attached to a worker's failure by concurrent.futures
+        "_InfraFailure",
+    }
+)
+
+#: Modules whose exceptions are kernel-cache failures (reading or rebuilding compiled code), not run results.
+_CACHE_MODULES = ("hierflat._cache", "numba.core.caching")
+
+
+class _InfraFailure(RuntimeError):
+    """A run attempt failed for a reason outside the run (raised by a task; never written as a row)."""
+
+    def __init__(self, cause: str):
+        super().__init__(cause)
+        self.cause = cause
+
+
+def _from_kernel_cache(exc: BaseException) -> bool:
+    """Whether ``exc`` was raised from inside the compiled-kernel cache (loading or rebuilding kernels)."""
+    seen = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        tb = e.__traceback__
+        while tb is not None:
+            frame = tb.tb_frame
+            mod = frame.f_globals.get("__name__", "")
+            if mod in _CACHE_MODULES or (mod == "hierflat.engine" and frame.f_code.co_name == "_load"):
+                return True
+            tb = tb.tb_next
+        e = e.__cause__ or e.__context__
+    return False
+
+
+def _is_infrastructure(exc: BaseException) -> bool:
+    """Whether ``exc`` is a failure of the machinery around a run (see :data:`INFRASTRUCTURE_ERRORS`)."""
+    import concurrent.futures as cf
+    import pickle
+
+    if isinstance(exc, (_InfraFailure, OSError, MemoryError, KeyboardInterrupt, SystemExit, EOFError,
+                        pickle.PickleError, cf.BrokenExecutor, cf.CancelledError)):  # fmt: skip
+        return True
+    if any(c.__name__ in INFRASTRUCTURE_ERRORS for c in type(exc).__mro__):  # Dask's, without importing it
+        return True
+    return _from_kernel_cache(exc)
+
+
+def _describe(exc: BaseException) -> str:
+    if isinstance(exc, _InfraFailure):
+        return exc.cause
+    text = str(exc).replace("\n", " ").strip()
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _infra_row(row: Mapping[str, str]) -> bool:
+    """Whether a row of a sweep file records an infrastructure failure instead of a result (older files)."""
+    if row.get("status") != "error":
+        return False
+    head = (row.get("message") or "").split(":", 1)[0].strip()
+    return row.get("error_type", "") in INFRASTRUCTURE_ERRORS or head in INFRASTRUCTURE_ERRORS
+
+
 # =========================================================================== running one batch
 def _noise_for(run: Mapping[str, Any], base_noise):
     """The noise object of a run (None: no noise) from its parameters and the scenario's noise."""
@@ -516,7 +775,7 @@ def _fmt(v) -> str:
 def _fmt_param(v) -> str:
     """A parameter value as a CSV cell: JSON, except a word that JSON would not read back as itself."""
     v = _plain(v)
-    if isinstance(v, str):
+    if isinstance(v, str) and not any(c in v for c in "\r\n"):  # a line break would split the row
         try:
             json.loads(v)
         except ValueError:
@@ -533,18 +792,14 @@ def _parse_param(cell: str):
 
 def _read_rows(path) -> list[dict]:
     """The complete rows of a sweep file as dicts, parameters parsed back (``row["params"]``)."""
-    with open(path, newline="", encoding="utf-8") as fh:
-        reader = csv.reader(fh)
-        header = next(reader)
-        i_status = header.index("status")
-        params = header[2:i_status]
-        out = []
-        for cells in reader:
-            if len(cells) != len(header):
-                continue
-            row = dict(zip(header, cells))
-            row["params"] = {k: _parse_param(row[k]) for k in params}
-            out.append(row)
+    sc, _ = _read_text(path)
+    header = sc.header
+    params = header[2 : header.index("status")]
+    out = []
+    for _, cells in sc.rows:
+        row = dict(zip(header, cells))
+        row["params"] = {k: _parse_param(row[k]) for k in params}
+        out.append(row)
     return out
 
 
@@ -566,7 +821,7 @@ def _error_row(key, params, exc: BaseException, wall: float) -> dict:
         "params": params,
         "status": "error",
         "error_type": type(cause).__name__,
-        "message": f"{type(exc).__name__}: {exc}".replace("\n", " "),
+        "message": f"{type(exc).__name__}: {exc}".replace("\r", " ").replace("\n", " "),
         "wall_time": wall,
     }
 
@@ -578,7 +833,7 @@ def _result_row(key, params, *, status, message, arch, final, mx, bound, held, m
         "params": params,
         "status": status,
         "error_type": "",
-        "message": message.replace("\n", " "),
+        "message": message.replace("\r", " ").replace("\n", " "),
         "architecture": arch,
         "final_error": final,
         "max_error": mx,
@@ -606,6 +861,8 @@ def _run_group(scenario, design: Mapping, runs: Sequence[tuple[str, dict]], cach
         sc = scenario.with_changes(**_design_changes(design)) if design else scenario
         built = sc.build(cache)
     except Exception as exc:  # a design failure is this group's status, never the sweep's end
+        if _is_infrastructure(exc):
+            raise _InfraFailure(_describe(exc)) from exc
         wall = (time.perf_counter() - t0) / max(len(runs), 1)
         rows = [_error_row(k, p, exc, wall) for k, p in runs]
         if on_rows is not None:
@@ -621,6 +878,8 @@ def _run_group(scenario, design: Mapping, runs: Sequence[tuple[str, dict]], cach
             _, run = _split(p)
             prepared.append((k, p, _x0_for(run, built, names), _noise_for(run, kw["noise"])))
         except Exception as exc:
+            if _is_infrastructure(exc):
+                raise _InfraFailure(_describe(exc)) from exc
             rows.append(_error_row(k, p, exc, time.perf_counter() - t1))
     ctl = built.controller
     compiled = kw["method"] in ("auto", "compiled")
@@ -641,7 +900,9 @@ def _run_group(scenario, design: Mapping, runs: Sequence[tuple[str, dict]], cach
                 max_step=kw["max_step"],
                 threads=threads,
             )
-        except Exception:  # e.g. a bad noise value in one run: run them one by one to find it
+        except Exception as exc:  # e.g. a bad noise value in one run: run them one by one to find it
+            if _is_infrastructure(exc):
+                raise _InfraFailure(_describe(exc)) from exc
             compiled = False
         else:
             wall = time.perf_counter() - t1
@@ -665,6 +926,8 @@ def _run_group(scenario, design: Mapping, runs: Sequence[tuple[str, dict]], cach
                 rows.append({**_error_row(k, p, exc, time.perf_counter() - t1), "status": "singular"})
                 continue
             except Exception as exc:
+                if _is_infrastructure(exc):
+                    raise _InfraFailure(_describe(exc)) from exc
                 rows.append(_error_row(k, p, exc, time.perf_counter() - t1))
                 continue
             three = r.tracking_error is not None
@@ -689,10 +952,14 @@ _WORKER_CACHE: dict = {}
 
 
 def _run_task(task: Mapping[str, Any]) -> list[dict]:
-    """A worker's unit of work: one design, a chunk of its runs (processes and Dask executors)."""
+    """A worker's unit of work: one design, a chunk of its runs (processes and Dask executors).
+
+    Raises (instead of returning rows) when the attempt failed for a reason outside the runs.
+    """
     from .scenario import Scenario
 
-    sc = Scenario.from_dict(task["name"], task["data"], source=task["source"])
+    extra = {"allow_import": True} if task.get("allow_import") else {}
+    sc = Scenario.from_dict(task["name"], task["data"], source=task["source"], **extra)
     key = task["cache_key"]
     if key not in _WORKER_CACHE and len(_WORKER_CACHE) >= 4:  # long-lived workers: keep the last few sweeps
         _WORKER_CACHE.pop(next(iter(_WORKER_CACHE)))
@@ -700,76 +967,368 @@ def _run_task(task: Mapping[str, Any]) -> list[dict]:
     return _run_group(sc, task["design"], task["runs"], cache, threads=1)
 
 
-# =========================================================================== the CSV file
-class _Sheet:
-    """The sweep file, held under an exclusive lock: existing run keys, then complete rows appended, flushed.
+#: How often a worker process checks that the sweep's process is still alive (seconds).
+_PARENT_POLL = 0.5
 
-    A partial last line (a write cut off by a kill) is dropped when the file is opened.
+
+def _worker_init(parent: int) -> None:
+    """Initializer of a sweep's worker process: Ctrl-C is the parent's to handle, and the worker dies with it.
+
+    SIGINT is ignored (the sweep's process cancels the work and terminates its workers).  On Linux the
+    kernel kills the worker when its parent dies (``prctl(PR_SET_PDEATHSIG, SIGKILL)``); everywhere, a
+    daemon thread exits the worker when its parent process changes (the parent died: the worker was
+    re-parented).
+    """
+    import signal
+    import threading
+
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except (ValueError, OSError):  # pragma: no cover - not the main thread of the worker
+        pass
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):  # pragma: no cover - no libc symbol: the thread below still watches
+            pass
+    if os.getppid() != parent:  # the parent died before the watch began
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent,), name="hierflat-sweep-parent-watch", daemon=True).start()
+
+
+def _watch_parent(parent: int) -> None:
+    while True:
+        time.sleep(_PARENT_POLL)
+        if os.getppid() != parent:
+            os._exit(1)
+
+
+# =========================================================================== the CSV file
+_KEY_CHARS = frozenset("0123456789abcdef")
+#: Malformed lines listed in an error message (the count is always given).
+_LIST_LINES = 12
+
+
+@dataclass(frozen=True)
+class _Scan:
+    """What a sweep file holds, checked line by line (nothing is changed by reading it).
+
+    ``rows``: (line number, cells) of the well-formed rows, first occurrence of each run key;
+    ``bad``: (line number, why) of the malformed ones; ``torn``: the file ends in a line without its
+    newline (a write cut off by a crash), which is not a row; ``size``: bytes up to the torn line.
+    """
+
+    header: list[str] | None
+    rows: tuple[tuple[int, list[str]], ...]
+    bad: tuple[tuple[int, str], ...]
+    torn: bool
+    size: int
+
+    def keys(self) -> set[str]:
+        return {cells[0] for _, cells in self.rows}
+
+
+def _not_sweep(path: Path, why: str) -> SweepFileError:
+    return SweepFileError(
+        f"{path} is not a sweep file ({why}); hierflat left it unchanged. Write the sweep to another file "
+        f"(out=... / -o) or move that file away",
+        path,
+    )
+
+
+def _scan(path: Path, raw: bytes, params: Sequence[str] | None = None, fingerprint: str | None = None) -> _Scan:
+    """Check a sweep file's bytes: header, then every row (cells, run key, status, duplicates).
+
+    With ``params``, the header must have those parameter columns; with ``fingerprint`` (of the base
+    scenario), every row's run key must be the key of its parameters.
+    """
+    if not raw:
+        return _Scan(None, (), (), False, 0)
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise _not_sweep(path, f"not UTF-8 text: byte {exc.start} is {raw[exc.start : exc.start + 1]!r}") from None
+    lines = text.split("\n")
+    tail = lines.pop()  # "" when the file ends with a newline
+    torn = bool(tail)
+    size = len(raw) - len(tail.encode("utf-8"))
+    if not lines:  # one line without its newline: a header cut off by a crash, or not a sweep file
+        if "run_key,scenario".startswith(tail) or tail.startswith("run_key,scenario,"):
+            return _Scan(None, (), (), True, 0)
+        raise _not_sweep(path, f"its only line is {tail[:60]!r}")
+    if "\0" in text:
+        raise _not_sweep(path, "it holds NUL bytes (a binary file)")
+    try:
+        header = next(csv.reader([lines[0]]))
+    except csv.Error as exc:
+        raise _not_sweep(path, f"line 1 is not CSV: {exc}") from None
+    if len(header) < 3 or header[:2] != ["run_key", "scenario"] or "status" not in header:
+        raise _not_sweep(path, f"its first line is {lines[0][:80]!r}, not the header of a sweep file")
+    got = header[2 : header.index("status")]
+    if params is not None and got != list(params):
+        raise SweepFileError(
+            f"{path} holds another sweep (parameters {got}, this one sweeps {list(params)}); hierflat left it "
+            f"unchanged. Write to another file (out=... / -o) or delete it",
+            path,
+        )
+    statuses = set(_statuses())
+    i_status = header.index("status")
+    rows: list[tuple[int, list[str]]] = []
+    bad: list[tuple[int, str]] = []
+    first: dict[str, int] = {}
+    foreign = 0
+    for n, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue  # a blank line is no row (and no duplicate)
+        try:
+            cells = next(csv.reader([line]))
+        except csv.Error as exc:
+            bad.append((n, f"not CSV ({exc})"))
+            continue
+        if len(cells) != len(header):
+            more = "extra" if len(cells) > len(header) else "missing"
+            bad.append((n, f"{len(cells)} cells instead of {len(header)} ({more} cells)"))
+            continue
+        key = cells[0]
+        if len(key) != 16 or not set(key) <= _KEY_CHARS:
+            bad.append((n, f"{key[:20]!r} is not a run key"))
+            continue
+        if cells[i_status] not in statuses:
+            bad.append((n, f"unknown status {cells[i_status][:30]!r}"))
+            continue
+        if fingerprint is not None:
+            prm = {k: _parse_param(c) for k, c in zip(got, cells[2:i_status])}
+            if run_key(fingerprint, prm) != key:
+                foreign += 1
+                bad.append((n, "its run key is not the key of its parameters in this sweep (the row was edited, "
+                               "or comes from another base scenario)"))  # fmt: skip
+                continue
+        if key in first:
+            bad.append((n, f"a second row for run {key} (first on line {first[key]})"))
+            continue
+        first[key] = n
+        rows.append((n, cells))
+    if fingerprint is not None and foreign and not rows:
+        raise SweepFileError(
+            f"{path} holds a sweep of another base scenario: none of its {foreign} run keys matches this "
+            f"scenario with its parameters (the scenario or its file changed since). hierflat left it unchanged; "
+            f"write to another file (out=... / -o) or delete it",
+            path,
+        )
+    return _Scan(header, tuple(rows), tuple(bad), torn, size)
+
+
+def _bad_lines_text(path: Path, bad: Sequence[tuple[int, str]]) -> str:
+    shown = "; ".join(f"line {n}: {why}" for n, why in bad[:_LIST_LINES])
+    more = f"; and {len(bad) - _LIST_LINES} more" if len(bad) > _LIST_LINES else ""
+    return f"{path} has {len(bad)} malformed row{'s' if len(bad) != 1 else ''} ({shown}{more})"
+
+
+def _holder_of_lock(fd: int) -> tuple[int | None, str]:
+    """The process holding the flock of the file open on ``fd``, and its command line (Linux; else None)."""
+    try:
+        st = os.fstat(fd)
+        ident = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+        with open("/proc/locks", encoding="ascii", errors="replace") as fh:
+            for line in fh:
+                parts = line.split()
+                if "FLOCK" in parts and "->" not in parts and ident in parts:
+                    pid = int(parts[parts.index(ident) - 1])
+                    try:
+                        with open(f"/proc/{pid}/cmdline", "rb") as c:
+                            cmd = c.read().replace(b"\0", b" ").decode(errors="replace").strip()
+                    except OSError:
+                        cmd = ""
+                    return pid, cmd[:200]
+    except (OSError, ValueError, AttributeError):
+        pass
+    return None, ""
+
+
+class _Sheet:
+    """The sweep file, held under an exclusive lock while a sweep reads and appends to it.
+
+    :meth:`open` takes the lock without changing a byte; :meth:`scan` reads and checks the file;
+    :meth:`start` is the first write (after every check passed): it drops a torn last line, rewrites the
+    file without the rows to replace (atomically) and writes the header of a new file; :meth:`append`
+    writes complete lines with one ``write`` per batch.
     """
 
     def __init__(self, path: Path):
-        self.path = path
-        self._fh = None
-        self._writer = None
+        self.path = Path(path)
+        self._fd: int | None = None
         self._created = False
+        self.scanned: _Scan | None = None
 
+    # ------------------------------------------------------------------ lock
     def open(self) -> None:
+        if self.path.is_dir():
+            raise IsADirectoryError(21, "is a folder, not a file: give the sweep's CSV file", str(self.path))
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._created = not self.path.exists()
-        self._fh = open(self.path, "a", newline="", encoding="utf-8")
+        for _ in range(5):  # the file may be replaced (repaired) by the sweep holding it between open and lock
+            flags = os.O_RDWR | os.O_APPEND | getattr(os, "O_CLOEXEC", 0)
+            try:
+                fd = os.open(self.path, flags | os.O_CREAT | os.O_EXCL, 0o666)
+                created = True
+            except FileExistsError:
+                fd = os.open(self.path, flags)
+                created = False
+            if not self._lock(fd):
+                pid, cmd = _holder_of_lock(fd)
+                os.close(fd)
+                raise SweepLockedError(self.path, pid, cmd)
+            try:
+                same = os.path.samestat(os.fstat(fd), os.stat(self.path))
+            except FileNotFoundError:
+                same = False
+            if same:
+                self._fd, self._created = fd, created
+                return
+            os.close(fd)
+        raise SweepLockedError(self.path)  # pragma: no cover - replaced five times in a row: someone writes it
+
+    @staticmethod
+    def _lock(fd: int) -> bool:
         try:
             import fcntl
+        except ImportError:  # pragma: no cover - not POSIX: no lock
+            return True
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return False
+        except OSError as exc:  # pragma: no cover - a file system without locks: go on unlocked
+            import errno
 
-            fcntl.flock(self._fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except ImportError:  # pragma: no cover - not on POSIX: no lock
+            if exc.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS):
+                return True
+            raise
+        return True
+
+    # ------------------------------------------------------------------ read
+    def read(self) -> bytes:
+        assert self._fd is not None
+        os.lseek(self._fd, 0, os.SEEK_SET)
+        chunks = []
+        while True:
+            b = os.read(self._fd, 1 << 20)
+            if not b:
+                return b"".join(chunks)
+            chunks.append(b)
+
+    def scan(self, params: Sequence[str], fingerprint: str, repair: bool = False) -> _Scan:
+        """Check the file (nothing written); malformed rows are an error unless ``repair``."""
+        sc = _scan(self.path, self.read(), params, fingerprint)
+        if sc.bad and not repair:
+            lines = [n for n, _ in sc.bad]
+            raise SweepFileError(
+                f"{_bad_lines_text(self.path, sc.bad)}; hierflat left the file unchanged and did not resume, "
+                f"since their runs would be run again and appended. Delete those lines (their runs are then done "
+                f"again), or resume with repair=True (hierflat sweep --repair), which rewrites the file without "
+                f"them (atomically) and runs them again",
+                self.path,
+                lines,
+            )
+        self.scanned = sc
+        return sc
+
+    # ------------------------------------------------------------------ write
+    def start(self, columns: list[str], drop: set[int] = frozenset()) -> None:
+        """The first write: check the header, then drop a torn line / rewrite without lines ``drop``."""
+        assert self._fd is not None and self.scanned is not None
+        sc = self.scanned
+        if sc.header is not None and sc.header != columns:
+            raise SweepFileError(
+                f"{self.path} holds a sweep with other columns ({len(sc.header)}) than this one ({len(columns)}: "
+                f"the model's inputs and states differ); hierflat left it unchanged. Write to another file "
+                f"(out=... / -o) or delete it",
+                self.path,
+            )
+        drop = set(drop) | {n for n, _ in sc.bad}
+        if drop:
+            self._rewrite(drop, sc.size)
+        elif sc.torn:  # a write cut off by a crash: drop the partial line, keep every complete byte
+            os.ftruncate(self._fd, sc.size)
+        if sc.header is None:
+            self._write(self._text([columns]))
+
+    def _rewrite(self, drop: set[int], size: int) -> None:
+        """Replace the file by a copy without lines ``drop`` (1-based), atomically, keeping the lock."""
+        assert self._fd is not None
+        raw = self.read()[:size]
+        kept = [ln for n, ln in enumerate(raw.split(b"\n")[:-1], start=1) if n not in drop]
+        data = b"".join(ln + b"\n" for ln in kept)
+        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.repair")
+        flags = os.O_RDWR | os.O_APPEND | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
+        try:
+            tmp.unlink()
+        except FileNotFoundError:
             pass
-        except OSError:
-            self._fh.close()
-            self._fh = None
-            raise RuntimeError(f"another sweep is writing {self.path}; wait for it or write to another file") from None
+        fd = os.open(tmp, flags, 0o600)
+        try:
+            self._lock(fd)  # locked before it takes the file's name: no other sweep can take it
+            if hasattr(os, "fchmod"):  # the file keeps its permissions
+                os.fchmod(fd, os.fstat(self._fd).st_mode & 0o7777)
+            self._write(data, fd)
+            os.fsync(fd)
+            os.replace(tmp, self.path)
+        except BaseException:
+            os.close(fd)
+            tmp.unlink(missing_ok=True)
+            raise
+        os.close(self._fd)
+        self._fd = fd
 
-    def existing(self, params: list[str]) -> tuple[list[str] | None, set[str]]:
-        """Header and run keys of the complete rows already in the file."""
-        raw = self.path.read_bytes()
-        complete = raw if raw.endswith(b"\n") or not raw else raw[: raw.rfind(b"\n") + 1]
-        if len(complete) != len(raw):  # an interrupted write: drop the partial last line
-            with open(self.path, "r+b") as fh:
-                fh.truncate(len(complete))
-        reader = csv.reader(io.StringIO(complete.decode("utf-8")))
-        header = next(reader, None)
-        if header is None:
-            return None, set()
-        ok = len(header) > 2 and header[:2] == ["run_key", "scenario"] and "status" in header
-        if not ok or header[2 : header.index("status")] != list(params):
-            got = header[2 : header.index("status")] if ok else header[:4]
-            raise ValueError(
-                f"{self.path} holds another sweep (parameters {got}, this one sweeps {list(params)}); write to "
-                f"another file (out=...) or delete it"
-            )
-        return header, {row[0] for row in reader if len(row) == len(header)}
+    @staticmethod
+    def _text(cells: Sequence[Sequence[str]]) -> bytes:
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        for c in cells:
+            w.writerow(c)
+        return buf.getvalue().encode("utf-8")
 
-    def start(self, columns: list[str], header: list[str] | None) -> None:
-        if header is not None and header != columns:
-            raise ValueError(
-                f"{self.path} holds a sweep with other columns ({len(header)}) than this one ({len(columns)}: the "
-                f"model's inputs and states differ); write to another file (out=...) or delete it"
-            )
-        self._writer = csv.writer(self._fh, lineterminator="\n")
-        if header is None:
-            self._writer.writerow(columns)
-            self._fh.flush()
+    def _write(self, data: bytes, fd: int | None = None) -> None:
+        fd = self._fd if fd is None else fd
+        view = memoryview(data)
+        while view:  # one write() for the whole batch; a short write (a full disk) continues, then raises
+            n = os.write(fd, view)
+            view = view[n:]
 
     def append(self, cells: list[list[str]]) -> None:
-        for c in cells:
-            self._writer.writerow(c)
-        self._fh.flush()
+        """Append complete rows: one ``write`` of whole lines (a crash leaves at most a torn last line)."""
+        if cells:
+            self._write(self._text(cells))
 
     def close(self) -> None:
-        if self._fh is not None:
-            self._fh.close()
-            self._fh = None
-            if self._created and self.path.stat().st_size == 0:  # nothing was written: leave no file behind
-                self.path.unlink()
+        if self._fd is not None:
+            try:
+                empty = os.fstat(self._fd).st_size == 0
+            finally:
+                os.close(self._fd)
+                self._fd = None
+            if self._created and empty:  # nothing was written: leave no file behind
+                self.path.unlink(missing_ok=True)
+
+
+def _read_text(path) -> tuple[_Scan, str]:
+    """A sweep file's checked content (for reading it): malformed rows are an error naming their lines."""
+    path = Path(path)
+    raw = path.read_bytes()
+    sc = _scan(path, raw)
+    if sc.header is None:
+        raise SweepFileError(f"{path} holds no runs yet (it is empty); run the sweep first", path)
+    if sc.bad:
+        raise SweepFileError(
+            f"{_bad_lines_text(path, sc.bad)}. Delete those lines, or run the sweep again with repair=True "
+            f"(hierflat sweep --repair) to rewrite the file without them and run them again",
+            path,
+            [n for n, _ in sc.bad],
+        )
+    lines = raw[: sc.size].decode("utf-8").split("\n")
+    keep = {1} | {n for n, _ in sc.rows}
+    return sc, "".join(ln + "\n" for n, ln in enumerate(lines[:-1], start=1) if n in keep)
 
 
 _RESULT_COLUMNS = ("status", "error_type", "message", "architecture", "final_error", "max_error", "bound",
@@ -810,6 +1369,11 @@ def _cells(row: dict, scen_name: str, params: list[str], n_in: int, n_st: int) -
 def load_sweep(path):
     """A sweep file as a ``pandas.DataFrame`` (one row per run).
 
+    The file is checked first: a malformed row (a missing or extra cell, an
+    unknown status, a second row for one run) raises :class:`SweepFileError`
+    naming its line; a torn last line (a write cut off by a crash) is not a
+    row and is left out.
+
     Examples
     --------
     >>> df = load_sweep("sweep.csv")                           # doctest: +SKIP
@@ -817,7 +1381,8 @@ def load_sweep(path):
     """
     import pandas as pd
 
-    return pd.read_csv(path, keep_default_na=True)
+    _, text = _read_text(path)
+    return pd.read_csv(io.StringIO(text), keep_default_na=True)
 
 
 # =========================================================================== progress
@@ -876,6 +1441,9 @@ def sweep(
     seed: int = 0,
     chunk_size: int | None = None,
     cache: dict | None = None,
+    retries: int = DEFAULT_RETRIES,
+    repair: bool = False,
+    allow_import: bool = False,
 ) -> SweepResult:
     """Run a grid (or a random sample) of variations of a scenario; one CSV row per run.
 
@@ -894,7 +1462,8 @@ def sweep(
     out : path
         The CSV file.  Rows already in it (same base and parameters: same
         ``run_key``) are not run again; new rows are appended and flushed as
-        runs finish.
+        runs finish.  The file is checked before anything is written to it
+        (see the module documentation).
     scenario : str, optional
         Which scenario of the file ``base`` names.
     executor : {"auto", "batch", "processes", "dask"}
@@ -913,6 +1482,18 @@ def sweep(
     cache : dict, optional
         Reuse designs (models, linearizations, simulation functions) across
         calls, as for :meth:`Scenario.build`; it never changes results.
+    retries : int
+        Extra attempts of a batch of runs whose attempt failed for a reason
+        outside the runs (a dead worker, an ``OSError``, a ``MemoryError``, a
+        broken kernel cache); every batch in flight when a worker process dies
+        counts one failed attempt.  Default 2.
+    repair : bool
+        Rewrite a file with malformed rows without them (atomically) and run
+        them again, instead of refusing it.
+    allow_import : bool
+        With ``base`` a scenario file: accept ``model: "package.module:function"``
+        in it, as for :func:`hierflat.scenario.load_scenarios` (only for files
+        you trust).
 
     Returns
     -------
@@ -921,12 +1502,20 @@ def sweep(
     Raises
     ------
     ValueError
-        A bad grid (the message names the parameter), or a file holding
-        another sweep.
+        A bad grid (the message names the parameter).
+    SweepFileError
+        ``out`` is not a file of this sweep, or has malformed rows (a
+        ``ValueError``; the file is left unchanged).
     ScenarioError
         If the base scenario itself does not build.
-    RuntimeError
-        If another sweep is writing ``out``.
+    SweepLockedError
+        If another sweep is writing ``out`` (a ``RuntimeError``).
+    SweepInfrastructureError
+        Runs kept failing for a reason outside them after ``retries`` (a
+        ``RuntimeError``); the rows that finished are in the file.
+    SweepInterrupted
+        Ctrl-C (a ``KeyboardInterrupt``); the rows that finished are in the
+        file, pending runs were cancelled and worker processes stopped.
 
     Examples
     --------
@@ -951,7 +1540,9 @@ def sweep(
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     if chunk_size is not None and (isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1):
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
-    base = _resolve_base(base, scenario)
+    if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
+        raise ValueError(f"retries must be an integer >= 0 (extra attempts of a failed batch), got {retries!r}")
+    base = _resolve_base(base, scenario, allow_import=allow_import)
     runs = expand_grid(base, grid, samples, seed=seed)
     params = list(grid or {})
     path = Path(out)
@@ -960,20 +1551,27 @@ def sweep(
     sheet.open()
     try:
         return _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progress, chunk_size, cache,
-                             wall0)  # fmt: skip
+                             wall0, retries, repair)  # fmt: skip
     finally:
         sheet.close()
 
 
-def _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progress, chunk_size, cache, wall0):
+def _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progress, chunk_size, cache, wall0,
+                  retries, repair):  # fmt: skip
     """The body of :func:`sweep`, with the file locked."""
     path = sheet.path
-    header, done = sheet.existing(params)
+    fp = _base_fingerprint(base)
+    scanned = sheet.scan(params, fp, repair=repair)
+    header = scanned.header
+    # rows of an older hierflat that recorded an infrastructure failure as a result: run again
+    stale = {n for n, cells in scanned.rows if _infra_row(dict(zip(header, cells)))} if header else set()
+    done = {cells[0] for n, cells in scanned.rows if n not in stale}
+    replaced = len(stale) + len(scanned.bad)
     pending = [(k, p) for k, p in runs if k not in done]
     skipped = len(runs) - len(pending)
     if executor == "auto":
         executor = "dask" if scheduler is not None else ("batch" if len(pending) <= AUTO_BATCH_LIMIT else "processes")
-    if not pending:  # a finished sweep: nothing to build or run
+    if not pending:  # a finished sweep: nothing to build, run or write
         return SweepResult(path, len(runs), skipped, 0, 0, executor, time.perf_counter() - wall0)
     # names for the columns: the base scenario's plant
     cache = {} if cache is None else cache
@@ -999,7 +1597,8 @@ def _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progr
             _noise_for(spec, built0.simulate_kwargs["noise"])
         except (ValueError, TypeError) as exc:
             raise ValueError(f"grid parameters {sorted(spec)}: {exc}") from None
-    sheet.start(_columns(params, inputs, states), header)
+    # the first write, once everything was checked
+    sheet.start(_columns(params, inputs, states), drop=stale)
 
     # group by design (everything but the run-level parameters), keep the grid's order within a group
     groups: dict[str, tuple[dict, list]] = {}
@@ -1008,7 +1607,7 @@ def _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progr
         gk = json.dumps(_plain(design), sort_keys=True, default=str)
         groups.setdefault(gk, (design, []))[1].append((k, p))
 
-    counts = {"failed": 0, "done": 0}
+    counts = {"failed": 0, "done": 0, "retried": 0}
     bar = _Progress(len(pending), progress)
     n_in, n_st = len(inputs), len(states)
 
@@ -1018,57 +1617,151 @@ def _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progr
         counts["failed"] += sum(r["status"] != "ok" for r in rows)
         bar.update(len(rows))
 
+    def stopped(cause: str, attempts: int) -> SweepInfrastructureError:
+        return SweepInfrastructureError(path, skipped + counts["done"], len(runs), cause, attempts)
+
+    nworkers = workers or os.cpu_count() or 1
+    if executor == "batch":
+        size = chunk_size or 256
+    else:
+        size = chunk_size or max(8, min(256, math.ceil(len(pending) / (4 * nworkers))))
+    tasks = [
+        {
+            "name": base.name,
+            "data": None,
+            "source": base.source,
+            "allow_import": bool(getattr(base, "allow_import", False)),
+            "design": design,
+            "runs": members[a : a + size],
+            "cache_key": fp,
+        }  # fmt: skip
+        for design, members in groups.values()
+        for a in range(0, len(members), size)
+    ]
     try:
         if executor == "batch":
-            size = chunk_size or 256
-            for design, members in groups.values():
-                for a in range(0, len(members), size):
-                    _run_group(base, design, members[a : a + size], cache, threads=None, on_rows=write)
+            _run_here(base, tasks, cache, write, retries, counts, stopped)
         else:
-            nworkers = workers or os.cpu_count() or 1
-            size = chunk_size or max(8, min(256, math.ceil(len(pending) / (4 * nworkers))))
             data = base.to_dict()
-            ckey = _base_fingerprint(base)
-            tasks = [
-                {
-                    "name": base.name,
-                    "data": data,
-                    "source": base.source,
-                    "design": design,
-                    "runs": members[a : a + size],
-                    "cache_key": ckey,
-                }  # fmt: skip
-                for design, members in groups.values()
-                for a in range(0, len(members), size)
-            ]
+            for t in tasks:
+                t["data"] = data
             if executor == "processes":
-                _run_processes(tasks, nworkers, write)
+                _run_processes(tasks, nworkers, write, retries, counts, stopped)
             else:
-                _run_dask(tasks, scheduler, write)
+                _run_dask(tasks, scheduler, write, retries, counts, stopped)
+    except KeyboardInterrupt as exc:
+        if isinstance(exc, SweepInterrupted):
+            raise
+        raise SweepInterrupted(path, skipped + counts["done"], len(runs)) from None
     finally:
         bar.close()
     wall = time.perf_counter() - wall0
-    return SweepResult(path, len(runs), skipped, counts["done"], counts["failed"], executor, wall)
+    return SweepResult(path, len(runs), skipped, counts["done"], counts["failed"], executor, wall,
+                       counts["retried"], replaced)  # fmt: skip
 
 
-def _run_processes(tasks, nworkers: int, write) -> None:
+def _run_here(base, tasks, cache, write, retries: int, counts: dict, stopped) -> None:
+    """The batch executor: each task in this process, retried when an attempt fails outside its runs."""
+    for t in tasks:
+        attempt = 1
+        while True:
+            try:
+                _run_group(base, t["design"], t["runs"], cache, threads=None, on_rows=write)
+                break
+            except _InfraFailure as exc:
+                if attempt > retries:
+                    raise stopped(exc.cause, attempt) from exc
+                attempt += 1
+                counts["retried"] += len(t["runs"])
+
+
+def _spawn_blocked():
+    """A context in which new processes start with SIGINT blocked (they inherit the mask; POSIX)."""
+    import contextlib
+    import signal
+
+    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - Windows
+        return contextlib.nullcontext()
+
+    @contextlib.contextmanager
+    def blocked():
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            yield
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+    return blocked()
+
+
+def _stop_pool(pool) -> None:
+    """Cancel what a process pool has not started and terminate its workers now (Ctrl-C, an error)."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        try:
+            proc.terminate()
+        except (OSError, ValueError, AttributeError):  # pragma: no cover - already gone
+            pass
+    deadline = time.monotonic() + 2.0
+    for proc in procs:
+        try:
+            proc.join(max(0.0, deadline - time.monotonic()))
+            if proc.is_alive():
+                proc.kill()
+                proc.join(1.0)
+        except (OSError, ValueError, AttributeError):  # pragma: no cover - already gone
+            pass
+
+
+def _submit(pool, live: dict, tasks, i: int) -> None:
+    with _spawn_blocked():  # a worker started now never sees the terminal's Ctrl-C: this process stops it
+        live[pool.submit(_run_task, tasks[i])] = i
+
+
+def _run_processes(tasks, nworkers: int, write, retries: int, counts: dict, stopped) -> None:
+    """Local worker processes; a pool whose worker died is replaced and the runs in flight run again."""
     import concurrent.futures as cf
     import multiprocessing as mp
 
     # spawn: a clean interpreter per worker (forking a process whose OpenMP pool is running is unsafe)
     ctx = mp.get_context("spawn")
-    with cf.ProcessPoolExecutor(max_workers=nworkers, mp_context=ctx) as pool:
-        futures = {pool.submit(_run_task, t): t for t in tasks}
-        for fut in cf.as_completed(futures):
-            t = futures[fut]
-            try:
-                rows = fut.result()
-            except Exception as exc:  # a worker died: record its runs, go on
-                rows = [_error_row(k, p, exc, 0.0) for k, p in t["runs"]]
-            write(rows)
+    attempts = [1] * len(tasks)
+    todo = list(range(len(tasks)))
+    while todo:
+        with _spawn_blocked():  # workers never see the terminal's Ctrl-C: this process stops them
+            pool = cf.ProcessPoolExecutor(max_workers=min(nworkers, len(todo)), mp_context=ctx,
+                                          initializer=_worker_init, initargs=(os.getpid(),))  # fmt: skip
+        try:
+            live: dict = {}
+            for i in todo:
+                _submit(pool, live, tasks, i)
+            todo, broken = [], False
+            while live:
+                finished, _ = cf.wait(list(live), return_when=cf.FIRST_COMPLETED)
+                for fut in finished:
+                    i = live.pop(fut)
+                    try:
+                        rows = fut.result()
+                    except Exception as exc:  # never a result: retry the task, or stop
+                        broken = broken or isinstance(exc, cf.BrokenExecutor)
+                        if attempts[i] > retries:
+                            raise stopped(_describe(exc), attempts[i]) from exc
+                        attempts[i] += 1
+                        counts["retried"] += len(tasks[i]["runs"])
+                        if broken:
+                            todo.append(i)  # to a new pool, once every task in flight has come back
+                        else:
+                            _submit(pool, live, tasks, i)
+                        continue
+                    write(rows)
+        except BaseException:
+            _stop_pool(pool)
+            raise
+        pool.shutdown(wait=True)
 
 
-def _run_dask(tasks, scheduler, write) -> None:
+def _run_dask(tasks, scheduler, write, retries: int, counts: dict, stopped) -> None:
     try:
         import distributed
     except ImportError:  # pragma: no cover - an optional dependency
@@ -1077,15 +1770,33 @@ def _run_dask(tasks, scheduler, write) -> None:
         ) from None
     own = not isinstance(scheduler, distributed.Client)
     client = distributed.Client(scheduler) if own else scheduler
+    live: dict = {}
     try:
-        futures = [client.submit(_run_task, t, pure=False) for t in tasks]
-        by_key = {f.key: t for f, t in zip(futures, tasks)}
-        for fut in distributed.as_completed(futures):
+        attempts = [1] * len(tasks)
+        for i, t in enumerate(tasks):
+            live[client.submit(_run_task, t, pure=False)] = i
+        queue = distributed.as_completed(list(live))
+        for fut in queue:
+            i = live.pop(fut)
             try:
                 rows = fut.result()
-            except Exception as exc:  # a worker died or the task failed: record its runs, go on
-                rows = [_error_row(k, p, exc, 0.0) for k, p in by_key[fut.key]["runs"]]
+            except Exception as exc:  # a lost worker, a cancelled task, an OSError in the task: never a result
+                if attempts[i] > retries:
+                    raise stopped(_describe(exc), attempts[i]) from exc
+                attempts[i] += 1
+                counts["retried"] += len(tasks[i]["runs"])
+                again = client.submit(_run_task, tasks[i], pure=False)
+                live[again] = i
+                queue.add(again)
+                continue
             write(rows)
+    except BaseException:
+        if live:
+            try:
+                client.cancel(list(live))
+            except Exception:  # pragma: no cover - the scheduler is gone
+                pass
+        raise
     finally:
         if own:
             client.close()
@@ -1270,7 +1981,7 @@ def plot_sweep(path, out_png=None, *, x: str = "decay", y: str = "noise_magnitud
     ratio = (okr["max_error"] / okr["bound"]).to_numpy(dtype=float) if "bound" in okr else np.array([])
     ratio = ratio[np.isfinite(ratio)]
     counts = df["status"].value_counts().to_dict()
-    label = ", ".join(f"{k}: {counts[k]}" for k in _STATUSES if k in counts)
+    label = ", ".join(f"{k}: {counts[k]}" for k in _statuses() if k in counts)
     if ratio.size:
         ax1.hist(ratio, bins=min(50, max(5, ratio.size // 5)), color="tab:blue", alpha=0.8)
         ax1.axvline(1.0, color="tab:red", ls="--", label="bound (7)")
@@ -1381,16 +2092,30 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="a Dask scheduler address")
     parser.add_argument("--workers", type=int, default=None, help="worker processes for --executor processes")
     parser.add_argument("--chunk-size", type=int, default=None, help="runs per batch task")
+    parser.add_argument("--retries", type=int, default=DEFAULT_RETRIES, metavar="N",
+                        help="extra attempts of runs that failed for a reason outside them: a dead worker, a "
+                             f"permission or disk error, ... (default {DEFAULT_RETRIES}); never written as "
+                             "rows")  # fmt: skip
+    parser.add_argument("--repair", action="store_true",
+                        help="rewrite an output file with malformed rows without them (atomically) and run "
+                             "them again, instead of refusing it")  # fmt: skip
+    from .scenario import add_allow_import_argument
+
+    add_allow_import_argument(parser)
     parser.add_argument("--quiet", action="store_true", help="no progress line")
     return parser
 
 
 def cli_sweep(args: argparse.Namespace | Sequence[str] | None = None) -> int:
     """``hierflat sweep FILE [--scenario NAME] --grid KEY=VALUES ... [--samples N] [--out sweep.csv]
-    [--executor ...] [--scheduler tcp://...]``.
+    [--executor ...] [--scheduler tcp://...] [--retries N] [--repair] [--allow-import]``.
 
-    Returns 0 when the sweep completed (failed runs are rows, not errors),
-    2 for a bad grid or scenario.
+    Returns 0 when the sweep completed (failed runs are rows, not errors);
+    2 for a bad grid, scenario or output file (the file is left unchanged);
+    1 when another sweep holds the file, or runs kept failing for a reason
+    outside them (a dead worker, a permission or disk error) — the rows that
+    finished are kept; 130 after Ctrl-C, with the rows that finished kept.
+    Each error prints its cause and how to go on, never a traceback.
 
     Examples
     --------
@@ -1402,6 +2127,16 @@ def cli_sweep(args: argparse.Namespace | Sequence[str] | None = None) -> int:
         args = parser.parse_args(None if args is None else list(args))
     from .scenario import ScenarioError
 
+    def fail(msg: str, code: int) -> int:
+        print(f"hierflat sweep: error: {msg}", file=sys.stderr, flush=True)
+        return code
+
+    try:
+        import yaml
+
+        yaml_error: type | tuple = yaml.YAMLError
+    except ImportError:  # pragma: no cover - PyYAML is a dependency
+        yaml_error = ()
     try:
         grid = parse_grid(args.grid)
         if args.grid_file:
@@ -1414,10 +2149,25 @@ def cli_sweep(args: argparse.Namespace | Sequence[str] | None = None) -> int:
                 grid.setdefault(k, []).extend(v if isinstance(v, list) else [v])
         res = sweep(args.file, grid or None, args.samples, out=args.out, scenario=args.scenario,
                     executor=args.executor, scheduler=args.scheduler, workers=args.workers,
-                    progress=not args.quiet, seed=args.seed, chunk_size=args.chunk_size)  # fmt: skip
-    except (ValueError, ScenarioError, OSError) as exc:
-        print(f"hierflat sweep: error: {exc}", file=sys.stderr)
-        return 2
+                    progress=not args.quiet, seed=args.seed, chunk_size=args.chunk_size,
+                    retries=getattr(args, "retries", DEFAULT_RETRIES), repair=getattr(args, "repair", False),
+                    allow_import=getattr(args, "allow_import", False))  # fmt: skip
+    except KeyboardInterrupt as exc:
+        msg = str(exc) if isinstance(exc, SweepInterrupted) else "sweep interrupted; run the same command to resume"
+        print(f"hierflat sweep: {msg}", file=sys.stderr, flush=True)
+        return 130
+    except SweepLockedError as exc:
+        return fail(str(exc), 1)
+    except SweepInfrastructureError as exc:
+        return fail(str(exc), 1)
+    except (ValueError, ScenarioError) as exc:  # SweepFileError included: the file is unchanged
+        return fail(str(exc), 2)
+    except yaml_error as exc:
+        return fail(f"{args.grid_file} is not valid YAML ({exc}); fix the grid file", 2)
+    except OSError as exc:
+        where = f" ({exc.filename})" if exc.filename else ""
+        return fail(f"{exc.strerror or exc}{where}; check the path and its permissions (-o names the sweep file)",
+                    1 if isinstance(exc, PermissionError) else 2)  # fmt: skip
     print(res)
     return 0
 
