@@ -36,6 +36,7 @@ __all__ = [
     "MEMORY_LIMIT",
     "check_memory",
     "RTOL_MIN",
+    "RTOL_MAX",
     "DIVERGENCE_LIMIT_MAX",
     "MAX_STEPS",
 ]
@@ -127,6 +128,10 @@ def bound_held(status, max_bounded_error, bound):
 # --------------------------------------------------------------------------- solver options
 #: Smallest rtol accepted: about 100 machine epsilons (double precision cannot resolve less).
 RTOL_MIN = 100 * np.finfo(float).eps
+#: Largest rtol accepted.  Looser tolerances let the integration error swamp the closed loop's own
+#: behaviour (measured on a stable unicycle run: at rtol 0.1 it ends 1.7 m from the tight solution,
+#: at 0.2 it reports a singular-set crossing that the loop never makes; at 1e-2, 0.018 m).
+RTOL_MAX = 1e-2
 #: Largest divergence_limit accepted: beyond it, products of two states can overflow to inf
 #: before a run is stopped.
 DIVERGENCE_LIMIT_MAX = 1e150
@@ -158,9 +163,10 @@ def check_solver_options(rtol, atol, max_step=math.inf, divergence_limit=1e6) ->
     Parameters
     ----------
     rtol : float
-        Relative tolerance, ``RTOL_MIN <= rtol < 1`` (about 2.2e-14 to 1): an
-        rtol of 1 or more allows 100% error per step, so a stable loop could be
-        reported as diverged; below RTOL_MIN double precision cannot meet it.
+        Relative tolerance, ``RTOL_MIN <= rtol <= RTOL_MAX`` (about 2.2e-14 to
+        1e-2): a looser rtol lets the integration error decide the status (a
+        stable loop reported as diverged or singular); below RTOL_MIN double
+        precision cannot meet it.
     atol : float
         Absolute tolerance, finite and > 0 (0 would make the error norm divide
         by zero where a state is 0).
@@ -182,17 +188,19 @@ def check_solver_options(rtol, atol, max_step=math.inf, divergence_limit=1e6) ->
     TypeError
         A value that is not a real number.
     """
-    r = _real("rtol", rtol, f"{RTOL_MIN:.3g} <= rtol < 1")
-    if not (RTOL_MIN <= r < 1.0):
-        hint = (
-            "double precision cannot meet a tighter tolerance: use rtol >= 1e-13"
-            if 0 < r < RTOL_MIN
-            else "an rtol of 1 or more allows 100% error per step (a stable loop can then be reported as "
-            "diverged); typical values are 1e-6 to 1e-10"
-            if r >= 1.0
-            else "it must be positive"
-        )
-        raise ValueError(f"rtol = {r!r} is outside {RTOL_MIN:.3g} <= rtol < 1: {hint}")
+    rng = f"{RTOL_MIN:.3g} <= rtol <= {RTOL_MAX:g}"
+    r = _real("rtol", rtol, rng)
+    if not (RTOL_MIN <= r <= RTOL_MAX):
+        if 0 < r < RTOL_MIN:
+            hint = "double precision cannot meet a tighter tolerance: use rtol >= 1e-13"
+        elif r > RTOL_MAX:
+            hint = (
+                "so loose a tolerance lets the integration error decide the status (a stable loop reported as "
+                "diverged or singular; rtol >= 1 allows 100% error per step); typical values are 1e-6 to 1e-10"
+            )
+        else:
+            hint = "it must be positive"
+        raise ValueError(f"rtol = {r!r} is outside {rng}: {hint}")
     a = _real("atol", atol, "finite and > 0")
     if not (0.0 < a < math.inf):
         raise ValueError(
