@@ -337,3 +337,22 @@ def test_a_model_name_with_a_newline_stays_in_a_comment(uni, tmp_path):
     assert hits and all(ln.lstrip().startswith("#") for ln in hits)
     exec(compile(src.split("import math", 1)[0], "<header>", "exec"), {})  # the header is comments only
     assert not marker.exists()
+
+
+def test_a_noise_sample_that_throws_the_measured_state_across_is_a_crossing_at_that_instant(uni):
+    """The measured speed changes sign at a sample instant (a new noise draw): both engines stop there."""
+    ctl = _ctl(uni, [6.0, 0.0])
+    plant = catalog.unicycle()
+    x0 = [0.0, 0.0, 0.0, 0.1]
+    nz = UniformNoise(0.3, rate=10.0, seed=0)
+    breaks, off = noise_schedule(nz, 4, 0.0, 10.0, np.array([True] * 4))
+    kw = dict(noise=nz, noise_on_compensator=True)
+    runs = [simulate(plant, ctl, x0, (0.0, 10.0), method=m, **kw) for m in ENGINES]
+    out = simulate_batch(plant, [RunSpec(ctl, x0, noise=nz)], (0.0, 10.0), noise_on_compensator=True)
+    for res in runs:
+        assert res.status is Status.SINGULAR and res.t_stop == breaks[1] and res.t[-1] == breaks[1]
+        v = res.state("v")
+        assert np.all((v[:-1] + off[0, 3]) * (x0[3] + off[0, 3]) > 0)  # measured v kept its sign until then
+        assert (v[-1] + off[1, 3]) * (x0[3] + off[0, 3]) < 0  # and the draw at t = 0.1 flips it
+        assert not res.bound_held
+    assert out.status[0] is Status.SINGULAR and out.t_stop[0] == breaks[1] and not out.bound_held[0]
