@@ -52,10 +52,13 @@ def main() -> None:
     kb10 = 1e5 * np.array([-2.13, -0.41, -0.0281, -0.0007])
     scenarios = {
         "two-level, lambda=3": TwoLevelController(
-            lin, simulation_function(sys12, ab, decay=3.0, K=np.kron(np.eye(3), kb3[None, :])), plan
+            lin, simulation_function(sys12, ab, decay=3.0, K=np.kron(np.eye(3), kb3[None, :]), R="min_gamma"), plan
         ),
         "three-level, lambda=10": ThreeLevelController(
-            lin, simulation_function(sys12, ab, decay=10.0, K=np.kron(np.eye(3), kb10[None, :])), plan, [40, 70, 50, 12]
+            lin,
+            simulation_function(sys12, ab, decay=10.0, K=np.kron(np.eye(3), kb10[None, :]), R="min_gamma"),
+            plan,
+            [40, 70, 50, 12],
         ),
     }
     T = np.linspace(0.0, 20.0, 2001)

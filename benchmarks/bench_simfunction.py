@@ -58,7 +58,7 @@ def main(repeat: int = 15) -> None:
     print(f"{'case':<52s} {'median [ms]':>12s} {'gamma/|v|':>12s} {'cert':>5s}")
     t_chain = {}
     for lam in (1.0, 3.0, 10.0, 20.0):
-        t, sf = median_time(lambda lam=lam: simulation_function(chain, ab_chain, decay=lam), repeat)
+        t, sf = median_time(lambda lam=lam: simulation_function(chain, ab_chain, decay=lam, R="min_gamma"), repeat)
         t_chain[lam] = t
         print(
             f"{f'4-chain synthesis, lambda={lam:g}':<52s} {1e3 * t:12.1f} {sf.gamma_gain:12.5g} "
@@ -67,18 +67,20 @@ def main(repeat: int = 15) -> None:
     t_ab, _ = median_time(lambda: abstract(quad), repeat)
     print(f"{'abstract(): Theorem 3, 12 states':<52s} {1e3 * t_ab:12.2f}")
     for lam in (3.0, 10.0):
-        t_split, sf = median_time(lambda lam=lam: simulation_function(quad, ab_quad, decay=lam), repeat)
+        t_split, sf = median_time(lambda lam=lam: simulation_function(quad, ab_quad, decay=lam, R="min_gamma"), repeat)
         print(
             f"{f'12-state quadrotor, split, lambda={lam:g}':<52s} {1e3 * t_split:12.1f} "
             f"{sf.gamma_gain:12.5g} {str(sf.certificate().passed):>5s}"
         )
-        t_three, sf3 = median_time(lambda lam=lam: simulation_function(quad, ab_quad_t1, decay=lam), repeat)
+        t_three, sf3 = median_time(
+            lambda lam=lam: simulation_function(quad, ab_quad_t1, decay=lam, R="min_gamma"), repeat
+        )
         print(
             f"{f'12-state, 3 distinct 4-state blocks, lambda={lam:g}':<52s} {1e3 * t_three:12.1f} "
             f"{sf3.gamma_gain:12.5g} {str(sf3.certificate().passed):>5s}"
         )
         t_whole, sfw = median_time(
-            lambda lam=lam: simulation_function(quad, ab_quad, decay=lam, split_blocks=False),
+            lambda lam=lam: simulation_function(quad, ab_quad, decay=lam, R="min_gamma", split_blocks=False),
             max(3, repeat // 3),
         )
         print(
@@ -91,7 +93,9 @@ def main(repeat: int = 15) -> None:
         )
     for lam, kb in KB_PAPER.items():
         K = np.kron(np.eye(3), kb[None, :])
-        t, sf = median_time(lambda lam=lam, K=K: simulation_function(quad, ab_quad, decay=lam, K=K), repeat)
+        t, sf = median_time(
+            lambda lam=lam, K=K: simulation_function(quad, ab_quad, decay=lam, R="min_gamma", K=K), repeat
+        )
         print(
             f"{f'12-state, paper K_b given (find M), lambda={lam:g}':<52s} {1e3 * t:12.1f} "
             f"{sf.gamma_gain:12.5g} {str(sf.certificate().passed):>5s}"

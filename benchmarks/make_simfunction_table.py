@@ -97,7 +97,7 @@ def paper_rows():
     for lam, kb in KB_PAPER.items():
         K = np.kron(np.eye(3), kb[None, :])
         alpha = float(np.max(np.linalg.eigvals(quad.A + quad.B @ K).real))
-        sf6 = simulation_function(quad, ab, decay=lam, K=K)
+        sf6 = simulation_function(quad, ab, decay=lam, K=K, R="min_gamma")
         sfp = simulation_function(quad, ab, decay=lam, K=K, R=R_PAPER[lam] * np.eye(3))
         sfz = simulation_function(quad, ab, decay=lam, K=K, R="zero_lag")
         for sf in (sf6, sfp, sfz):

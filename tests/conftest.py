@@ -35,10 +35,10 @@ def chains12():
 @pytest.fixture(scope="session")
 def paper_sf3(chains12):
     sys12, ab = chains12
-    return simulation_function(sys12, ab, decay=3.0, K=np.kron(np.eye(3), KB_LAMBDA3[None, :]))
+    return simulation_function(sys12, ab, decay=3.0, K=np.kron(np.eye(3), KB_LAMBDA3[None, :]), R="min_gamma")
 
 
 @pytest.fixture(scope="session")
 def paper_sf10(chains12):
     sys12, ab = chains12
-    return simulation_function(sys12, ab, decay=10.0, K=np.kron(np.eye(3), KB_LAMBDA10[None, :]))
+    return simulation_function(sys12, ab, decay=10.0, K=np.kron(np.eye(3), KB_LAMBDA10[None, :]), R="min_gamma")
