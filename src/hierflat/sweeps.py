@@ -116,7 +116,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping, MutableMapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -964,7 +964,58 @@ def _run_task(task: Mapping[str, Any]) -> list[dict]:
     if key not in _WORKER_CACHE and len(_WORKER_CACHE) >= 4:  # long-lived workers: keep the last few sweeps
         _WORKER_CACHE.pop(next(iter(_WORKER_CACHE)))
     cache = _WORKER_CACHE.setdefault(key, {})
+    if task.get("designs") and not cache:  # the base design, derived once by the sweep's process
+        import pickle
+
+        try:
+            cache.update(pickle.loads(task["designs"]))
+        except Exception:  # pragma: no cover - cannot be rebuilt here: derive it again
+            cache.clear()
     return _run_group(sc, task["design"], task["runs"], cache, threads=1)
+
+
+class _Recorder(MutableMapping):
+    """A design cache that records the entries a build used (to ship them to worker processes)."""
+
+    def __init__(self, inner: MutableMapping):
+        self.inner = inner
+        self.used: dict = {}
+
+    def __getitem__(self, key):
+        value = self.inner[key]
+        self.used[key] = value
+        return value
+
+    def __setitem__(self, key, value) -> None:
+        self.inner[key] = value
+        self.used[key] = value
+
+    def __delitem__(self, key) -> None:
+        del self.inner[key]
+        self.used.pop(key, None)
+
+    def __contains__(self, key) -> bool:
+        return key in self.inner
+
+    def __iter__(self):
+        return iter(self.inner)
+
+    def __len__(self) -> int:
+        return len(self.inner)
+
+
+def _ship(entries: Mapping) -> bytes | None:
+    """The base design's cache entries (model, linearization, simulation function) pickled for the workers.
+
+    They are deterministic functions of their keys, so a worker that receives them computes what it would
+    have derived itself (symbolically, in seconds), only sooner; None when they cannot be pickled.
+    """
+    import pickle
+
+    try:
+        return pickle.dumps(dict(entries), protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception:  # e.g. a user's model that does not pickle: the workers derive it
+        return None
 
 
 #: How often a worker process checks that the sweep's process is still alive (seconds).
@@ -1575,7 +1626,8 @@ def _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progr
         return SweepResult(path, len(runs), skipped, 0, 0, executor, time.perf_counter() - wall0)
     # names for the columns: the base scenario's plant
     cache = {} if cache is None else cache
-    built0 = base.build(cache)
+    used = _Recorder(cache)
+    built0 = base.build(used)
     inputs = tuple(built0.plant.input_names)
     states = tuple(built0.plant.state_names)
     names = list(built0.linearization.extended_system.state_names)
@@ -1642,9 +1694,9 @@ def _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progr
         if executor == "batch":
             _run_here(base, tasks, cache, write, retries, counts, stopped)
         else:
-            data = base.to_dict()
+            data, designs = base.to_dict(), _ship(used.used)
             for t in tasks:
-                t["data"] = data
+                t["data"], t["designs"] = data, designs
             if executor == "processes":
                 _run_processes(tasks, nworkers, write, retries, counts, stopped)
             else:
@@ -1755,10 +1807,10 @@ def _run_processes(tasks, nworkers: int, write, retries: int, counts: dict, stop
                             _submit(pool, live, tasks, i)
                         continue
                     write(rows)
+            pool.shutdown(wait=True)
         except BaseException:
             _stop_pool(pool)
             raise
-        pool.shutdown(wait=True)
 
 
 def _run_dask(tasks, scheduler, write, retries: int, counts: dict, stopped) -> None:
