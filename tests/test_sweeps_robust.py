@@ -253,6 +253,15 @@ def test_another_sweeps_file_with_a_torn_line_is_left_byte_identical(tmp_path, b
     assert out.read_bytes() == content
 
 
+def test_a_file_of_another_base_scenario_is_not_mixed_in(tmp_path, base, cache, reference):
+    out = tmp_path / "other_base.csv"
+    out.write_bytes(reference[0])
+    other = base.with_changes(t_span=[0.0, 1.5])  # same parameters, another scenario: other run keys
+    with pytest.raises(SweepFileError, match="holds a sweep of another base scenario"):
+        sweep(other, SMALL_GRID, out=out, progress=False, cache=cache)
+    assert out.read_bytes() == reference[0]
+
+
 def test_malformed_middle_rows_are_reported_by_line_and_never_duplicated(tmp_path, base, cache, reference):
     out = tmp_path / "bad.csv"
     lines = reference[0].decode().splitlines(keepends=True)
@@ -432,3 +441,53 @@ def test_workers_exit_when_the_sweep_process_is_killed(tmp_path):
     assert wait_gone(workers) == []  # ~300 MB each used to stay behind, running the queue
     n = data_lines(out)
     assert 1 <= n < 60 and len(load_sweep(out)) == n  # complete rows only; a torn line would not count
+
+
+# =========================================================================== command line
+_MODEL_MODULE = """
+import sympy as sp
+import hierflat as hf
+
+def double_integrator():
+    p, v, u = sp.symbols("p v u", real=True)
+    return hf.ControlAffineSystem(states=[p, v], inputs=[u], f=[v, 0], g=[[0], [1]], outputs=[p],
+                                  name="sweep test double integrator")
+"""
+
+_IMPORTING_SCENARIO = """
+scenarios:
+  di:
+    model: "sweep_test_models_hierflat:double_integrator"
+    architecture: two-level
+    decay: 1.0
+    x0: [0.1, 0.0]
+    t_span: [0.0, 1.0]
+    plan: {kind: straight_line, z0: [0], zf: [1]}
+    solver: {method: RK45, rtol: 1.0e-6, atol: 1.0e-8, t_eval: 11}
+"""
+
+
+def test_cli_passes_allow_import_repair_and_retries(tmp_path, monkeypatch, capsys):
+    (tmp_path / "sweep_test_models_hierflat.py").write_text(_MODEL_MODULE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    scen = tmp_path / "di.yaml"
+    scen.write_text(_IMPORTING_SCENARIO)
+    out = tmp_path / "di.csv"
+    argv = [str(scen), "--grid", "decay=1,2", "-o", str(out), "--quiet", "--executor", "batch"]
+    assert cli_sweep(argv) == 2  # a file naming 'module:function' is refused without the opt-in
+    err = capsys.readouterr().err
+    assert "--allow-import" in err and "Traceback" not in err and not out.exists()
+    assert cli_sweep([*argv, "--allow-import", "--retries", "0"]) == 0
+    assert "2 runs" in capsys.readouterr().out
+    rows = rows_of(out)
+    assert len(rows) == 2 and {r["status"] for r in rows.values()} == {"ok"}
+    content = out.read_bytes()
+    lines = content.splitlines(keepends=True)
+    out.write_bytes(lines[0] + lines[1].replace(b",ok,", b",ok,,", 1) + lines[2])  # line 2: an extra cell
+    assert cli_sweep([*argv, "--allow-import"]) == 2
+    err = capsys.readouterr().err
+    assert "line 2: " in err and "--repair" in err and "Traceback" not in err
+    assert cli_sweep([*argv, "--allow-import", "--repair"]) == 0
+    assert rows_of(out) == rows
+    assert cli_sweep([*argv, "--allow-import", "--retries", "-1"]) == 2
+    assert "retries must be an integer >= 0" in capsys.readouterr().err

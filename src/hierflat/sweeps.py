@@ -1111,6 +1111,7 @@ def _scan(path: Path, raw: bytes, params: Sequence[str] | None = None, fingerpri
         raise _not_sweep(path, f"its only line is {tail[:60]!r}")
     if "\0" in text:
         raise _not_sweep(path, "it holds NUL bytes (a binary file)")
+    lines = [ln[:-1] if ln.endswith("\r") else ln for ln in lines]  # a file saved with CRLF line ends
     try:
         header = next(csv.reader([lines[0]]))
     except csv.Error as exc:
