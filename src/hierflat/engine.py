@@ -516,9 +516,10 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                     nout += 1
                 if cross:
                     _dense(B, t, h, (tend - t) / h, ns, B_YT)
-                    oseg = _record(tend, nout, oseg, nseg, breaks, offsets, B, B_YT, ns, store, Y, W, UV, TT,
-                                   True)
-                    nout += 1
+                    if tend > t_rec:  # (a crossing at the step's start: that output is the crossing)
+                        oseg = _record(tend, nout, oseg, nseg, breaks, offsets, B, B_YT, ns, store, Y, W, UV, TT,
+                                       True)
+                        nout += 1
                     for i in range(ns):
                         B[B_Y + i] = B[B_YT + i]
                     t = tend

@@ -560,7 +560,7 @@ def simulate(
         method name (``"RK45"``, ``"DOP853"``, ``"LSODA"``, ...) runs the
         reference Python loop with that solver.
     rtol, atol : float
-        Integration tolerances: ``2.2e-14 <= rtol < 1`` (at least 100 machine
+        Integration tolerances: ``2.2e-14 <= rtol <= 1e-2`` (at least 100 machine
         epsilons) and ``atol > 0``, both finite (see
         :func:`hierflat.status.check_solver_options`).
     noise : ConstantBias, UniformNoise, GaussianNoise or None
@@ -774,7 +774,8 @@ def simulate(
                 ti += 1
             if cross:
                 s = dense(t_end)
-                keep(t_end, s)
+                if not out_t or t_end > out_t[-1]:  # (a crossing at the step's start: that output is it)
+                    keep(t_end, s)
                 code, t_stop = 4, t_end
                 break
             if bad.size:
