@@ -1,6 +1,6 @@
 """hierflat: hierarchical planning and control of flat systems via approximate simulation.
 
-The pipeline (see the README and ``../shared/GUIDE.md``)::
+The pipeline (see the README)::
 
     ControlAffineSystem --feedback_linearize--> Linearization (T, a, b, Brunovsky Σ1)
     Σ1 --abstract--> Abstraction Σ2 (Theorems 1, 3)
@@ -13,6 +13,7 @@ The pipeline (see the README and ``../shared/GUIDE.md``)::
 from . import models, noise, planning, scenario
 from .abstraction import Abstraction, AbstractionReport, abstract
 from .controllers import Interface, ThreeLevelController, TrackingLoop, TwoLevelController, hurwitz_gains
+from .design_file import DesignFileError, DesignVerificationError, load_design, save_design
 from .engine import BatchResult, RunSpec, simulate_batch
 from .errors import InfeasibleLMIError, ModelError, NotLinearizableError, SingularityError
 from .linearization import (
@@ -23,6 +24,7 @@ from .linearization import (
     prolong,
     relative_degrees,
 )
+from .models.catalog import register_model
 from .noise import ConstantBias, GaussianNoise, UniformNoise
 from .planning import (
     InfeasiblePlanError,
@@ -96,14 +98,15 @@ __all__ = [
     "ScenarioError",
     "load_scenarios",
     "run_file",
+    "register_model",
+    # designs persist: pickle for trusted transport, the design file (data only, verified on load) for exchange
+    "save_design",
+    "load_design",
+    "DesignFileError",
+    "DesignVerificationError",
     # errors
     "ModelError",
     "NotLinearizableError",
     "SingularityError",
     "InfeasibleLMIError",
 ]
-
-# designs persist: pickle for trusted transport, the design file (data only, verified on load) for exchange
-from .design_file import DesignFileError, DesignVerificationError, load_design, save_design  # noqa: E402
-
-__all__ += ["save_design", "load_design", "DesignFileError", "DesignVerificationError"]
