@@ -46,8 +46,9 @@ defaults:
     zf: [5, 7, 8]
   # R from eq. (6), the γ-minimising choice for the M found.  The paper's
   # printed R (119.868 I3 for λ = 3, 2.88e3 I3 for λ = 10) depends on an M it
-  # does not give and is not reproduced by any obvious M (see GUIDE §4); set
-  # R: 119.868 to use the printed value instead.
+  # does not give and is not reproduced by any obvious M (docs/simulation_functions.md
+  # tabulates both); set R: 119.868 to use the printed value instead.  Without
+  # an R, hierflat uses R: auto (zero_lag here: no steady lag behind the plan).
   R: min_gamma
   # No measurement noise in the nominal runs; see `noise` in hierflat.scenario
   # for the robustness sweeps of Section IV-B (constant, uniform, gaussian).
