@@ -383,9 +383,11 @@ def _wait_for_rows(proc, out: Path, n: int, timeout: float = 240.0) -> None:
     pytest.fail(f"no {n} rows in {out} while the sweep ran (exit {proc.poll()}): {err}")
 
 
-#: 300 runs of 20 s at 1 kHz noise, one per task: the queue takes far longer than the interrupt may (in this
-#: process the resume integrates them together, a few seconds).
-CTRL_C_GRID = {"noise_kind": ["uniform"], "noise_magnitude": [0.05], "noise_rate": [1000.0], "seed": list(range(300))}
+#: 600 runs of 20 s at 1 kHz noise, one per task: about 10 s of queue on two workers of an idle 2-core machine,
+#: twice the time the interrupt may take.
+N_CTRL_C = 600
+CTRL_C_GRID = {"noise_kind": ["uniform"], "noise_magnitude": [0.05], "noise_rate": [1000.0],
+               "seed": list(range(N_CTRL_C))}  # fmt: skip
 
 
 @linux_only
@@ -411,15 +413,15 @@ def test_ctrl_c_cancels_pending_runs_keeps_finished_rows_and_stops_the_workers(t
     assert "interrupted" in err and "run the same sweep again to resume" in err and "Traceback" not in err
     assert wait_gone(workers) == []  # no worker left behind
     done = rows_of(out)
-    assert 2 <= len(done) < 300
+    assert 2 <= len(done) < N_CTRL_C
     assert all(r["status"] == "ok" for r in done.values())
     assert len(load_sweep(out)) == len(done)
     # the resume completes the rest, no run twice
     base = load_scenarios("paper_quadrotor")["two_level"]
     res = sweep(base, CTRL_C_GRID, out=out, executor="batch", progress=False, cache=cache)
-    assert res.skipped == len(done) and res.computed == 300 - len(done)
+    assert res.skipped == len(done) and res.computed == N_CTRL_C - len(done)
     whole = rows_of(out)
-    assert len(whole) == 300 and all(whole[k] == v for k, v in done.items())
+    assert len(whole) == N_CTRL_C and all(whole[k] == v for k, v in done.items())
 
 
 @linux_only
