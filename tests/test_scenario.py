@@ -300,6 +300,8 @@ def with_entry(**changes) -> dict:
         (with_entry(decay=KeyError), r"scenarios\.s\.decay: missing required field; expected a positive number"),
         (with_entry(plan=KeyError), r"scenarios\.s\.plan: missing required field"),
         (with_entry(decy=3.0), r"scenarios\.s\.decy: unknown field; did you mean 'decay'\?"),
+        (with_entry(solver={"rtol": 0.5}), r"scenarios\.s\.solver: rtol = 0.5 is outside .* <= rtol <= 0.01"),
+        (with_entry(solver={"rtol": 1e-20}), r"scenarios\.s\.solver: rtol = 1e-20 is outside"),
         (
             with_entry(tracking_gains=[40, 70, 50, 12]),
             r"scenarios\.s\.tracking_gains: applies only to architecture: three-level",

@@ -137,6 +137,7 @@ from .models.catalog import ENTRY_POINT_GROUP, SHIPPED_MODELS, get_model, regist
 from .noise import ConstantBias, GaussianNoise, UniformNoise
 from .simfunction import SimulationFunction, simulation_function
 from .simulation import Result, simulate
+from .status import check_solver_options
 from .systems import ControlAffineSystem, LinearSystem
 
 __all__ = [
@@ -842,6 +843,10 @@ def _v_solver(at: _At, v):
             out[k] = _integer(a, x, minimum=2, form="a number of output times (integer >= 2) or null")
         else:
             out[k] = _number(a, x, positive=True)
+    try:  # the same ranges simulate() enforces, reported here with the field named
+        check_solver_options(out["rtol"], out["atol"], out.get("max_step"), out.get("divergence_limit", 1e6))
+    except (TypeError, ValueError) as exc:
+        raise at.error(str(exc)) from None
     return MappingProxyType(out)
 
 

@@ -670,7 +670,7 @@ def _map_section(doc, summary, out: Path, two, three, cache, st) -> None:
         }
     finite = np.concatenate([d["max_output_error"][np.isfinite(d["max_output_error"])] for d in data.values()])
     lo, hi = (float(np.log10(finite.min())), float(np.log10(finite.max()))) if finite.size else (0.0, 1.0)
-    marks = {"diverged": "D", "singular": "S", "attitude": "A", "error": "E"}
+    marks = {"diverged": "D", "singular": "S", "integrator_failed": "I", "attitude": "A", "error": "E"}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), squeeze=False)
     for ax, label in zip(axes[0], data):
         grid, whys = data[label]["max_output_error"], data[label]["why"]
