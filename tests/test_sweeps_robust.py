@@ -86,6 +86,14 @@ def children_of(pid: int) -> list[int]:
     return out
 
 
+def is_worker(pid: int) -> bool:
+    """Whether ``pid`` is a multiprocessing worker (not its resource tracker)."""
+    try:
+        return b"multiprocessing.spawn" in Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return False
+
+
 def running(pid: int) -> bool:
     """Whether ``pid`` is a live process (a zombie waiting to be reaped is not)."""
     try:
@@ -383,9 +391,9 @@ def _wait_for_rows(proc, out: Path, n: int, timeout: float = 240.0) -> None:
     pytest.fail(f"no {n} rows in {out} while the sweep ran (exit {proc.poll()}): {err}")
 
 
-#: 600 runs of 20 s at 1 kHz noise, one per task: about 10 s of queue on two workers of an idle 2-core machine,
-#: twice the time the interrupt may take.
-N_CTRL_C = 600
+#: 300 runs of 20 s at 1 kHz noise, one per task: about 6 s of queue on two workers of an idle 2-core machine,
+#: twice the time the workers may take to go after Ctrl-C (and longer on a busy one).
+N_CTRL_C = 300
 CTRL_C_GRID = {"noise_kind": ["uniform"], "noise_magnitude": [0.05], "noise_rate": [1000.0],
                "seed": list(range(N_CTRL_C))}  # fmt: skip
 
@@ -397,13 +405,16 @@ def test_ctrl_c_cancels_pending_runs_keeps_finished_rows_and_stops_the_workers(t
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
     try:
         _wait_for_rows(proc, out, 2)
-        workers = children_of(proc.pid)
-        assert len(workers) >= 2
+        children = children_of(proc.pid)
+        workers = [c for c in children if is_worker(c)]
+        assert len(workers) == 2
         proc.send_signal(signal.SIGINT)
+        # the old behaviour ran the whole queue on its workers before exiting
+        assert wait_gone(workers, timeout=3.0) == [], "workers still running 3 s after Ctrl-C: work not cancelled"
         try:
-            proc.wait(timeout=5)  # the old behaviour ran the whole queue before exiting
+            proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
-            pytest.fail("the sweep did not stop within seconds of Ctrl-C")
+            pytest.fail("the sweep did not exit within seconds of Ctrl-C")
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -411,7 +422,7 @@ def test_ctrl_c_cancels_pending_runs_keeps_finished_rows_and_stops_the_workers(t
     err = proc.stderr.read().decode()
     assert proc.returncode == 130, err
     assert "interrupted" in err and "run the same sweep again to resume" in err and "Traceback" not in err
-    assert wait_gone(workers) == []  # no worker left behind
+    assert wait_gone(children) == []  # nothing left behind (the resource tracker neither)
     done = rows_of(out)
     assert 2 <= len(done) < N_CTRL_C
     assert all(r["status"] == "ok" for r in done.values())
@@ -433,7 +444,7 @@ def test_workers_exit_when_the_sweep_process_is_killed(tmp_path):
     try:
         _wait_for_rows(proc, out, 1)
         workers = children_of(proc.pid)
-        assert len(workers) >= 2
+        assert sum(is_worker(c) for c in workers) == 2
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=30)
     finally:
