@@ -77,7 +77,10 @@ written as a row: a worker process that died (``BrokenProcessPool``, a lost
 Dask worker: ``KilledWorker``, ``CancelledError``, ``CommClosedError``), an
 ``OSError`` of any kind (``PermissionError``, a full disk, ...), a
 ``MemoryError``, an ``EOFError`` or a pickling error, an exception raised from
-inside the compiled-kernel cache, and Ctrl-C (``KeyboardInterrupt``).  The
+inside the compiled-kernel cache (:data:`INFRASTRUCTURE_ERRORS` lists the type
+names), and Ctrl-C (``KeyboardInterrupt``).  With worker processes or Dask, so
+is any exception that escapes a task: a run's own failures are caught inside
+the task and become its row, so what escapes is not a result.  The
 affected runs are retried (``retries=2`` more attempts by default; a broken
 process pool is replaced by a fresh one), and when a run still fails the sweep
 stops with :class:`SweepInfrastructureError`: the rows that finished stay in
