@@ -2,7 +2,7 @@
 
 Most tests use a tiny generated module (two ``@njit(cache=True)`` functions, a
 fraction of a second to compile) and a populated cache root copied per test;
-three tests go through ``hierflat.simulate(method="compiled")`` on a double
+two tests go through ``hierflat.simulate(method="compiled")`` on a double
 integrator.  Tests run as root in CI, and root ignores permission bits, so a
 read-only cache is simulated at the one function that writes, and another
 user's folder through the uid the checks compare with (``_cache._euid``); a
@@ -485,15 +485,17 @@ def test_engine_warm_start_and_corrupt_entries_through_simulate(engine_cache, tm
 
     key = Path(mod.__file__).stem
     pyc = root / "kernels" / "__pycache__"
-    (nbi,) = pyc.glob(f"{key}.integrate-*.nbi")
-    (nbc,) = pyc.glob(f"{key}.integrate_batch-*.nbc")
-    for path in (nbi, nbc):
+    for ext in ("nbi", "nbc"):  # the single-run kernel's index, then (once that is rebuilt) its data file
+        (path,) = pyc.glob(f"{key}.integrate-*.{ext}")
         path.write_bytes(path.read_bytes()[:100])
-    monkeypatch.setattr(_cache, "_LOADED", {})
-    plant, ctl, res, bat, msgs = _engine_runs()
-    assert len(msgs) == 2, msgs
-    assert str(nbi) in msgs[0] and str(nbc) in msgs[1] and all("corrupt" in m for m in msgs)
-    _assert_same_runs(res, bat, ref)
+        monkeypatch.setattr(_cache, "_LOADED", {})
+        plant, ctl = _design()
+        with pytest.warns(CacheWarning) as rec:
+            res = simulate(plant, ctl, X0, SPAN, method="compiled")
+        msgs = [str(w.message) for w in rec if issubclass(w.category, CacheWarning)]
+        assert len(msgs) == 1 and str(path) in msgs[0] and "is corrupt" in msgs[0], msgs
+        np.testing.assert_array_equal(res.x, ref[0].x)
+        assert res.rhs_evaluations == ref[0].rhs_evaluations
     monkeypatch.setattr(_cache, "_LOADED", {})
     _, _, res, bat, msgs = _engine_runs()  # rebuilt: clean again
     assert msgs == []
