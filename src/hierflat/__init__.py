@@ -15,7 +15,7 @@ from .abstraction import Abstraction, AbstractionReport, abstract
 from .controllers import Interface, ThreeLevelController, TrackingLoop, TwoLevelController, hurwitz_gains
 from .design_file import DesignFileError, DesignVerificationError, load_design, save_design
 from .engine import BatchResult, RunSpec, simulate_batch
-from .errors import InfeasibleLMIError, ModelError, NotLinearizableError, SingularityError
+from .errors import CacheWarning, InfeasibleLMIError, ModelError, NotLinearizableError, SingularityError
 from .linearization import (
     Linearization,
     LinearizationCheck,
@@ -109,4 +109,5 @@ __all__ = [
     "NotLinearizableError",
     "SingularityError",
     "InfeasibleLMIError",
+    "CacheWarning",
 ]

@@ -78,6 +78,8 @@ import uuid
 import warnings
 from pathlib import Path
 
+from .errors import CacheWarning
+
 __all__ = ["CacheWarning", "cache_root", "cache_dir", "folder_problem", "file_problem", "load_module"]
 
 _LOCK = threading.Lock()
@@ -87,15 +89,6 @@ _O_READ = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 
 _O_WRITE = (
     os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
 )  # fmt: skip
-
-
-class CacheWarning(UserWarning):
-    """The kernel cache was refused or could not be used, or one of its entries was corrupt.
-
-    The message names the folder or file and how to fix it; the run itself goes
-    on (compiling in memory, or rebuilding the entry) and its results are the
-    same as with a healthy cache.
-    """
 
 
 def cache_root() -> Path:

@@ -13,6 +13,7 @@ __all__ = [
     "InfeasibleLMIError",
     "ModelError",
     "CodegenMismatchError",
+    "CacheWarning",
 ]
 
 
@@ -99,3 +100,12 @@ class CodegenMismatchError(ArithmeticError):
         self.code_value = code_value
         self.reference_value = reference_value
         self.code = code
+
+
+class CacheWarning(UserWarning):
+    """The kernel cache was refused or could not be used, or one of its entries was corrupt.
+
+    The message names the folder or file and how to fix it; the run itself goes
+    on (compiling in memory, or rebuilding the entry) and its results are the
+    same as with a healthy cache.
+    """
