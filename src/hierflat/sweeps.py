@@ -1080,9 +1080,6 @@ class _Scan:
     torn: bool
     size: int
 
-    def keys(self) -> set[str]:
-        return {cells[0] for _, cells in self.rows}
-
 
 def _not_sweep(path: Path, why: str) -> SweepFileError:
     return SweepFileError(
