@@ -19,3 +19,17 @@ def test_readme_python_block_runs(capsys):
     import matplotlib.pyplot as plt
 
     plt.close("all")
+
+
+def test_readme_registered_model_runs_through_a_scenario(capsys):
+    """The README's user-model example: registered from Python, named by a scenario (1/p² in its input map)."""
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    blocks = [b for b in re.findall(r"```python\n(.*?)```", text, flags=re.S) if "register_model" in b]
+    assert len(blocks) == 1
+    ns: dict = {}
+    exec(compile(blocks[0], "README.md", "exec"), ns)
+    out = capsys.readouterr().out
+    assert "two-level run: ok at t = 3" in out and "held: True" in out
+    sys = ns["maglev"]()
+    # the generated dynamics agree with the model's 1/p² term: v' = g − k u / (m p²)
+    assert abs(sys.dynamics([0.01, 0.0], [2.0])[1] - (9.81 - 1e-4 * 2.0 / (0.05 * 0.01**2))) < 1e-9
