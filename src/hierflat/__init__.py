@@ -38,7 +38,15 @@ from .planning import (
 from .scenario import Scenario, ScenarioError, load_scenarios, run_file
 from .simfunction import Certificate, SimulationFunction, certify_lemma1, simulation_function
 from .simulation import Result, Status, simulate
-from .sweeps import SweepResult, plot_sweep, sweep
+from .sweeps import (
+    SweepFileError,
+    SweepInfrastructureError,
+    SweepInterrupted,
+    SweepLockedError,
+    SweepResult,
+    plot_sweep,
+    sweep,
+)
 from .systems import ControlAffineSystem, LinearSystem, as_linear_system
 
 __version__ = "0.1.0"
@@ -92,6 +100,10 @@ __all__ = [
     "sweep",
     "SweepResult",
     "plot_sweep",
+    "SweepFileError",
+    "SweepInfrastructureError",
+    "SweepInterrupted",
+    "SweepLockedError",
     # scenarios (YAML)
     "scenario",
     "Scenario",
