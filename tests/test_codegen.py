@@ -232,12 +232,20 @@ def test_ill_conditioned_points_are_told_apart_from_bugs():
 
     ref = _Reference()
     dummies = [[x]]
-    expr = 1 / (x - 1)
     rng = np.random.default_rng(0)
-    near = ((1.0 + 1e-11,),)
-    far = ((2.0,),)
-    assert _ill_conditioned(ref, expr, dummies, near, ref.point([expr], dummies, near)[0], rng)
-    assert not _ill_conditioned(ref, expr, dummies, far, ref.point([expr], dummies, far)[0], rng)
+    pt = ((0.75,),)
+    lost = sp.sin(x + 10**20)  # in double, x + 1e20 == 1e20: no code can match the model here
+    fine = sp.sin(x + 1) / (x - 1) ** 2
+    assert _ill_conditioned(ref, lost, dummies, pt, ref.point([lost], dummies, pt)[0], rng)
+    assert not _ill_conditioned(ref, fine, dummies, pt, ref.point([fine], dummies, pt)[0], rng)
+    # such a model builds; its record says that nothing could be checked instead of raising or claiming a check
+    fn = compile_exprs([lost], [[x]], name="lost")
+    assert not fn.check.checked and fn.check.unchecked_entries == (0,)
+    assert "NOT checked: every entry is ill-conditioned" in str(fn.check)
+    both = compile_exprs([lost, fine], [[x]], name="both")  # the other entries are still checked
+    assert both.check.checked and both.check.unchecked_entries == (0,)
+    assert all(math.isnan(r[0]) and math.isfinite(r[1]) for r in both.check.reference)
+    assert "entries [0] NOT checked" in str(both.check)
 
 
 def test_reference_rejects_complex_and_infinite_points():

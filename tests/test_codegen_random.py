@@ -6,11 +6,12 @@ functions, Abs, sign, atan2, rational and float constants) are put in random
 small models (vectors and matrices, one or two argument groups), compiled, and
 each code path -- the scalar kernel, the batch kernel on a ``(k, n)`` array and
 the :func:`~hierflat.codegen.kernel_source` text (what numba compiles) run as
-plain Python -- is compared with ``sympy.evalf(30)`` of the expression at random
+plain Python -- is compared with sympy's 30-digit value of the expression at random
 points where the model is real and finite.
 
-The reference here is sympy's own ``evalf`` (adaptive precision), independent of
-the evaluator hierflat uses for its build-time check.
+The reference here is sympy's own arithmetic (substitution of 30-digit Floats,
+then ``evalf``), independent of the evaluator hierflat uses for its build-time
+check.
 
 ``derandomize=True`` and no example database: CI runs the same 200 models on
 every run and machine, so a failure is reproducible from the log alone (the
@@ -47,21 +48,33 @@ constants = st.one_of(
 )
 
 
+def _safe(build):
+    """``build`` for ``map``; a construction sympy refuses (Float 0.0 divisor, nan comparison) gives nan, filtered."""
+
+    def run(t):
+        try:
+            return build(t)
+        except (ZeroDivisionError, OverflowError, ValueError, TypeError):
+            return sp.nan
+
+    return run
+
+
 def _extend(children):
     two = st.tuples(children, children)
     return st.one_of(
-        two.map(lambda t: t[0] + t[1]),
-        two.map(lambda t: t[0] - t[1]),
-        two.map(lambda t: t[0] * t[1]),
-        two.map(lambda t: t[0] / t[1]),
-        st.tuples(children, st.sampled_from(EXPONENTS)).map(lambda t: t[0] ** t[1]),
-        st.tuples(children, children, st.sampled_from(EXPONENTS)).map(lambda t: t[0] / t[1] ** t[2]),
-        st.tuples(st.sampled_from(FUNCS), children).map(lambda t: t[0](t[1])),
+        two.map(_safe(lambda t: t[0] + t[1])),
+        two.map(_safe(lambda t: t[0] - t[1])),
+        two.map(_safe(lambda t: t[0] * t[1])),
+        two.map(_safe(lambda t: t[0] / t[1])),
+        st.tuples(children, st.sampled_from(EXPONENTS)).map(_safe(lambda t: t[0] ** t[1])),
+        st.tuples(children, children, st.sampled_from(EXPONENTS)).map(_safe(lambda t: t[0] / t[1] ** t[2])),
+        st.tuples(st.sampled_from(FUNCS), children).map(_safe(lambda t: t[0](t[1]))),
         st.tuples(st.sampled_from(POWERED), children, st.sampled_from([-3, -2, -1, 2, 3, 4])).map(
-            lambda t: t[0](t[1]) ** t[2]
+            _safe(lambda t: t[0](t[1]) ** t[2])
         ),
-        two.map(lambda t: -(t[0] ** 2) / (1 + t[1] ** 2)),
-        two.map(lambda t: sp.atan2(t[0], t[1])),
+        two.map(_safe(lambda t: -(t[0] ** 2) / (1 + t[1] ** 2))),
+        two.map(_safe(lambda t: sp.atan2(t[0], t[1]))),
     )
 
 
@@ -97,7 +110,7 @@ def models(draw):
 def _real_model(entries) -> bool:
     """No infinite or complex constants (a real model; (-2)**(1/3) is complex in sympy and in Python)."""
     for e in entries:
-        if e.has(sp.zoo, sp.nan, sp.oo, -sp.oo, sp.I):
+        if e.has(sp.zoo, sp.nan, sp.oo, -sp.oo, sp.I, sp.re, sp.im):  # re/im: sympy's complex parts, not printed
             return False
         for node in sp.preorder_traversal(e):
             if isinstance(node, sp.Expr) and not node.free_symbols and _real_finite(node.evalf(30)) is None:
@@ -106,30 +119,56 @@ def _real_model(entries) -> bool:
 
 
 def _real_finite(value) -> float | None:
+    """``value`` (a sympy number) as a float; None unless real and within what double precision represents."""
     try:
         c = complex(value)
+        magnitude = abs(sp.re(value)) if c.imag == 0.0 else None
     except (TypeError, ValueError):
         return None
-    if c.imag != 0.0 or not math.isfinite(c.real) or abs(c.real) > 1e300:
+    if magnitude is None or not math.isfinite(c.real) or magnitude > 1e300 or 0 < magnitude < 1e-300:
         return None
     return c.real
+
+
+def _sympy_value(expr, sub):
+    """sympy's value of ``expr`` at ``sub`` (30-digit Floats): exact substitution, then ``evalf(30)``.
+
+    Substituting first makes a vanishing denominator ``zoo`` (``evalf(subs=...)``
+    can return a finite number at an exact pole such as x/(x - 1) at x = 1).
+    """
+    return expr.xreplace(sub).evalf(30)
 
 
 def _subs(groups, point):
     return {s: sp.Float(float(v), 30) for grp, vals in zip(groups, point) for s, v in zip(grp, vals)}
 
 
-def _scale(expr, sub) -> float | None:
-    """Largest |value| of a subexpression at the point; None when one is not real and finite there."""
-    biggest = 0.0
+def _magnitudes(expr, sub) -> tuple[float, float] | None:
+    """Largest and smallest |value| of a subexpression at the point; None when one is not real and finite."""
+    biggest, smallest = 0.0, math.inf
     for node in sp.preorder_traversal(expr):
         if isinstance(node, sp.Basic) and node.is_Boolean:
             continue
-        val = _real_finite(node.evalf(30, subs=sub))
+        val = _real_finite(_sympy_value(node, sub))
         if val is None:
             return None
-        biggest = max(biggest, abs(val))
-    return biggest
+        biggest, smallest = max(biggest, abs(val)), min(smallest, abs(val))
+    return biggest, smallest
+
+
+def _scale(expr, sub) -> float | None:
+    """Largest |value| of a subexpression at the point; None when one is not real and finite there."""
+    mags = _magnitudes(expr, sub)
+    return None if mags is None else mags[0]
+
+
+def _cannot_evaluate_in_double(expr, sub) -> bool:
+    """A subexpression is complex, out of double range, or smaller than the rounding of the largest one."""
+    mags = _magnitudes(expr, sub)
+    return mags is None or mags[1] < 1e-12 * mags[0]
+
+
+_LARGEST_EXACT = 1e12  # intermediates beyond this keep < 1e-4 absolute precision in double
 
 
 def _agrees(code: float, ref: float, scale: float = 0.0) -> bool:
@@ -174,16 +213,16 @@ def test_every_code_path_equals_sympy(model, raw_points):
     compared = 0
     for k, point in enumerate(points):
         sub = _subs(groups, point)
-        refs = [_real_finite(e.evalf(30, subs=sub)) for e in entries]
+        refs = [_real_finite(_sympy_value(e, sub)) for e in entries]
         if any(r is None for r in refs):
             continue
         try:
             scalar = np.asarray(fn(*[np.array(g) for g in point]), dtype=float).ravel()
             kern = _kernel_values(src, "random_kernel", point, len(entries))
         except (ValueError, ZeroDivisionError, OverflowError, TypeError):
-            # double-precision code cannot evaluate here: only acceptable where an
-            # intermediate value is complex or not finite (the model's result is real)
-            assert any(_scale(e, sub) is None for e in entries), f"code failed where all is real: {entries}"
+            # double-precision code cannot evaluate here: only acceptable where an intermediate value
+            # is complex, not finite, or lost in the rounding of a larger one (the model's result is real)
+            assert any(_cannot_evaluate_in_double(e, sub) for e in entries), f"code failed at {point}: {entries}"
             continue
         for i, (e, ref) in enumerate(zip(entries, refs)):
             for path, val in (("scalar", scalar[i]), ("batch", batch[k, i]), ("kernel", kern[i])):
@@ -191,7 +230,9 @@ def test_every_code_path_equals_sympy(model, raw_points):
                     compared += 1
                     continue
                 scale = _scale(e, sub)
-                if scale is None:  # complex or overflowing intermediate: double code may give nan there
+                if scale is None or scale > _LARGEST_EXACT:
+                    # a complex or overflowing intermediate (double code may give nan there), or one so
+                    # large that double rounding leaves under 1e-4 of absolute precision (sin(y + 1e20))
                     continue
                 assert _agrees(float(val), ref, scale), (
                     f"{path} code of entry {i} = {e} at {point}: {val!r}, sympy: {ref!r}\n{fn.source}"
@@ -228,7 +269,7 @@ def test_the_property_check_detects_the_old_printer(monkeypatch):
     expr = 3 / X**2
     src, _ = kernel_source([expr], [[X]], name="k")
     point = ((0.5,),)
-    ref = _real_finite(expr.evalf(30, subs=_subs([[X]], point)))
+    ref = _real_finite(_sympy_value(expr, _subs([[X]], point)))
     val = _kernel_values(src, "k", point, 1)[0]
     assert val == pytest.approx(3.0) and ref == pytest.approx(12.0)
     assert not _agrees(float(val), ref, _scale(expr, _subs([[X]], point)))

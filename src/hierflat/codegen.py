@@ -58,15 +58,21 @@ _MAX_DRAWS = 40
 _POSITIVE_AFTER = 12
 #: Digits of the reference evaluation.
 _REF_DIGITS = 30
-#: Relative perturbation of a point used to tell an ill-conditioned point from a bug.
-_PERTURB = 1e-12
-#: A point is ill-conditioned (rounding in double may legitimately exceed the
-#: tolerance) when perturbing its coordinates by a relative 1e-12 changes the
-#: model's value by more than 1e-7 (1 + |value|): a condition number above 1e5,
-#: at which the 1e-16 rounding of an intermediate result can grow past 1e-11.
-_ILL_CONDITIONED = 1e-7
-#: Largest magnitude of a reference value compared in double precision.
+#: Telling an ill-conditioned point from a bug (Monte Carlo arithmetic): where
+#: the code disagrees with the model, the model is evaluated again with every
+#: intermediate result multiplied by (1 + u * 1e-14), u uniform in [-1, 1] --
+#: about 100 times the rounding of one double operation.  If that moves the
+#: value by more than a tenth of the tolerance, rounding in double precision
+#: can legitimately reach the tolerance there (sin(x + 1e20), tan near a pole,
+#: cancellation of large terms), and the point is re-drawn instead of reported.
+#: A printing error at a point whose evaluation condition number is below
+#: about 1e4 is always reported.
+_MC_NOISE = 1e-14
+_ILL_CONDITIONED = 0.1 * CHECK_TOL
+#: Magnitudes of reference values (final and intermediate) double precision
+#: represents without overflow or loss to underflow; points outside are re-drawn.
 _MAX_MAGNITUDE = 1e300
+_MIN_MAGNITUDE = 1e-300
 #: Integers beyond this (and rationals with such a numerator or denominator) are
 #: printed as float literals: numba cannot type larger integer literals, and
 #: Python converts them to the same (correctly rounded) double anyway.
@@ -139,7 +145,7 @@ class CodeCheck:
     points : tuple
         The check points: ``points[k][g]`` is the tuple of values of argument
         group ``g`` at point ``k``.  Empty when no point was found where the
-        model is real and finite; then nothing was checked.
+        model is real and finite; then nothing was checked (``checked`` is False).
     reference : tuple
         ``reference[k]`` is the flattened value of the expressions at point
         ``k`` (30-digit evaluation, rounded to double).
@@ -150,12 +156,16 @@ class CodeCheck:
         The bound ``max_error`` had to stay below (:data:`CHECK_TOL`).
     rejected : int
         Draws rejected because the model was complex, infinite or undefined
-        there, the code could not evaluate it in double precision, or the point
-        was ill-conditioned.
+        there, or the code could not evaluate it in double precision.
     against : str
         ``"expressions"`` (compared with a fresh high-precision evaluation of
         the sympy expressions) or ``"recorded"`` (compared with the reference
         values recorded when the function was built, as after unpickling).
+    unchecked_entries : tuple of int
+        Entries compared at no point: where an entry is so ill-conditioned at
+        a point that double rounding may reach the tolerance, it is left out
+        there (its ``reference`` is nan) and the other entries are still
+        compared.
     """
 
     function: str
@@ -166,21 +176,27 @@ class CodeCheck:
     tolerance: float
     rejected: int
     against: str
+    unchecked_entries: tuple[int, ...] = ()
 
     @property
     def checked(self) -> bool:
-        """True when the code was compared with the model at one point or more."""
-        return bool(self.points)
+        """True when the code was compared with the model, for one entry or more at one point or more."""
+        return any(not math.isnan(v) for ref in self.reference for v in ref)
 
     def __str__(self) -> str:
         if not self.checked:
-            return (
-                f"{self.function}: generated code NOT checked: no point found in {self.rejected} draws "
-                f"where the model is real and finite"
+            why = (
+                f"every entry is ill-conditioned at the {len(self.points)} point(s) found"
+                if self.points
+                else f"no point found in {self.rejected} draws where the model is real and finite"
             )
+            return f"{self.function}: generated code NOT checked: {why}"
+        left = (
+            f"; entries {list(self.unchecked_entries)} NOT checked (ill-conditioned)" if self.unchecked_entries else ""
+        )
         return (
             f"{self.function}: {'/'.join(self.paths)} code equals the model at {len(self.points)} point(s) "
-            f"(max error {self.max_error:.1e} <= {self.tolerance:.0e}, against {self.against})"
+            f"(max error {self.max_error:.1e} <= {self.tolerance:.0e}, against {self.against}){left}"
         )
 
 
@@ -576,9 +592,9 @@ class _Reference:
     It walks the expression tree itself (shared subexpressions once per point)
     in a private :mod:`mpmath` context, so neither mpmath's global precision
     nor any printer is involved.  Node types it does not know are evaluated
-    by sympy (``evalf`` with 30 digits) after substitution.  A complex or
-    infinite intermediate value rejects the point (double-precision code could
-    not evaluate it either).
+    by sympy (``evalf`` with 30 digits) after substitution.  A complex,
+    infinite, overflowing or underflowing intermediate value rejects the point
+    (double-precision code could not evaluate it either).
     """
 
     def __init__(self) -> None:
@@ -594,15 +610,19 @@ class _Reference:
             sp.Max: max, sp.Min: min,
         }  # fmt: skip
 
-    def point(self, flat, dummies, point) -> list[float] | None:
-        """Values of ``flat`` at ``point`` rounded to double, or None where one is not real and finite."""
+    def point(self, flat, dummies, point, noise: np.random.Generator | None = None) -> list[float] | None:
+        """Values of ``flat`` at ``point`` rounded to double, or None where one is not real and finite.
+
+        With ``noise``, every intermediate result except the arguments and
+        integers is multiplied by ``1 + u * _MC_NOISE`` (u uniform in [-1, 1]).
+        """
         ctx = self.ctx
         sub = {d: ctx.mpf(v) for dgrp, vals in zip(dummies, point) for d, v in zip(dgrp, vals)}
         memo: dict = {}
         out = []
         try:
             for e in flat:
-                v = self._eval(e, sub, memo)
+                v = self._eval(e, sub, memo, noise)
                 if isinstance(v, bool) or not isinstance(v, ctx.mpf) or not ctx.isfinite(v):
                     return None
                 f = float(v)
@@ -613,21 +633,23 @@ class _Reference:
             return None
         return out
 
-    def _eval(self, e, sub, memo):
+    def _eval(self, e, sub, memo, noise=None):
         v = memo.get(e)
         if v is None:
-            v = self._node(e, sub, memo)
+            v = self._node(e, sub, memo, noise)
             if not isinstance(v, bool):
                 if isinstance(v, self.ctx.mpc):
                     if v.imag != 0:
                         raise _Invalid
                     v = v.real
-                if not self.ctx.isfinite(v):
-                    raise _Invalid
+                if not self.ctx.isfinite(v) or abs(v) > _MAX_MAGNITUDE or (v and abs(v) < _MIN_MAGNITUDE):
+                    raise _Invalid  # double-precision code would overflow, or flush to zero, here
+                if noise is not None and not (e.is_Symbol or (e.is_Integer and abs(e.p) <= _MAX_INT_LITERAL)):
+                    v = v * (1 + self.ctx.mpf(_MC_NOISE * noise.uniform(-1.0, 1.0)))
             memo[e] = v
         return v
 
-    def _node(self, e, sub, memo):
+    def _node(self, e, sub, memo, noise):
         ctx = self.ctx
         if e.is_Symbol:
             return sub[e]
@@ -645,27 +667,27 @@ class _Reference:
             return bool(e)
         args = e.args
         if e.is_Add:
-            return ctx.fsum([self._eval(a, sub, memo) for a in args])
+            return ctx.fsum([self._eval(a, sub, memo, noise) for a in args])
         if e.is_Mul:
-            return ctx.fprod([self._eval(a, sub, memo) for a in args])
+            return ctx.fprod([self._eval(a, sub, memo, noise) for a in args])
         if e.is_Pow:
-            return ctx.power(self._eval(args[0], sub, memo), self._eval(args[1], sub, memo))
+            return ctx.power(self._eval(args[0], sub, memo, noise), self._eval(args[1], sub, memo, noise))
         f = self.funcs.get(e.func)
         if f is not None:
-            return f(*[self._eval(a, sub, memo) for a in args])
+            return f(*[self._eval(a, sub, memo, noise) for a in args])
         if isinstance(e, sp.Piecewise):
             for value, cond in args:
-                if self._eval(cond, sub, memo):
-                    return self._eval(value, sub, memo)
+                if self._eval(cond, sub, memo, noise):
+                    return self._eval(value, sub, memo, noise)
             raise _Invalid
         if e.is_Relational:
-            return _relation(e.rel_op, self._eval(args[0], sub, memo), self._eval(args[1], sub, memo))
+            return _relation(e.rel_op, self._eval(args[0], sub, memo, noise), self._eval(args[1], sub, memo, noise))
         if isinstance(e, sp.And):
-            return all(self._eval(a, sub, memo) for a in args)
+            return all(self._eval(a, sub, memo, noise) for a in args)
         if isinstance(e, sp.Or):
-            return any(self._eval(a, sub, memo) for a in args)
+            return any(self._eval(a, sub, memo, noise) for a in args)
         if isinstance(e, sp.Not):
-            return not self._eval(args[0], sub, memo)
+            return not self._eval(args[0], sub, memo, noise)
         return self._sympy(e, sub)
 
     def _sympy(self, e, sub):
@@ -680,20 +702,18 @@ class _Reference:
 
 
 def _errors(values: np.ndarray, ref: Sequence[float]) -> np.ndarray:
-    """``|value - ref| / (1 + |ref|)``, infinite where the code gave a non-finite number."""
+    """``|value - ref| / (1 + |ref|)``, infinite where the code gave a non-finite number, 0 where ref is nan."""
     ref = np.asarray(ref, dtype=float)
     with np.errstate(all="ignore"):
         err = np.abs(values - ref) / (1.0 + np.abs(ref))
-    return np.where(np.isfinite(values), err, np.inf)
+    err = np.where(np.isfinite(values), err, np.inf)
+    return np.where(np.isnan(ref), 0.0, err)  # nan: an entry excluded at this point
 
 
 def _ill_conditioned(reference: _Reference, expr, dummies, point, ref: float, rng: np.random.Generator) -> bool:
-    """Whether ``expr`` is too sensitive at ``point`` for double-precision code to meet the tolerance."""
+    """Whether rounding-sized changes of the intermediate results of ``expr`` at ``point`` reach the tolerance."""
     for _ in range(2):
-        pert = tuple(
-            tuple(v * (1.0 + _PERTURB * s) for v, s in zip(vals, rng.choice([-1.0, 1.0], len(vals)))) for vals in point
-        )
-        r = reference.point([expr], dummies, pert)
+        r = reference.point([expr], dummies, point, noise=rng)
         if r is None or abs(r[0] - ref) > _ILL_CONDITIONED * (1.0 + abs(ref)):
             return True
     return False
@@ -760,6 +780,17 @@ def _check_model(
 
     rng = np.random.default_rng(_seed(seed_text) if seed is None else [int(seed), _seed(seed_text)])
     reference = _Reference()
+
+    def compare(path: str, values: np.ndarray, point: _Point, ref: list[float]) -> float:
+        """Largest error over the compared entries; an ill-conditioned entry is excluded (ref[i] = nan)."""
+        err = _errors(values, ref)
+        for i in np.flatnonzero(err > CHECK_TOL):
+            if not _ill_conditioned(reference, flat[i], dummies, point, ref[i], rng):
+                raise fail(path, int(i), point, values[i], ref[i])
+            ref[i] = math.nan
+            err[i] = 0.0
+        return float(err.max(initial=0.0))
+
     points: list[_Point] = []
     refs: list[list[float]] = []
     worst = 0.0
@@ -773,42 +804,32 @@ def _check_model(
         if ref is None:
             rejected += 1
             continue
-        ok, err = _compare_point(reference, flat, dummies, point, ref, point_paths, rng, fail)
-        if ok is None:  # the code could not evaluate in double precision where the model is finite
+        try:
+            outputs = {path: run(point) for path, run in point_paths.items()}
+        except (ArithmeticError, ValueError, TypeError) as exc:
+            # The code cannot evaluate this point in double precision where the model is finite:
+            # legitimate where an entry is ill-conditioned here (log(cos(x)**2 + sin(x)**2 - 1 + 1e-18)
+            # takes the log of a rounding error), suspicious otherwise.
             rejected += 1
-            code_failure = err
+            if not any(_ill_conditioned(reference, e, dummies, point, r, rng) for e, r in zip(flat, ref)):
+                code_failure = exc
             continue
-        if not ok:  # ill-conditioned here
-            rejected += 1
-            continue
-        worst = max(worst, err)
+        worst = max([worst] + [compare(path, values, point, ref) for path, values in outputs.items()])
         points.append(point)
         refs.append(ref)
     if not points and code_failure is not None:
         raise CodegenMismatchError(
             f"generated code of {name!r} raised {type(code_failure).__name__}: {code_failure} at every check "
-            f"point where its sympy expression is real and finite ({rejected} draws).  This is a bug in "
-            f"hierflat's code generation or an expression that double precision cannot evaluate there; "
-            f"please report it with the model.",
+            f"point where its sympy expression and all its intermediate values are real, well-conditioned "
+            f"and within the range of double precision ({rejected} draws).  This is a bug in hierflat's "
+            f"code generation, not in your model: please report it with the model.",
             function=name,
         )
     for path, run in batch_paths.items():
-        if not points:
-            break
-        values = run(points)
-        keep = []
-        for k, (point, ref) in enumerate(zip(points, refs)):
-            err = _errors(values[k], ref)
-            i = int(np.argmax(err))
-            if err[i] > CHECK_TOL:
-                if _ill_conditioned(reference, flat[i], dummies, point, ref[i], rng):
-                    rejected += 1
-                    continue
-                raise fail(path, i, point, values[k][i], ref[i])
-            worst = max(worst, float(err[i]))
-            keep.append(k)
-        points = [points[k] for k in keep]
-        refs = [refs[k] for k in keep]
+        if points:
+            values = run(points)
+            for k, (point, ref) in enumerate(zip(points, refs)):
+                worst = max(worst, compare(path, values[k], point, ref))
     return CodeCheck(
         function=name,
         paths=tuple(point_paths) + tuple(batch_paths),
@@ -818,25 +839,13 @@ def _check_model(
         tolerance=CHECK_TOL,
         rejected=rejected,
         against="expressions",
+        unchecked_entries=_unchecked(refs, len(flat)),
     )
 
 
-def _compare_point(reference, flat, dummies, point, ref, paths, rng, fail):
-    """(True, max error) when all paths agree, (False, _) at an ill-conditioned point, (None, exc) when code fails."""
-    worst = 0.0
-    for path, run in paths.items():
-        try:
-            values = run(point)
-        except (ArithmeticError, ValueError, TypeError) as exc:
-            return None, exc
-        err = _errors(values, ref)
-        i = int(np.argmax(err))
-        if err[i] > CHECK_TOL:
-            if _ill_conditioned(reference, flat[i], dummies, point, ref[i], rng):
-                return False, 0.0
-            raise fail(path, i, point, values[i], ref[i])
-        worst = max(worst, float(err[i]))
-    return True, worst
+def _unchecked(refs: Sequence[Sequence[float]], size: int) -> tuple[int, ...]:
+    """Entries not compared at any point (excluded as ill-conditioned everywhere, or no point at all)."""
+    return tuple(i for i in range(size) if all(math.isnan(r[i]) for r in refs))
 
 
 def _check_recorded(fn: CompiledFunction) -> CodeCheck:
@@ -865,6 +874,7 @@ def _check_recorded(fn: CompiledFunction) -> CodeCheck:
         tolerance=CHECK_TOL,
         rejected=0,
         against="recorded",
+        unchecked_entries=chk.unchecked_entries,
     )
 
 

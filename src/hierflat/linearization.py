@@ -396,8 +396,12 @@ class LinearizationCheck:
 
     @property
     def code_verified(self) -> bool:
-        """True when the generated code was compared with the expressions, at a point or more each, and agreed."""
-        return bool(self.code_checks) and not self.code_errors and all(c.checked for c in self.code_checks)
+        """True when every entry of the generated code was compared with its expression and agreed."""
+        return (
+            bool(self.code_checks)
+            and not self.code_errors
+            and all(c.checked and not c.unchecked_entries for c in self.code_checks)
+        )
 
     @property
     def ok(self) -> bool:
