@@ -15,7 +15,14 @@ from .abstraction import Abstraction, AbstractionReport, abstract
 from .controllers import Interface, ThreeLevelController, TrackingLoop, TwoLevelController, hurwitz_gains
 from .design_file import DesignFileError, DesignVerificationError, load_design, save_design
 from .engine import BatchResult, RunSpec, simulate_batch
-from .errors import CacheWarning, InfeasibleLMIError, ModelError, NotLinearizableError, SingularityError
+from .errors import (
+    CacheWarning,
+    CodegenMismatchError,
+    InfeasibleLMIError,
+    ModelError,
+    NotLinearizableError,
+    SingularityError,
+)
 from .linearization import (
     Linearization,
     LinearizationCheck,
@@ -121,5 +128,6 @@ __all__ = [
     "NotLinearizableError",
     "SingularityError",
     "InfeasibleLMIError",
+    "CodegenMismatchError",
     "CacheWarning",
 ]
