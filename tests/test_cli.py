@@ -231,6 +231,15 @@ def test_environment_errors_print_cause_and_fix(tmp_path, capsys, monkeypatch, e
     _assert_clean_error(code, capsys.readouterr().err, *needles)
 
 
+def test_a_failing_scenario_is_reported_on_stderr(tmp_path, capsys):
+    """A scenario that fails to build exits 1 and says so on stderr, not only in the report (even with --quiet)."""
+    f = tmp_path / "s.yaml"
+    f.write_text(SMALL.replace("prolong: auto", "prolong: {w1: 5}"))
+    code = main(["run", str(f), "--out", str(tmp_path / "out"), "--quiet"])
+    _assert_clean_error(code, capsys.readouterr().err, "1 of 1 scenario(s) failed", "report.md")
+    assert code == 1
+
+
 def test_yaml_error_from_a_sweep_grid_file(tmp_path, capsys):
     grid = tmp_path / "grid.yaml"
     grid.write_text("decay: [1, 2\n")

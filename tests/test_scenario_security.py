@@ -269,6 +269,42 @@ def test_opt_in_still_refuses_stdlib_builtins_and_internals_before_importing(tmp
     assert (mod in sys.modules) == was_loaded  # nothing was imported
 
 
+@pytest.mark.parametrize(
+    ("ref", "params"),
+    [
+        ("sympy:sympify", "{{a: \"__import__('os').system('touch {sentinel}')\"}}"),
+        ("sympy.parsing.sympy_parser:parse_expr", "{{s: \"__import__('os').system('touch {sentinel}')\"}}"),
+        ("yaml:unsafe_load", "{{stream: \"!!python/object/apply:os.system ['touch {sentinel}']\"}}"),
+        ("pandas:read_pickle", "{{filepath_or_buffer: '{sentinel}.pkl'}}"),
+        ("numpy:load", "{{file: '{sentinel}.npy', allow_pickle: true}}"),
+    ],
+)
+def test_opt_in_refuses_libraries_that_evaluate_text_or_unpickle(tmp_path, ref, params):
+    """--allow-import means "functions of my own package", not sympify or yaml.unsafe_load."""
+    sentinel = tmp_path / "sentinel"
+    f = _write(tmp_path, SCENARIO.format(model=f'"{ref}"', params=params.format(sentinel=sentinel)))
+    with pytest.raises(ScenarioError, match="is a library, not a model package"):
+        load_scenarios(f, allow_import=True)
+    with pytest.raises(ScenarioError):
+        run_file(f, tmp_path / "out", stream=None, keep_going=True, allow_import=True)
+    assert not sentinel.exists()
+
+
+def test_opt_in_refuses_a_library_function_re_exported_by_a_user_module(tmp_path, monkeypatch):
+    pkg = tmp_path / "reexport_pkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("from sympy import sympify as build\n", encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    sentinel = tmp_path / "sentinel"
+    f = _write(
+        tmp_path,
+        SCENARIO.format(model='"reexport_pkg:build"', params=f"{{a: \"__import__('os').system('touch {sentinel}')\"}}"),
+    )
+    with pytest.raises(ScenarioError, match="a function of the library 'sympy'"):
+        load_scenarios(f, allow_import=True)
+    assert not sentinel.exists()
+
+
 def test_a_file_cannot_opt_itself_in(tmp_path):
     f = _write(
         tmp_path,

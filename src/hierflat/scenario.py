@@ -440,6 +440,20 @@ _HOW_TO_REGISTER = (
 )
 
 
+#: Libraries (top-level import names) that hold no user models but have functions that evaluate text,
+#: unpickle data or run commands (sympify, parse_expr, yaml.unsafe_load, pandas.read_pickle, ...): refused
+#: as ``module:function`` targets even with the opt-in.  hierflat's own dependencies and common tooling.
+LIBRARIES_REFUSED = frozenset(
+    {
+        "sympy", "mpmath", "numpy", "scipy", "pandas", "yaml", "_yaml", "matplotlib", "cvxpy", "clarabel",
+        "control", "numba", "llvmlite", "dask", "distributed", "cloudpickle", "dill", "joblib", "hypothesis",
+        "pytest", "_pytest", "pip", "setuptools", "pkg_resources", "_distutils_hack", "IPython", "jinja2",
+        "markupsafe", "fsspec", "torch", "jax", "jaxlib", "tensorflow", "numexpr", "sklearn", "skimage", "PIL",
+        "lxml", "requests", "urllib3", "paramiko", "fabric", "invoke", "plumbum", "sh", "pexpect", "psutil",
+    }
+)  # fmt: skip
+
+
 def _refuse_import_target(at: _At, mod_name: str, fn_name: str) -> None:
     """Refuse, before anything is imported, targets a scenario file may never name even with the opt-in."""
     parts = mod_name.split(".")
@@ -449,6 +463,12 @@ def _refuse_import_target(at: _At, mod_name: str, fn_name: str) -> None:
             f"refusing to import {mod_name}:{fn_name}: {top!r} is part of Python's standard library or its builtins, "
             f"which hold no models but can run commands, read or delete files; name a registered model, or a "
             f"function of your own package"
+        )
+    if top in LIBRARIES_REFUSED:
+        raise at.error(
+            f"refusing to import {mod_name}:{fn_name}: {top!r} is a library, not a model package, and some of its "
+            f"functions evaluate text or unpickle data (sympify, yaml.unsafe_load, ...); name a function of your "
+            f"own package that returns a ControlAffineSystem, or register one"
         )
     private = [p for p in (*parts, fn_name) if p.startswith("_")]
     if private:
@@ -513,6 +533,11 @@ def _resolve_model(at: _At, ref: str, allow_import: bool = False) -> Callable[..
         raise at.error(
             f"refusing {ref!r}: it is {mod_of_fn}.{fn.__qualname__}, a function of the standard library; name a "
             f"model function"
+        )
+    if mod_of_fn.split(".")[0] in LIBRARIES_REFUSED:  # a library function re-exported by the named module
+        raise at.error(
+            f"refusing {ref!r}: it is {mod_of_fn}.{fn.__qualname__}, a function of the library "
+            f"{mod_of_fn.split('.')[0]!r}, not a model function; name a function of your own package"
         )
     return fn
 
@@ -2065,8 +2090,10 @@ def add_allow_import_argument(parser: argparse.ArgumentParser) -> argparse.Argum
     parser.add_argument(
         "--allow-import",
         action="store_true",
-        help="let the file name model functions as 'package.module:function' (imported and called; only for "
-        "files you trust; the standard library and builtins are refused even so). Default: registered models only",
+        help="let the file name model functions as 'package.module:function': the module is imported and the "
+        "function called with the file's model_params, so this runs code the file names -- use it only for files "
+        "you trust. The standard library, builtins, private modules and common libraries (sympy, yaml, numpy, "
+        "pandas, ...) are refused even so. Default: registered models only",
     )
     return parser
 
@@ -2117,4 +2144,10 @@ def cli_run(args: argparse.Namespace | Sequence[str] | None = None) -> int:
         f"wrote {out}/report.md and {len(results)} figure(s) ({time.perf_counter() - t0:.1f} s)"
         + (f"; {failed} scenario(s) failed, see the report" if failed else "")
     )
+    if failed:
+        print(
+            f"hierflat: error: {failed} of {n_all} scenario(s) failed to build or run\n"
+            f"  fix: read the error of each in {out}/report.md (and <scenario>.json there)",
+            file=sys.stderr,
+        )
     return 1 if failed else 0
