@@ -537,3 +537,10 @@ def test_read_yaml_applies_the_same_bounds(tmp_path):
         read_yaml(_write(tmp_path, BILLION_LAUGHS, "grid.yaml"))
     with pytest.raises(ScenarioError, match="YAML tag"):
         read_yaml(_write(tmp_path, "decay: !!python/tuple [1, 2]\n", "grid.yaml"))
+
+
+def test_utf16_file_is_named_as_such(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_bytes(SCENARIO.format(model="unicycle", params="{}").encode("utf-16"))
+    with pytest.raises(ScenarioError, match="UTF-16 or UTF-32 encoded text.*save it as UTF-8"):
+        load_scenarios(f)

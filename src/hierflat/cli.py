@@ -154,7 +154,9 @@ def _explain(exc: BaseException) -> tuple[str, str, int] | None:
         yaml_error = ()
     text = str(exc) or type(exc).__name__
     if isinstance(exc, ScenarioError):
-        return text, "correct the field named above in the scenario file (see `hierflat run --help`)", EXIT_INPUT
+        from .scenario import scenario_error_fix
+
+        return text, f"{scenario_error_fix(exc)} (see `hierflat run --help`)", EXIT_INPUT
     if isinstance(exc, UnicodeError):
         return (
             f"a file is not UTF-8 text ({text})",

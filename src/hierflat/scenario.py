@@ -1304,6 +1304,10 @@ def _read_text(path: Path, label: str) -> str:
             f"{label} is larger than {MAX_FILE_BYTES // 1024} KiB, far more than a scenario file needs; "
             f"is it the right file? Split it into several scenario files"
         )
+    if raw[:2] in (b"\xff\xfe", b"\xfe\xff") or raw[:4] in (b"\xff\xfe\x00\x00", b"\x00\x00\xfe\xff"):
+        raise ScenarioError(
+            f"{label} is UTF-16 or UTF-32 encoded text (it starts with a byte-order mark); save it as UTF-8"
+        )
     if b"\x00" in raw:
         raise ScenarioError(
             f"{label} is a binary file, not a YAML scenario file (it holds NUL bytes); name a .yaml file"
@@ -2085,6 +2089,13 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     return parser
 
 
+def scenario_error_fix(exc: ScenarioError) -> str:
+    """The fix line for a ScenarioError: a field to correct, or (for a file refused whole) the cause above."""
+    if getattr(exc, "path", ""):
+        return f"correct the field {exc.path} in the scenario file"
+    return "do what the message above says: the file must be a plain UTF-8 YAML mapping of data"
+
+
 def add_allow_import_argument(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add ``--allow-import`` (accept ``model: "package.module:function"`` in the file) to ``parser``."""
     parser.add_argument(
@@ -2133,7 +2144,7 @@ def cli_run(args: argparse.Namespace | Sequence[str] | None = None) -> int:
         results = run_file(args.file, out, names=args.scenario, stream=stream, keep_going=True, allow_import=allow)
     except ScenarioError as exc:
         print(
-            f"hierflat: error: {exc}\n  fix: correct the field named above in the scenario file (its fields are "
+            f"hierflat: error: {exc}\n  fix: {scenario_error_fix(exc)} (its fields are "
             f"described in the documentation of hierflat.scenario)",
             file=sys.stderr,
         )
