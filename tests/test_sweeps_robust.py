@@ -504,3 +504,172 @@ def test_cli_passes_allow_import_repair_and_retries(tmp_path, monkeypatch, capsy
     assert rows_of(out) == rows
     assert cli_sweep([*argv, "--allow-import", "--retries", "-1"]) == 2
     assert "retries must be an integer >= 0" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ bounded inputs, precise messages
+@pytest.mark.skipif(not os.path.exists("/dev/zero"), reason="needs /dev/zero")
+def test_device_output_refused_before_reading(base, tmp_path, monkeypatch):
+    """-o /dev/zero (or /dev/full) yields bytes forever: refused by its file type, not read."""
+
+    def no_read(*a, **k):  # any read of the output would be a bug
+        raise AssertionError("the output file was read")
+
+    monkeypatch.setattr(sweeps, "_read_header", no_read)
+    with pytest.raises(SweepFileError, match="character device, not a regular file") as err:
+        sweep(base, {"decay": [1.0]}, out="/dev/zero", executor="batch", progress=False)
+    assert err.value.path == Path("/dev/zero")
+    with pytest.raises(SweepFileError, match="not a regular file"):
+        load_sweep("/dev/zero")
+
+
+def test_fifo_output_refused(base, tmp_path):
+    if not hasattr(os, "mkfifo"):
+        pytest.skip("no FIFOs here")
+    fifo = tmp_path / "pipe.csv"
+    os.mkfifo(fifo)
+    with pytest.raises(SweepFileError, match="FIFO"):
+        sweep(base, {"decay": [1.0]}, out=fifo, executor="batch", progress=False)
+
+
+def test_cli_device_output_message(capsys):
+    code = cli_sweep(["paper_quadrotor", "-s", "two_level", "-g", "decay=1", "-o", "/dev/zero", "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "/dev/zero is a character device" in err and "Traceback" not in err
+
+
+def test_header_sniff_is_bounded(tmp_path, monkeypatch):
+    """A big file without a newline is refused after reading at most the header limit."""
+    monkeypatch.setattr(sweeps, "_HEADER_LIMIT", 4096)
+    big = tmp_path / "blob.csv"
+    big.write_bytes(b"x" * 100_000)
+    reads = []
+    real = sweeps.os.read
+
+    def counting_read(fd, n):
+        b = real(fd, n)
+        reads.append(len(b))
+        return b
+
+    sheet = sweeps._Sheet(big)
+    sheet.open()
+    try:
+        monkeypatch.setattr(sweeps.os, "read", counting_read)
+        with pytest.raises(SweepFileError, match="first line is longer than 4,096 bytes"):
+            sheet.scan(["decay"], "f" * 16)
+    finally:
+        monkeypatch.setattr(sweeps.os, "read", real)
+        sheet.close()
+    assert sum(reads) <= 4096
+    assert big.read_bytes() == b"x" * 100_000  # unchanged
+    with pytest.raises(SweepFileError, match="longer than 4,096 bytes"):
+        load_sweep(big)
+
+
+def test_header_sniff_rejects_a_non_sweep_first_line_before_the_rest(tmp_path, monkeypatch):
+    monkeypatch.setattr(sweeps, "_HEADER_LIMIT", 64)
+    f = tmp_path / "notes.csv"
+    f.write_bytes(b"a,b,c\n" + b"y" * 10_000)
+    calls = []
+    real = sweeps._scan
+    monkeypatch.setattr(
+        sweeps, "_scan", lambda path, raw, *a, **k: (calls.append(len(raw)), real(path, raw, *a, **k))[1]
+    )
+    with pytest.raises(SweepFileError, match="not the header of a sweep file"):
+        load_sweep(f)
+    assert calls == [len(b"a,b,c\n")]  # only the header line was checked: the rest never read into a scan
+
+
+def test_huge_range_refused_while_parsing(monkeypatch):
+    def no_linspace(*a, **k):
+        raise AssertionError("the range was built")
+
+    monkeypatch.setattr(sweeps.np, "linspace", no_linspace)
+    with pytest.raises(ValueError, match=r"N = 1,000,000,000 values, more than the 1,000,000 runs") as err:
+        sweeps.parse_grid(["noise_magnitude=0:1:1000000000"])
+    assert "1000 sweeps" in str(err.value) and "--max-runs" in str(err.value)
+    with pytest.raises(ValueError, match="more than the 10 runs"):
+        sweeps.parse_grid(["decay=1:2:11"], max_runs=10)
+
+
+def test_grid_size_refused_before_building(base, tmp_path, monkeypatch):
+    """The product of the axes is checked before a value is checked or a run key made."""
+
+    def no_key(*a, **k):
+        raise AssertionError("a run was built")
+
+    monkeypatch.setattr(sweeps, "run_key", no_key)
+    grid = {"decay": range(1, 1001), "seed": range(1001)}  # 1,001,000 runs, never made lists
+    with pytest.raises(ValueError, match=r"1,001,000 runs, more than max_runs=1,000,000") as err:
+        sweeps.expand_grid(base, grid)
+    assert "decay: 1,000 x seed: 1,001" in str(err.value) and "Split the sweep" in str(err.value)
+    with pytest.raises(ValueError, match="more than max_runs=5"):
+        sweep(base, {"decay": [1.0, 2.0, 3.0], "seed": [0, 1]}, out=tmp_path / "s.csv", max_runs=5, progress=False)
+    assert not (tmp_path / "s.csv").exists()
+    with pytest.raises(ValueError, match="samples=10 has 10 runs"):
+        sweeps.expand_grid(base, {"decay": [1.0, 2.0]}, samples=10, max_runs=5)
+    with pytest.raises(ValueError, match="10,000,000,000 values"):
+        sweeps.expand_grid(base, {"decay": range(10**10)}, samples=3)
+    with pytest.raises(ValueError, match="max_runs must be a positive integer"):
+        sweeps.expand_grid(base, {"decay": [1.0]}, max_runs=0)
+
+
+def test_grid_within_max_runs_runs(base):
+    monkey_runs = sweeps.expand_grid(base, {"decay": [1.0, 2.0, 3.0], "seed": [0, 1]}, max_runs=6)
+    assert len(monkey_runs) == 6
+    assert len(sweeps.expand_grid(base, {"decay": [1.0, 2.0, 3.0], "seed": [0, 1]}, max_runs=None)) == 6
+
+
+def test_cli_max_runs_flag(tmp_path, capsys):
+    out = tmp_path / "s.csv"
+    code = cli_sweep(["paper_quadrotor", "-s", "two_level", "-g", "decay=1,2,3", "-g", "seed=0,1", "--max-runs",
+                      "4", "-o", str(out), "--quiet"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and "6 runs, more than max_runs=4" in err and not out.exists()
+
+
+def test_cli_grid_file_missing_names_the_grid_file(tmp_path, capsys):
+    missing = tmp_path / "nonexist.yaml"
+    code = cli_sweep(["paper_quadrotor", "-s", "two_level", "--grid-file", str(missing), "-o",
+                      str(tmp_path / "s.csv"), "--quiet"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2
+    assert f"cannot read the grid file {missing}" in err and "No such file" in err
+    assert "names the sweep file" not in err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("decay: [1, 2\n")
+    code = cli_sweep(["paper_quadrotor", "-s", "two_level", "--grid-file", str(bad), "-o", str(tmp_path / "s.csv")])
+    err = capsys.readouterr().err
+    assert code == 2 and f"the grid file {bad}" in err and "not valid YAML" in err
+
+
+def test_scheduler_unreachable_message(base, tmp_path, monkeypatch, capsys):
+    distributed = pytest.importorskip("distributed")
+
+    def refuse(address, *a, **k):  # what distributed.Client raises for a port nobody listens on
+        raise OSError(f"Timed out trying to connect to {address} after 30 s")
+
+    monkeypatch.setattr(distributed, "Client", refuse)
+    out = tmp_path / "s.csv"
+    with pytest.raises(sweeps.SweepSchedulerError) as err:
+        sweep(base, {"decay": [1.0]}, out=out, scheduler="tcp://127.0.0.1:1", progress=False)
+    msg = str(err.value)
+    assert "could not reach the Dask scheduler at tcp://127.0.0.1:1" in msg and "dask scheduler" in msg
+    assert "Timed out" in msg and "names the sweep file" not in msg and "permissions" not in msg
+    assert isinstance(err.value, ConnectionError) and not out.exists()
+    assert str(pickle.loads(pickle.dumps(err.value))) == msg
+    code = cli_sweep(["paper_quadrotor", "-s", "two_level", "-g", "decay=1", "--scheduler", "tcp://127.0.0.1:1",
+                      "-o", str(out), "--quiet"])  # fmt: skip
+    cli_err = capsys.readouterr().err
+    assert code == 1 and "could not reach the Dask scheduler at tcp://127.0.0.1:1" in cli_err
+    assert "names the sweep file" not in cli_err and not out.exists()
+
+
+def test_oserror_hint_only_for_the_sweep_file(tmp_path):
+    out = tmp_path / "d" / "s.csv"
+    own = PermissionError(13, "Permission denied", str(out))
+    assert "(-o names the sweep file)" in sweeps._oserror_message(own, out)
+    parent = PermissionError(13, "Permission denied", str(out.parent))
+    assert "cannot write the sweep file" in sweeps._oserror_message(parent, out)
+    other = FileNotFoundError(2, "No such file or directory", str(tmp_path / "kernels" / "k.so"))
+    text = sweeps._oserror_message(other, out)
+    assert "names the sweep file" not in text and "k.so" in text

@@ -111,12 +111,14 @@ from __future__ import annotations
 
 import argparse
 import csv
+import errno
 import hashlib
 import io
 import itertools
 import json
 import math
 import os
+import stat
 import sys
 import time
 from collections.abc import Mapping, MutableMapping, Sequence
@@ -138,6 +140,8 @@ __all__ = [
     "expand_grid",
     "run_key",
     "parse_grid",
+    "MAX_RUNS",
+    "SweepSchedulerError",
     "load_sweep",
     "plot_sweep",
     "add_sweep_arguments",
@@ -153,6 +157,11 @@ _NOT_IN_GRID = ("name", "description", "noise_on_compensator", "solver", "model"
 AUTO_BATCH_LIMIT = 2000
 #: Extra attempts of a run whose attempt failed for a reason outside it (see the module documentation).
 DEFAULT_RETRIES = 2
+#: Runs a sweep may have at most unless ``max_runs=`` (``--max-runs``) says otherwise: a larger grid is
+#: refused before it is built (split it into several sweeps, or draw ``samples=`` runs from it).
+MAX_RUNS = 1_000_000
+#: Bytes read at most to find a file's first line (the header of a sweep file) before reading the rest.
+_HEADER_LIMIT = 1 << 20
 
 
 def _statuses() -> tuple[str, ...]:
@@ -326,6 +335,47 @@ class SweepLockedError(RuntimeError):
 
     def __reduce__(self):
         return (type(self), (self.path, self.pid, self.command))
+
+
+class SweepSchedulerError(ConnectionError):
+    """The Dask scheduler a sweep was given could not be reached (an ``OSError``).
+
+    Raised before the sweep file is touched.  ``address`` is the scheduler's
+    address; the message says how to check it.
+    """
+
+    def __init__(self, address: str, cause: str):
+        self.address, self.cause = address, cause
+        super().__init__(_scheduler_message(address, cause))
+
+    def __str__(self) -> str:
+        return _scheduler_message(self.address, self.cause)
+
+    def __reduce__(self):
+        return (type(self), (self.address, self.cause))
+
+
+def _scheduler_message(address: str, cause: str) -> str:
+    return (
+        f"could not reach the Dask scheduler at {address} ({cause}); the sweep file was not touched. Check that "
+        f"`dask scheduler` is running there and listening on that address and port (it prints 'Scheduler at: "
+        f"tcp://HOST:PORT' when it starts), that a firewall lets you reach it, and that workers are attached "
+        f"(`dask worker {address}`); or drop --scheduler / scheduler= to run on this machine"
+    )
+
+
+def _connect(address: str):
+    """A ``distributed.Client`` of the scheduler at ``address``; :class:`SweepSchedulerError` if unreachable."""
+    try:
+        import distributed
+    except ImportError:  # pragma: no cover - an optional dependency
+        raise ImportError(
+            "executor='dask' needs dask's distributed scheduler: pip install 'dask[distributed]'"
+        ) from None
+    try:
+        return distributed.Client(address)
+    except (OSError, TimeoutError) as exc:  # dask: OSError("Timed out trying to connect to ...")
+        raise SweepSchedulerError(str(address), f"{type(exc).__name__}: {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -502,7 +552,30 @@ def _distribution(param: str, spec: Mapping, rng, n: int):
     return [int(x) for x in rng.integers(int(lo), int(hi) + 1, n)]
 
 
-def expand_grid(base, grid: Mapping[str, Any] | None = None, samples: int | None = None, *, seed: int = 0):
+def _check_max_runs(max_runs) -> None:
+    if max_runs is not None and (isinstance(max_runs, bool) or not isinstance(max_runs, (int, np.integer))
+                                 or max_runs < 1):  # fmt: skip
+        raise ValueError(f"max_runs must be a positive integer or None (no limit), got {max_runs!r}")
+
+
+def _too_many(n: int, what: str, max_runs: int) -> ValueError:
+    return ValueError(
+        f"{what} has {n:,} runs, more than max_runs={max_runs:,} (hierflat refuses it before building it: "
+        f"the runs alone would take memory and time beyond one sweep). Split the sweep into several smaller "
+        f"ones (e.g. one per value of a parameter; they may append to the same file in turn, as rows already "
+        f"in it are not run again), draw a random subset with samples=N (--samples N), or raise the limit "
+        f"with max_runs= (--max-runs) if you mean it"
+    )
+
+
+def expand_grid(
+    base,
+    grid: Mapping[str, Any] | None = None,
+    samples: int | None = None,
+    *,
+    seed: int = 0,
+    max_runs: int | None = MAX_RUNS,
+):
     """The runs of a sweep: ``[(run_key, params), ...]`` in a deterministic order, duplicates removed.
 
     Parameters
@@ -517,11 +590,16 @@ def expand_grid(base, grid: Mapping[str, Any] | None = None, samples: int | None
         Draw this many runs at random instead of the full grid.
     seed : int
         Seed of the random sample.
+    max_runs : int or None
+        Refuse a sweep of more runs than this (the product of the lists'
+        lengths, or ``samples``) before building it; default
+        :data:`MAX_RUNS`.  None: no limit.
 
     Raises
     ------
     ValueError
-        A bad grid; the message names the parameter.
+        A bad grid (the message names the parameter), or more runs than
+        ``max_runs``.
 
     Examples
     --------
@@ -540,11 +618,22 @@ def expand_grid(base, grid: Mapping[str, Any] | None = None, samples: int | None
                          "use one form")  # fmt: skip
     if "x0" in grid and ("x0_perturbation" in grid or any(p.startswith("x0_offset.") for p in grid)):
         raise ValueError("grid parameter 'x0' cannot be combined with x0_offset.* or x0_perturbation; use one form")
+    _check_max_runs(max_runs)
     if samples is not None:
         if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
             raise ValueError(f"samples must be a positive integer (the number of random runs), got {samples!r}")
         if not grid:
             raise ValueError("samples needs a grid to draw from: give grid={'decay': {'uniform': [1, 5]}, ...}")
+        if max_runs is not None and samples > max_runs:
+            raise _too_many(int(samples), f"samples={samples:,}", int(max_runs))
+    elif max_runs is not None:  # the grid's size, before a value is checked or a run is built
+        sizes = {
+            p: len(v) for p, v in grid.items() if not isinstance(v, (str, bytes, Mapping)) and hasattr(v, "__len__")
+        }
+        n = math.prod(sizes.values())
+        if n > max_runs:
+            axes = " x ".join(f"{p}: {k:,}" for p, k in sizes.items())
+            raise _too_many(n, f"the grid ({axes})", int(max_runs))
     columns: dict[str, list] = {}
     rng = np.random.default_rng(seed)
     for p in params:
@@ -557,6 +646,9 @@ def expand_grid(base, grid: Mapping[str, Any] | None = None, samples: int | None
                            f"takes a list of values")  # fmt: skip
         if isinstance(vals, (str, bytes)) or not isinstance(vals, (list, tuple, np.ndarray, range)):
             raise _fail(p, f"expected a list of values, got {vals!r}; write {p}: [{vals!r}] for one value")
+        if max_runs is not None and len(vals) > max_runs:  # e.g. range(10**12): never made a list
+            raise _fail(p, f"{len(vals):,} values, more than max_runs={max_runs:,}; give fewer values, or "
+                           f"raise max_runs= (--max-runs)")  # fmt: skip
         vals = list(vals)
         if not vals:
             raise _fail(p, "the list of values is empty; give at least one value")
@@ -1089,6 +1181,50 @@ def _not_sweep(path: Path, why: str) -> SweepFileError:
     )
 
 
+def _check_regular(path: Path, st: os.stat_result | None = None) -> None:
+    """Refuse a path that exists and is not a regular file (a device such as /dev/zero, a FIFO, a socket).
+
+    Such a "file" may yield bytes forever or block: it is refused before a byte is read.
+    """
+    if st is None:
+        try:
+            st = os.stat(path)
+        except FileNotFoundError:
+            return
+    if stat.S_ISDIR(st.st_mode):
+        raise IsADirectoryError(21, "is a folder, not a file: give the sweep's CSV file", str(path))
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a character device" if stat.S_ISCHR(st.st_mode) else "a block device" if stat.S_ISBLK(st.st_mode)
+                else "a FIFO (named pipe)" if stat.S_ISFIFO(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode)
+                else "not a regular file")  # fmt: skip
+        raise SweepFileError(
+            f"{path} is {kind}, not a regular file; a sweep file must be a regular CSV file. hierflat read "
+            f"nothing from it; give a file path (out=... / -o), e.g. -o sweep.csv",
+            path,
+        )
+
+
+def _read_header(path: Path, read) -> bytes:
+    """Up to :data:`_HEADER_LIMIT` bytes through ``read(n)``: the first line, checked to be a sweep header.
+
+    Returns the bytes read (to be completed by the caller); a first line longer than the limit, or one
+    that is not the header of a sweep file, is a :class:`SweepFileError` without reading further.
+    """
+    head = b""
+    while len(head) < _HEADER_LIMIT:
+        b = read(_HEADER_LIMIT - len(head))
+        if not b:
+            return head  # the whole file: short enough to check in full
+        head += b
+        if b"\n" in b:
+            break
+    nl = head.find(b"\n")
+    if nl < 0:
+        raise _not_sweep(path, f"its first line is longer than {_HEADER_LIMIT:,} bytes: not a sweep header")
+    _scan(path, head[: nl + 1])  # the header alone: raises for a file that is not a sweep file
+    return head
+
+
 def _scan(path: Path, raw: bytes, params: Sequence[str] | None = None, fingerprint: str | None = None) -> _Scan:
     """Check a sweep file's bytes: header, then every row (cells, run key, status, duplicates).
 
@@ -1216,8 +1352,7 @@ class _Sheet:
 
     # ------------------------------------------------------------------ lock
     def open(self) -> None:
-        if self.path.is_dir():
-            raise IsADirectoryError(21, "is a folder, not a file: give the sweep's CSV file", str(self.path))
+        _check_regular(self.path)  # before opening: /dev/zero or a FIFO is never read (nor blocked on)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         for _ in range(5):  # the file may be replaced (repaired) by the sweep holding it between open and lock
             flags = os.O_RDWR | os.O_APPEND | getattr(os, "O_CLOEXEC", 0)
@@ -1225,8 +1360,16 @@ class _Sheet:
                 fd = os.open(self.path, flags | os.O_CREAT | os.O_EXCL, 0o666)
                 created = True
             except FileExistsError:
-                fd = os.open(self.path, flags)
+                _check_regular(self.path)
+                fd = os.open(self.path, flags | getattr(os, "O_NONBLOCK", 0))
                 created = False
+                try:
+                    _check_regular(self.path, os.fstat(fd))  # replaced between the check and the open
+                    if hasattr(os, "set_blocking"):
+                        os.set_blocking(fd, True)
+                except BaseException:
+                    os.close(fd)
+                    raise
             if not self._lock(fd):
                 pid, cmd = _holder_of_lock(fd)
                 os.close(fd)
@@ -1261,9 +1404,11 @@ class _Sheet:
 
     # ------------------------------------------------------------------ read
     def read(self) -> bytes:
+        """The file's bytes; the first line is read (at most :data:`_HEADER_LIMIT` bytes) and checked first."""
         assert self._fd is not None
         os.lseek(self._fd, 0, os.SEEK_SET)
-        chunks = []
+        fd = self._fd
+        chunks = [_read_header(self.path, lambda n: os.read(fd, n))]
         while True:
             b = os.read(self._fd, 1 << 20)
             if not b:
@@ -1367,7 +1512,10 @@ class _Sheet:
 def _read_text(path) -> tuple[_Scan, str]:
     """A sweep file's checked content (for reading it): malformed rows are an error naming their lines."""
     path = Path(path)
-    raw = path.read_bytes()
+    _check_regular(path)
+    with open(path, "rb") as fh:
+        head = _read_header(path, fh.read)
+        raw = head + fh.read()
     sc = _scan(path, raw)
     if sc.header is None:
         raise SweepFileError(f"{path} holds no runs yet (it is empty); run the sweep first", path)
@@ -1496,6 +1644,7 @@ def sweep(
     retries: int = DEFAULT_RETRIES,
     repair: bool = False,
     allow_import: bool = False,
+    max_runs: int | None = MAX_RUNS,
 ) -> SweepResult:
     """Run a grid (or a random sample) of variations of a scenario; one CSV row per run.
 
@@ -1546,6 +1695,10 @@ def sweep(
         With ``base`` a scenario file: accept ``model: "package.module:function"``
         in it, as for :func:`hierflat.scenario.load_scenarios` (only for files
         you trust).
+    max_runs : int or None
+        Refuse a sweep of more runs than this before building the grid
+        (default :data:`MAX_RUNS`, one million); None: no limit.  Split a
+        larger sweep into several (they may append to one file in turn).
 
     Returns
     -------
@@ -1554,14 +1707,19 @@ def sweep(
     Raises
     ------
     ValueError
-        A bad grid (the message names the parameter).
+        A bad grid (the message names the parameter), or more runs than
+        ``max_runs``.
     SweepFileError
-        ``out`` is not a file of this sweep, or has malformed rows (a
+        ``out`` is not a regular file (a device such as ``/dev/zero``, a
+        FIFO; refused before reading it), not a file of this sweep, or has malformed rows (a
         ``ValueError``; the file is left unchanged).
     ScenarioError
         If the base scenario itself does not build.
     SweepLockedError
         If another sweep is writing ``out`` (a ``RuntimeError``).
+    SweepSchedulerError
+        ``scheduler`` names an address where no Dask scheduler answers (a
+        ``ConnectionError``); raised before ``out`` is touched.
     SweepInfrastructureError
         Runs kept failing for a reason outside them after ``retries`` (a
         ``RuntimeError``); the rows that finished are in the file.
@@ -1594,18 +1752,27 @@ def sweep(
         raise ValueError(f"chunk_size must be a positive integer, got {chunk_size!r}")
     if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
         raise ValueError(f"retries must be an integer >= 0 (extra attempts of a failed batch), got {retries!r}")
+    _check_max_runs(max_runs)
     base = _resolve_base(base, scenario, allow_import=allow_import)
-    runs = expand_grid(base, grid, samples, seed=seed)
+    runs = expand_grid(base, grid, samples, seed=seed, max_runs=max_runs)
     params = list(grid or {})
     path = Path(out)
+    _check_regular(path)  # before connecting anywhere: a device or FIFO is refused first
 
-    sheet = _Sheet(path)
-    sheet.open()
+    own_client = None
+    if scheduler is not None and isinstance(scheduler, (str, os.PathLike)):
+        own_client = scheduler = _connect(str(scheduler))  # an unreachable scheduler: the file untouched
     try:
-        return _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progress, chunk_size, cache,
-                             wall0, retries, repair)  # fmt: skip
+        sheet = _Sheet(path)
+        sheet.open()
+        try:
+            return _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progress, chunk_size,
+                                 cache, wall0, retries, repair)  # fmt: skip
+        finally:
+            sheet.close()
     finally:
-        sheet.close()
+        if own_client is not None:
+            own_client.close()
 
 
 def _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progress, chunk_size, cache, wall0,
@@ -1822,7 +1989,7 @@ def _run_dask(tasks, scheduler, write, retries: int, counts: dict, stopped) -> N
             "executor='dask' needs dask's distributed scheduler: pip install 'dask[distributed]'"
         ) from None
     own = not isinstance(scheduler, distributed.Client)
-    client = distributed.Client(scheduler) if own else scheduler
+    client = _connect(scheduler) if own else scheduler
     live: dict = {}
     try:
         attempts = [1] * len(tasks)
@@ -2072,12 +2239,18 @@ def _parse_value(text: str):
         return t
 
 
-def parse_grid(items: Sequence[str]) -> dict[str, list]:
+def parse_grid(items: Sequence[str], *, max_runs: int | None = MAX_RUNS) -> dict[str, list]:
     """``["decay=1,3,5", "noise_magnitude=0:0.7:8", "K=synthesize"]`` -> a grid mapping.
 
     ``KEY=V1,V2,...`` lists values (numbers, words, or JSON such as
     ``[[...]]``); ``KEY=LO:HI:N`` gives N evenly spaced numbers; ``KEY=[...]``
-    is a JSON list.
+    is a JSON list.  An ``N`` above ``max_runs`` (default :data:`MAX_RUNS`;
+    None: no limit) is refused before a value is made.
+
+    Raises
+    ------
+    ValueError
+        A malformed item, or a range of more than ``max_runs`` values.
 
     Examples
     --------
@@ -2095,8 +2268,15 @@ def parse_grid(items: Sequence[str]) -> dict[str, list]:
         parts = text.split(":")
         if len(parts) == 3 and all(_is_num(_parse_value(q)) for q in parts):
             lo, hi, num = (_parse_value(q) for q in parts)
-            if not (isinstance(num, int) and num >= 1):
+            if not (isinstance(num, int) and not isinstance(num, bool) and num >= 1):
                 raise ValueError(f"--grid {item!r}: LO:HI:N needs an integer N >= 1")
+            if max_runs is not None and num > max_runs:
+                raise ValueError(
+                    f"--grid {item!r}: N = {num:,} values, more than the {max_runs:,} runs a sweep may have "
+                    f"(--max-runs); give a smaller N, or split the range into {-(-num // max_runs)} sweeps over "
+                    f"consecutive parts of [{lo}, {hi}], each with N <= {max_runs:,} (they may append to the same "
+                    f"file in turn)"
+                )
             vals = [float(v) for v in np.linspace(lo, hi, num)]
         elif text.startswith("["):
             vals = _parse_value(text)
@@ -2123,6 +2303,56 @@ def _split_top(text: str) -> list[str]:
             cur += ch
     out.append(cur)
     return [s for s in out if s.strip()]
+
+
+def _read_grid_file(path) -> Mapping:
+    """The mapping of a ``--grid-file``; an unreadable or malformed file is a ``ValueError`` naming it."""
+    import yaml
+
+    try:
+        _check_regular_input(Path(path), "grid file")
+        text = Path(path).read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"cannot read the grid file {path} (--grid-file): not UTF-8 text ({exc.reason}); "
+                         f"give a YAML or JSON mapping parameter -> list of values") from None  # fmt: skip
+    except OSError as exc:
+        raise ValueError(f"cannot read the grid file {path} (--grid-file): {exc.strerror or exc}; check that "
+                         f"path (a YAML or JSON mapping parameter -> list of values)") from None  # fmt: skip
+    try:
+        extra = yaml.safe_load(text) or {}
+    except yaml.YAMLError as exc:
+        raise ValueError(f"the grid file {path} (--grid-file) is not valid YAML ({exc}); fix the grid file") from None
+    if not isinstance(extra, Mapping):
+        raise ValueError(f"the grid file {path} (--grid-file): expected a mapping parameter -> list of values, "
+                         f"got {type(extra).__name__}")  # fmt: skip
+    return extra
+
+
+def _check_regular_input(path: Path, what: str) -> None:
+    """A file to read must be a regular file: a device such as /dev/zero would be read forever."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return  # reading it raises the real cause
+    if not stat.S_ISREG(st.st_mode):
+        raise OSError(errno.EINVAL, f"not a regular file (a folder, device or FIFO): give the {what}", str(path))
+
+
+def _oserror_message(exc: OSError, out) -> str:
+    """The CLI's text of an ``OSError``: the sweep-file hint only for errors about the sweep file itself."""
+    where = f" ({exc.filename})" if exc.filename else ""
+    text = f"{exc.strerror or exc}{where}"
+    if exc.filename is not None and out is not None:
+        try:
+            target = Path(os.path.abspath(os.fsdecode(exc.filename)))
+            outp = Path(os.path.abspath(os.fspath(out)))
+        except (TypeError, ValueError):  # pragma: no cover - a filename that is no path
+            target = outp = None
+        if target is not None and (target == outp or target in outp.parents
+                                   or target.parent == outp.parent and target.name.startswith(outp.name)):  # fmt: skip
+            return f"cannot write the sweep file {out}: {text}; check the path and its permissions (-o names " \
+                   f"the sweep file)"  # fmt: skip
+    return f"{text} (not the sweep file {out}, which was left unchanged); fix that cause and run the same command again"
 
 
 def add_sweep_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -2152,6 +2382,9 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("--repair", action="store_true",
                         help="rewrite an output file with malformed rows without them (atomically) and run "
                              "them again, instead of refusing it")  # fmt: skip
+    parser.add_argument("--max-runs", type=int, default=MAX_RUNS, metavar="N",
+                        help=f"refuse a sweep of more than N runs before building it (default {MAX_RUNS:,}); "
+                             "split a larger one into several sweeps")  # fmt: skip
     from .scenario import add_allow_import_argument
 
     add_allow_import_argument(parser)
@@ -2190,21 +2423,17 @@ def cli_sweep(args: argparse.Namespace | Sequence[str] | None = None) -> int:
         yaml_error: type | tuple = yaml.YAMLError
     except ImportError:  # pragma: no cover - PyYAML is a dependency
         yaml_error = ()
+    max_runs = getattr(args, "max_runs", MAX_RUNS)
     try:
-        grid = parse_grid(args.grid)
+        grid = parse_grid(args.grid, max_runs=max_runs)
         if args.grid_file:
-            import yaml
-
-            extra = yaml.safe_load(Path(args.grid_file).read_text(encoding="utf-8")) or {}
-            if not isinstance(extra, Mapping):
-                raise ValueError(f"{args.grid_file}: expected a mapping parameter -> list of values")
-            for k, v in extra.items():
+            for k, v in _read_grid_file(args.grid_file).items():
                 grid.setdefault(k, []).extend(v if isinstance(v, list) else [v])
         res = sweep(args.file, grid or None, args.samples, out=args.out, scenario=args.scenario,
                     executor=args.executor, scheduler=args.scheduler, workers=args.workers,
                     progress=not args.quiet, seed=args.seed, chunk_size=args.chunk_size,
                     retries=getattr(args, "retries", DEFAULT_RETRIES), repair=getattr(args, "repair", False),
-                    allow_import=getattr(args, "allow_import", False))  # fmt: skip
+                    allow_import=getattr(args, "allow_import", False), max_runs=max_runs)  # fmt: skip
     except KeyboardInterrupt as exc:
         msg = str(exc) if isinstance(exc, SweepInterrupted) else "sweep interrupted; run the same command to resume"
         print(f"hierflat sweep: {msg}", file=sys.stderr, flush=True)
@@ -2213,14 +2442,14 @@ def cli_sweep(args: argparse.Namespace | Sequence[str] | None = None) -> int:
         return fail(str(exc), 1)
     except SweepInfrastructureError as exc:
         return fail(str(exc), 1)
+    except SweepSchedulerError as exc:  # before OSError: a ConnectionError
+        return fail(str(exc), 1)
     except (ValueError, ScenarioError) as exc:  # SweepFileError included: the file is unchanged
         return fail(str(exc), 2)
     except yaml_error as exc:
-        return fail(f"{args.grid_file} is not valid YAML ({exc}); fix the grid file", 2)
+        return fail(f"the grid file {args.grid_file} is not valid YAML ({exc}); fix the grid file", 2)
     except OSError as exc:
-        where = f" ({exc.filename})" if exc.filename else ""
-        return fail(f"{exc.strerror or exc}{where}; check the path and its permissions (-o names the sweep file)",
-                    1 if isinstance(exc, PermissionError) else 2)  # fmt: skip
+        return fail(_oserror_message(exc, args.out), 1 if isinstance(exc, PermissionError) else 2)
     print(res)
     return 0
 
