@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+import sympy as sp
 from scipy.integrate import RK45
 from scipy.linalg import expm
 from scipy.optimize import brentq
@@ -20,7 +21,7 @@ from hierflat.planning import straight_line
 from hierflat.simfunction import simulation_function
 from hierflat.simulation import simulate
 from hierflat.status import ENGINE_CODES, Status, bound_held, check_solver_options
-from hierflat.systems import LinearSystem
+from hierflat.systems import ControlAffineSystem, LinearSystem
 
 ENGINES = ("compiled", "RK45")
 
@@ -127,7 +128,10 @@ def test_divergence_names_the_state_and_its_value(uni, method):
     assert res.bound_held is False
 
 
-def test_too_many_steps_is_an_integrator_failure_not_divergence(uni):
+def test_too_many_steps_is_an_integrator_failure_not_divergence(uni, monkeypatch):
+    # 1.5e6 steps at max_step: refused up front by simulate; bypass that check to reach the engine's own
+    # limit, which still guards runs whose tolerances (not max_step) force more than MAX_STEPS steps
+    monkeypatch.setattr(simulation, "check_step_budget", lambda *a: None)
     ctl = _ctl(uni, [6.0, 0.0])
     res = simulate(catalog.unicycle(), ctl, [0.0, 0.0, 0.0, 1.0], (0.0, 0.15), method="compiled", max_step=1e-7)
     assert res.status is Status.INTEGRATOR_FAILED and res.t_stop < 0.15
@@ -168,9 +172,17 @@ BAD_OPTIONS = [
     (dict(rtol=-1e-3), r"rtol = -0.001 is outside .*positive"),
     (dict(rtol=0.0), r"rtol = 0.0 is outside"),
     (dict(rtol=math.nan), r"rtol is NaN"),
-    (dict(atol=0.0), r"atol = 0.0 must be finite and > 0"),
-    (dict(atol=-1e-9), r"atol = -1e-09 must be finite and > 0"),
-    (dict(atol=math.inf), r"atol = inf must be finite"),
+    (dict(atol=0.0), r"atol = 0.0 is outside 0 < atol <= 0.01: an absolute tolerance of 0"),
+    (dict(atol=-1e-9), r"atol = -1e-09 is outside 0 < atol <= 0.01"),
+    (dict(atol=math.inf), r"atol = inf is outside 0 < atol <= 0.01: so loose"),
+    (dict(atol=1e300), r"atol = 1e\+300 is outside 0 < atol <= 0.01: .*typical values are 1e-8 to 1e-12"),
+    (dict(atol=1.0), r"atol = 1.0 is outside 0 < atol <= 0.01: .*decide the status"),
+    (dict(atol=0.1), r"atol = 0.1 is outside 0 < atol <= 0.01"),
+    (
+        dict(max_step=1e-12),
+        r"max_step = 1e-12 over t_span \(length 1\) needs at least 1e\+12 steps, more than "
+        r"the integrator's limit of 1000000 steps.*raise max_step to at least 1e-06",
+    ),
     (dict(atol=math.nan), r"atol is NaN"),
     (dict(max_step=0.0), r"max_step = 0.0 must be > 0"),
     (dict(max_step=-1.0), r"max_step = -1.0 must be > 0"),
@@ -181,7 +193,7 @@ BAD_OPTIONS = [
 ]
 
 
-@pytest.mark.parametrize("method", ["compiled", "RK45", "batch"])
+@pytest.mark.parametrize("method", ["auto", "compiled", "RK45", "batch"])
 @pytest.mark.parametrize("kw, match", BAD_OPTIONS, ids=[str(k) for k, _ in BAD_OPTIONS])
 def test_solver_options_that_cannot_work_are_refused(uni, method, kw, match):
     ctl = _ctl(uni, [6.0, 0.0])
@@ -201,6 +213,37 @@ def test_solver_option_types_and_limits():
     opts = check_solver_options(1e-8, 1e-10, None, 1e6)
     assert opts.max_step == math.inf and opts.rtol == 1e-8
     assert check_solver_options(1e-2, 1e-10).rtol == 1e-2  # the loosest accepted
+    assert check_solver_options(1e-8, 1e-2).atol == 1e-2  # the loosest accepted
+    with pytest.raises(ValueError, match="atol = 0.010000001 is outside"):
+        check_solver_options(1e-8, 0.010000001)
+
+
+def test_the_step_budget_counts_the_longest_noise_segment(uni):
+    ctl = _ctl(uni, [6.0, 0.0])
+    x0 = [0.0, 0.0, 0.0, 1.0]
+    simulation.check_step_budget(1.0, 1e-6)  # exactly MAX_STEPS steps: accepted
+    # 2e6 steps over the horizon, but the noise resamples every 0.1 s: 5e5 steps per segment, accepted
+    res = simulate(
+        catalog.unicycle(),
+        ctl,
+        x0,
+        (0.0, 0.4),
+        method="compiled",
+        max_step=2e-7,
+        t_eval=3,
+        noise=UniformNoise(1e-6, rate=10.0, seed=1),
+    )
+    assert res.ok and res.t[-1] == 0.4
+    with pytest.raises(ValueError, match="over the longest noise segment .*needs at least 2e\\+06 steps"):
+        simulate(
+            catalog.unicycle(),
+            ctl,
+            x0,
+            (0.0, 1.0),
+            method="RK45",
+            max_step=1e-7,
+            noise=UniformNoise(1e-6, rate=5.0, seed=1),
+        )
 
 
 @pytest.mark.parametrize("method", ENGINES)
@@ -220,6 +263,8 @@ def test_max_step_none_means_no_limit(uni, method):
         ([0.0, math.nan, 0.0, 1.0], (0.0, 1.0), r"x0 has non-finite entries: y \(x0\[1\]\)"),
         ([0.0, 0.0, 0.0, 1.0], (0.0, math.nan), "t_span must be finite with tf > t0"),
         ([0.0, 0.0, 0.0, 1.0], (1.0, 0.5), "t_span must be finite with tf > t0"),
+        ([[0.0, 0.0, 0.3, 1.0]], (0.0, 1.0), r"x0 has shape \(1, 4\); give it as a 1-D array of the 4 initial"),
+        (np.zeros((4, 1)), (0.0, 1.0), r"x0 has shape \(4, 1\)"),
     ],
 )
 def test_start_states_and_spans_that_cannot_work_are_refused(uni, method, x0, span, match):
@@ -356,3 +401,46 @@ def test_a_noise_sample_that_throws_the_measured_state_across_is_a_crossing_at_t
         assert (v[-1] + off[1, 3]) * (x0[3] + off[0, 3]) < 0  # and the draw at t = 0.1 flips it
         assert not res.bound_held
     assert out.status[0] is Status.SINGULAR and out.t_stop[0] == breaks[1] and not out.bound_held[0]
+
+
+@pytest.mark.parametrize("method", ["compiled", "RK45", "batch"])
+@pytest.mark.parametrize(
+    "t_eval, exc, match",
+    [
+        (2.5, TypeError, r"t_eval = 2.5 is a single float: give a count of output times as an integer"),
+        (5.0, TypeError, r"t_eval = 5.0 is a single float"),
+        (np.array(0.5), TypeError, r"t_eval = array\(0.5\) is a single ndarray"),
+        (True, TypeError, "not a bool"),
+        (np.zeros((2, 2)), ValueError, r"t_eval has shape \(2, 2\); give the output times as a 1-D array"),
+    ],
+)
+def test_output_times_must_be_an_integer_count_or_a_1d_array(uni, method, t_eval, exc, match):
+    ctl = _ctl(uni, [6.0, 0.0])
+    x0 = [0.0, 0.0, 0.0, 1.0]
+    with pytest.raises(exc, match=match):
+        if method == "batch":
+            simulate_batch(catalog.unicycle(), [RunSpec(ctl, x0)], (0.0, 1.0), t_eval=t_eval)
+        else:
+            simulate(catalog.unicycle(), ctl, x0, (0.0, 1.0), method=method, t_eval=t_eval)
+
+
+@pytest.mark.parametrize("t_eval", [np.int32(3), 3, [0.0, 0.5, 1.0]])
+def test_integer_counts_and_1d_times_are_accepted(uni, t_eval):
+    res = simulate(catalog.unicycle(), _ctl(uni, [6.0, 0.0]), [0.0, 0.0, 0.0, 1.0], (0.0, 1.0), t_eval=t_eval)
+    np.testing.assert_array_equal(res.t, [0.0, 0.5, 1.0])
+
+
+def test_a_model_without_a_real_value_on_the_path_is_a_status_not_a_type_error():
+    p, u = sp.symbols("p u", real=True)
+    plant = ControlAffineSystem(states=[p], inputs=[u], f=[sp.cbrt(p)], g=[1], outputs=[p])
+    lin = feedback_linearize(plant)
+    sf = simulation_function(lin.linear_system, decay=1.0)
+    ctl = TwoLevelController(lin, sf, straight_line([1.0], [-1.0], 0.0, 2.0))
+    res = simulate(plant, ctl, [1.0], (0.0, 2.0), method="RK45")
+    assert res.status is Status.DIVERGED and 0 < res.t_stop < 2 and not res.bound_held
+    assert res.t[-1] <= res.t_stop and np.all(np.isfinite(res.x))
+    assert "has no real value" in res.message
+    assert "left the model's domain" in res.message and "complex" in res.message
+    # the state named in the message is where cbrt(p) stops being real: p < 0
+    p_bad = float(res.message.split("state p = ")[1].split(",")[0])
+    assert p_bad < 0 <= res.x[-1, 0]

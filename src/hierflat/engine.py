@@ -1234,8 +1234,8 @@ def simulate_batch(
     """
     wall0 = time.perf_counter()
     from .noise import noise_schedule, schedule_bytes
-    from .simulation import _check_inputs, _v_sup, stop_message
-    from .status import SolverOptions, check_solver_options
+    from .simulation import _check_inputs, _stretch, _v_sup, stop_message
+    from .status import SolverOptions, check_solver_options, check_step_budget
 
     runs = list(runs)
     if not runs:
@@ -1320,6 +1320,10 @@ def simulate_batch(
             breaks, offsets = noise_schedule(r.noise, n, t0, tf, mask, memory_limit=memory_limit)
         except (TypeError, ValueError) as exc:
             raise type(exc)(f"runs[{i}]: {exc}") from None
+        try:
+            check_step_budget(float(np.max(np.diff(breaks))), opts.max_step, _stretch(breaks))
+        except ValueError as exc:
+            raise ValueError(f"runs[{i}]: {exc}") from None
         x0 = x0s[i]
         sf = ctl.simulation_function
         if three:

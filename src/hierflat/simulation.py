@@ -34,6 +34,7 @@ from .status import (
     bound_held,
     check_memory,
     check_solver_options,
+    check_step_budget,
 )
 from .systems import ControlAffineSystem
 
@@ -422,7 +423,16 @@ def _output_times(t_eval, t0: float, tf: float, row_bytes: float = 8.0, memory_l
             raise ValueError(f"t_eval as a count must be at least 2, got {t_eval}")
         check(int(t_eval))
         return np.linspace(t0, tf, int(t_eval))
-    te = np.asarray(t_eval, dtype=float).ravel()
+    if np.ndim(t_eval) != 1:
+        if np.ndim(t_eval) == 0:
+            raise TypeError(
+                f"t_eval = {t_eval!r} is a single {type(t_eval).__name__}: give a count of output times as an "
+                f"integer (e.g. t_eval=101), or the output times as a 1-D array (e.g. t_eval=[{t_eval!r}])"
+            )
+        raise ValueError(
+            f"t_eval has shape {np.shape(t_eval)}; give the output times as a 1-D array (or a count as an integer)"
+        )
+    te = np.asarray(t_eval, dtype=float)
     check(te.size)
     if te.size == 0 or not np.all(np.isfinite(te)):
         raise ValueError(f"t_eval must be finite, increasing times inside t_span = ({t0}, {tf})")
@@ -451,7 +461,12 @@ def _check_inputs(controller, x0, t_span, divergence_limit: float | None = None)
             f"whole run or shorten t_span"
         )
     lin = controller.linearization
-    x0 = np.asarray(x0, dtype=float).ravel()
+    x0 = np.asarray(x0, dtype=float)
+    if x0.ndim != 1:
+        raise ValueError(
+            f"x0 has shape {x0.shape}; give it as a 1-D array of the {lin.n} initial states "
+            f"{[*lin.system.state_names, *lin.compensator_states]} (one run at a time; simulate_batch runs several)"
+        )
     if x0.size != lin.n:
         extra = ""
         if lin.compensator_states:
@@ -546,12 +561,13 @@ def simulate(
         and inputs).  The design's prolongation is put in front of it.
     controller : TwoLevelController or ThreeLevelController
     x0 : array_like
-        Initial extended state: plant states, then compensator states (14
+        Initial extended state, 1-D: plant states, then compensator states (14
         components for the prolonged quadrotor).
     t_span : (t0, tf)
         Must lie inside the plan's interval.
     t_eval : int or array, optional
-        Output times (default: 100 per unit time) or their count.
+        Output times as a 1-D array, or their count as an integer (>= 2, spread
+        evenly over ``t_span``); default: 100 per unit time.  A float is refused.
     method : str
         ``"auto"`` (default): the compiled engine (generated kernels and a
         Dormand–Prince 5(4) integrator compiled with numba, see
@@ -561,7 +577,7 @@ def simulate(
         reference Python loop with that solver.
     rtol, atol : float
         Integration tolerances: ``2.2e-14 <= rtol <= 1e-2`` (at least 100 machine
-        epsilons) and ``atol > 0``, both finite (see
+        epsilons) and ``0 < atol <= 1e-2`` (see
         :func:`hierflat.status.check_solver_options`).
     noise : ConstantBias, UniformNoise, GaussianNoise or None
         Measurement noise on the state the controller reads (see
@@ -577,7 +593,10 @@ def simulate(
         non-finite) stops with status ``diverged``; ``0 < divergence_limit <=
         1e150``, and x0 must lie inside it.
     max_step : float or None
-        Largest integration step, > 0 (``inf`` or None: no limit).
+        Largest integration step, > 0 (``inf`` or None: no limit).  A
+        ``max_step`` that would need more than :data:`hierflat.status.MAX_STEPS`
+        steps over ``t_span`` (over the longest noise segment, with sampled
+        noise) is refused: the integrator would give up anyway.
     memory_limit : float
         Bytes the output grid and the noise schedule may each take (default
         :data:`hierflat.status.MEMORY_LIMIT`, 2 GiB); more is refused with the
@@ -612,6 +631,7 @@ def simulate(
     if not noise_on_compensator:
         mask[plant.n :] = False
     breaks, offsets = noise_schedule(noise, loop.n, t0, tf, mask, memory_limit=memory_limit)
+    check_step_budget(float(np.max(np.diff(breaks))), opts.max_step, _stretch(breaks))
     dist = _disturbance_fn(disturbance, plant.m)
 
     xm0 = x0 + offsets[0]
@@ -654,15 +674,23 @@ def simulate(
         counter[0] += 1
         x = s[: loop.n]
         xm = x + current["off"]
-        if three:
-            c = s[loop.n :]
-            w_ext = controller(t, xm, c)
-            cdot = controller.reference_derivative(t, c)
-        else:
-            w_ext = controller(t, xm)
-        d = dist(t) if dist is not None else None
-        xdot = loop.derivative(x, w_ext, d)
-        return np.concatenate([xdot, cdot]) if three else xdot
+        try:
+            if three:
+                c = s[loop.n :]
+                w_ext = controller(t, xm, c)
+                cdot = controller.reference_derivative(t, c)
+            else:
+                w_ext = controller(t, xm)
+            d = dist(t) if dist is not None else None
+            xdot = loop.derivative(x, w_ext, d)
+            out = np.concatenate([xdot, cdot]) if three else xdot
+        except (TypeError, ValueError) as exc:
+            if not _no_real_value(exc):
+                raise
+            raise _OutsideDomain(t, np.array(s, dtype=float), f"{type(exc).__name__}: {exc}") from exc
+        if np.iscomplexobj(out) and np.any(np.imag(out) != 0):
+            raise _OutsideDomain(t, np.array(s, dtype=float), "a complex derivative")
+        return out
 
     from scipy.integrate import OdeSolver
     from scipy.integrate._ivp.ivp import METHODS
@@ -718,6 +746,7 @@ def simulate(
         out_s.append(np.array(y, dtype=float))
 
     undefined = ""  # why the closed loop could not be evaluated (an arithmetic error in the model)
+    outside = None  # an _OutsideDomain: the model had no real value at a stage of a step
     det_prev = 0.0
     s = state0
     ti = 0  # next output time index
@@ -736,7 +765,12 @@ def simulate(
             code, t_stop = 4, ta
             break
         det_prev = det_seg
-        solver = solver_cls(rhs, ta, s, tb, rtol=opts.rtol, atol=opts.atol, max_step=opts.max_step)
+        try:
+            solver = solver_cls(rhs, ta, s, tb, rtol=opts.rtol, atol=opts.atol, max_step=opts.max_step)
+        except _OutsideDomain as exc:
+            outside = exc
+            code, t_stop = 2, ta
+            break
         steps = 0
         while solver.status == "running":
             steps += 1
@@ -748,6 +782,10 @@ def simulate(
                 solver.step()
             except SingularityError:
                 code = 1
+                break
+            except _OutsideDomain as exc:
+                outside = exc
+                code, info = 2, (-1, math.nan, math.nan)
                 break
             except (ZeroDivisionError, OverflowError, FloatingPointError) as exc:
                 code, info = 2, (-1, math.nan, math.nan)
@@ -799,7 +837,35 @@ def simulate(
             f"diverged at t = {t_stop:.6g}: the closed loop could not be evaluated ({undefined}); the state "
             f"reached a point where the model's equations are undefined"
         )
+    if outside is not None:
+        names = [*lin.system.state_names, *lin.compensator_states]
+        at = ", ".join(f"{nm} = {v:.6g}" for nm, v in zip(names, outside.state[: loop.n]))
+        message = (
+            f"diverged at t = {t_stop:.6g}: the next step reached t = {outside.t:.6g}, state {at}, where the "
+            f"model has no real value ({outside.cause}): the state left the model's domain (cbrt, sqrt, log or a "
+            f"fractional power of a negative number?). The trajectory is kept up to t = {t_stop:.6g}; restrict "
+            f"the model to its domain (e.g. sympy's real_root or Abs) or keep the plan inside it"
+        )
     return _assemble(setup, T, S, ENGINE_CODES[code][0], message, t_stop, method_name, counter[0], crossed=code == 4)
+
+
+class _OutsideDomain(Exception):
+    """The plant or controller had no real value at a stage of a step (state outside the model's domain)."""
+
+    def __init__(self, t: float, state: np.ndarray, cause: str):
+        super().__init__(cause)
+        self.t, self.state, self.cause = float(t), state, cause
+
+
+def _no_real_value(exc: BaseException) -> bool:
+    """Whether ``exc`` says that a model expression had no real value (complex result or math domain error)."""
+    text = str(exc).lower()
+    return "complex" in text or "math domain" in text
+
+
+def _stretch(breaks: np.ndarray) -> str:
+    """What one stretch of integration is, for messages: the horizon or the longest noise segment."""
+    return "t_span" if len(breaks) <= 2 else "the longest noise segment"
 
 
 def _locate_crossing(g, a: float, b: float, ga: float, gb: float) -> float:

@@ -37,8 +37,10 @@ __all__ = [
     "check_memory",
     "RTOL_MIN",
     "RTOL_MAX",
+    "ATOL_MAX",
     "DIVERGENCE_LIMIT_MAX",
     "MAX_STEPS",
+    "check_step_budget",
 ]
 
 
@@ -132,6 +134,14 @@ RTOL_MIN = 100 * np.finfo(float).eps
 #: behaviour (measured on a stable unicycle run: at rtol 0.1 it ends 1.7 m from the tight solution,
 #: at 0.2 it reports a singular-set crossing that the loop never makes; at 1e-2, 0.018 m).
 RTOL_MAX = 1e-2
+#: Largest atol accepted.  Measured on the same stable unicycle run (README example, compared with a
+#: rtol = 1e-10 / atol = 1e-12 run whose largest output error is 0.0636): at atol 0.1 the compiled
+#: engine reports a largest output error of 0.70 (11 times the true one) and, with rtol 1e-2, a
+#: singular-set crossing the loop never makes; at atol 1 or more both engines report ``singular`` or
+#: ``diverged``.  At atol 1e-2 both engines give the largest error within 1% and the end point within
+#: 1 mm (of 5.8 m travelled), for rtol 1e-6 and 1e-2 alike.  atol is absolute: scale it to the smallest
+#: state magnitude that matters, which is usually far below this cap.
+ATOL_MAX = 1e-2
 #: Largest divergence_limit accepted: beyond it, products of two states can overflow to inf
 #: before a run is stopped.
 DIVERGENCE_LIMIT_MAX = 1e150
@@ -168,8 +178,9 @@ def check_solver_options(rtol, atol, max_step=math.inf, divergence_limit=1e6) ->
         stable loop reported as diverged or singular); below RTOL_MIN double
         precision cannot meet it.
     atol : float
-        Absolute tolerance, finite and > 0 (0 would make the error norm divide
-        by zero where a state is 0).
+        Absolute tolerance, ``0 < atol <= ATOL_MAX`` (1e-2): 0 cannot be met
+        where a state is 0, and a looser atol lets the integration error decide
+        the status (see :data:`ATOL_MAX` for the measurement).
     max_step : float or None
         Largest step, > 0; ``None`` or ``inf`` for no limit.
     divergence_limit : float
@@ -201,11 +212,19 @@ def check_solver_options(rtol, atol, max_step=math.inf, divergence_limit=1e6) ->
         else:
             hint = "it must be positive"
         raise ValueError(f"rtol = {r!r} is outside {rng}: {hint}")
-    a = _real("atol", atol, "finite and > 0")
-    if not (0.0 < a < math.inf):
+    arng = f"0 < atol <= {ATOL_MAX:g}"
+    a = _real("atol", atol, arng)
+    if not (0.0 < a <= ATOL_MAX):
+        if a > ATOL_MAX:
+            hint = (
+                "so loose an absolute tolerance lets the integration error decide the status (a stable loop "
+                "reported as diverged or singular)"
+            )
+        else:
+            hint = "an absolute tolerance of 0 or less cannot be met where a state is 0"
         raise ValueError(
-            f"atol = {a!r} must be finite and > 0 (an absolute tolerance of 0 cannot be met where a state "
-            "is 0); use e.g. atol = 1e-10, scaled to the smallest state magnitude you care about"
+            f"atol = {a!r} is outside {arng}: {hint}; typical values are 1e-8 to 1e-12 (the default is 1e-10), "
+            "scaled to the smallest state magnitude you care about"
         )
     if max_step is None:
         ms = math.inf
@@ -220,6 +239,39 @@ def check_solver_options(rtol, atol, max_step=math.inf, divergence_limit=1e6) ->
             "(beyond that, products of two states can overflow before the run is stopped)"
         )
     return SolverOptions(r, a, ms, d)
+
+
+def check_step_budget(span: float, max_step: float, what: str = "the run") -> None:
+    """Refuse a ``max_step`` so small that the integrator must exceed :data:`MAX_STEPS` steps.
+
+    Both engines give up (``integrator_failed``) after :data:`MAX_STEPS` steps in one
+    stretch of integration (one noise segment, the whole horizon without noise); a
+    stretch of length ``span`` needs at least ``span / max_step`` steps, so such a run
+    could only fail, after a long wait.
+
+    Parameters
+    ----------
+    span : float
+        Length of the longest stretch integrated in one go (``t_end - t0`` without noise).
+    max_step : float
+        The checked ``max_step`` (``inf`` for no limit).
+    what : str
+        What ``span`` is, for the message.
+
+    Raises
+    ------
+    ValueError
+        If ``span / max_step > MAX_STEPS``: says how many steps it would need and what to change.
+    """
+    if not math.isfinite(max_step) or not span > 0:
+        return
+    need = span / max_step
+    if need > MAX_STEPS * (1 + 1e-9):  # (slack for the rounding of span / max_step)
+        raise ValueError(
+            f"max_step = {max_step:g} over {what} (length {span:g}) needs at least {need:.3g} steps, more than "
+            f"the integrator's limit of {MAX_STEPS} steps, so the run could only end as integrator_failed: raise "
+            f"max_step to at least {span / MAX_STEPS:.3g} (or leave it at inf) or shorten t_span"
+        )
 
 
 # --------------------------------------------------------------------------- memory
