@@ -1,10 +1,13 @@
 """Generated numeric kernels agree with sympy, for one state and for batches."""
 
+import math
+
 import numpy as np
 import pytest
 import sympy as sp
 
-from hierflat.codegen import compile_exprs
+from hierflat.codegen import compile_exprs, kernel_source
+from hierflat.errors import ModelError
 
 a, b, c, p = sp.symbols("a b c p")
 EXPRS = sp.Matrix([[sp.sin(a) * b**2 + p, sp.exp(-c) / (1 + a**2)], [sp.cos(a) ** 3 * sp.sqrt(b), 0]])
@@ -81,9 +84,8 @@ def test_unpickling_tampered_source_is_refused():
 
 
 # ---------------------------------------------------------------- issue 9: printed code equals the model
-import math  # noqa: E402
 
-from hierflat.codegen import CHECK_TOL, check_compiled, kernel_source  # noqa: E402
+from hierflat.codegen import CHECK_TOL, check_compiled  # noqa: E402
 from hierflat.errors import CodegenMismatchError  # noqa: E402
 
 x, y, d, v, L = sp.symbols("x y d v L")
@@ -291,3 +293,63 @@ def test_linearization_verify_checks_the_generated_code():
     bad = lin.verify()
     assert not bad.ok and not bad.code_verified
     assert len(bad.code_errors) == 1 and ".T'" in bad.code_errors[0] and "scalar" in bad.code_errors[0]
+
+
+_SPECIAL = [
+    sp.erf, sp.erfc, sp.gamma, sp.loggamma, sp.Heaviside, sp.floor, sp.ceiling, lambda x: sp.Mod(x, 2),
+    sp.sec, sp.csc, sp.cot, sp.asinh, lambda x: sp.acosh(1 + x**2), lambda x: sp.atanh(x / 3), sp.factorial,
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("fn", _SPECIAL)
+def test_special_functions_in_scalar_batch_and_kernel_paths(fn):
+    x, y = sp.symbols("x y", real=True)
+    exprs = [fn(x) * y, x + y]
+    cf = compile_exprs(exprs, [[x, y]], name="special")
+    assert cf.check.checked and cf.check.paths == ("scalar", "batch")
+    pts = np.array([[0.3, 0.7], [1.7, -2.0], [2.3, 0.5]])
+    batch = cf(pts)
+    for k, pt in enumerate(pts):
+        ref = [float(e.subs({x: pt[0], y: pt[1]}).evalf(30)) for e in exprs]
+        np.testing.assert_allclose(cf(pt), ref, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(batch[k], ref, rtol=1e-12, atol=1e-14)
+    src, _ = kernel_source(exprs, [[x, y]], name="special_k")
+    assert "factorial" not in src  # numba has no math.factorial
+
+
+def test_special_function_kernel_compiles_with_numba():
+    numba = pytest.importorskip("numba")
+    x = sp.Symbol("x", real=True)
+    exprs = [sp.erf(x), sp.erfc(x), sp.gamma(x), sp.loggamma(x), sp.factorial(x), sp.Heaviside(x), sp.Mod(x, 2)]
+    src, _ = kernel_source(exprs, [[x]], name="spk")
+    ns = {"math": math}
+    exec(src, ns)
+    out = np.empty(len(exprs))
+    numba.njit(ns["spk"])(np.array([0.7]), out)
+    ref = [float(e.subs(x, 0.7).evalf(30)) for e in exprs]
+    np.testing.assert_allclose(out, ref, rtol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "expr, name",
+    [(lambda x: sp.LambertW(x), "LambertW"), (lambda x: sp.besselj(0, x), "besselj"),
+     (lambda x: sp.Function("h")(x), "the undefined function h")],
+)  # fmt: skip
+def test_function_without_numeric_code_is_refused_by_name(expr, name):
+    x = sp.Symbol("x", real=True)
+    with pytest.raises(ModelError, match=f"uses {name}"):
+        compile_exprs([expr(x) + x], [[x]], name="unsupported")
+    with pytest.raises(ModelError, match=f"uses {name}"):
+        kernel_source([expr(x) + x], [[x]], name="unsupported")
+
+
+def test_erf_system_dynamics_and_linearization():
+    import hierflat as hf
+
+    p, u = sp.symbols("p u", real=True)
+    s = hf.ControlAffineSystem(states=[p], inputs=[u], f=[sp.erf(p)], g=[1], outputs=[p])
+    assert float(s.dynamics([0.3], [0.0])[0]) == pytest.approx(math.erf(0.3), rel=1e-14)
+    np.testing.assert_allclose(
+        s.dynamics(np.array([[0.3], [1.2]]), np.zeros((2, 1)))[:, 0], [math.erf(0.3), math.erf(1.2)], rtol=1e-14
+    )
+    assert hf.feedback_linearize(s) is not None

@@ -474,3 +474,46 @@ def test_design_file_functions_are_exported():
     assert issubclass(hierflat.DesignVerificationError, hierflat.DesignFileError)
     assert issubclass(hierflat.DesignFileError, ValueError)
     assert codegen.CompiledFunction.__reduce__ is not object.__reduce__
+
+
+# =========================================================================== metadata re-checked on load
+def test_tampered_R_rule_is_refused(uni_file, tmp_path):
+    doc = json.loads(uni_file.read_text())
+    assert doc["simulation_function"]["R_rule"] == "zero_lag"
+
+    def relabel(d):
+        d["simulation_function"]["R_rule"] = "min_gamma"
+
+    with pytest.raises(DesignVerificationError, match="does not follow R_rule = 'min_gamma'") as exc:
+        load_design(tampered(uni_file, tmp_path, relabel))
+    assert exc.value.check == "R rule"
+
+    def given(d):
+        d["simulation_function"]["R_rule"] = "given"
+
+    assert load_design(tampered(uni_file, tmp_path, given)).simulation_function.R_rule == "given"  # any R is a given R
+
+
+def test_tampered_region_is_refused(uni_file, tmp_path):
+    def move(d):
+        c, r = d["simulation_function"]["region"]
+        d["simulation_function"]["region"] = [c - 10.0, r]  # the poles are no longer in the disk
+
+    with pytest.raises(DesignVerificationError, match="closed-loop poles") as exc:
+        load_design(tampered(uni_file, tmp_path, move))
+    assert exc.value.check == "pole region"
+
+    def bad(d):
+        d["simulation_function"]["region"] = [-3.0, -1.0]
+
+    with pytest.raises(DesignFileError, match="radius > 0"):
+        load_design(tampered(uni_file, tmp_path, bad))
+
+
+def test_duplicate_json_key_is_refused(uni_file, tmp_path):
+    text = uni_file.read_text()
+    assert text.count('"R_rule": ') == 1
+    out = tmp_path / "dup.json"
+    out.write_text(text.replace('"R_rule": ', '"R_rule": "given", "R_rule": ', 1))
+    with pytest.raises(DesignFileError, match=r"'R_rule' appears twice .* at simulation_function\b"):
+        load_design(out)

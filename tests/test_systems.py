@@ -117,3 +117,24 @@ def test_params_by_name_match_symbols_with_assumptions():
     s = ControlAffineSystem([x1, x2], [w], f=[x2, -L * x1], g=[0, 1], outputs=[x1], params={"L": 4.0})
     assert s.params[L] == 4.0
     np.testing.assert_allclose(s.dynamics([1.0, 0.0], [0.0]), [0.0, -4.0])
+
+
+@pytest.mark.parametrize(
+    "entry, match",
+    [
+        (lambda p: sp.I * p, "imaginary unit"),
+        (lambda p: (-(p**2) - 1) ** sp.Rational(1, 3), "not real for any real value.*real_root"),
+        (lambda p: sp.log(-(p**2) - 1), "not real for any real value"),
+    ],
+)
+def test_complex_valued_model_is_refused(entry, match):
+    p, u = sp.symbols("p u", real=True)
+    with pytest.raises(ModelError, match=r"f\[0\] = .*" + match):
+        ControlAffineSystem(states=[p], inputs=[u], f=[entry(p)], g=[1], outputs=[p])
+
+
+def test_possibly_real_and_real_root_models_are_accepted():
+    p, u = sp.symbols("p u", real=True)
+    s = ControlAffineSystem(states=[p], inputs=[u], f=[sp.sqrt(p) + sp.real_root(-(p**2) - 1, 3)], g=[1], outputs=[p])
+    got = float(s.dynamics([4.0], [0.0])[0])
+    assert got == pytest.approx(2.0 - 17.0 ** (1 / 3), rel=1e-12)

@@ -28,16 +28,21 @@ import functools
 import hashlib
 import keyword
 import math
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import mpmath
 import numpy as np
+import scipy.constants
+import scipy.special
 import sympy as sp
-from sympy.printing.numpy import NumPyPrinter
+from sympy.core.function import AppliedUndef
+from sympy.printing.codeprinter import PrintMethodNotImplementedError
+from sympy.printing.numpy import SciPyPrinter
 from sympy.printing.pycode import PythonCodePrinter
 
-from .errors import CodegenMismatchError
+from .errors import CodegenMismatchError, ModelError
 
 __all__ = ["CodeCheck", "CompiledFunction", "check_compiled", "compile_exprs", "kernel_source"]
 
@@ -116,9 +121,71 @@ class _MathPrinter(_LiteralsMixin, PythonCodePrinter):
             return "(" + "*".join([b] * int(exp)) + ")"
         return super()._print_Pow(expr, rational=rational)
 
+    def _print_factorial(self, expr):
+        # math.factorial takes integers only (and numba lacks it); x! = gamma(x + 1) for real x.
+        return f"math.gamma({self._print(expr.args[0] + 1)})"
 
-class _NumPyPrinter(_LiteralsMixin, NumPyPrinter):
-    """NumPy printer with exact float literals and large integers as floats."""
+
+class _NumPyPrinter(_LiteralsMixin, SciPyPrinter):
+    """Batch printer: NumPy, with special functions (erf, gamma, ...) vectorized through :mod:`scipy.special`.
+
+    NumPy's own printer falls back to :mod:`math` for special functions,
+    which accepts only scalars; scipy's ufuncs broadcast like the rest.
+    """
+
+    def _print_factorial(self, expr):
+        return f"scipy.special.gamma({self._print(expr.args[0] + 1)})"
+
+
+#: The :mod:`math` names numba compiles (nopython mode).  The scalar printer
+#: emits only these; :func:`kernel_source` refuses anything else by name.
+_NUMBA_MATH = frozenset(
+    "acos acosh asin asinh atan atan2 atanh ceil copysign cos cosh degrees e erf erfc exp expm1 fabs floor "
+    "fmod gamma hypot inf isfinite isinf isnan lgamma log log10 log1p log2 nan pi pow radians sin sinh sqrt "
+    "tan tanh trunc".split()
+)
+
+
+def _unsupported(exprs, printers) -> list[str]:
+    """Names of the function classes in ``exprs`` that one of ``printers`` cannot print."""
+    bad: list[str] = []
+    for e in exprs:
+        for sub in sp.preorder_traversal(e):
+            if not isinstance(sub, sp.Function) or any(b.split()[-1] == sub.func.__name__ for b in bad):
+                continue
+            for printer in printers:
+                try:
+                    printer.doprint(sub)
+                except PrintMethodNotImplementedError:
+                    label = sub.func.__name__
+                    if isinstance(sub, AppliedUndef):
+                        label = f"the undefined function {label} (give it an explicit formula)"
+                    bad.append(label)
+                    break
+    return bad
+
+
+def _refuse_unsupported(name: str, flat, printers, paths: str) -> None:
+    """Raise :class:`ModelError` naming the functions in ``flat`` that the ``printers`` cannot print."""
+    bad = _unsupported(flat, printers)
+    if not bad:
+        return
+    raise ModelError(
+        f"{name}: the model uses {', '.join(bad)}, which hierflat cannot compile to {paths} code (no "
+        f"double-precision implementation in math/numba and numpy/scipy).  Supported are the elementary "
+        f"functions, their inverses, erf, erfc, gamma, loggamma, factorial, Heaviside, floor, ceiling, Mod, "
+        f"Abs, sign, Min, Max and Piecewise; rewrite the model with these (for example a series or a "
+        "piecewise approximation)."
+    )
+
+
+def _doprint_all(name: str, flat, replacements, reduced, printer, paths: str):
+    """Print the CSE ``replacements`` and ``reduced`` entries, refusing unsupported functions by name."""
+    try:
+        return [(str(s), printer.doprint(e)) for s, e in replacements], [printer.doprint(e) for e in reduced]
+    except PrintMethodNotImplementedError:
+        _refuse_unsupported(name, flat, [printer], paths)
+        raise  # not a function we can name (a printer gap elsewhere): sympy's own message
 
 
 def _arg_dummies(groups: Sequence[Sequence[sp.Symbol]]) -> list[list[sp.Symbol]]:
@@ -295,7 +362,8 @@ class CompiledFunction:
 def _load_kernels(name: str, scalar_src: str, batch_src: str):
     label = _safe_label(name)
     ns_s = {"math": math, "numpy": np, "_np": np, "functools": functools, "inf": math.inf, "nan": math.nan}
-    ns_b = {"math": math, "numpy": np, "_np": np, "functools": functools}  # Max/Min print as functools.reduce
+    # Max/Min print as functools.reduce; special functions as scipy.special ufuncs.
+    ns_b = {"math": math, "numpy": np, "_np": np, "functools": functools, "scipy": scipy}
     exec(compile(scalar_src, f"<hierflat:{label}>", "exec"), ns_s)
     exec(compile(batch_src, f"<hierflat:{label}:batch>", "exec"), ns_b)
     return ns_s["_kernel"], ns_b["_kernel"]
@@ -354,6 +422,10 @@ def compile_exprs(
     CodegenMismatchError
         If the generated code disagrees with the expressions (a bug in this
         module; please report it with the model).
+    ModelError
+        If the expressions use a function that has no implementation in
+        one of the code paths (for example ``LambertW`` or ``besselj``); the
+        message names it.
 
     Examples
     --------
@@ -371,10 +443,10 @@ def compile_exprs(
     argnames = [f"_x{g}" for g in range(len(arg_groups))]
 
     mp, npp = _MathPrinter(), _NumPyPrinter()
-    rep_s = [(str(s), mp.doprint(e)) for s, e in replacements]
-    ent_s = [mp.doprint(e) for e in reduced]
-    rep_b = [(str(s), npp.doprint(e)) for s, e in replacements]
-    ent_b = [npp.doprint(e) for e in reduced]
+    # Refuse, by name, a function either path cannot print: both paths must compute the same model.
+    _refuse_unsupported(name, flat, [mp, npp], "scalar (math) and batch (numpy/scipy)")
+    rep_s, ent_s = _doprint_all(name, flat, replacements, reduced, mp, "scalar (math)")
+    rep_b, ent_b = _doprint_all(name, flat, replacements, reduced, npp, "batch (numpy/scipy)")
     scalar_src = _emit(name, argnames, dummies, rep_s, ent_s, shape, batch=False)
     batch_src = _emit(name, argnames, dummies, rep_b, ent_b, shape, batch=True)
     scalar, batch = _load_kernels(name, scalar_src, batch_src)
@@ -469,6 +541,9 @@ def kernel_source(
         If ``name`` is not a Python identifier.
     CodegenMismatchError
         If the generated code disagrees with the expressions.
+    ModelError
+        If the expressions use a function the kernel cannot compute or numba
+        cannot compile; the message names it.
     """
     if not (isinstance(name, str) and name.isidentifier() and not keyword.iskeyword(name)):
         raise ValueError(f"kernel_source: name must be a Python identifier, got {name!r}; use letters, digits and _")
@@ -479,9 +554,16 @@ def kernel_source(
     for an, dgrp in zip(argnames, dummies):
         for i, d in enumerate(dgrp):
             lines.append(f"    {d} = {an}[{i}]")
-    for sym, expr in replacements:
-        lines.append(f"    {sym} = {printer.doprint(expr)}")
-    entries = [printer.doprint(e) for e in reduced]
+    reps, entries = _doprint_all(name, flat, replacements, reduced, printer, "kernel (math/numba)")
+    used = set(re.findall(r"\bmath\.(\w+)", "\n".join([c for _, c in reps] + entries)))
+    if used - _NUMBA_MATH:
+        raise ModelError(
+            f"{name}: the generated kernel would call math.{', math.'.join(sorted(used - _NUMBA_MATH))}, "
+            f"which numba cannot compile; rewrite the model without it (numba compiles math."
+            f"{', math.'.join(sorted(_NUMBA_MATH))})"
+        )
+    for sym, code in reps:
+        lines.append(f"    {sym} = {code}")
     for i, code in enumerate(entries):
         lines.append(f"    out[{i}] = {code}")
     lines.append("    return 0")

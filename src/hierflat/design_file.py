@@ -617,6 +617,69 @@ def _read_linearization(rd: _Reader, doc, model: ControlAffineSystem) -> Lineari
     return lin
 
 
+#: Agreement of R with its rule: R solves a linear system of condition number
+#: κ; double precision gives it to about κ·ε relatively (ε = 2.2e-16), so
+#: ‖R − rule(M, K)‖ ≤ (1e-9 + 1e3·κ·ε)·‖rule(M, K)‖ passes whenever the file
+#: holds what the design computed, while an R of another rule differs by O(1).
+_R_REL_TOL = 1e-9
+#: Closed-loop poles of a synthesized K may lie outside the recorded disk by
+#: this much relative to (radius + |centre|): the LMI solver meets the disk
+#: constraint to about 1e-8 relatively.
+_REGION_REL_TOL = 1e-6
+
+
+def _check_R_rule(rd: _Reader, system: LinearSystem, ab: Abstraction, M, K, R, rule: str) -> None:
+    """``R`` must be what its rule gives for the file's M (min_gamma) or K (zero_lag)."""
+    if rule == "given":
+        return
+    from .simfunction import min_gamma_R, zero_lag_R
+
+    try:
+        if rule == "min_gamma":
+            expected = min_gamma_R(system, ab, M)
+            kappa = np.linalg.cond(system.B.T @ M @ system.B)
+            how = "(BᵀMB)⁻¹BᵀMPG from the file's M (eq. 6)"
+        else:
+            expected = zero_lag_R(system, ab, K)
+            Acl = system.A + system.B @ K
+            kappa = np.linalg.cond(Acl) * np.linalg.cond(system.C @ np.linalg.solve(Acl, system.B))
+            how = "(C(A+BK)⁻¹B)⁻¹C(A+BK)⁻¹PG from the file's K"
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise DesignVerificationError(
+            f"{rd.source}: simulation_function.R_rule = {rule!r}, but that rule cannot be evaluated for the "
+            f"file's matrices ({exc}): the file was damaged or edited. Save the design again from its source.",
+            check="R rule",
+        ) from None
+    scale = float(np.linalg.norm(expected))
+    err = float(np.linalg.norm(R - expected))
+    tol = (_R_REL_TOL + 1e3 * np.finfo(float).eps * float(kappa)) * scale
+    if not err <= tol:
+        raise DesignVerificationError(
+            f"{rd.source}: simulation_function.R does not follow R_rule = {rule!r}: {how} differs from the "
+            f"recorded R by {err:.3g} (allowed {tol:.3g}, relative to ‖R‖ = {scale:.3g}): the file was damaged "
+            f"or edited. Save the design again from its source.",
+            check="R rule",
+        )
+
+
+def _check_region(rd: _Reader, system: LinearSystem, K, region: tuple[float, float]) -> None:
+    """The closed-loop poles of a synthesized K must lie in the recorded disk ``|s - centre| <= radius``."""
+    centre, radius = region
+    if not (math.isfinite(centre) and math.isfinite(radius) and radius > 0):
+        raise rd.fail("simulation_function.region", f"needs a finite centre and a radius > 0, got {list(region)}")
+    poles = np.linalg.eigvals(system.A + system.B @ K)
+    dist = np.abs(poles - centre)
+    slack = _REGION_REL_TOL * (radius + abs(centre))
+    worst = int(np.argmax(dist - radius))
+    if not dist[worst] <= radius + slack:
+        raise DesignVerificationError(
+            f"{rd.source}: simulation_function.region = [{centre!r}, {radius!r}] says the closed-loop poles "
+            f"of A+BK lie in the disk |s - ({centre:g})| <= {radius:g}, but the pole {poles[worst]:.6g} is at "
+            f"distance {dist[worst]:.6g}: the file was damaged or edited. Save the design again from its source.",
+            check="pole region",
+        )
+
+
 def _read_sf(rd: _Reader, doc) -> SimulationFunction:
     keys = (
         "system", "abstraction", "M", "K", "R", "decay", "gamma_gain", "R_rule",
@@ -704,6 +767,11 @@ def _read_sf(rd: _Reader, doc) -> SimulationFunction:
         if not isinstance(region, list) or len(region) != 2:
             raise rd.fail("simulation_function.region", "must be null or [centre, radius]")
         region = tuple(rd.float_(v, f"simulation_function.region[{i}]") for i, v in enumerate(region))
+    R_rule = rd.str_(doc["R_rule"], "simulation_function.R_rule", _R_RULES)
+    K_given = rd.bool_(doc["K_given"], "simulation_function.K_given")
+    _check_R_rule(rd, system, ab, M, K, R, R_rule)
+    if region is not None and not K_given:
+        _check_region(rd, system, K, region)
     blocks = doc["blocks"]
     if not isinstance(blocks, list) or not all(isinstance(b, list) for b in blocks):
         raise rd.fail("simulation_function.blocks", "must be a list of lists of state indices")
@@ -719,8 +787,8 @@ def _read_sf(rd: _Reader, doc) -> SimulationFunction:
         R=R,
         decay=decay,
         gamma_gain=gain,
-        R_rule=rd.str_(doc["R_rule"], "simulation_function.R_rule", _R_RULES),
-        K_given=rd.bool_(doc["K_given"], "simulation_function.K_given"),
+        R_rule=R_rule,
+        K_given=K_given,
         region=region,
         blocks=blocks,
         lmi_margin=rd.float_(doc["lmi_margin"], "simulation_function.lmi_margin"),
@@ -890,6 +958,45 @@ def _reject_constant(name: str):
     raise ValueError(f"the non-standard JSON constant {name} is not allowed")
 
 
+class _DuplicateKey(ValueError):
+    """A JSON object with a repeated key (json keeps the last one silently)."""
+
+
+def _no_duplicate_keys(pairs: list) -> dict:
+    """``object_pairs_hook`` refusing repeated keys; the path is filled in by :func:`_duplicate_path`."""
+    out: dict = {}
+    for k, v in pairs:
+        if k in out:
+            raise _DuplicateKey(k, out)
+        out[k] = v
+    return out
+
+
+def _duplicate_path(text: str, key: str) -> str:
+    """JSON path of the first object holding ``key`` twice (objects are parsed innermost first)."""
+
+    def walk(node, path):
+        if isinstance(node, list):
+            for i, item in enumerate(node):
+                found = walk(item, f"{path}[{i}]")
+                if found:
+                    return found
+            return None
+        if not isinstance(node, list) and not isinstance(node, tuple):
+            return None
+        keys = [k for k, _ in node]
+        if keys.count(key) > 1:
+            return path or "(top level)"
+        for k, v in node:
+            found = walk(v, f"{path}.{k}" if path else k)
+            if found:
+                return found
+        return None
+
+    doc = json.loads(text, object_pairs_hook=tuple, parse_constant=_reject_constant)
+    return walk(doc, "") or "(unknown)"
+
+
 def load_design(path: str | os.PathLike) -> Any:
     """Read a design file written by :func:`save_design`, rebuild the design and verify it.
 
@@ -937,12 +1044,19 @@ def load_design(path: str | os.PathLike) -> Any:
             f"hierflat.save_design"
         ) from None
     try:
-        doc = json.loads(text, parse_constant=_reject_constant)
+        doc = json.loads(text, parse_constant=_reject_constant, object_pairs_hook=_no_duplicate_keys)
     except json.JSONDecodeError as exc:
         hint = "the file is truncated" if exc.pos >= len(text.rstrip()) else "the file is not valid JSON"
         raise DesignFileError(
             f"{p}: {hint} ({exc.msg} at line {exc.lineno}, column {exc.colno}). Save the design again "
             f"with hierflat.save_design."
+        ) from None
+    except _DuplicateKey as exc:
+        key = exc.args[0]
+        raise DesignFileError(
+            f"{p}: the key {key!r} appears twice in the JSON object at {_duplicate_path(text, key)}; JSON keeps "
+            f"only one of them silently, so the file was edited by hand or damaged. Remove the duplicate or save "
+            f"the design again with hierflat.save_design."
         ) from None
     except ValueError as exc:
         raise DesignFileError(f"{p}: {exc}; a design file is strict JSON") from None

@@ -123,6 +123,24 @@ def _sympify_entry(e, where: str, symbols: Mapping[str, sp.Symbol] | None = None
     return ex
 
 
+def _check_real(e: sp.Expr, where: str, real_subs: dict) -> None:
+    """Refuse an entry that is complex-valued: it contains ``I`` or is provably non-real for all real states.
+
+    Entries sympy cannot decide (``is_extended_real`` None, as for ``sqrt(x)``)
+    are accepted: they may be real on the region the model is used in.
+    """
+    hint = (
+        "hierflat simulates real models in double precision.  Write the entry in real form: "
+        "for a cube (or other odd) root of a quantity that may be negative use sympy.real_root(x, 3) "
+        "instead of x**(1/3) or sympy.cbrt(x); for exp(I*x) use cos(x) and sin(x) "
+        "(expr.rewrite(sympy.cos) or sympy.expand_complex(expr) often does it)"
+    )
+    if e.has(sp.I):
+        raise ModelError(f"{where} = {e} contains the imaginary unit I.  {hint}.")
+    if e.xreplace(real_subs).is_extended_real is False:
+        raise ModelError(f"{where} = {e} is not real for any real value of the states.  {hint}.")
+
+
 def _as_column(items, n: int | None, what: str, symbols: Mapping[str, sp.Symbol] | None = None) -> sp.ImmutableMatrix:
     if isinstance(items, sp.MatrixBase):
         if 1 not in items.shape:
@@ -244,6 +262,8 @@ class ControlAffineSystem:
             )
         allowed = set(states) | set(params)
         inputs_set = set(inputs)
+        # states as real symbols and parameters as their values: what the numeric code sees
+        real_subs = {x: sp.Dummy(str(x), real=True) for x in states} | {k: sp.Float(v) for k, v in params.items()}
         for label, mat in (("f", f), ("g", g), ("outputs", h)):
             rows, cols = mat.shape
             for i in range(rows):
@@ -269,6 +289,7 @@ class ControlAffineSystem:
                         )
                     if e.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
                         raise ModelError(f"{where} = {e} is not finite")
+                    _check_real(e, where, real_subs)
         if self.output_names is None:
             onames = tuple(str(e) if isinstance(e, sp.Symbol) else f"y{i}" for i, e in enumerate(h))
         else:
