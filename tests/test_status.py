@@ -444,3 +444,23 @@ def test_a_model_without_a_real_value_on_the_path_is_a_status_not_a_type_error()
     # the state named in the message is where cbrt(p) stops being real: p < 0
     p_bad = float(res.message.split("state p = ")[1].split(",")[0])
     assert p_bad < 0 <= res.x[-1, 0]
+
+
+@pytest.mark.parametrize("method", ["compiled", "RK45"])
+def test_a_trial_stage_outside_the_domain_is_retried_not_called_divergence(method):
+    """cbrt(p) with a plan from p = 1 to −1 over 2 s: the model stops being real only at t ≈ 1 (p = 0).
+
+    A large trial step earlier evaluates a stage at p < 0; both engines retry it with a smaller step
+    (as the compiled engine does for a stage on the singular set) instead of stopping at t ≈ 0.11.
+    """
+    p, u = sp.symbols("p u", real=True)
+    plant = ControlAffineSystem(states=[p], inputs=[u], f=[sp.cbrt(p)], g=[1], outputs=[p])
+    lin = feedback_linearize(plant)
+    sf = simulation_function(lin.linear_system, decay=1.0)
+    down = simulate(plant, TwoLevelController(lin, sf, straight_line([1.0], [-1.0], 0.0, 2.0)), [1.0], (0.0, 2.0),
+                    method=method)  # fmt: skip
+    assert down.status is Status.DIVERGED and not down.bound_held
+    assert abs(down.t[-1] - 1.0) < 0.02 and np.all(down.x[:, 0] >= 0.0)
+    inside = simulate(plant, TwoLevelController(lin, sf, straight_line([1.0], [0.2], 0.0, 2.0)), [1.0], (0.0, 2.0),
+                      method=method)  # fmt: skip
+    assert inside.status == "ok" and inside.bound_held

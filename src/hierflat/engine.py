@@ -485,6 +485,11 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                                     + 22.0 / 525.0 * B[B_K6 + i] - 1.0 / 40.0 * B[B_K7 + i])
             en = _norm(B, B_ERR, B_Y, B_YN, rtol, atol, ns)
             if not (en == en):  # NaN: some stage or the new state is not finite
+                # a trial stage may leave the model's domain (sqrt, log, cbrt of a negative number) although the
+                # solution does not: retry smaller, and call it divergence only when a tiny step still fails
+                if h >= 1e-10 * max(1.0, abs(t)):
+                    h *= 0.25
+                    continue
                 status = 2
                 for i in range(ns):
                     if not (abs(B[B_YN + i]) < np.inf):

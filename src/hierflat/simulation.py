@@ -772,18 +772,35 @@ def simulate(
             code, t_stop = 2, ta
             break
         steps = 0
+        narrowed = 0  # steps left on a solver restarted with a smaller max_step after a stage left the domain
         while solver.status == "running":
             steps += 1
             if steps > MAX_STEPS:
                 code, info = 5, (-1, math.nan, float(MAX_STEPS))
                 break
             t_prev = solver.t
+            if narrowed == 1:  # the trouble is behind: back to the user's max_step
+                solver = solver_cls(rhs, solver.t, solver.y, tb, rtol=opts.rtol, atol=opts.atol, max_step=opts.max_step)
+            narrowed = max(0, narrowed - 1)
             try:
                 solver.step()
             except SingularityError:
                 code = 1
                 break
             except _OutsideDomain as exc:
+                # a trial stage may leave the model's domain (sqrt, log, cbrt of a negative number) although
+                # the solution does not: retry from the last accepted state with a smaller step, as the
+                # compiled engine does, and stop only when a tiny step still leaves it
+                h_try = float(getattr(solver, "h_abs", math.nan) or math.nan)
+                if math.isfinite(h_try) and h_try >= 1e-10 * max(1.0, abs(t_prev)):
+                    try:
+                        solver = solver_cls(
+                            rhs, t_prev, solver.y, tb, rtol=opts.rtol, atol=opts.atol, max_step=0.25 * h_try
+                        )
+                        narrowed = 20
+                        continue
+                    except _OutsideDomain:
+                        pass
                 outside = exc
                 code, info = 2, (-1, math.nan, math.nan)
                 break
