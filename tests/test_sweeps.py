@@ -262,7 +262,15 @@ def test_cli_and_plot(tmp_path, capsys):
     assert len(fig.axes) >= 2
     assert cli_sweep(["paper_quadrotor", "--grid", "decay=1"]) == 2  # two scenarios in the file: say which
     assert "holds 2 scenarios" in capsys.readouterr().err
+    capsys.readouterr()
     assert cli_plot([str(tmp_path / "missing.csv")]) == 2
+    err = capsys.readouterr().err
+    assert "missing.csv" in err and "\n  fix: check that the sweep file" in err
+    assert cli_plot([str(out), "--out", str(tmp_path / "no" / "such" / "folder.png")]) == 2
+    err = capsys.readouterr().err
+    assert "folder.png" in err and "fix: write the figure into a folder that exists" in err
+    assert cli_plot([str(out), "--x", "nonexistent"]) == 2
+    assert "no column 'nonexistent'" in capsys.readouterr().err
     assert parse_grid(["decay=1,3", "noise_magnitude=0:0.2:3", "noise_kind=uniform"]) == {
         "decay": [1, 3], "noise_magnitude": [0.0, 0.1, 0.2], "noise_kind": ["uniform"]}  # fmt: skip
     with pytest.raises(ValueError, match="expected KEY=V1,V2"):

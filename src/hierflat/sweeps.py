@@ -2486,8 +2486,20 @@ def cli_plot(args: argparse.Namespace | Sequence[str] | None = None) -> int:
 
         fig = plot_sweep(args.file, out, x=args.x, y=args.y, color=args.color)
         plt.close(fig)
-    except (ValueError, OSError, KeyError) as exc:
-        print(f"hierflat plot: error: {exc}", file=sys.stderr)
+    except OSError as exc:
+        where = exc.filename or args.file
+        if str(where) == str(out):
+            fix = f"write the figure into a folder that exists and that you can write (-o/--out; now {out})"
+        else:
+            fix = f"check that the sweep file {args.file} exists and is readable"
+        print(f"hierflat plot: error: cannot use {where}: {exc.strerror or exc}\n  fix: {fix}", file=sys.stderr)
+        return 2
+    except (ValueError, KeyError) as exc:
+        print(
+            f"hierflat plot: error: {exc}\n  fix: plot a file written by 'hierflat sweep' (--x/--y/--color name "
+            f"its columns)",
+            file=sys.stderr,
+        )
         return 2
     print(f"wrote {out}")
     return 0
