@@ -676,32 +676,28 @@ def _v_poles(at: _At, v, what: str) -> tuple:
     return tuple(_pole_data(z) for z in poles)
 
 
-def _v_tracking_poles(at: _At, v):
-    form = "poles of the tracking loops: a list (every chain), a list per chain, or {output: list}"
+def _per_chain(at: _At, v, form: str, item: Callable, what: str):
+    """One list for every chain, a list per chain, or {output: list}; each list checked by ``item``."""
     if isinstance(v, Mapping):
         _mapping(at, v, form)
         if not v:
             raise at.expected(form, v)
-        return MappingProxyType({k: _v_poles(at / k, p, f"tracking poles for {k}") for k, p in v.items()})
+        return MappingProxyType({k: item(at / k, x, f"{what} for {k}") for k, x in v.items()})
     if not isinstance(v, (list, tuple)) or not v:
         raise at.expected(form, v)
-    if all(isinstance(p, (list, tuple)) for p in v):
-        return tuple(_v_poles(at / i, p, "tracking poles") for i, p in enumerate(v))
-    return _v_poles(at, v, "tracking poles")
+    if all(isinstance(x, (list, tuple)) for x in v):
+        return tuple(item(at / i, x, what) for i, x in enumerate(v))
+    return item(at, v, what)
+
+
+def _v_tracking_poles(at: _At, v):
+    form = "poles of the tracking loops: a list (every chain), a list per chain, or {output: list}"
+    return _per_chain(at, v, form, _v_poles, "tracking poles")
 
 
 def _v_tracking(at: _At, v):
     form = "gains of eq. (12), constant term first: a list (every chain), a list per chain, or {output: list}"
-    if isinstance(v, Mapping):
-        _mapping(at, v, form)
-        if not v:
-            raise at.expected(form, v)
-        return MappingProxyType({k: _v_gains(at / k, g, f"tracking gains for {k}") for k, g in v.items()})
-    if not isinstance(v, (list, tuple)) or not v:
-        raise at.expected(form, v)
-    if all(isinstance(g, (list, tuple)) for g in v):
-        return tuple(_v_gains(at / i, g, "tracking gains") for i, g in enumerate(v))
-    return _v_gains(at, v, "tracking gains")
+    return _per_chain(at, v, form, _v_gains, "tracking gains")
 
 
 def _v_xi_d0(at: _At, v):
