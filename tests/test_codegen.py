@@ -343,6 +343,15 @@ def test_function_without_numeric_code_is_refused_by_name(expr, name):
         kernel_source([expr(x) + x], [[x]], name="unsupported")
 
 
+def test_each_unsupported_function_is_named_once():
+    x = sp.Symbol("x", real=True)
+    h = sp.Function("h")
+    with pytest.raises(ModelError) as info:
+        compile_exprs([h(x) + h(x + 1), sp.besselj(0, x) * sp.besselj(1, x)], [[x]], name="twice")
+    msg = str(info.value)
+    assert msg.count("the undefined function h") == 1 and msg.count("besselj") == 1
+
+
 def test_erf_system_dynamics_and_linearization():
     import hierflat as hf
 

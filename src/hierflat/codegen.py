@@ -149,10 +149,12 @@ _NUMBA_MATH = frozenset(
 def _unsupported(exprs, printers) -> list[str]:
     """Names of the function classes in ``exprs`` that one of ``printers`` cannot print."""
     bad: list[str] = []
+    seen: set = set()  # function classes already tried (each is named once)
     for e in exprs:
         for sub in sp.preorder_traversal(e):
-            if not isinstance(sub, sp.Function) or any(b.split()[-1] == sub.func.__name__ for b in bad):
+            if not isinstance(sub, sp.Function) or sub.func in seen:
                 continue
+            seen.add(sub.func)
             for printer in printers:
                 try:
                     printer.doprint(sub)
