@@ -53,7 +53,7 @@ from .abstraction import Abstraction
 from .controllers import ThreeLevelController, TrackingLoop, TwoLevelController
 from .linearization import Linearization, feedback_linearize
 from .planning import ConstrainedPlan, Plan, PlanReport, PolynomialPlan, StraightLinePlan
-from .simfunction import SimulationFunction, certify_lemma1
+from .simfunction import SimulationFunction, _gamma_gain, certify_lemma1, min_gamma_R, zero_lag_R
 from .systems import ControlAffineSystem, LinearSystem
 
 __all__ = [
@@ -632,8 +632,6 @@ def _check_R_rule(rd: _Reader, system: LinearSystem, ab: Abstraction, M, K, R, r
     """``R`` must be what its rule gives for the file's M (min_gamma) or K (zero_lag)."""
     if rule == "given":
         return
-    from .simfunction import min_gamma_R, zero_lag_R
-
     try:
         if rule == "min_gamma":
             expected = min_gamma_R(system, ab, M)
@@ -751,8 +749,6 @@ def _read_sf(rd: _Reader, doc) -> SimulationFunction:
             f"design again from its source.",
             check="Lemma 1 certificate (eq. 3)",
         )
-    from .simfunction import _gamma_gain
-
     gain = _gamma_gain(M, B, R, P @ G, decay)
     recorded = rd.float_(doc["gamma_gain"], "simulation_function.gamma_gain")
     if not abs(recorded - gain) <= 1e-9 * max(abs(gain), 1e-300):
