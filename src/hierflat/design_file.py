@@ -963,7 +963,7 @@ def _no_duplicate_keys(pairs: list) -> dict:
     out: dict = {}
     for k, v in pairs:
         if k in out:
-            raise _DuplicateKey(k, out)
+            raise _DuplicateKey(k)
         out[k] = v
     return out
 
@@ -978,7 +978,7 @@ def _duplicate_path(text: str, key: str) -> str:
                 if found:
                     return found
             return None
-        if not isinstance(node, list) and not isinstance(node, tuple):
+        if not isinstance(node, tuple):  # a scalar (objects are parsed as tuples of pairs)
             return None
         keys = [k for k, _ in node]
         if keys.count(key) > 1:
