@@ -3,6 +3,11 @@
 A magnetic levitation (force ∝ u/p²) and a kinematic car (tan δ; its linearization holds 1/cos²δ):
 the generated dynamics equal a hand-written numpy model, and the closed loop gives the same run on
 the compiled engine and on scipy.
+
+Defaults that do not mislead: on python-control's lane change for the car (from (0, −2) heading 0
+at 10 m/s to (40, 2) in 4 s, wheelbase 3, started 0.36 m off the plan), eq. (6)
+(``R="min_gamma"``) lags behind the plan and ends metres from the goal although the bound (7)
+holds; the default (``R="auto"``, which is ``zero_lag`` here) ends within centimetres.
 """
 
 from __future__ import annotations
@@ -80,3 +85,36 @@ def test_compiled_and_scipy_engines_agree(build, x0, plan, t_end):
         assert res.status == "ok" and res.bound_held
     np.testing.assert_allclose(runs["compiled"].x[-1], runs["RK45"].x[-1], rtol=1e-5, atol=1e-7)
     assert abs(runs["compiled"].final_output_error - runs["RK45"].final_output_error) < 1e-5
+
+
+@pytest.fixture(scope="module")
+def car_design():
+    sys = car()
+    return sys, hf.feedback_linearize(sys, prolong="auto")
+
+
+def _lane_change(car_design, R):
+    sys, lin = car_design
+    plan = hf.straight_line([0.0, -2.0], [40.0, 2.0], 0.0, 4.0)
+    sf = hf.simulation_function(lin.linear_system, decay=1.0, R=R)
+    ctl = hf.TwoLevelController(lin, sf, plan)
+    x0 = [0.0, -2.0 + 0.36, 0.0, 0.0, 10.0, 0.0]  # x, y, θ, δ, then the prolonged speed v = 10 and v̇ = 0
+    res = hf.simulate(sys, ctl, x0, (0.0, 4.0), method="RK45")
+    assert res.status == "ok"
+    return sf, res, float(np.linalg.norm(res.y[-1] - [40.0, 2.0]))
+
+
+def test_prolongation_found_for_the_car(car_design):
+    _, lin = car_design
+    assert dict(lin.prolongation) == {"v": 2} and tuple(lin.relative_degrees) == (3, 3)
+
+
+def test_default_R_reaches_the_goal_where_eq6_lags(car_design):
+    sf_default, res_default, miss_default = _lane_change(car_design, None)
+    sf_eq6, res_eq6, miss_eq6 = _lane_change(car_design, "min_gamma")
+    assert sf_default.R_rule == "zero_lag" and sf_eq6.R_rule == "min_gamma"
+    # both runs keep their certified bound: the bound alone does not reveal the lag
+    assert res_default.bound_held and res_eq6.bound_held
+    assert miss_eq6 > 1.0  # eq. (6): metres of steady lag behind a plan moving at ≈ 10 m/s
+    assert miss_default < 0.05
+    assert miss_default < 0.01 * miss_eq6
