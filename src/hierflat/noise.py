@@ -115,12 +115,16 @@ class GaussianNoise:
 NoiseModel = ConstantBias | UniformNoise | GaussianNoise
 
 
+def _sample_count(noise, t0: float, tf: float) -> int:
+    """Number of noise segments on ``[t0, tf]``: one per sample of sampled noise, else one."""
+    if isinstance(noise, (UniformNoise, GaussianNoise)):
+        return math.ceil((tf - t0) * float(noise.rate) - 1e-9)
+    return 1
+
+
 def schedule_bytes(noise, n: int, t0: float, tf: float) -> float:
     """Bytes the schedule of ``noise`` on ``[t0, tf]`` takes (sample instants and offsets)."""
-    if isinstance(noise, (UniformNoise, GaussianNoise)):
-        count = math.ceil((tf - t0) * float(noise.rate) - 1e-9)
-    else:
-        count = 1
+    count = _sample_count(noise, t0, tf)
     return 8.0 * (count + 1) + 8.0 * count * n
 
 
@@ -159,7 +163,7 @@ def noise_schedule(
     if isinstance(noise, (UniformNoise, GaussianNoise)):
         if not (np.isfinite(noise.rate) and noise.rate > 0):
             raise ValueError(f"noise rate must be a positive number of samples per second, got {noise.rate!r}")
-        count = math.ceil((tf - t0) * float(noise.rate) - 1e-9)
+        count = _sample_count(noise, t0, tf)
         check_memory(
             schedule_bytes(noise, n, t0, tf) + 8.0 * count * nm,  # + the random draws
             f"{type(noise).__name__} sampled at {noise.rate:g} Hz over [{t0:g}, {tf:g}] ({count} samples "
