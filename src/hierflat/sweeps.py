@@ -2438,11 +2438,7 @@ def cli_sweep(args: argparse.Namespace | Sequence[str] | None = None) -> int:
         msg = str(exc) if isinstance(exc, SweepInterrupted) else "sweep interrupted; run the same command to resume"
         print(f"hierflat sweep: {msg}", file=sys.stderr, flush=True)
         return 130
-    except SweepLockedError as exc:
-        return fail(str(exc), 1)
-    except SweepInfrastructureError as exc:
-        return fail(str(exc), 1)
-    except SweepSchedulerError as exc:  # before OSError: a ConnectionError
+    except (SweepLockedError, SweepInfrastructureError, SweepSchedulerError) as exc:  # before OSError: the last is one
         return fail(str(exc), 1)
     except (ValueError, ScenarioError) as exc:  # SweepFileError included: the file is unchanged
         return fail(str(exc), 2)
