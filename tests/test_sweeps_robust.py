@@ -21,6 +21,7 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import pytest
+from test_sweeps import rows_of  # run_key -> row (without the wall time); every run key exactly once
 
 import hierflat.engine
 from hierflat import sweeps
@@ -56,15 +57,6 @@ def reference(tmp_path_factory, base, cache):
     out = tmp_path_factory.mktemp("ref") / "ref.csv"
     sweep(base, SMALL_GRID, out=out, executor="batch", progress=False, cache=cache)
     return out.read_bytes(), rows_of(out)
-
-
-def rows_of(path, drop=("wall_time",)):
-    """run_key -> row (without the wall time); every run key exactly once."""
-    with open(path, newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    keys = [r["run_key"] for r in rows]
-    assert len(keys) == len(set(keys)), "a run key appears twice"
-    return {r["run_key"]: {k: v for k, v in r.items() if k not in drop} for r in rows}
 
 
 def data_lines(path) -> int:
