@@ -1,0 +1,1 @@
+"""The simulation stack: controller protocol, closed-loop description, integrator parts, backends."""
