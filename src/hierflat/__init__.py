@@ -43,6 +43,7 @@ from .planning import (
     straight_line,
 )
 from .scenario import Scenario, ScenarioError, load_scenarios, run_file
+from .sim.protocol import Controller
 from .simfunction import Certificate, SimulationFunction, certify_lemma1, simulation_function
 from .simulation import Result, Status, simulate
 from .sweeps import (
@@ -87,6 +88,7 @@ __all__ = [
     "check_plan",
     "InfeasiblePlanError",
     # controllers and simulation
+    "Controller",
     "TwoLevelController",
     "ThreeLevelController",
     "Interface",

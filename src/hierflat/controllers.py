@@ -36,6 +36,7 @@ __all__ = [
     "TrackingLoop",
     "Interface",
     "ChainLayout",
+    "Hierarchy",
     "TwoLevelController",
     "ThreeLevelController",
     "DEFAULT_AUXILIARY_GAINS",
@@ -450,8 +451,19 @@ def _plan_check(plan, dim: int) -> None:
         raise ValueError(f"the plan has {z0.size} components; the abstraction has {dim} abstract states")
 
 
-class _HierarchyBase:
-    """Shared parts of the two- and three-level controllers."""
+class Hierarchy:
+    """Shared parts of the two- and three-level controllers.
+
+    Both follow the controller protocol (:mod:`hierflat.sim.protocol`): ``n_states``,
+    ``initial_state(x_measured)``, ``output(t, x_measured, c)`` and ``derivative(t,
+    x_measured, c)``.  What a hierarchy adds is what its guarantee needs: the
+    linearization, the simulation function, the plan, and the two figures of the
+    bound (7) that depend on the architecture, :meth:`bound_start` (the ξ0 of V(z0, ξ0))
+    and :meth:`flat_reference` (the output the bound covers).
+    """
+
+    #: Name of the architecture, as results and reports show it.
+    architecture = "hierarchy"
 
     def __init__(self, linearization, simulation_function, plan, outputs, auxiliary):
         if not isinstance(linearization, Linearization):
@@ -494,6 +506,14 @@ class _HierarchyBase:
         """Number of internal controller states (beyond the prolongation's)."""
         return 0
 
+    def bound_start(self, x0, c) -> np.ndarray:
+        """ξ0 of the bound (7), from the true start state ``x0`` and the controller's start state ``c``."""
+        raise NotImplementedError
+
+    def flat_reference(self, c) -> np.ndarray | None:
+        """The output the bound (7) covers when it is not the plant's: y_d = Cξ_d (None: the plant's own y)."""
+        return None
+
     @property
     def n_inputs(self) -> int:
         """Length of the measured state the controller reads (extended state)."""
@@ -505,7 +525,7 @@ class _HierarchyBase:
         return self.linearization.m
 
 
-class TwoLevelController(_HierarchyBase):
+class TwoLevelController(Hierarchy):
     """The two-level hierarchy of Fig. 1 (Section III-B-1).
 
     With ξ = T(x) of the measured (extended) state, the interface of eq. (4)
@@ -543,16 +563,31 @@ class TwoLevelController(_HierarchyBase):
         self._aux_inputs(t, xi, u)
         return u
 
+    architecture = "two-level"
+
     def __call__(self, t: float, x_measured) -> np.ndarray:
         """The command w (inputs of the extended system) from the measured extended state."""
         xi = self.linearization.T(x_measured)
         return self.linearization.w(x_measured, self.flat_input(t, xi))
 
     def initial_state(self, x_measured) -> np.ndarray:
+        """No states: an empty array."""
         return np.zeros(0)
 
+    def output(self, t: float, x_measured, c=None) -> np.ndarray:
+        """The command w (controller protocol; the two-level law has no state ``c``)."""
+        return self(t, x_measured)
 
-class ThreeLevelController(_HierarchyBase):
+    def derivative(self, t: float, x_measured, c=None) -> np.ndarray:
+        """No states: an empty array (controller protocol)."""
+        return np.zeros(0)
+
+    def bound_start(self, x0, c=None) -> np.ndarray:
+        """ξ0 = T(x0) of the true start, on the abstracted chains."""
+        return self.linearization.T(x0)[self._xi_abs]
+
+
+class ThreeLevelController(Hierarchy):
     """The three-level hierarchy of Fig. 2 (Section III-B-2).
 
     A flat reference system Σ1^d, ``ξ̇_d = Aξ_d + Bu_v`` with the interface
@@ -601,6 +636,7 @@ class ThreeLevelController(_HierarchyBase):
         auxiliary=None,
         xi_d0="measured",
     ):
+        self.architecture = "three-level"
         super().__init__(design_linearization, simulation_function, plan, outputs, auxiliary)
         self.reference_system = simulation_function.abstraction.system
         lay = self.layout
@@ -704,3 +740,19 @@ class ThreeLevelController(_HierarchyBase):
         """The command w from the measured extended state and ξ_d."""
         xi = self.linearization.T(x_measured)
         return self.linearization.w(x_measured, self.flat_input(t, xi, xi_d))
+
+    def output(self, t: float, x_measured, c) -> np.ndarray:
+        """The command w from the measured extended state and ξ_d (controller protocol)."""
+        return self(t, x_measured, c)
+
+    def derivative(self, t: float, x_measured, c) -> np.ndarray:
+        """ξ̇_d of the flat reference system (controller protocol)."""
+        return self.reference_derivative(t, c)
+
+    def bound_start(self, x0, c) -> np.ndarray:
+        """ξ0 = ξ_d(t0): the bound (7) covers the flat reference system."""
+        return np.asarray(c, dtype=float)
+
+    def flat_reference(self, c) -> np.ndarray:
+        """y_d = Cξ_d of the flat reference system (rows: times), the output the bound (7) covers."""
+        return np.asarray(c, dtype=float) @ self.reference_system.C.T

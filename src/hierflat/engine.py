@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from .codegen import kernel_source
-from .controllers import ThreeLevelController
+from .controllers import ThreeLevelController, TwoLevelController
 from .status import ENGINE_CODES, MAX_STEPS, MEMORY_LIMIT, Status, bound_held, check_memory
 
 __all__ = [
@@ -907,7 +907,7 @@ class ClosedLoopKernels:
         prm[o["TC"]] = tc
         prm[o["HW"]] = hw
         prm[o["STOL"]] = controller.linearization.singular_tol
-        prm[o["THREE"]] = 1.0 if isinstance(controller, ThreeLevelController) else 0.0
+        prm[o["THREE"]] = 1.0 if controller.architecture == "three-level" else 0.0
         prm[o["NC"]] = nc
         prm[o["COEF"] :] = coef.ravel()
         return prm
@@ -947,6 +947,8 @@ def kernels_for(controller, plant) -> ClosedLoopKernels:
 
 def unsupported_reason(controller, disturbance, t_end: float | None = None) -> str | None:
     """Why the compiled engine cannot run this scenario (None if it can)."""
+    if not isinstance(controller, (TwoLevelController, ThreeLevelController)):
+        return f"a controller of class {type(controller).__name__} (it runs the two hierarchies of Figs. 1 and 2)"
     if disturbance is not None and callable(disturbance):
         return "a time-varying (callable) disturbance"
     for loop in controller.auxiliary.values():
@@ -1304,6 +1306,7 @@ def simulate_batch(
     b_init = np.empty(R)
     b_gamma = np.empty(R)
     arch = []
+    on_reference = []  # runs whose bound (7) covers a flat reference system (y_d), not the plant's output
     status = [None] * R
     message = [""] * R
     sched = []
@@ -1311,8 +1314,7 @@ def simulate_batch(
     y0s = []
     for i, r in enumerate(runs):
         ctl = r.controller
-        three = isinstance(ctl, ThreeLevelController)
-        arch.append("three-level" if three else "two-level")
+        arch.append(ctl.architecture)
         _, prm0, z0, v_sup = ctl_info(ctl)
         prm = prm0
         if r.disturbance is not None:
@@ -1331,13 +1333,10 @@ def simulate_batch(
             raise ValueError(f"runs[{i}]: {exc}") from None
         x0 = x0s[i]
         sf = ctl.simulation_function
-        if three:
-            c0 = ctl.initial_state(x0 + offsets[0])
-            y0 = np.concatenate([x0, c0])
-            xi0 = c0
-        else:
-            y0 = x0
-            xi0 = lin.T(x0)[ctl.layout.abstract_xi]
+        c0 = np.asarray(ctl.initial_state(x0 + offsets[0]), dtype=float)
+        y0 = np.concatenate([x0, c0])
+        xi0 = ctl.bound_start(x0, c0)
+        on_reference.append(ctl.flat_reference(c0[None, :]) is not None)
         bounds[i] = sf.bound(z0, xi0, v_sup)
         b_init[i] = sf.value(z0, xi0)
         b_gamma[i] = sf.gamma(v_sup)
@@ -1412,7 +1411,7 @@ def simulate_batch(
 
     m = lay.m
     none = NOUT == 0
-    three_mask = np.array([a_ == "three-level" for a_ in arch])
+    three_mask = np.array(on_reference, dtype=bool)
     nan = np.nan
     max_out = np.where(none, nan, ST[:, _S_MAXOUT])
     fin_out = np.where(none, nan, ST[:, _S_LASTOUT])

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from .controllers import ThreeLevelController, TwoLevelController
 from .errors import SingularityError
 from .simulation import PlantLoop
 
@@ -28,8 +27,12 @@ def _ct():
     return control
 
 
-def controller_iosystem(controller: TwoLevelController | ThreeLevelController, name: str = "controller"):
+def controller_iosystem(controller, name: str = "controller"):
     """The controller as a python-control ``NonlinearIOSystem``.
+
+    Any controller that follows the controller protocol (:mod:`hierflat.sim.protocol`):
+    inputs are the measured extended state, outputs the commands, states the
+    controller's own (ξ_d for the three-level hierarchy, none for the two-level one).
 
     Examples
     --------
@@ -40,39 +43,38 @@ def controller_iosystem(controller: TwoLevelController | ThreeLevelController, n
     lin = controller.linearization
     ins = [f"{s}_meas" for s in lin.extended_system.state_names]
 
-    def guarded(fn):
-        # python-control's interconnect primes its static-I/O fixed point with zero
-        # inputs; a zero measured state is on the quadrotor's singular set (w1 = 0).
-        # Only that exact all-zero priming call is answered with zero commands.
-        def wrapped(t, c, xm, params):
-            try:
-                return fn(t, c, xm, params)
-            except SingularityError:
-                if not np.any(xm):
-                    return np.zeros(lin.m)
-                raise
-
-        return wrapped
+    def out(t, c, xm, params):
+        try:
+            return controller.output(t, xm, c)
+        except SingularityError:
+            # python-control's interconnect primes its static-I/O fixed point with zero
+            # inputs; a zero measured state is on the quadrotor's singular set (w1 = 0).
+            # Only that exact all-zero priming call is answered with zero commands.
+            if not np.any(xm):
+                return np.zeros(lin.m)
+            raise
 
     outs = [f"cmd_{w}" for w in lin.extended_system.input_names]
-    if isinstance(controller, ThreeLevelController):
-        n_abs = controller.n_states
-        names = [f"{lin.xi_names[i]}_d" for i in controller.layout.abstract_xi]
+    nc = int(controller.n_states)
+    if nc == 0:
+        return ct.nlsys(None, out, inputs=ins, outputs=outs, name=name)
+    names = _state_names(controller, nc)
 
-        def upd(t, c, xm, params):
-            return controller.reference_derivative(t, c)
+    def upd(t, c, xm, params):
+        return controller.derivative(t, xm, c)
 
-        def out(t, c, xm, params):
-            return controller(t, xm, c)
+    return ct.nlsys(upd, out, inputs=ins, outputs=outs, states=names, name=name)
 
-        return ct.nlsys(
-            upd, guarded(out), inputs=ins, outputs=outs, states=names if len(names) == n_abs else n_abs, name=name
-        )
 
-    def out2(t, c, xm, params):
-        return controller(t, xm)
-
-    return ct.nlsys(None, guarded(out2), inputs=ins, outputs=outs, name=name)
+def _state_names(controller, nc: int):
+    """Names of a controller's states: ξ_d's of a three-level hierarchy, else their count."""
+    lay = getattr(controller, "layout", None)
+    if controller.flat_reference(np.zeros((0, nc))) is not None and lay is not None:
+        xi_names = controller.linearization.xi_names
+        names = [f"{xi_names[i]}_d" for i in lay.abstract_xi]
+        if len(names) == nc:
+            return names
+    return nc
 
 
 def plant_iosystem(plant, linearization, name: str = "plant"):
@@ -96,8 +98,8 @@ def closed_loop_iosystem(plant, controller, name: str = "closed_loop"):
 
     States: the plant's extended state, then the controller's (ξ_d for the
     three-level architecture); no inputs; outputs: the extended plant state.
-    The update function is the same closed loop :func:`hierflat.simulate`
-    integrates with a scipy method.
+    The update function is the closed loop of the controller protocol, as
+    :func:`hierflat.simulate` integrates it with a scipy method.
 
     Examples
     --------
@@ -108,17 +110,14 @@ def closed_loop_iosystem(plant, controller, name: str = "closed_loop"):
     lin = controller.linearization
     loop = PlantLoop.build(plant, lin)
     n = loop.n
-    three = isinstance(controller, ThreeLevelController)
-    states = list(loop.extended.state_names)
-    if three:
-        states += [f"{lin.xi_names[i]}_d" for i in controller.layout.abstract_xi]
+    nc = int(controller.n_states)
+    cnames = _state_names(controller, nc) if nc else []
+    states = list(loop.extended.state_names) + (cnames if isinstance(cnames, list) else [f"c{k}" for k in range(nc)])
 
     def upd(t, s, u, params):
-        x = s[:n]
-        if three:
-            c = s[n:]
-            return np.concatenate([loop.derivative(x, controller(t, x, c)), controller.reference_derivative(t, c)])
-        return loop.derivative(x, controller(t, x))
+        x, c = s[:n], s[n:]
+        xdot = loop.derivative(x, controller.output(t, x, c))
+        return np.concatenate([xdot, controller.derivative(t, x, c)]) if nc else xdot
 
     def out(t, s, u, params):
         return s[:n]

@@ -38,7 +38,7 @@ def plot_result(result, states: Sequence[str] | None = None, *, labels=None, ax=
     for k, nm in enumerate(names):
         a = axes[k]
         a.plot(result.t, result.state(nm), lw=1.6, label=lab.get(nm, nm))
-        if nm in result.abstracted_outputs:
+        if nm in result.abstracted_outputs and result.eta is not None:
             j = result.abstracted_outputs.index(nm)
             a.plot(result.t, result.eta[:, j], "--", lw=1.2, color="k", label="plan η")
             if result.y_d is not None:
@@ -50,6 +50,9 @@ def plot_result(result, states: Sequence[str] | None = None, *, labels=None, ax=
         a.set_visible(False)
     for a in axes[max(0, len(names) - ncol) : len(names)]:
         a.set_xlabel("t [s]")
-    fig.suptitle(title or f"{result.architecture} hierarchy: {result.status.value}, bound (7) = {result.bound:.3g}")
+    if title is None:
+        title = f"{result.architecture}: {result.status.value}"
+        title += f", bound (7) = {result.bound:.3g}" if np.isfinite(result.bound) else " (no bound: not a hierarchy)"
+    fig.suptitle(title)
     fig.tight_layout()
     return fig

@@ -21,10 +21,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .controllers import ThreeLevelController, TwoLevelController
+from .controllers import Hierarchy, ThreeLevelController, TwoLevelController
 from .errors import ModelError, SingularityError
 from .linearization import prolong as prolong_system
 from .noise import noise_schedule
+from .sim.protocol import check_controller, controller_name
 from .status import (
     ENGINE_CODES,
     MAX_STEPS,
@@ -61,10 +62,12 @@ class Result:
         of the prolongation (``w1, w1_dot`` for the quadrotor).
     y : (N, m) ndarray
         The plant's outputs h(x) (all flat outputs).
-    eta : (N, p) ndarray
-        The abstract output η = Hz(t) of the plan.
-    xi : (N, n) ndarray
-        ξ = T(x) of the true state, with the design model's T.
+    eta : (N, p) ndarray or None
+        The abstract output η = Hz(t) of the plan (a controller of the user's
+        own: its ``reference(t)`` if it gives one, else None).
+    xi : (N, n) ndarray or None
+        ξ = T(x) of the true state, with the design model's T (None for a
+        controller that is not a hierarchy).
     xi_d : (N, n_abs) ndarray or None
         The flat reference state (three-level only).
     y_d : (N, p) ndarray or None
@@ -74,15 +77,17 @@ class Result:
         disturbances included).
     w_ext : (N, m) ndarray
         The controller's commands, inputs of the extended system.
-    output_error : (N,) ndarray
-        ‖y − η‖ over the abstracted outputs (Euclidean norm, as in eq. 7).
+    output_error : (N,) ndarray or None
+        ‖y − η‖ over the abstracted outputs (Euclidean norm, as in eq. 7);
+        None for a controller with no reference.
     reference_error : (N,) ndarray or None
         Three-level: ‖y_d − η‖, the quantity bound (7) covers.
     tracking_error : (N,) ndarray or None
         Three-level: ‖y − y_d‖, the tracking loop's error on the true plant.
     bound : float
         max{V(z0, ξ0), γ(‖v‖∞)} of eq. (7), with ξ0 = T(x0) (two-level) or
-        ξ_d(t0) (three-level) and ‖v‖∞ over the plan on the run's interval.
+        ξ_d(t0) (three-level) and ‖v‖∞ over the plan on the run's interval;
+        NaN for a controller that is not a hierarchy (no bound is claimed).
     bound_held : bool
         True only when the run finished over its whole horizon (status ``ok``)
         and the bounded quantity (output_error for two-level, reference_error
@@ -104,6 +109,9 @@ class Result:
         the rate λ.
     bound_gamma : float
         γ(‖v‖∞): the plan's term of bound (7), proportional to its speed.
+    controller_states : (N, n_c) ndarray
+        The controller's states (controller protocol: ξ_d for the three-level
+        hierarchy, none for the two-level one).
     """
 
     t: np.ndarray
@@ -134,6 +142,7 @@ class Result:
     bound_gamma: float = math.nan
     wall_time: float = field(compare=False, default=0.0)
     rhs_evaluations: int = field(compare=False, default=0)
+    controller_states: np.ndarray | None = None
 
     def __post_init__(self):
         for k in (
@@ -149,6 +158,7 @@ class Result:
             "output_error",
             "reference_error",
             "tracking_error",
+            "controller_states",
         ):
             object.__setattr__(self, k, _ro(getattr(self, k)))
 
@@ -159,11 +169,13 @@ class Result:
 
     @property
     def max_output_error(self) -> float:
-        return float(np.max(self.output_error)) if self.output_error.size else math.nan
+        e = self.output_error
+        return float(np.max(e)) if e is not None and e.size else math.nan
 
     @property
     def final_output_error(self) -> float:
-        return float(self.output_error[-1]) if self.output_error.size else math.nan
+        e = self.output_error
+        return float(e[-1]) if e is not None and e.size else math.nan
 
     @property
     def max_tracking_error(self) -> float | None:
@@ -187,11 +199,13 @@ class Result:
             cols[nm] = self.x[:, i]
         for i, nm in enumerate(self.output_names):
             cols[f"y_{nm}"] = self.y[:, i]
-        for i, nm in enumerate(self.abstracted_outputs):
-            cols[f"eta_{nm}"] = self.eta[:, i]
+        if self.eta is not None:
+            for i, nm in enumerate(self.abstracted_outputs):
+                cols[f"eta_{nm}"] = self.eta[:, i]
         for i, nm in enumerate(self.input_names):
             cols[f"w_{nm}"] = self.w[:, i]
-        cols["output_error"] = self.output_error
+        if self.output_error is not None:
+            cols["output_error"] = self.output_error
         if self.reference_error is not None:
             cols["reference_error"] = self.reference_error
             cols["tracking_error"] = self.tracking_error
@@ -234,6 +248,15 @@ class Result:
         the plan's speed term (V(z0, xi0) = 0.36, the start's term); final ||y - eta|| = 4.42 = 47% of
         the bound; max ||y - eta|| = 4.5 = 47% of the bound
         """
+        if not math.isfinite(self.bound):  # a controller of the user's own: no bound is claimed
+            parts = [f"{self.architecture} run: {self.status.value} at t = {self.t_stop:g}",
+                     "no bound (7): the controller is not a hierarchy"]  # fmt: skip
+            if self.output_error is not None:
+                parts.append(f"final ||y - reference|| = {self.final_output_error:.4g}")
+                parts.append(f"max ||y - reference|| = {self.max_output_error:.4g}")
+            if self.message:
+                parts.append(self.message)
+            return "; ".join(parts)
         bounded = "||y_d - eta||" if self.reference_error is not None else "||y - eta||"
         err = self.reference_error if self.reference_error is not None else self.output_error
         fin = float(err[-1]) if err.size else math.nan
@@ -300,6 +323,14 @@ class PlantLoop:
         return loop
 
     @classmethod
+    def plain(cls, plant: ControlAffineSystem) -> PlantLoop:
+        """The plant alone (no prolongation), for a controller of the user's own."""
+        if not isinstance(plant, ControlAffineSystem):
+            raise TypeError(f"plant must be a ControlAffineSystem, got {type(plant).__name__}")
+        none = -np.ones(plant.m, dtype=int)
+        return cls(plant, plant, none, none.copy())
+
+    @classmethod
     def _build(cls, plant: ControlAffineSystem, design) -> PlantLoop:
         dsys = design.system
         if plant.state_names != dsys.state_names:
@@ -364,7 +395,7 @@ class _Setup:
     plant: ControlAffineSystem
     loop: PlantLoop
     controller: object
-    three: bool
+    hierarchy: bool
     x0: np.ndarray
     c0: np.ndarray
     t0: float
@@ -441,17 +472,42 @@ def _output_times(t_eval, t0: float, tf: float, row_bytes: float = 8.0, memory_l
     return te
 
 
-def _check_inputs(controller, x0, t_span, divergence_limit: float | None = None):
-    if not isinstance(controller, (TwoLevelController, ThreeLevelController)):
-        raise TypeError(
-            f"controller must be a TwoLevelController or ThreeLevelController, got {type(controller).__name__}"
-        )
+def _time_span(t_span) -> tuple[float, float]:
     try:
         t0, tf = (float(v) for v in t_span)
     except (TypeError, ValueError):
         raise ValueError(f"t_span must be a pair (t0, tf), got {t_span!r}") from None
     if not (math.isfinite(t0) and math.isfinite(tf) and tf > t0):
         raise ValueError(f"t_span must be finite with tf > t0, got {t_span!r}")
+    return t0, tf
+
+
+def _check_user_inputs(plant, controller, x0, t_span, divergence_limit: float):
+    """Start state and horizon of a run with a controller of the user's own (on the plant's own states)."""
+    t0, tf = _time_span(t_span)
+    x0 = np.asarray(x0, dtype=float)
+    names = list(plant.state_names)
+    if x0.ndim != 1 or x0.size != plant.n:
+        raise ValueError(
+            f"x0 has shape {x0.shape}; give it as a 1-D array of the plant's {plant.n} initial states {names} "
+            f"(a controller of your own reads the plant's state; its own states start at its initial_state)"
+        )
+    bad = np.flatnonzero(~(np.abs(x0) < divergence_limit))
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(
+            f"x0 has {names[i]} (x0[{i}]) = {x0[i]}: give finite numbers inside the divergence limit "
+            f"|x| < {divergence_limit:g}"
+        )
+    return x0, t0, tf
+
+
+def _check_inputs(controller, x0, t_span, divergence_limit: float | None = None):
+    if not isinstance(controller, Hierarchy):
+        raise TypeError(
+            f"controller must be a TwoLevelController or ThreeLevelController, got {type(controller).__name__}"
+        )
+    t0, tf = _time_span(t_span)
     plan = controller.plan
     eps = 1e-9 * max(1.0, abs(tf))
     covers = plan.covers((t0, tf)) if hasattr(plan, "covers") else (plan.t0 <= t0 + eps and plan.tf >= tf - eps)
@@ -493,13 +549,12 @@ def _state_label(lin, i: int) -> str:
     return f"{names[i]} (x0[{i}])" if i < len(names) else f"x0[{i}]"
 
 
-def _row_bytes(loop, controller, three: bool) -> float:
+def _row_bytes(loop, controller) -> float:
     """About how many bytes a run's results take per output time (trajectories and work arrays)."""
-    lay = controller.layout
     n, m, p = loop.n, loop.plant.m, loop.plant.p
-    nabs = int(np.asarray(lay.abstract_xi).size) if three else 0
-    mabs = len(lay.abstracted)
-    ns = n + nabs
+    lay = getattr(controller, "layout", None)
+    mabs = len(lay.abstracted) if lay is not None else p
+    ns = n + int(controller.n_states)
     return 8.0 * (3 * ns + 2 * n + 2 * p + 4 * m + 4 * mabs + 8)
 
 
@@ -622,11 +677,15 @@ def simulate(
     """
     wall0 = time.perf_counter()
     opts = check_solver_options(rtol, atol, max_step, divergence_limit)
-    x0, t0, tf = _check_inputs(controller, x0, t_span, opts.divergence_limit)
-    lin = controller.linearization
-    loop = PlantLoop.build(plant, lin)
-    three = isinstance(controller, ThreeLevelController)
-    times = _output_times(t_eval, t0, tf, _row_bytes(loop, controller, three), memory_limit)
+    hierarchy = isinstance(controller, Hierarchy)
+    if hierarchy:
+        x0, t0, tf = _check_inputs(controller, x0, t_span, opts.divergence_limit)
+        loop = PlantLoop.build(plant, controller.linearization)
+    else:
+        loop = PlantLoop.plain(plant)
+        x0, t0, tf = _check_user_inputs(plant, controller, x0, t_span, opts.divergence_limit)
+        check_controller(controller, n_measured=plant.n, n_commands=plant.m, t0=t0, x0=x0)
+    times = _output_times(t_eval, t0, tf, _row_bytes(loop, controller), memory_limit)
     mask = np.ones(loop.n, dtype=bool)
     if not noise_on_compensator:
         mask[plant.n :] = False
@@ -636,8 +695,8 @@ def simulate(
 
     xm0 = x0 + offsets[0]
     try:
-        c0 = controller.initial_state(xm0)
-        w0 = controller(t0, xm0, c0) if three else controller(t0, xm0)
+        c0 = np.asarray(controller.initial_state(xm0), dtype=float).reshape(int(controller.n_states))
+        w0 = controller.output(t0, xm0, c0)
     except SingularityError as exc:
         raise SingularityError(
             f"the start state is on the singular set of the design's input map: {exc}",
@@ -650,7 +709,7 @@ def simulate(
         plant,
         loop,
         controller,
-        three,
+        hierarchy,
         x0,
         c0,
         t0,
@@ -670,20 +729,19 @@ def simulate(
     counter = [0]
     current = {"off": offsets[0]}
 
+    n_loop = loop.n
+
     def rhs(t, s):
         counter[0] += 1
-        x = s[: loop.n]
+        x = s[:n_loop]
+        c = s[n_loop:]
         xm = x + current["off"]
         try:
-            if three:
-                c = s[loop.n :]
-                w_ext = controller(t, xm, c)
-                cdot = controller.reference_derivative(t, c)
-            else:
-                w_ext = controller(t, xm)
+            w_ext = controller.output(t, xm, c)
+            cdot = controller.derivative(t, xm, c)
             d = dist(t) if dist is not None else None
             xdot = loop.derivative(x, w_ext, d)
-            out = np.concatenate([xdot, cdot]) if three else xdot
+            out = np.concatenate([xdot, cdot]) if cdot.size else xdot
         except (TypeError, ValueError) as exc:
             if not _no_real_value(exc):
                 raise
@@ -703,7 +761,7 @@ def simulate(
     if method in ("auto", "compiled"):
         from .engine import unsupported_reason
 
-        reason = unsupported_reason(controller, disturbance, tf)
+        reason = unsupported_reason(controller, disturbance, tf) if hierarchy else "a controller of the user's own"
         if reason is None:
             try:
                 return _simulate_compiled(setup)
@@ -735,11 +793,16 @@ def simulate(
     out_t, out_s = [], []
     code, info = 0, (-1, math.nan, math.nan)  # ENGINE_CODES code; (state index, its value, step info)
     t_stop = t0
-    det_kernel = lin.kernels["input"]
     limit = opts.divergence_limit
+    if hierarchy:
+        det_kernel = controller.linearization.kernels["input"]
 
-    def det_at(y, off) -> float:
-        return float(det_kernel(y[: loop.n] + off)[0])
+        def det_at(y, off) -> float:
+            return float(det_kernel(y[: loop.n] + off)[0])
+    else:  # a controller of the user's own has no singular set that hierflat knows of
+
+        def det_at(y, off) -> float:
+            return 1.0
 
     def keep(t, y):
         out_t.append(float(t))
@@ -855,7 +918,7 @@ def simulate(
             f"reached a point where the model's equations are undefined"
         )
     if outside is not None:
-        names = [*lin.system.state_names, *lin.compensator_states]
+        names = list(loop.extended.state_names)
         at = ", ".join(f"{nm} = {v:.6g}" for nm, v in zip(names, outside.state[: loop.n]))
         message = (
             f"diverged at t = {t_stop:.6g}: the next step reached t = {outside.t:.6g}, state {at}, where the "
@@ -933,7 +996,7 @@ def _stop_message(setup: _Setup, code: int, t: float, index: int = -1, value: fl
         aux=aux,
         names=tuple(setup.loop.extended.state_names),
         opts=SolverOptions(setup.rtol, setup.atol, setup.max_step, setup.divergence_limit),
-        condition=setup.controller.linearization.singular_condition,
+        condition=setup.controller.linearization.singular_condition if setup.hierarchy else "",
         t0=setup.t0,
     )
 
@@ -1012,21 +1075,20 @@ def _assemble(setup: _Setup, T, S, status, message, t_stop, method_name, nfev, w
     ``crossed``: the last sample is a located crossing of the singular set, where the commands are
     undefined (NaN, as the compiled engine records them).
     """
-    controller, loop, three = setup.controller, setup.loop, setup.three
+    controller, loop = setup.controller, setup.loop
     breaks, offsets, dist, noise = setup.breaks, setup.offsets, setup.dist, setup.noise
     x0, t0, tf, times = setup.x0, setup.t0, setup.tf, setup.times
-    lin = controller.linearization
-    lay = controller.layout
-    X = S[:, : loop.n] if S.size else np.zeros((0, loop.n))
-    C = S[:, loop.n :] if three and S.size else None
+    n, nc = loop.n, int(controller.n_states)
     N = T.size
+    S = S.reshape(N, n + nc)
+    X, C = S[:, :n], S[:, n:]
     seg = np.clip(np.searchsorted(breaks, T, side="right") - 1, 0, offsets.shape[0] - 1)
     Xm = X + offsets[seg] if N else X
     if w_ext is None:
-        w_ext = np.zeros((N, lin.m))
+        w_ext = np.zeros((N, loop.plant.m))
         for k in range(N):
             try:
-                w_ext[k] = controller(T[k], Xm[k], C[k]) if three else controller(T[k], Xm[k])
+                w_ext[k] = controller.output(T[k], Xm[k], C[k])
             except SingularityError:
                 w_ext[k] = np.nan
         if crossed and N:
@@ -1034,56 +1096,77 @@ def _assemble(setup: _Setup, T, S, status, message, t_stop, method_name, nfev, w
     D = np.array([dist(t) for t in T]) if (dist is not None and N) else None
     W = loop.plant_inputs(X, w_ext, D) if N else np.zeros((0, loop.plant.m))
     Y = loop.plant.output(X[:, : loop.plant.n]) if N else np.zeros((0, loop.plant.p))
+    common = dict(
+        t=T, x=X, y=Y, w=W, w_ext=w_ext, status=status, message=message, t_stop=float(t_stop),
+        architecture=controller_name(controller), state_names=loop.extended.state_names,
+        output_names=tuple(loop.plant.output_names), input_names=loop.plant.input_names,
+        noise=noise.describe() if noise is not None else "none", method=method_name,
+        wall_time=time.perf_counter() - setup.wall0, rhs_evaluations=int(nfev), controller_states=C,
+    )  # fmt: skip
+    if not setup.hierarchy:
+        return _assemble_user(controller, T, Y, common)
+    lin = controller.linearization
+    lay = controller.layout
     XI = lin.T(X) if N else np.zeros((0, lin.n))
     Z, _ = _plan_values(controller, T)
-    H = controller.simulation_function.abstraction.H
-    ETA = Z @ H.T
+    ETA = Z @ controller.simulation_function.abstraction.H.T
     y_abs = Y[:, list(lay.abstracted)]
     out_err = np.linalg.norm(y_abs - ETA, axis=1)
     sf = controller.simulation_function
     v_sup = _v_sup(controller, t0, tf, times)
-    abs_idx = lay.abstract_xi
     z0 = controller.abstract_state(t0)
-    if three:
-        xi0 = controller.initial_state(x0 + offsets[0]) if C is None or not N else C[0]
-        rs = controller.reference_system
-        y_d = C @ rs.C.T
+    xi0 = controller.bound_start(x0, setup.c0)
+    y_d = controller.flat_reference(C)
+    if y_d is not None:  # the bound covers the flat reference system (three-level)
         ref_err = np.linalg.norm(y_d - ETA, axis=1)
         trk_err = np.linalg.norm(y_abs - y_d, axis=1)
-        bounded = ref_err
+        bounded, xi_d = ref_err, C
     else:
-        xi0 = lin.T(x0)[abs_idx]
-        ref_err = trk_err = y_d = None
+        ref_err = trk_err = xi_d = None
         bounded = out_err
     bound = float(sf.bound(z0, xi0, v_sup))
     held = bound_held(status, float(np.max(bounded)) if N else math.nan, bound)
     return Result(
-        t=T,
-        x=X,
-        y=Y,
         eta=ETA,
         xi=XI,
-        xi_d=C,
+        xi_d=xi_d,
         y_d=y_d,
-        w=W,
-        w_ext=w_ext,
         output_error=out_err,
         reference_error=ref_err,
         tracking_error=trk_err,
         bound=bound,
         bound_held=held,
-        status=status,
-        message=message,
-        t_stop=float(t_stop),
-        architecture="three-level" if three else "two-level",
-        state_names=loop.extended.state_names,
-        output_names=tuple(loop.plant.output_names),
         abstracted_outputs=tuple(lay.names[i] for i in lay.abstracted),
-        input_names=loop.plant.input_names,
-        noise=noise.describe() if noise is not None else "none",
-        method=method_name,
         bound_initial=float(sf.value(z0, xi0)),
         bound_gamma=float(sf.gamma(v_sup)),
-        wall_time=time.perf_counter() - setup.wall0,
-        rhs_evaluations=int(nfev),
+        **common,
+    )
+
+
+def _assemble_user(controller, T, Y, common: dict) -> Result:
+    """The :class:`Result` of a controller of the user's own: no bound; its ``reference(t)``, if any, as η."""
+    reference = getattr(controller, "reference", None)
+    eta = err = None
+    outputs: tuple[str, ...] = ()
+    if callable(reference):
+        eta = np.array([np.asarray(reference(t), dtype=float).ravel() for t in T]).reshape(T.size, -1)
+        if eta.shape[1] != Y.shape[1]:
+            raise ValueError(
+                f"{type(controller).__name__}.reference(t) returned {eta.shape[1]} values; the plant has "
+                f"{Y.shape[1]} outputs {list(common['output_names'])}: return one reference per output"
+            )
+        err = np.linalg.norm(Y - eta, axis=1)
+        outputs = tuple(common["output_names"])
+    return Result(
+        eta=eta,
+        xi=None,
+        xi_d=None,
+        y_d=None,
+        output_error=err,
+        reference_error=None,
+        tracking_error=None,
+        bound=math.nan,
+        bound_held=False,
+        abstracted_outputs=outputs,
+        **common,
     )
