@@ -219,12 +219,12 @@ def test_missing_file_and_folder(tmp_path, capsys):
     ],
 )
 def test_environment_errors_print_cause_and_fix(tmp_path, capsys, monkeypatch, exc, code, needles):
-    import hierflat.scenario as scenario
+    from hierflat.scenario import command_line
 
     def fail(*a, **k):
         raise exc
 
-    monkeypatch.setattr(scenario, "run_file", fail)
+    monkeypatch.setattr(command_line, "run_file", fail)
     f = tmp_path / "s.yaml"
     f.write_text(SMALL)
     assert main(["run", str(f), "--out", str(tmp_path / "out")]) == code
@@ -251,7 +251,7 @@ def test_yaml_error_from_a_sweep_grid_file(tmp_path, capsys):
 
 
 def test_interrupt_and_internal_errors(tmp_path, capsys, monkeypatch):
-    import hierflat.scenario as scenario
+    from hierflat.scenario import command_line
 
     f = tmp_path / "s.yaml"
     f.write_text(SMALL)
@@ -260,14 +260,14 @@ def test_interrupt_and_internal_errors(tmp_path, capsys, monkeypatch):
     def interrupt(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(scenario, "run_file", interrupt)
+    monkeypatch.setattr(command_line, "run_file", interrupt)
     assert main(args) == 130
     assert capsys.readouterr().err == "hierflat: interrupted\n"
 
     def bug(*a, **k):
         raise TypeError("unsupported operand type(s) for +: 'int' and 'str'")
 
-    monkeypatch.setattr(scenario, "run_file", bug)
+    monkeypatch.setattr(command_line, "run_file", bug)
     monkeypatch.delenv("HIERFLAT_DEBUG", raising=False)
     assert main(args) == 3
     err = capsys.readouterr().err

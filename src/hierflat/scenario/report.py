@@ -1,0 +1,121 @@
+"""What a run of a scenario file writes: the JSON record of each scenario and ``report.md``."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+from ..controllers import ThreeLevelController
+from ..simulation import Result
+from .builder import BuiltScenario
+from .fields import _pole_data
+from .schema import Scenario
+
+
+def _num(x) -> float | None:
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _record(sc: Scenario, built: BuiltScenario | None, res: Result | None, error: str | None, timing: dict) -> dict:
+    rec: dict[str, Any] = {"name": sc.name, "source": sc.source, "scenario": sc.to_dict()}
+    if built is not None:
+        sf = built.simulation_function
+        rec["design"] = {
+            "abstracted_outputs": [built.layout.names[i] for i in built.layout.abstracted],
+            "relative_degrees": list(built.linearization.relative_degrees),
+            "prolongation": dict(built.linearization.prolongation),
+            "decay": sf.decay,
+            "gamma_gain": sf.gamma_gain,
+            "R_rule": sf.R_rule,
+            "K_given": sf.K_given,
+            "K": sf.K.tolist(),
+            "R": sf.R.tolist(),
+        }
+        ctl = built.controller
+        if isinstance(ctl, ThreeLevelController):
+            names = [built.layout.names[i] for i in built.layout.abstracted]
+            rec["design"]["tracking_gains"] = {n: g.tolist() for n, g in zip(names, ctl.tracking_gains)}
+            rec["design"]["tracking_poles"] = {n: [_pole_data(complex(z)) for z in p]
+                                               for n, p in zip(names, ctl.tracking_poles)}  # fmt: skip
+    if res is not None:
+        rec["result"] = {
+            "status": res.status.value,
+            "message": res.message,
+            "architecture": res.architecture,
+            "bound": _num(res.bound),
+            "bound_held": res.bound_held,
+            "max_output_error": _num(res.max_output_error),
+            "final_output_error": _num(res.final_output_error),
+            "max_tracking_error": _num(res.max_tracking_error),
+            "final_tracking_error": None if res.tracking_error is None else _num(res.tracking_error[-1]),
+            "t_stop": res.t_stop,
+            "final_state": [_num(v) for v in res.x[-1]] if res.x.shape[0] else [],
+            "state_names": list(res.state_names),
+            "noise": res.noise,
+            "method": res.method,
+            "wall_time": res.wall_time,
+            "rhs_evaluations": res.rhs_evaluations,
+        }
+    else:
+        rec["result"] = {"status": "error", "message": error}
+    rec["timing"] = timing
+    return rec
+
+
+def _fmt(x, spec=".4g") -> str:
+    return "–" if x is None else format(x, spec)
+
+
+def _show_pole_list(poles) -> str:
+    out = []
+    for z in (complex(str(p).replace(" ", "")) if isinstance(p, str) else complex(p) for p in poles):
+        out.append(f"{z.real:.4g}" if abs(z.imag) < 1e-3 * abs(z) else f"{z.real:.4g}{z.imag:+.4g}j")
+    return "[" + ", ".join(out) + "]"
+
+
+def _report(path: Path, label: str, records: list[dict], total: float) -> None:
+    lines = [
+        f"# Scenarios of `{label}`",
+        "",
+        "| scenario | architecture | status | bound (7) | held | max ‖y − η‖ | final ‖y − η‖ | max ‖y − y_d‖ "
+        "| run [ms] | method |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    notes = []
+    for r in records:
+        res = r["result"]
+        sc = r["scenario"]
+        if res["status"] == "error":
+            lines.append(f"| {r['name']} | {sc['architecture']} | **error** | – | – | – | – | – | – | – |")
+            notes.append(f"- **{r['name']}**: {res['message']}")
+            continue
+        lines.append(
+            f"| [{r['name']}]({r['name']}.png) | {res['architecture']} | {res['status']} | {_fmt(res['bound'])} "
+            f"| {'yes' if res['bound_held'] else '**no**'} | {_fmt(res['max_output_error'])} "
+            f"| {_fmt(res['final_output_error'])} | {_fmt(res['max_tracking_error'])} "
+            f"| {res['wall_time'] * 1e3:.1f} | {res['method']} |"
+        )
+        if res["message"]:
+            notes.append(f"- **{r['name']}**: {res['message']}")
+        poles = (r.get("design") or {}).get("tracking_poles")
+        if poles:
+            per = "; ".join(f"{n}: {_show_pole_list(p)}" for n, p in poles.items())
+            notes.append(f"- {r['name']}: tracking loops (eq. 12) place the poles {per}")
+        if sc.get("description"):
+            notes.append(f"- {r['name']}: {sc['description']}")
+    lines += [
+        "",
+        "Bound (7) is max{V(z0, ξ0), γ(‖v‖∞)} (paper, Section II-A). For two-level runs it bounds ‖y − η‖; "
+        "for three-level runs it bounds the flat reference, ‖y_d − η‖, and the plant's tracking error "
+        "‖y − y_d‖ is reported beside it. Run times are those of the simulation alone (not the linearization "
+        "or the LMIs); the first run of a model in a process also loads, or compiles, its kernels.",
+        "",
+    ]
+    if notes:
+        lines += ["## Notes", "", *notes, ""]
+    lines += [f"{len(records)} scenario(s) in {total:.1f} s; one `<name>.json` per scenario holds the numbers.", ""]
+    path.write_text("\n".join(lines), encoding="utf-8")
