@@ -381,7 +381,7 @@ def test_reference_non_fsal_path_gives_the_same_steps():
     assert a.n_steps == b.n_steps and b.nfev == a.nfev + a.n_steps - 1
 
 
-def test_reference_step_size_underflow():
+def test_reference_blow_up_raises():
     # y' = y², y(0) = 1 blows up at t = 1
     with pytest.raises(IntegrationError, match="underflow|not finite"):
         integrate(lambda t, y: y**2, 0.0, [1.0], [0.0, 2.0])
