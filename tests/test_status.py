@@ -377,7 +377,7 @@ def test_a_model_name_with_a_newline_stays_in_a_comment(uni, tmp_path):
     object.__setattr__(design, "name", evil)  # bypass the constructor's check, as a pickled object could
     lin_evil = copy.copy(lin)
     object.__setattr__(lin_evil, "system", design)
-    src, _ = _module_source(lin_evil, catalog.unicycle(), ctl.layout, sf.abstraction.p, sf.abstraction.k)
+    src, _ = _module_source(lin_evil, catalog.unicycle(), ctl.describe(), sf.abstraction.p)
     hits = [ln for ln in src.splitlines() if "close()" in ln]
     assert hits and all(ln.lstrip().startswith("#") for ln in hits)
     exec(compile(src.split("import math", 1)[0], "<header>", "exec"), {})  # the header is comments only

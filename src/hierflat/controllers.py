@@ -514,6 +514,45 @@ class Hierarchy:
         """The output the bound (7) covers when it is not the plant's: y_d = Cξ_d (None: the plant's own y)."""
         return None
 
+    # ---------------------------------------------------------- the law as data (hierflat.sim.description)
+    def _law_matrices(self) -> dict:
+        """The matrices both hierarchies share, composed so that each law step is one affine operation.
+
+        With v = G⁺(ż − Fz), the interface (4) on a flat state ξ_a is
+        ``u_v = K e + (Q − RG⁺F) z + RG⁺ ż`` with ``e = ξ_a − Pz`` (kept apart: K is
+        large where λ is, and K ξ_a − KPz would cancel digits); the auxiliary loops give
+        ``u_i = y_d^(r) + Σ_k g_k y_d^(k) − Σ_k g_k ξ_{o+k}``.
+        """
+        sf = self.simulation_function
+        ab = sf.abstraction
+        lin, lay = self.linearization, self.layout
+        n, m = lin.n, lin.m
+        K, R = np.asarray(sf.K, dtype=float), np.asarray(sf.R, dtype=float)
+        GP = self._G_pinv
+        Mz = np.asarray(ab.Q, dtype=float) - R @ GP @ self._F
+        Sabs = np.zeros((self._xi_abs.size, n))
+        Sabs[np.arange(self._xi_abs.size), self._xi_abs] = 1.0
+        Su = np.zeros((m, len(lay.abstracted)))
+        Su[list(lay.abstracted), np.arange(len(lay.abstracted))] = 1.0
+        Sy = np.zeros((len(lay.abstracted), len(lay.names)))
+        Sy[np.arange(len(lay.abstracted)), list(lay.abstracted)] = 1.0
+        Gaux, aux0 = np.zeros((m, n)), np.zeros(m)
+        off = lay.offsets
+        for i, loop in self.auxiliary.items():
+            if callable(loop.reference):
+                raise ValueError("a time-varying auxiliary reference has no constant description")
+            r, g = lay.degrees[i], loop.gains
+            ref = loop.reference_derivatives(0.0)
+            Gaux[i, off[i] : off[i] + r] = -g
+            aux0[i] = ref[r] + g @ ref[:r]
+        mP = -np.asarray(ab.P, dtype=float)
+        return {"K": K, "mP": mP, "Mz": Mz, "Mzd": R @ GP, "Sabs": Sabs, "Su": Su, "Sy": Sy, "Gaux": Gaux,
+                "aux0": aux0, "H": np.asarray(ab.H, dtype=float)}  # fmt: skip
+
+    def describe(self):
+        """The law as a :class:`~hierflat.sim.description.LawDescription` (what the compiled engine emits)."""
+        raise NotImplementedError
+
     @property
     def n_inputs(self) -> int:
         """Length of the measured state the controller reads (extended state)."""
@@ -585,6 +624,29 @@ class TwoLevelController(Hierarchy):
     def bound_start(self, x0, c=None) -> np.ndarray:
         """ξ0 = T(x0) of the true start, on the abstracted chains."""
         return self.linearization.T(x0)[self._xi_abs]
+
+    def describe(self):
+        """The law of Fig. 1 as data: the interface (4) on the measured ξ, then the input map."""
+        from .sim.description import Affine, LawDescription
+
+        M = self._law_matrices()
+        mabs, m = M["Su"].shape[1], self.linearization.m
+        ops = (
+            Affine("e", self._xi_abs.size, (("Sabs", "xi"), ("mP", "z"))),
+            Affine("uv", mabs, (("K", "e"), ("Mz", "z"), ("Mzd", "zd"))),
+            Affine("u", m, (("Su", "uv"), ("Gaux", "xi")), const="aux0"),
+            Affine("eta", mabs, (("H", "z"),), observe=True),
+            Affine("y_abs", mabs, (("Sy", "y"),), observe=True),
+        )
+        keep = ("Sabs", "mP", "K", "Mz", "Mzd", "Su", "Gaux", "aux0", "H", "Sy")
+        return LawDescription(
+            n_states=0,
+            ops=ops,
+            matrices={k: M[k] for k in keep},
+            structural={"Sabs", "Su", "Sy"},
+            figures=(("output_error", "y_abs", "eta"),),
+            bounded="output_error",
+        )
 
 
 class ThreeLevelController(Hierarchy):
@@ -756,3 +818,38 @@ class ThreeLevelController(Hierarchy):
     def flat_reference(self, c) -> np.ndarray:
         """y_d = Cξ_d of the flat reference system (rows: times), the output the bound (7) covers."""
         return np.asarray(c, dtype=float) @ self.reference_system.C.T
+
+    def describe(self):
+        """The law of Fig. 2 as data: the interface on ξ_d, Σ1^d, the tracking loop (12), the input map."""
+        from .sim.description import Affine, LawDescription
+
+        M = self._law_matrices()
+        mabs, nabs, m = M["Su"].shape[1], self._xi_abs.size, self.linearization.m
+        trk = np.zeros((mabs, nabs))
+        k = 0
+        for j, g in enumerate(self.tracking_gains):
+            trk[j, k : k + g.size] = g
+            k += g.size
+        rs = self.reference_system
+        M["Uc"] = M["Su"] @ trk  # u^F = u_v - TRK (xi_abs - xi_d), eq. (12)
+        M["Ux"] = M["Gaux"] - M["Su"] @ trk @ M["Sabs"]
+        M["AD"], M["BD"], M["CR"], M["Ic"] = rs.A, rs.B, rs.C, np.eye(nabs)
+        ops = (
+            Affine("e", nabs, (("Ic", "c"), ("mP", "z"))),
+            Affine("uv", mabs, (("K", "e"), ("Mz", "z"), ("Mzd", "zd"))),
+            Affine("u", m, (("Su", "uv"), ("Ux", "xi"), ("Uc", "c")), const="aux0"),
+            Affine("dc", nabs, (("AD", "c"), ("BD", "uv"))),
+            Affine("eta", mabs, (("H", "z"),), observe=True),
+            Affine("y_abs", mabs, (("Sy", "y"),), observe=True),
+            Affine("yd", mabs, (("CR", "c"),), observe=True),
+        )
+        keep = ("Ic", "mP", "K", "Mz", "Mzd", "Su", "Ux", "Uc", "aux0", "AD", "BD", "CR", "H", "Sy")
+        figures = ("output_error", "y_abs", "eta"), ("reference_error", "yd", "eta"), ("tracking_error", "y_abs", "yd")
+        return LawDescription(
+            n_states=nabs,
+            ops=ops,
+            matrices={k_: M[k_] for k_ in keep},
+            structural={"Ic", "Su", "Sy"},
+            figures=figures,
+            bounded="reference_error",
+        )

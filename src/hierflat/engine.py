@@ -130,166 +130,7 @@ def _plan(t, B):
         B[W_ZD + j] = dacc / hw
 
 
-@njit(cache=True, error_model="numpy")
-def _command(t, B, s0, o0):
-    # commands w_ext (B[W_WEXT:]) and interface output u_v (B[W_UV:]) at (t, s = B[s0:]) with the
-    # measurement offset B[o0:]; returns 1 if singular.  z(t) (B[W_Z:]) is valid even then.
-    _plan(t, B)
-    three = B[P_THREE] > 0.5
-    for i in range(N):
-        B[B_XM + i] = B[s0 + i] + B[o0 + i]
-    design_Tin(B, B_XM, B_DV)
-    det = B[B_DV + N]
-    # singular where |det D| <= tol * prod_i ||row_i D|| (compared squared: no square roots)
-    scale2 = 1.0
-    for i in range(M):
-        acc = 0.0
-        for j in range(M):
-            d = B[B_DV + N + 1 + i * M + j]
-            acc += d * d
-        scale2 *= acc
-    tol = B[P_STOL]
-    if not (det * det > tol * tol * scale2):
-        return 1
-    # abstract system: v = G+ (dz/dt - F z)
-    for j in range(PZ):
-        acc = B[W_ZD + j]
-        for k in range(PZ):
-            acc -= B[P_F + j * PZ + k] * B[W_Z + k]
-        B[W_TMP + j] = acc
-    for i in range(KV):
-        acc = 0.0
-        for j in range(PZ):
-            acc += B[P_GP + i * PZ + j] * B[W_TMP + j]
-        B[W_V + i] = acc
-    # the interface (4) acts on xi_d (three-level) or on the measured xi (two-level)
-    for i in range(NABS):
-        pz = 0.0
-        for k in range(PZ):
-            pz += B[P_P + i * PZ + k] * B[W_Z + k]
-        xa = B[s0 + N + i] if three else B[B_DV + ABS_XI[i]]
-        B[W_XA + i] = xa
-        B[W_E + i] = xa - pz
-    for i in range(MABS):
-        acc = 0.0
-        for j in range(KV):
-            acc += B[P_R + i * KV + j] * B[W_V + j]
-        for j in range(PZ):
-            acc += B[P_Q + i * PZ + j] * B[W_Z + j]
-        for j in range(NABS):
-            acc += B[P_K + i * NABS + j] * B[W_E + j]
-        B[W_UV + i] = acc
-    for i in range(MABS):
-        ui = B[W_UV + i]
-        if three:  # tracking loop (12): u^F = y_d^(r) - sum_k k_k e^(k)
-            o = CH_OFF[i]
-            for k in range(CH_R[i]):
-                ui -= B[P_TRK + i * RMAX + k] * (B[B_DV + ABS_XI[o + k]] - B[W_XA + o + k])
-        B[W_U + ABS_U[i]] = ui
-    for i in range(NAUX):
-        o = AUX_OFF[i]
-        r = AUX_R[i]
-        ui = B[P_AUXR + i * (RMAX + 1) + r]
-        for k in range(r):
-            ui -= B[P_AUXG + i * RMAX + k] * (B[B_DV + o + k] - B[P_AUXR + i * (RMAX + 1) + k])
-        B[W_U + AUX_U[i]] = ui
-    # input map w = a + b u = (adj D (u - L_f^r h)) / det
-    for i in range(M):
-        acc = -B[B_DV + N + 1 + 2 * M * M + i]
-        for j in range(M):
-            acc += B[B_DV + N + 1 + M * M + i * M + j] * B[W_U + j]
-        B[W_WEXT + i] = acc / det
-    return 0
-
-
-@njit(cache=True, error_model="numpy")
-def _rhs(t, B, s0, out0):
-    # closed-loop derivative at (t, B[s0:]) into B[out0:], with the offset B[B_OFF:]; 1 if singular
-    if _command(t, B, s0, B_OFF):
-        return 1
-    for j in range(M):
-        if SRC[j] >= 0:
-            B[B_WP + j] = B[s0 + SRC[j]] + B[P_DIST + j]
-        else:
-            B[B_WP + j] = B[W_WEXT + j] + B[P_DIST + j]
-    plant_f(B, s0, B_WP, out0)
-    for j in range(M):
-        if SRC[j] >= 0:
-            for k in range(SRC[j], ENDS[j]):
-                B[out0 + k] = B[s0 + k + 1]
-            B[out0 + ENDS[j]] = B[W_WEXT + j]
-    if B[P_THREE] > 0.5:
-        for i in range(NABS):
-            acc = 0.0
-            for j in range(NABS):
-                acc += B[P_AD + i * NABS + j] * B[s0 + N + j]
-            for j in range(MABS):
-                acc += B[P_BD + i * MABS + j] * B[W_UV + j]
-            B[out0 + N + i] = acc
-    return 0
-
-
-@njit(cache=True, error_model="numpy")
-def _observe(t, B, s0, ns, sing):
-    # figures of merit at an output time (state B[s0:], offset B[B_OFFO:]): errors (max and last),
-    # peak |w_j|, peak |x_i|; the state is copied to B[B_XL:].  sing: the sample lies on the
-    # singular set (where a crossing was located), so its commands are undefined
-    code = _command(t, B, s0, B_OFFO)
-    if sing:
-        code = 1
-    three = B[P_THREE] > 0.5
-    plant_h(B, s0, B_HO)
-    e_out = 0.0
-    e_ref = 0.0
-    e_trk = 0.0
-    for i in range(MABS):
-        eta = 0.0
-        for k in range(PZ):
-            eta += B[P_H + i * PZ + k] * B[W_Z + k]
-        y = B[B_HO + ABS_U[i]]
-        d = y - eta
-        e_out += d * d
-        if three:
-            yd = 0.0
-            for j in range(NABS):
-                yd += B[P_CR + i * NABS + j] * B[s0 + N + j]
-            d = yd - eta
-            e_ref += d * d
-            d = y - yd
-            e_trk += d * d
-    e_out = math.sqrt(e_out)
-    B[B_ST + 1] = e_out
-    if e_out > B[B_ST + 0] or not (e_out == e_out):
-        B[B_ST + 0] = e_out
-    if three:
-        e_ref = math.sqrt(e_ref)
-        e_trk = math.sqrt(e_trk)
-        B[B_ST + 3] = e_ref
-        B[B_ST + 5] = e_trk
-        if e_ref > B[B_ST + 2] or not (e_ref == e_ref):
-            B[B_ST + 2] = e_ref
-        if e_trk > B[B_ST + 4] or not (e_trk == e_trk):
-            B[B_ST + 4] = e_trk
-    if code:
-        B[B_ST + 6] += 1.0
-    B[B_ST + 7] = t
-    for j in range(M):
-        if SRC[j] >= 0:
-            a = abs(B[s0 + SRC[j]] + B[P_DIST + j])
-        elif code == 0:
-            a = abs(B[W_WEXT + j] + B[P_DIST + j])
-        else:
-            continue
-        if a > B[B_ST + S_PEAKS + j]:
-            B[B_ST + S_PEAKS + j] = a
-    for i in range(N):
-        a = abs(B[s0 + i])
-        if a > B[B_ST + S_PEAKS + M + i]:
-            B[B_ST + S_PEAKS + M + i] = a
-    for i in range(ns):
-        B[B_XL + i] = B[s0 + i]
-    return code
-
+# --- the law (generated) ---
 
 @njit(cache=True, error_model="numpy")
 def _norm(B, e0, a0, b0, rtol, atol, ns):
@@ -302,13 +143,16 @@ def _norm(B, e0, a0, b0, rtol, atol, ns):
 
 
 @njit(cache=True, error_model="numpy")
-def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, TT, sing):
+def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, TT, O, XI, sing):
     # observe the state at B[src:] at output time tq (with the offset of its noise segment) and
     # store it; returns the segment index in force at tq
     while oseg + 1 < nseg and breaks[oseg + 1] <= tq:
         oseg += 1
+    noisy = False
     for i in range(N):
         B[B_OFFO + i] = offsets[oseg, i]
+        if offsets[oseg, i] != 0.0:
+            noisy = True
     code = _observe(tq, B, src, ns, sing)
     if store:
         TT[nout] = tq
@@ -318,6 +162,15 @@ def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, 
             W[nout, j] = np.nan if code else B[W_WEXT + j]
         for j in range(MABS):
             UV[nout, j] = np.nan if code else B[W_UV + j]
+        for j in range(NOBS):
+            O[nout, j] = B[B_OBS + j]
+        if noisy:  # xi = T(x) of the true state (the law saw the measured one)
+            design_Tin(B, src, B_DV2)
+            for i in range(N):
+                XI[nout, i] = B[B_DV2 + i]
+        else:
+            for i in range(N):
+                XI[nout, i] = B[B_DV + i]
     return oseg
 
 
@@ -384,7 +237,8 @@ def _crossing(B, t, h, ns, g0, g1):
 
 
 @njit(cache=True, error_model="numpy")
-def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, prm, Y, W, UV, TT, store, st, xl):
+def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, prm, Y, W, UV, TT, O, XI, store, st,
+         xl):
     # Dormand-Prince 5(4) with dense output over the noise segments of one run.
     # Returns (status, t_reached, outputs_written, rhs_evaluations) with the status codes of
     # hierflat.status.ENGINE_CODES: 0 ok, 1 a stage on the singular set, 2 diverged, 3 step size
@@ -405,7 +259,7 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
     t_rec = -np.inf  # time of the last output written
     oseg = 0  # segment of the offset in force at the next output time: last break <= t_out
     while nout < nt and t_out[nout] <= t:
-        oseg = _record(t_out[nout], nout, oseg, nseg, breaks, offsets, B, B_Y, ns, store, Y, W, UV, TT, False)
+        oseg = _record(t_out[nout], nout, oseg, nseg, breaks, offsets, B, B_Y, ns, store, Y, W, UV, TT, O, XI, False)
         t_rec = t_out[nout]
         nout += 1
     h = 0.0
@@ -423,7 +277,7 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
         if det_prev != 0.0 and det_seg * det_prev < 0.0:
             # the measured state jumped across the singular set at this noise sample instant
             if t_rec < t:
-                oseg = _record(t, nout, oseg, nseg, breaks, offsets, B, B_Y, ns, store, Y, W, UV, TT, True)
+                oseg = _record(t, nout, oseg, nseg, breaks, offsets, B, B_Y, ns, store, Y, W, UV, TT, O, XI, True)
                 nout += 1
             status = 4
             break
@@ -516,14 +370,14 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                     tq = t_out[nout]
                     _dense(B, t, h, (tq - t) / h, ns, B_YT)
                     oseg = _record(tq, nout, oseg, nseg, breaks, offsets, B, B_YT, ns, store, Y, W, UV, TT,
-                                   False)
+                                   O, XI, False)
                     t_rec = tq
                     nout += 1
                 if cross:
                     _dense(B, t, h, (tend - t) / h, ns, B_YT)
                     if tend > t_rec:  # (a crossing at the step's start: that output is the crossing)
                         oseg = _record(tend, nout, oseg, nseg, breaks, offsets, B, B_YT, ns, store, Y, W, UV, TT,
-                                       True)
+                                       O, XI, True)
                         nout += 1
                     for i in range(ns):
                         B[B_Y + i] = B[B_YT + i]
@@ -560,12 +414,12 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
 
 
 @njit(cache=True, error_model="numpy")
-def integrate(ns, y0, breaks, offsets, t_out, rtol, atol, max_step, div_limit, prm, Y, W, UV, TT, st, xl):
+def integrate(ns, y0, breaks, offsets, t_out, rtol, atol, max_step, div_limit, prm, Y, W, UV, TT, O, XI, st, xl):
     # one run, trajectory stored: (status, t_reached, outputs_written, rhs_evaluations); Y, W, UV
     # and the output times TT have room for one sample more than t_out (a located crossing)
     store = Y.shape[0] > 0  # a run-time flag, so that one compiled _run serves both entry points
     return _run(ns, y0, breaks, offsets.shape[0], offsets, t_out, rtol, atol, max_step, div_limit, prm,
-                Y, W, UV, TT, store, st, xl)
+                Y, W, UV, TT, O, XI, store, st, xl)
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -577,8 +431,10 @@ def integrate_batch(NS, Y0, BRK, NSEG, OFFS, t_out, rtol, atol, max_step, div_li
         Wd = np.empty((0, M))
         Ud = np.empty((0, MABS))
         Td = np.empty(0)
+        Od = np.empty((0, NOBS))
+        Xd = np.empty((0, N))
         c, tr, no, nf = _run(NS[r], Y0[r], BRK[r], NSEG[r], OFFS[r], t_out, rtol, atol, max_step, div_limit,
-                             PRM[r], Yd, Wd, Ud, Td, Yd.shape[0] > 0, ST[r], XL[r])
+                             PRM[r], Yd, Wd, Ud, Td, Od, Xd, Yd.shape[0] > 0, ST[r], XL[r])
         CODE[r] = c
         TSTOP[r] = tr
         NOUT[r] = no
@@ -619,39 +475,32 @@ class _Layout:
 
     n: int
     m: int
-    nabs: int
+    nabs: int  # controller states (xi_d of the three-level hierarchy)
     mabs: int
-    naux: int
     pz: int
-    kv: int
     ny: int
-    rmax: int
     prm: dict  # name -> offset in the parameter vector
     buf: dict  # name -> offset in the run buffer (P_BASE: where the parameter vector starts)
     nprm: int  # parameters before the plan coefficients
     nstats: int
+    nobs: int  # the observation vector: y, eta, y_d, figures
+    law: object  # the description's LawLayout
 
 
-def _layout(n, m, nabs, mabs, naux, pz, kv, ny, rmax) -> _Layout:
-    sizes = [
-        ("R", mabs * kv), ("Q", mabs * pz), ("K", mabs * nabs), ("P", nabs * pz), ("GP", kv * pz),
-        ("F", pz * pz), ("H", mabs * pz), ("CR", mabs * nabs), ("AD", nabs * nabs), ("BD", nabs * mabs),
-        ("AUXG", naux * rmax), ("AUXR", naux * (rmax + 1)), ("TRK", mabs * rmax), ("DIST", m),
-        ("TC", 1), ("HW", 1), ("STOL", 1), ("THREE", 1), ("NC", 1),
-    ]  # fmt: skip
+def _layout(n, m, nc, mabs, pz, ny, law) -> _Layout:
+    sizes = [("LAW", law.n_params), ("DIST", m), ("TC", 1), ("HW", 1), ("STOL", 1), ("NC", 1)]
     prm, k = {}, 0
     for name, size in sizes:
         prm[name] = k
         k += size
     prm["COEF"] = k
     nvals = 1 + 2 * m * m + m
-    ns = n + nabs
+    ns = n + nc
     nstats = _S_PEAKS + m + n
     regions = [
         ("B_PAD", 16),  # keeps the hot start of a run's buffer off the cache lines of its neighbours
-        ("B_XM", n), ("B_DV", n + nvals), ("B_WP", m), ("B_HO", ny),
-        ("W_U", m), ("W_Z", pz), ("W_ZD", pz), ("W_TMP", pz), ("W_V", kv), ("W_XA", nabs), ("W_E", nabs),
-        ("W_UV", mabs), ("W_WEXT", m),
+        ("B_XM", n), ("B_DV", n + nvals), ("B_DV2", n + nvals), ("B_WP", m), ("B_HO", ny),
+        ("W_Z", pz), ("W_ZD", pz), ("W_UV", mabs), ("W_WEXT", m), ("W_DC", nc), ("B_OBS", law.n_observe),
         ("B_OFF", n), ("B_OFFO", n), ("B_Y", ns), ("B_YN", ns), ("B_YT", ns),
         ("B_K1", ns), ("B_K2", ns), ("B_K3", ns), ("B_K4", ns), ("B_K5", ns), ("B_K6", ns), ("B_K7", ns),
         ("B_ERR", ns), ("B_ST", nstats), ("B_XL", ns),
@@ -662,48 +511,43 @@ def _layout(n, m, nabs, mabs, naux, pz, kv, ny, rmax) -> _Layout:
         w += size
     buf["P_BASE"] = w
     buf["NSM"] = ns
-    return _Layout(n, m, nabs, mabs, naux, pz, kv, ny, rmax, prm, buf, k, nstats)
+    return _Layout(n, m, nc, mabs, pz, ny, prm, buf, k, nstats, law.n_observe, law)
 
 
-def _module_source(lin, plant, layout, pz: int, kv: int) -> tuple[str, _Layout]:
-    from .linearization import prolong
-
-    ext_plant = prolong(plant, dict(lin.prolongation))
-    ext = lin.extended_system
-    n, n0, m = ext.n, plant.n, ext.m
-    plant_src, _ = kernel_source(plant.rhs, [plant.states, plant.inputs], name="plant_f", subs=dict(plant.params))
-    h_src, _ = kernel_source(list(plant.outputs), [plant.states], name="plant_h", subs=dict(plant.params))
-    tin_src, _ = kernel_source(
-        list(lin.T_expr) + list(lin._input_exprs), [ext.states], name="design_Tin", subs=dict(ext.params)
-    )
-    src = np.full(m, -1)
-    ends = np.full(m, -1)
-    k = n0
+def _plant_feed(lin, plant) -> tuple[np.ndarray, np.ndarray]:
+    """For each plant input: -1 (the command reaches it) or its prolongation chain's first and last states."""
+    src = np.full(plant.m, -1)
+    ends = np.full(plant.m, -1)
+    k = plant.n
     for j, w in enumerate(plant.input_names):
         kj = dict(lin.prolongation).get(w, 0)
         if kj:
             src[j], ends[j] = k, k + kj - 1
             k += kj
-    assert k == ext_plant.n == n
-    offs = layout.offsets
-    abs_xi = layout.abstract_xi
-    ch_r = [layout.degrees[i] for i in layout.abstracted]
-    ch_off = np.cumsum([0] + ch_r[:-1])
-    aux = list(layout.auxiliary)
-    rmax = max(list(layout.degrees) + [1])
-    lay = _layout(n, m, int(abs_xi.size), len(layout.abstracted), len(aux), pz, kv, plant.p, rmax)
+    if k != lin.n:
+        raise ValueError(f"the plant prolonged as the design has {k} states, the design {lin.n}")
+    return src, ends
+
+
+def _module_source(lin, plant, desc, pz: int) -> tuple[str, _Layout]:
+    from .sim.emit_numba import law_layout, law_source
+
+    ext = lin.extended_system
+    n, m = ext.n, ext.m
+    plant_src, _ = kernel_source(plant.rhs, [plant.states, plant.inputs], name="plant_f", subs=dict(plant.params))
+    h_src, _ = kernel_source(list(plant.outputs), [plant.states], name="plant_h", subs=dict(plant.params))
+    tin_src, _ = kernel_source(
+        list(lin.T_expr) + list(lin._input_exprs), [ext.states], name="design_Tin", subs=dict(ext.params)
+    )
+    src, ends = _plant_feed(lin, plant)
+    law = law_layout(desc, plant.p)
+    lay = _layout(n, m, desc.n_states, law.mabs, pz, plant.p, law)
     consts = {
         "N": n,
-        "N0": n0,
         "M": m,
-        "NVALS": 1 + 2 * m * m + m,
-        "NABS": lay.nabs,
         "MABS": lay.mabs,
-        "NAUX": lay.naux,
         "PZ": pz,
-        "KV": kv,
-        "NY": plant.p,
-        "RMAX": rmax,
+        "NOBS": lay.nobs,
         "S_INFO": _S_INFO,
         "S_PEAKS": _S_PEAKS,
         "MAX_STEPS": MAX_STEPS,
@@ -720,22 +564,13 @@ def _module_source(lin, plant, layout, pz: int, kv: int) -> tuple[str, _Layout]:
     lines += [f"{k_} = {v_}" for k_, v_ in consts.items()]
     lines += [f"{k_} = {v_}" for k_, v_ in lay.buf.items()]
     lines += [f"P_{k_} = P_BASE + {v_}" for k_, v_ in lay.prm.items()]
-    lines += [
-        f"ABS_XI = {_array_literal(abs_xi)}",
-        f"ABS_U = {_array_literal(layout.abstracted)}",
-        f"CH_OFF = {_array_literal(ch_off)}",
-        f"CH_R = {_array_literal(ch_r)}",
-        f"AUX_U = {_array_literal(aux)}",
-        f"AUX_OFF = {_array_literal([offs[i] for i in aux])}",
-        f"AUX_R = {_array_literal([layout.degrees[i] for i in aux])}",
-        f"SRC = {_array_literal(src)}",
-        f"ENDS = {_array_literal(ends)}",
-        "",
-    ]
+    lines.append("")
     for ksrc in (plant_src, h_src, tin_src):
         lines.append('@njit(cache=True, error_model="numpy")')
         lines.append(_buffer_kernel(ksrc))
-    return "\n".join(lines) + _LOOP, lay
+    head, tail = _LOOP.split("# --- the law (generated) ---\n")
+    law_text = law_source(desc, law, n=n, m=m, src=src, ends=ends)
+    return "\n".join(lines) + head + law_text + tail, lay
 
 
 def _load(source: str):
@@ -856,11 +691,9 @@ class ClosedLoopKernels:
     sizes: _Layout
 
     def parameters(self, controller, disturbance=None) -> np.ndarray:
-        """The flat parameter vector of one run (see ``_LOOP``): gains, matrices, plan, disturbance."""
+        """The flat parameter vector of one run: the law's numbers, disturbance, plan (see :func:`_layout`)."""
         lay = self.sizes
-        sf = controller.simulation_function
-        ab = sf.abstraction
-        cl = controller.layout
+        desc = _description(controller)
         poly = _controller_plan(controller)
         if poly is None:
             raise ValueError(
@@ -871,34 +704,10 @@ class ClosedLoopKernels:
         nc = coef.shape[1]
         prm = np.zeros(lay.nprm + lay.pz * nc)
         o = lay.prm
-
-        def put(name, a, rows, cols):
-            a = np.asarray(a, dtype=float)
-            if a.shape != (rows, cols):
-                raise ValueError(f"engine: {name} has shape {a.shape}, expected {(rows, cols)}")
-            prm[o[name] : o[name] + rows * cols] = a.ravel()
-
-        put("R", sf.R, lay.mabs, lay.kv)
-        put("Q", ab.Q, lay.mabs, lay.pz)
-        put("K", sf.K, lay.mabs, lay.nabs)
-        put("P", ab.P, lay.nabs, lay.pz)
-        put("GP", np.linalg.pinv(ab.G), lay.kv, lay.pz)
-        put("F", ab.F, lay.pz, lay.pz)
-        put("H", ab.H, lay.mabs, lay.pz)
-        rs = ab.system
-        put("CR", rs.C, lay.mabs, lay.nabs)
-        put("AD", rs.A, lay.nabs, lay.nabs)
-        put("BD", rs.B, lay.nabs, lay.mabs)
-        rmax = lay.rmax
-        for k, i in enumerate(cl.auxiliary):
-            loop = controller.auxiliary[i]
-            prm[o["AUXG"] + k * rmax : o["AUXG"] + k * rmax + loop.order] = loop.gains
-            a = o["AUXR"] + k * (rmax + 1)
-            prm[a : a + loop.order + 1] = loop.reference_derivatives(0.0)
-        gains = getattr(controller, "tracking_gains", None)
-        if gains is not None:
-            for k, g in enumerate(gains):
-                prm[o["TRK"] + k * rmax : o["TRK"] + k * rmax + g.size] = g
+        law = desc.parameters()
+        if law.size != lay.law.n_params:
+            raise ValueError(f"engine: the law has {law.size} parameters, the kernels {lay.law.n_params}")
+        prm[o["LAW"] : o["LAW"] + law.size] = law
         if disturbance is not None:
             d = np.asarray(disturbance, dtype=float).ravel()
             if d.shape != (lay.m,) or not np.all(np.isfinite(d)):
@@ -907,7 +716,6 @@ class ClosedLoopKernels:
         prm[o["TC"]] = tc
         prm[o["HW"]] = hw
         prm[o["STOL"]] = controller.linearization.singular_tol
-        prm[o["THREE"]] = 1.0 if controller.architecture == "three-level" else 0.0
         prm[o["NC"]] = nc
         prm[o["COEF"] :] = coef.ravel()
         return prm
@@ -917,29 +725,38 @@ class ClosedLoopKernels:
         return self.sizes.nstats
 
 
+def _description(controller):
+    """``controller.describe()``, memoized on its linearization while the controller lives."""
+    return _memo(controller.linearization, "description", controller, controller.describe)
+
+
 def structure_key(controller, plant) -> tuple:
     """What decides the generated code: runs with equal keys share one compiled batch."""
     ab = controller.simulation_function.abstraction
     lin = controller.linearization
-    return (id(lin), plant.fingerprint, controller.layout, ab.p, ab.k)
+    return (id(lin), plant.fingerprint, _description(controller).structure(), ab.p)
 
 
 def kernels_for(controller, plant) -> ClosedLoopKernels:
     """Generate (or fetch from the cache) the compiled closed loop for ``controller`` on ``plant``.
 
+    The code depends on the structure only (the model, the law's operations and the
+    zero patterns of its matrices); gains, λ, plan and disturbance are run-time data.
+
     Examples
     --------
     >>> kern = kernels_for(controller, plant)               # doctest: +SKIP
     >>> kern.parameters(controller).shape                   # doctest: +SKIP
-    (369,)
+    (33,)
     """
     ab = controller.simulation_function.abstraction
     lin = controller.linearization
-    key = ("kernels", plant.fingerprint, controller.layout, ab.p, ab.k)
+    desc = _description(controller)
+    key = ("kernels", plant.fingerprint, desc.structure(), ab.p)
     hit = lin._engine_memo.get(key)
     if hit is not None:
         return hit
-    source, lay = _module_source(lin, plant, controller.layout, ab.p, ab.k)
+    source, lay = _module_source(lin, plant, desc, ab.p)
     kern = ClosedLoopKernels(_load(source), source, lay)
     lin._engine_memo[key] = kern
     return kern
@@ -969,7 +786,7 @@ def unsupported_reason(controller, disturbance, t_end: float | None = None) -> s
 
 # --------------------------------------------------------------------------- one run (used by simulate)
 def run_single(kern: ClosedLoopKernels, prm, y0, breaks, offsets, times, rtol, atol, max_step, div_limit):
-    """Integrate one run and keep its trajectory: ``(code, t_stop, nfev, T, S, W, UV, stats)``.
+    """Integrate one run and keep its trajectory: ``(code, t_stop, nfev, T, S, W, UV, stats, O, XI)``.
 
     ``code`` is one of :data:`hierflat.status.ENGINE_CODES`.  ``T`` holds the
     output times reached: those of ``times`` up to ``t_stop`` and, when the
@@ -977,7 +794,9 @@ def run_single(kern: ClosedLoopKernels, prm, y0, breaks, offsets, times, rtol, a
     entry (equal to ``t_stop``).  ``S`` holds the integrator state there
     (extended plant state, then ξ_d for the three-level hierarchy); ``W`` the
     commands (NaN where singular, and at a crossing), ``UV`` the interface
-    output.
+    output; ``O`` the observation vector (y, η, y_d, the three figures of
+    merit; NaN where a figure does not apply) and ``XI`` ξ = T(x) of the true
+    state.
     """
     lay = kern.sizes
     y0 = np.ascontiguousarray(y0, dtype=float)
@@ -987,6 +806,8 @@ def run_single(kern: ClosedLoopKernels, prm, y0, breaks, offsets, times, rtol, a
     W = np.empty((nt, lay.m))
     UV = np.empty((nt, lay.mabs))
     TT = np.empty(nt)
+    O = np.empty((nt, lay.nobs))
+    XI = np.empty((nt, lay.n))
     st = np.zeros(kern.n_stats)
     xl = np.zeros(ns)
     code, t_stop, nout, nfev = kern.module.integrate(
@@ -1004,10 +825,12 @@ def run_single(kern: ClosedLoopKernels, prm, y0, breaks, offsets, times, rtol, a
         W,
         UV,
         TT,
+        O,
+        XI,
         st,
         xl,
     )
-    return int(code), float(t_stop), int(nfev), TT[:nout], Y[:nout], W[:nout], UV[:nout], st
+    return int(code), float(t_stop), int(nfev), TT[:nout], Y[:nout], W[:nout], UV[:nout], st, O[:nout], XI[:nout]
 
 
 # --------------------------------------------------------------------------- batches
@@ -1263,18 +1086,20 @@ def simulate_batch(
         except ValueError as exc:
             raise ValueError(f"runs[{i}]: {exc}") from None
         x0s.append(x0)
-        key = structure_key(r.controller, plant)
-        skey = key if skey is None else skey
-        if key != skey:
-            raise ValueError(
-                f"runs[{i}] has a different model structure (design linearization, plant or abstracted "
-                f"outputs) from runs[0]; split the runs into batches of one structure (hierflat.sweeps does)"
-            )
         reason = unsupported_reason(r.controller, r.disturbance, tf)
         if reason is not None:
             raise ValueError(f"runs[{i}]: the compiled engine does not support {reason} (it handles {SUPPORTED})")
-    kern = kernels_for(first, plant)
-    lay = kern.sizes
+        ab = r.controller.simulation_function.abstraction
+        key = (id(r.controller.linearization), plant.fingerprint, ab.p)
+        skey = key if skey is None else skey
+        if key != skey:
+            raise ValueError(
+                f"runs[{i}] has a different model structure (design linearization, plant or abstraction) from "
+                f"runs[0]; split the runs into batches of one model (hierflat.sweeps does)"
+            )
+    # runs whose laws differ in structure (architecture, zero patterns) run on their own kernels
+    kern_of = [kernels_for(r.controller, plant) for r in runs]
+    lay = kern_of[0].sizes
     n = lin.n
     times = _output_times(t_eval, t0, tf, memory_limit)
     need = sum(schedule_bytes(r.noise, n, t0, tf) for r in runs)
@@ -1292,7 +1117,7 @@ def simulate_batch(
     # per controller: parameters, z0, sup ||v|| (shared by the runs of one controller)
     per_ctl: dict[int, tuple] = {}
 
-    def ctl_info(ctl):
+    def ctl_info(ctl, kern):
         hit = per_ctl.get(id(ctl))
         if hit is None:
             prm = kern.parameters(ctl, None)
@@ -1300,7 +1125,7 @@ def simulate_batch(
             per_ctl[id(ctl)] = hit
         return hit
 
-    nabs = lay.nabs
+    nabs = max(k.sizes.nabs for k in kern_of)
     NS = np.empty(R, dtype=np.int64)
     bounds = np.empty(R)
     b_init = np.empty(R)
@@ -1315,7 +1140,7 @@ def simulate_batch(
     for i, r in enumerate(runs):
         ctl = r.controller
         arch.append(ctl.architecture)
-        _, prm0, z0, v_sup = ctl_info(ctl)
+        _, prm0, z0, v_sup = ctl_info(ctl, kern_of[i])
         prm = prm0
         if r.disturbance is not None:
             prm = prm0.copy()
@@ -1346,7 +1171,7 @@ def simulate_batch(
         y0s.append(y0)
 
     nsmax = n + nabs
-    nst = kern.n_stats
+    nst = lay.nstats
     CODE = np.zeros(R, dtype=np.int64)
     TSTOP = np.zeros(R)
     NOUT = np.zeros(R, dtype=np.int64)
@@ -1357,19 +1182,23 @@ def simulate_batch(
     if chunk_size is None:
         chunk_size = max(8, int(32e6 // (8 * max(kmax_all, 1) * n)))
     chunk_size = max(1, int(chunk_size))
-    nprm = max(p.size for p in prms)
     t_int = 0.0
+    groups: dict[int, list[int]] = {}
+    for i, k in enumerate(kern_of):
+        groups.setdefault(id(k), []).append(i)
     import numba
 
     old_threads = numba.get_num_threads()
     if threads is not None:
         numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
     try:
-        for a in range(0, R, chunk_size):
-            idx = range(a, min(R, a + chunk_size))
+        for members, a in ((g, a) for g in groups.values() for a in range(0, len(g), chunk_size)):
+            idx = members[a : a + chunk_size]
+            kern = kern_of[idx[0]]
+            nprm = max(prms[i].size for i in idx)
             c = len(idx)
             kmax = max(sched[i][0].size - 1 for i in idx)
-            Y0 = np.zeros((c, nsmax))
+            Y0 = np.zeros((c, kern.sizes.n + kern.sizes.nabs))
             BRK = np.empty((c, kmax + 1))
             NSEG = np.empty(c, dtype=np.int64)
             OFFS = np.zeros((c, kmax, n))
@@ -1382,7 +1211,9 @@ def simulate_batch(
                 OFFS[k, : off.shape[0]] = off
                 Y0[k, : y0s[i].size] = y0s[i]
                 PRM[k, : prms[i].size] = prms[i]
-            sl = slice(a, a + c)
+            sl = np.asarray(idx)
+            CODE_c, TSTOP_c, NOUT_c, NFEV_c = CODE[sl], TSTOP[sl], NOUT[sl], NFEV[sl]
+            ST_c, XL_c = ST[sl], np.full((c, kern.sizes.n + kern.sizes.nabs), np.nan)
             ti = time.perf_counter()
             with numba.parallel_chunksize(1):
                 kern.module.integrate_batch(
@@ -1397,14 +1228,16 @@ def simulate_batch(
                     float(min(opts.max_step, 1e300)),
                     opts.divergence_limit,
                     PRM,
-                    CODE[sl],
-                    TSTOP[sl],
-                    NOUT[sl],
-                    NFEV[sl],
-                    ST[sl],
-                    XL[sl],
+                    CODE_c,
+                    TSTOP_c,
+                    NOUT_c,
+                    NFEV_c,
+                    ST_c,
+                    XL_c,
                 )
             t_int += time.perf_counter() - ti
+            CODE[sl], TSTOP[sl], NOUT[sl], NFEV[sl], ST[sl] = CODE_c, TSTOP_c, NOUT_c, NFEV_c, ST_c
+            XL[sl, : XL_c.shape[1]] = XL_c
     finally:
         if threads is not None:
             numba.set_num_threads(old_threads)

@@ -1044,6 +1044,7 @@ def stop_message(code: int, t: float, *, index: int, value: float, aux: float, n
 
 
 def _simulate_compiled(setup: _Setup) -> Result:
+    """One run on the compiled engine; the :class:`Result` is views of what the kernel stored."""
     from .engine import _S_INFO, kernels_for, run_single
 
     controller, plant, disturbance = setup.controller, setup.plant, setup.disturbance
@@ -1051,7 +1052,7 @@ def _simulate_compiled(setup: _Setup) -> Result:
     dconst = None if disturbance is None else np.asarray(disturbance, dtype=float)
     prm = kern.parameters(controller, dconst)
     y0 = np.concatenate([setup.x0, setup.c0])
-    code, t_stop, nfev, T, S, W, _, st = run_single(
+    code, t_stop, nfev, T, S, W, _, st, O, XI = run_single(
         kern,
         prm,
         y0,
@@ -1066,7 +1067,60 @@ def _simulate_compiled(setup: _Setup) -> Result:
     info = (int(st[_S_INFO]), float(st[_S_INFO + 1]), float(st[_S_INFO + 2]))
     message = _stop_message(setup, code, t_stop, *info)
     status = ENGINE_CODES[code][0]
-    return _assemble(setup, T, S, status, message, t_stop, "compiled (Dormand-Prince 5(4))", nfev, w_ext=W)
+    loop, lay = setup.loop, kern.sizes
+    n, p, mabs = loop.n, plant.p, lay.mabs
+    X, C = S[:, :n], S[:, n:]
+    # the plant's inputs: the prolongation's integrator states where it has them, else the commands
+    Wp = W.copy()
+    for j, k in enumerate(loop.input_source):
+        if k >= 0:
+            Wp[:, j] = X[:, k]
+    if dconst is not None:
+        Wp += dconst
+    fig = p + 2 * mabs  # the observation vector: y, eta, y_d, then the three figures (see hierflat.engine)
+    sf = controller.simulation_function
+    z0, v_sup = _plan_start(controller, setup.t0, setup.tf, setup.times)
+    xi0 = controller.bound_start(setup.x0, setup.c0)
+    on_reference = controller.n_states > 0 and controller.flat_reference(setup.c0[None, :]) is not None
+    bounded = O[:, fig + 1] if on_reference else O[:, fig]
+    bound = float(sf.bound(z0, xi0, v_sup))
+    lab = controller.layout
+    return Result(
+        t=T,
+        x=X,
+        y=O[:, :p],
+        eta=O[:, p : p + mabs],
+        xi=XI,
+        xi_d=C if on_reference else None,
+        y_d=O[:, p + mabs : fig] if on_reference else None,
+        w=Wp,
+        w_ext=W,
+        output_error=O[:, fig],
+        reference_error=O[:, fig + 1] if on_reference else None,
+        tracking_error=O[:, fig + 2] if on_reference else None,
+        bound=bound,
+        bound_held=bound_held(status, float(np.max(bounded)) if T.size else math.nan, bound),
+        status=status,
+        message=message,
+        t_stop=float(t_stop),
+        architecture=controller_name(controller),
+        state_names=loop.extended.state_names,
+        output_names=tuple(plant.output_names),
+        abstracted_outputs=tuple(lab.names[i] for i in lab.abstracted),
+        input_names=plant.input_names,
+        noise=setup.noise.describe() if setup.noise is not None else "none",
+        method="compiled (Dormand-Prince 5(4))",
+        bound_initial=float(sf.value(z0, xi0)),
+        bound_gamma=float(sf.gamma(v_sup)),
+        wall_time=time.perf_counter() - setup.wall0,
+        rhs_evaluations=int(nfev),
+        controller_states=C,
+    )
+
+
+def _plan_start(controller, t0: float, tf: float, times: np.ndarray) -> tuple[np.ndarray, float]:
+    """z(t0) and sup ‖v‖ of a run's plan (both memoized per plan)."""
+    return np.asarray(controller.abstract_state(t0), dtype=float), _v_sup(controller, t0, tf, times)
 
 
 def _assemble(setup: _Setup, T, S, status, message, t_stop, method_name, nfev, w_ext=None, crossed=False) -> Result:
