@@ -41,7 +41,6 @@ from __future__ import annotations
 import math
 import re
 import time
-import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,6 +49,7 @@ import numpy as np
 
 from .codegen import kernel_source
 from .controllers import ThreeLevelController, TwoLevelController
+from .sim.memo import memoize_on
 from .status import ENGINE_CODES, MAX_STEPS, MEMORY_LIMIT, Status, bound_held, check_memory
 
 __all__ = [
@@ -586,26 +586,6 @@ def _load(source: str):
 
 
 # --------------------------------------------------------------------------- plans
-def _memo(owner, key, obj, make):
-    """``make()`` memoized in ``owner._engine_memo`` under (key, id(obj)), valid while ``obj`` lives.
-
-    The value is a deterministic function of the (immutable) ``obj``; the memo never changes results.
-    """
-    memo = getattr(owner, "_engine_memo", None)
-    if memo is None:
-        return make()
-    k = (key, id(obj))
-    hit = memo.get(k)
-    if hit is not None and hit[0]() is obj:
-        return hit[1]
-    value = make()
-    try:  # the entry goes when obj does
-        memo[k] = (weakref.ref(obj, lambda _ref, m=memo, k=k: m.pop(k, None)), value)
-    except TypeError:  # not weak-referenceable: do not memoize
-        pass
-    return value
-
-
 def _plan_polynomial(plan, max_degree: int = 40):
     t0, tf = float(plan.t0), float(plan.tf)
     tc, hw = 0.5 * (t0 + tf), 0.5 * (tf - t0)
@@ -668,7 +648,7 @@ def plan_polynomial(plan, max_degree: int = 40):
 def _controller_plan(controller):
     """plan_polynomial of a controller's plan, memoized on its linearization while the plan lives."""
     plan = controller.plan
-    return _memo(controller.linearization, "plan_polynomial", plan, lambda: _plan_polynomial(plan))
+    return memoize_on(controller.linearization, "plan_polynomial", plan, lambda: _plan_polynomial(plan))
 
 
 # --------------------------------------------------------------------------- kernels
@@ -727,7 +707,7 @@ class ClosedLoopKernels:
 
 def _description(controller):
     """``controller.describe()``, memoized on its linearization while the controller lives."""
-    return _memo(controller.linearization, "description", controller, controller.describe)
+    return memoize_on(controller.linearization, "description", controller, controller.describe)
 
 
 def structure_key(controller, plant) -> tuple:
@@ -830,6 +810,8 @@ def run_single(kern: ClosedLoopKernels, prm, y0, breaks, offsets, times, rtol, a
         st,
         xl,
     )
+    for a in (Y, W, UV, TT, O, XI):  # what a Result views: nothing writes to it any more
+        a.setflags(write=False)
     return int(code), float(t_stop), int(nfev), TT[:nout], Y[:nout], W[:nout], UV[:nout], st, O[:nout], XI[:nout]
 
 

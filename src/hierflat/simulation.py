@@ -25,6 +25,7 @@ from .controllers import Hierarchy, ThreeLevelController, TwoLevelController
 from .errors import ModelError, SingularityError
 from .linearization import prolong as prolong_system
 from .noise import noise_schedule
+from .sim.memo import memoize_on
 from .sim.protocol import check_controller, controller_name
 from .status import (
     ENGINE_CODES,
@@ -42,9 +43,20 @@ from .systems import ControlAffineSystem
 __all__ = ["Status", "Result", "simulate", "PlantLoop"]
 
 
+def _frozen_all_the_way(a) -> bool:
+    """A float array that nothing can write to: it and every array it views are read-only."""
+    while isinstance(a, np.ndarray):
+        if a.flags.writeable:
+            return False
+        a = a.base
+    return a is None
+
+
 def _ro(a):
     if a is None:
         return None
+    if isinstance(a, np.ndarray) and a.dtype == np.float64 and _frozen_all_the_way(a):
+        return a  # (the compiled engine's own arrays: no copy)
     arr = np.array(a, dtype=float)
     arr.setflags(write=False)
     return arr
@@ -411,6 +423,7 @@ class _Setup:
     max_step: float
     divergence_limit: float
     wall0: float
+    times_key: str | None = None
 
 
 # --------------------------------------------------------------------------- simulate
@@ -480,6 +493,13 @@ def _time_span(t_span) -> tuple[float, float]:
     if not (math.isfinite(t0) and math.isfinite(tf) and tf > t0):
         raise ValueError(f"t_span must be finite with tf > t0, got {t_span!r}")
     return t0, tf
+
+
+def _times_key(t_eval, times: np.ndarray) -> str | None:
+    """A name for an evenly spaced output grid (t_eval None or a count), None for a grid the user gave."""
+    if t_eval is None or (isinstance(t_eval, (int, np.integer)) and not isinstance(t_eval, (bool, np.bool_))):
+        return f"linspace:{times.size}"
+    return None
 
 
 def _check_user_inputs(plant, controller, x0, t_span, divergence_limit: float):
@@ -573,21 +593,26 @@ def _plan_values(controller, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return Z, V
 
 
-def _v_sup(controller, t0: float, tf: float, times: np.ndarray) -> float:
-    """sup ‖v(t)‖ over the run, evaluated on a fine grid and the output times (memoized per plan)."""
-    import hashlib
+def _v_sup(controller, t0: float, tf: float, times: np.ndarray, times_key: str | None = None) -> float:
+    """sup ‖v(t)‖ over the run, evaluated on a fine grid and the output times (memoized per plan).
 
-    from .engine import _memo
+    ``times_key`` names the output grid when it is an evenly spaced one (see :func:`_times_key`), so that
+    its bytes need no hash.
+    """
+    import hashlib
 
     def compute() -> float:
         grid = np.union1d(np.linspace(t0, tf, 2001), times)
         _, V = _plan_values(controller, grid)
         return float(np.max(np.linalg.norm(V, axis=-1)))
 
-    digest = hashlib.blake2b(np.ascontiguousarray(times, dtype=float).tobytes(), digest_size=16).hexdigest()
+    if times_key is not None:
+        digest = times_key
+    else:
+        digest = hashlib.blake2b(np.ascontiguousarray(times, dtype=float).tobytes(), digest_size=16).hexdigest()
     ab = controller.simulation_function.abstraction
     key = ("v_sup", float(t0), float(tf), digest, id(ab))
-    return _memo(controller.linearization, key, controller.plan, compute)
+    return memoize_on(controller.linearization, key, controller.plan, compute)
 
 
 def simulate(
@@ -677,7 +702,13 @@ def simulate(
     """
     wall0 = time.perf_counter()
     opts = check_solver_options(rtol, atol, max_step, divergence_limit)
+    _check_method(method)
     hierarchy = isinstance(controller, Hierarchy)
+    if method == "compiled" and not hierarchy:
+        raise ValueError(
+            f"the compiled engine does not support a controller of the user's own ({type(controller).__name__}); "
+            f"use method='auto' or a scipy method such as 'RK45' (the compiled engine handles {_supported()})"
+        )
     if hierarchy:
         x0, t0, tf = _check_inputs(controller, x0, t_span, opts.divergence_limit)
         loop = PlantLoop.build(plant, controller.linearization)
@@ -696,15 +727,8 @@ def simulate(
     xm0 = x0 + offsets[0]
     try:
         c0 = np.asarray(controller.initial_state(xm0), dtype=float).reshape(int(controller.n_states))
-        w0 = controller.output(t0, xm0, c0)
     except SingularityError as exc:
-        raise SingularityError(
-            f"the start state is on the singular set of the design's input map: {exc}",
-            condition=exc.condition,
-            value=exc.value,
-        ) from None
-    del w0
-    state0 = np.concatenate([x0, c0])
+        _refuse_singular_start(exc)
     setup = _Setup(
         plant,
         loop,
@@ -725,7 +749,15 @@ def simulate(
         opts.max_step,
         opts.divergence_limit,
         wall0,
+        _times_key(t_eval, times),
     )
+    if method in ("auto", "compiled") and hierarchy:
+        result = _try_compiled(setup, method)
+        if result is not None:
+            return result
+        method = "RK45"
+    _start_check(controller, t0, xm0, c0)
+    state0 = np.concatenate([x0, c0])
     counter = [0]
     current = {"off": offsets[0]}
 
@@ -750,44 +782,9 @@ def simulate(
             raise _OutsideDomain(t, np.array(s, dtype=float), "a complex derivative")
         return out
 
-    from scipy.integrate import OdeSolver
     from scipy.integrate._ivp.ivp import METHODS
-
-    names = ["auto", "compiled", *sorted(METHODS)]
-    if not (isinstance(method, str) and method in names) and not (
-        isinstance(method, type) and issubclass(method, OdeSolver)
-    ):
-        raise ValueError(f"method must be one of {names} or a scipy OdeSolver class, got {method!r}")
     if method in ("auto", "compiled"):
-        from .engine import unsupported_reason
-
-        reason = unsupported_reason(controller, disturbance, tf) if hierarchy else "a controller of the user's own"
-        if reason is None:
-            try:
-                return _simulate_compiled(setup)
-            except Exception as exc:  # numba could not type or compile the generated kernels
-                if not type(exc).__module__.startswith("numba"):
-                    raise
-                if method == "compiled":
-                    raise RuntimeError(
-                        f"the compiled engine could not compile this model's kernels ({type(exc).__name__}: "
-                        f"{str(exc).splitlines()[0] if str(exc) else ''}); run with method='RK45' instead"
-                    ) from exc
-                import warnings
-
-                warnings.warn(
-                    f"the compiled engine could not compile this model's kernels ({type(exc).__name__}); "
-                    "running the scipy RK45 reference loop instead",
-                    RuntimeWarning,
-                    stacklevel=2,
-                )
-                reason = "kernels that numba could not compile"
-        if method == "compiled":
-            raise ValueError(
-                f"the compiled engine does not support {reason}; use method='auto' or a scipy method "
-                f"such as 'RK45' (the compiled engine handles {_supported()})"
-            )
-        method = "RK45"
+        method = "RK45"  # (a controller of the user's own: the compiled engine runs the hierarchies)
     solver_cls = METHODS[method] if isinstance(method, str) else method
 
     out_t, out_s = [], []
@@ -929,6 +926,70 @@ def simulate(
     return _assemble(setup, T, S, ENGINE_CODES[code][0], message, t_stop, method_name, counter[0], crossed=code == 4)
 
 
+def _check_method(method) -> None:
+    if method in ("auto", "compiled"):
+        return
+    from scipy.integrate import OdeSolver
+    from scipy.integrate._ivp.ivp import METHODS
+
+    if (isinstance(method, str) and method in METHODS) or (isinstance(method, type) and issubclass(method, OdeSolver)):
+        return
+    names = ["auto", "compiled", *sorted(METHODS)]
+    raise ValueError(f"method must be one of {names} or a scipy OdeSolver class, got {method!r}")
+
+
+def _refuse_singular_start(exc: SingularityError):
+    raise SingularityError(
+        f"the start state is on the singular set of the design's input map: {exc}",
+        condition=exc.condition,
+        value=exc.value,
+    ) from None
+
+
+def _start_check(controller, t0: float, xm0: np.ndarray, c0: np.ndarray) -> None:
+    """The controller's command at the start, to refuse a start on the singular set before integrating."""
+    try:
+        controller.output(t0, xm0, c0)
+    except SingularityError as exc:
+        _refuse_singular_start(exc)
+
+
+def _try_compiled(setup: _Setup, method: str) -> Result | None:
+    """The run on the compiled engine, or None (after a warning) where it cannot run it."""
+    from .engine import unsupported_reason
+
+    controller = setup.controller
+    reason = unsupported_reason(controller, setup.disturbance, setup.tf)
+    if reason is None:
+        try:
+            return _simulate_compiled(setup)
+        except SingularityError:
+            raise
+        except Exception as exc:  # numba could not type or compile the generated kernels
+            if not type(exc).__module__.startswith("numba"):
+                raise
+            if method == "compiled":
+                raise RuntimeError(
+                    f"the compiled engine could not compile this model's kernels ({type(exc).__name__}: "
+                    f"{str(exc).splitlines()[0] if str(exc) else ''}); run with method='RK45' instead"
+                ) from exc
+            import warnings
+
+            warnings.warn(
+                f"the compiled engine could not compile this model's kernels ({type(exc).__name__}); "
+                "running the scipy RK45 reference loop instead",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            reason = "kernels that numba could not compile"
+    if method == "compiled":
+        raise ValueError(
+            f"the compiled engine does not support {reason}; use method='auto' or a scipy method "
+            f"such as 'RK45' (the compiled engine handles {_supported()})"
+        )
+    return None
+
+
 class _OutsideDomain(Exception):
     """The plant or controller had no real value at a stage of a step (state outside the model's domain)."""
 
@@ -988,6 +1049,8 @@ def _supported() -> str:
 def _stop_message(setup: _Setup, code: int, t: float, index: int = -1, value: float = math.nan,
                   aux: float = math.nan) -> str:  # fmt: skip
     """Why a run stopped (empty for ``ok``), worded once for both engines and batches."""
+    if code == 0:
+        return ""
     return stop_message(
         code,
         t,
@@ -1050,7 +1113,11 @@ def _simulate_compiled(setup: _Setup) -> Result:
     controller, plant, disturbance = setup.controller, setup.plant, setup.disturbance
     kern = kernels_for(controller, plant)
     dconst = None if disturbance is None else np.asarray(disturbance, dtype=float)
-    prm = kern.parameters(controller, dconst)
+    if dconst is None:  # (the kernel only reads it)
+        key = ("parameters", id(kern))
+        prm = memoize_on(controller.linearization, key, controller, lambda: kern.parameters(controller))
+    else:
+        prm = kern.parameters(controller, dconst)
     y0 = np.concatenate([setup.x0, setup.c0])
     code, t_stop, nfev, T, S, W, _, st, O, XI = run_single(
         kern,
@@ -1064,6 +1131,8 @@ def _simulate_compiled(setup: _Setup) -> Result:
         setup.max_step,
         setup.divergence_limit,
     )
+    if code == 1 and t_stop <= setup.t0:  # the start is on the singular set: refused, as on the scipy path
+        _start_check(controller, setup.t0, setup.x0 + setup.offsets[0], setup.c0)
     info = (int(st[_S_INFO]), float(st[_S_INFO + 1]), float(st[_S_INFO + 2]))
     message = _stop_message(setup, code, t_stop, *info)
     status = ENGINE_CODES[code][0]
@@ -1079,7 +1148,7 @@ def _simulate_compiled(setup: _Setup) -> Result:
         Wp += dconst
     fig = p + 2 * mabs  # the observation vector: y, eta, y_d, then the three figures (see hierflat.engine)
     sf = controller.simulation_function
-    z0, v_sup = _plan_start(controller, setup.t0, setup.tf, setup.times)
+    z0, v_sup = _plan_start(controller, setup.t0, setup.tf, setup.times, setup.times_key)
     xi0 = controller.bound_start(setup.x0, setup.c0)
     on_reference = controller.n_states > 0 and controller.flat_reference(setup.c0[None, :]) is not None
     bounded = O[:, fig + 1] if on_reference else O[:, fig]
@@ -1118,9 +1187,15 @@ def _simulate_compiled(setup: _Setup) -> Result:
     )
 
 
-def _plan_start(controller, t0: float, tf: float, times: np.ndarray) -> tuple[np.ndarray, float]:
+def _plan_start(controller, t0: float, tf: float, times: np.ndarray, times_key=None) -> tuple[np.ndarray, float]:
     """z(t0) and sup ‖v‖ of a run's plan (both memoized per plan)."""
-    return np.asarray(controller.abstract_state(t0), dtype=float), _v_sup(controller, t0, tf, times)
+    z0 = memoize_on(
+        controller.linearization,
+        ("z0", float(t0)),
+        controller.plan,
+        lambda: np.asarray(controller.abstract_state(t0), dtype=float),
+    )
+    return z0, _v_sup(controller, t0, tf, times, times_key)
 
 
 def _assemble(setup: _Setup, T, S, status, message, t_stop, method_name, nfev, w_ext=None, crossed=False) -> Result:
@@ -1167,8 +1242,7 @@ def _assemble(setup: _Setup, T, S, status, message, t_stop, method_name, nfev, w
     y_abs = Y[:, list(lay.abstracted)]
     out_err = np.linalg.norm(y_abs - ETA, axis=1)
     sf = controller.simulation_function
-    v_sup = _v_sup(controller, t0, tf, times)
-    z0 = controller.abstract_state(t0)
+    z0, v_sup = _plan_start(controller, t0, tf, times, setup.times_key)
     xi0 = controller.bound_start(x0, setup.c0)
     y_d = controller.flat_reference(C)
     if y_d is not None:  # the bound covers the flat reference system (three-level)

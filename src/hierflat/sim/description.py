@@ -34,6 +34,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -128,13 +129,17 @@ class LawDescription:
         if self.bounded not in {f for f, _, _ in self.figures}:
             raise ValueError(f"the bounded figure {self.bounded!r} is not among the figures")
 
-    def structure(self) -> tuple:
-        """What the compiled code depends on: the operations, zero patterns and structural values."""
+    @cached_property
+    def _structure(self) -> tuple:
         pats = tuple(
             (k, a.shape, tuple(a.ravel().tolist()) if k in self.structural else _pattern(a))
             for k, a in sorted(self.matrices.items())
         )
         return (self.n_states, self.ops, pats, self.figures, self.bounded)
+
+    def structure(self) -> tuple:
+        """What the compiled code depends on: the operations, zero patterns and structural values."""
+        return self._structure
 
     def parameter_entries(self) -> tuple[tuple[str, int, int], ...]:
         """(matrix, row, column) of every run-time number, in the order of :meth:`parameters`."""
@@ -145,10 +150,16 @@ class LawDescription:
             out.extend((k, int(i), int(j)) for i, j in np.argwhere(a != 0.0))
         return tuple(out)
 
-    def parameters(self) -> np.ndarray:
-        """The run-time numbers: the nonzero entries of the parameter matrices, in a fixed order."""
+    @cached_property
+    def _parameters(self) -> np.ndarray:
         vals = [a[a != 0.0] for k, a in sorted(self.matrices.items()) if k not in self.structural]
-        return np.concatenate(vals) if vals else np.zeros(0)
+        out = np.concatenate(vals) if vals else np.zeros(0)
+        out.setflags(write=False)
+        return out
+
+    def parameters(self) -> np.ndarray:
+        """The run-time numbers: the nonzero entries of the parameter matrices, in a fixed order (read-only)."""
+        return self._parameters
 
 
 def evaluate(desc: LawDescription, inputs: Mapping[str, np.ndarray], *, observe: bool = False) -> dict:
