@@ -94,18 +94,6 @@ def cache_dir() -> Path:
 
 
 _LOOP = r"""
-# Dormand-Prince 5(4): nodes and the stage matrix (row 6 holds the 5th-order weights: FSAL)
-DP_C = np.array([0.0, 0.2, 0.3, 0.8, 8.0 / 9.0, 1.0, 1.0])
-DP_A = np.array([
-    [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-    [0.2, 0.0, 0.0, 0.0, 0.0, 0.0],
-    [3.0 / 40.0, 9.0 / 40.0, 0.0, 0.0, 0.0, 0.0],
-    [44.0 / 45.0, -56.0 / 15.0, 32.0 / 9.0, 0.0, 0.0, 0.0],
-    [19372.0 / 6561.0, -25360.0 / 2187.0, 64448.0 / 6561.0, -212.0 / 729.0, 0.0, 0.0],
-    [9017.0 / 3168.0, -355.0 / 33.0, 46732.0 / 5247.0, 49.0 / 176.0, -5103.0 / 18656.0, 0.0],
-    [35.0 / 384.0, 0.0, 500.0 / 1113.0, 125.0 / 192.0, -2187.0 / 6784.0, 11.0 / 84.0],
-])
-
 # Everything a run touches in its hot loop lives in one private float64 buffer B (work areas at the
 # B_* offsets, then the run's parameter vector at P_*), and the kernels take B plus integer offsets:
 # no arrays are passed between functions in the hot path, so no reference counts are touched there
@@ -142,7 +130,7 @@ def _norm(B, e0, a0, b0, rtol, atol, ns):
     return math.sqrt(acc / ns)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, TT, O, XI, sing):
     # observe the state at B[src:] at output time tq (with the offset of its noise segment) and
     # store it; returns the segment index in force at tq
@@ -172,22 +160,6 @@ def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, 
             for i in range(N):
                 XI[nout, i] = B[B_DV + i]
     return oseg
-
-
-@njit(cache=True, error_model="numpy")
-def _dense(B, t, h, th, ns, dst):
-    # Hairer's contd5 dense output of the step (t, t + h) at t + th h into B[dst:]
-    # (needs the step's stages: B_K1 is still its first stage, B_YN its end)
-    th1 = 1.0 - th
-    for i in range(ns):
-        k1 = B[B_K1 + i]
-        ydiff = B[B_YN + i] - B[B_Y + i]
-        bspl = h * k1 - ydiff
-        r5 = h * (-12715105075.0 / 11282082432.0 * k1 + 87487479700.0 / 32700410799.0 * B[B_K3 + i]
-                  - 10690763975.0 / 1880347072.0 * B[B_K4 + i]
-                  + 701980252875.0 / 199316789632.0 * B[B_K5 + i]
-                  - 1453857185.0 / 822651844.0 * B[B_K6 + i] + 69997945.0 / 29380423.0 * B[B_K7 + i])
-        B[dst + i] = B[B_Y + i] + th * (ydiff + th1 * (bspl + th * (ydiff - h * B[B_K7 + i] - bspl + th1 * r5)))
 
 
 @njit(cache=True, error_model="numpy")
@@ -269,7 +241,7 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
         tb = breaks[seg + 1]
         for i in range(N):
             B[B_OFF + i] = offsets[seg, i]
-        if _rhs(t, B, B_Y, B_K1):
+        if _rhs(t, B, B_Y, B_K):
             status = 1
             break
         nfev += 1
@@ -284,17 +256,17 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
         det_prev = det_seg
         if h <= 0.0:  # initial step (Hairer & Wanner, II.4)
             d0 = _norm(B, B_Y, B_Y, B_Y, rtol, atol, ns)
-            d1 = _norm(B, B_K1, B_Y, B_Y, rtol, atol, ns)
+            d1 = _norm(B, B_K, B_Y, B_Y, rtol, atol, ns)
             h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5 or not (d0 < np.inf and d1 < np.inf)) else 0.01 * d0 / d1
             h0 = min(h0, tb - t)
             for i in range(ns):
-                B[B_YT + i] = B[B_Y + i] + h0 * B[B_K1 + i]
-            if _rhs(t + h0, B, B_YT, B_K2):
+                B[B_YT + i] = B[B_Y + i] + h0 * B[B_K + i]
+            if _rhs(t + h0, B, B_YT, B_K + NSM):
                 status = 1
                 break
             nfev += 1
             for i in range(ns):
-                B[B_ERR + i] = (B[B_K2 + i] - B[B_K1 + i]) / h0
+                B[B_ERR + i] = (B[B_K + NSM + i] - B[B_K + i]) / h0
             d2 = _norm(B, B_ERR, B_Y, B_Y, rtol, atol, ns)
             mx = max(d1, d2)
             h1 = max(1e-6, h0 * 1e-3) if (mx <= 1e-15 or not (mx < np.inf)) else (0.01 / mx) ** 0.2
@@ -312,19 +284,12 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
             if t + h >= tb - 1e-12 * max(1.0, abs(tb)):
                 h = tb - t
                 last = True
-            # the six new stages of Dormand-Prince 5(4) (FSAL: k1 is the last stage of the previous step);
-            # stage s evaluates at y + h sum_j A[s, j] k_j, and the last one at the 5th-order solution
-            st_ = 0
-            for sg in range(1, 7):
-                for i in range(ns):
-                    acc = 0.0
-                    for j in range(sg):
-                        acc += DP_A[sg, j] * B[B_K1 + j * NSM + i]
-                    B[B_YT + i] = B[B_Y + i] + h * acc
-                st_ += _rhs(t + DP_C[sg] * h, B, B_YT, B_K1 + sg * NSM)
+            # the new stages of the pair (FSAL: the first is the last stage of the previous step); the
+            # last one is evaluated at the new solution, which it leaves in B_YT
+            st_ = _stages(t, h, B, ns)
             for i in range(ns):
                 B[B_YN + i] = B[B_YT + i]
-            nfev += 6
+            nfev += TAB_S - 1
             if st_ > 0:
                 # a stage hit the singular set: retry smaller, give up below a tiny step
                 if h < 1e-10 * max(1.0, abs(t)):
@@ -333,10 +298,7 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                 h *= 0.25
                 continue
             det_new = B[B_DV + N]  # the last stage was evaluated at (t + h, ynew)
-            for i in range(ns):
-                B[B_ERR + i] = h * (71.0 / 57600.0 * B[B_K1 + i] - 71.0 / 16695.0 * B[B_K3 + i]
-                                    + 71.0 / 1920.0 * B[B_K4 + i] - 17253.0 / 339200.0 * B[B_K5 + i]
-                                    + 22.0 / 525.0 * B[B_K6 + i] - 1.0 / 40.0 * B[B_K7 + i])
+            _error(h, B, ns)
             en = _norm(B, B_ERR, B_Y, B_YN, rtol, atol, ns)
             if not (en == en):  # NaN: some stage or the new state is not finite
                 # a trial stage may leave the model's domain (sqrt, log, cbrt of a negative number) although the
@@ -386,7 +348,7 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                     break
                 for i in range(ns):
                     B[B_Y + i] = B[B_YN + i]
-                    B[B_K1 + i] = B[B_K7 + i]
+                    B[B_K + i] = B[B_K + (TAB_S - 1) * NSM + i]
                 t = tnew
                 if bad >= 0:
                     status = 2
@@ -394,12 +356,12 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                     B[B_ST + S_INFO + 1] = B[B_YN + bad]
                     break
                 det_prev = det_new
-                fac = 0.9 * en ** -0.2 if en > 0.0 else 10.0
+                fac = 0.9 * en**TAB_EXP if en > 0.0 else 10.0
                 h = h * min(10.0, max(0.2, fac))
                 if last:  # the step was cut to land on the segment end: keep the proposal
                     h = max(h, h_prop)
             else:
-                h = h * max(0.2, 0.9 * en ** -0.2)
+                h = h * max(0.2, 0.9 * en**TAB_EXP)
                 if h < 1e-14 * max(1.0, abs(t)):
                     status = 3
                     B[B_ST + S_INFO + 2] = h
@@ -487,7 +449,7 @@ class _Layout:
     law: object  # the description's LawLayout
 
 
-def _layout(n, m, nc, mabs, pz, ny, law) -> _Layout:
+def _layout(n, m, nc, mabs, pz, ny, law, stages: int = 7) -> _Layout:
     sizes = [("LAW", law.n_params), ("DIST", m), ("TC", 1), ("HW", 1), ("STOL", 1), ("NC", 1)]
     prm, k = {}, 0
     for name, size in sizes:
@@ -502,7 +464,7 @@ def _layout(n, m, nc, mabs, pz, ny, law) -> _Layout:
         ("B_XM", n), ("B_DV", n + nvals), ("B_DV2", n + nvals), ("B_WP", m), ("B_HO", ny),
         ("W_Z", pz), ("W_ZD", pz), ("W_UV", mabs), ("W_WEXT", m), ("W_DC", nc), ("B_OBS", law.n_observe),
         ("B_OFF", n), ("B_OFFO", n), ("B_Y", ns), ("B_YN", ns), ("B_YT", ns),
-        ("B_K1", ns), ("B_K2", ns), ("B_K3", ns), ("B_K4", ns), ("B_K5", ns), ("B_K6", ns), ("B_K7", ns),
+        ("B_K", stages * ns),
         ("B_ERR", ns), ("B_ST", nstats), ("B_XL", ns),
     ]  # fmt: skip
     buf, w = {}, 0
@@ -529,8 +491,12 @@ def _plant_feed(lin, plant) -> tuple[np.ndarray, np.ndarray]:
     return src, ends
 
 
-def _module_source(lin, plant, desc, pz: int) -> tuple[str, _Layout]:
+def _module_source(lin, plant, desc, pz: int, tableau=None) -> tuple[str, _Layout]:
+    from .sim.emit_integrator import integrator_source
     from .sim.emit_numba import law_layout, law_source
+    from .sim.tableau import DOPRI5
+
+    tableau = DOPRI5 if tableau is None else tableau
 
     ext = lin.extended_system
     n, m = ext.n, ext.m
@@ -541,7 +507,7 @@ def _module_source(lin, plant, desc, pz: int) -> tuple[str, _Layout]:
     )
     src, ends = _plant_feed(lin, plant)
     law = law_layout(desc, plant.p)
-    lay = _layout(n, m, desc.n_states, law.mabs, pz, plant.p, law)
+    lay = _layout(n, m, desc.n_states, law.mabs, pz, plant.p, law, tableau.stages)
     consts = {
         "N": n,
         "M": m,
@@ -570,7 +536,7 @@ def _module_source(lin, plant, desc, pz: int) -> tuple[str, _Layout]:
         lines.append(_buffer_kernel(ksrc))
     head, tail = _LOOP.split("# --- the law (generated) ---\n")
     law_text = law_source(desc, law, n=n, m=m, src=src, ends=ends)
-    return "\n".join(lines) + head + law_text + tail, lay
+    return "\n".join(lines) + head + law_text + integrator_source(tableau) + tail, lay
 
 
 def _load(source: str):

@@ -280,7 +280,7 @@ def compiled_closed_loop_rhs(controller, plant, disturbance=None) -> Callable[[f
     prm = kern.parameters(controller, None if disturbance is None else np.asarray(disturbance, dtype=float))
     buf = np.zeros(mod.P_BASE + prm.size + 16)
     buf[mod.P_BASE : mod.P_BASE + prm.size] = prm
-    y_at, out_at = int(mod.B_Y), int(mod.B_K1)
+    y_at, out_at = int(mod.B_Y), int(mod.B_K)
 
     def rhs(t: float, y: np.ndarray) -> np.ndarray:
         ns = y.size
