@@ -506,7 +506,7 @@ def test_device_output_refused_before_reading(base, tmp_path, monkeypatch):
     def no_read(*a, **k):  # any read of the output would be a bug
         raise AssertionError("the output file was read")
 
-    monkeypatch.setattr(sweeps, "_read_header", no_read)
+    monkeypatch.setattr(sweeps.store, "_read_header", no_read)
     with pytest.raises(SweepFileError, match="character device, not a regular file") as err:
         sweep(base, {"decay": [1.0]}, out="/dev/zero", executor="batch", progress=False)
     assert err.value.path == Path("/dev/zero")
@@ -531,11 +531,11 @@ def test_cli_device_output_message(capsys):
 
 def test_header_sniff_is_bounded(tmp_path, monkeypatch):
     """A big file without a newline is refused after reading at most the header limit."""
-    monkeypatch.setattr(sweeps, "_HEADER_LIMIT", 4096)
+    monkeypatch.setattr(sweeps.store, "_HEADER_LIMIT", 4096)
     big = tmp_path / "blob.csv"
     big.write_bytes(b"x" * 100_000)
     reads = []
-    real = sweeps.os.read
+    real = sweeps.store.os.read
 
     def counting_read(fd, n):
         b = real(fd, n)
@@ -545,11 +545,11 @@ def test_header_sniff_is_bounded(tmp_path, monkeypatch):
     sheet = sweeps._Sheet(big)
     sheet.open()
     try:
-        monkeypatch.setattr(sweeps.os, "read", counting_read)
+        monkeypatch.setattr(sweeps.store.os, "read", counting_read)
         with pytest.raises(SweepFileError, match="first line is longer than 4,096 bytes"):
             sheet.scan(["decay"], "f" * 16)
     finally:
-        monkeypatch.setattr(sweeps.os, "read", real)
+        monkeypatch.setattr(sweeps.store.os, "read", real)
         sheet.close()
     assert sum(reads) <= 4096
     assert big.read_bytes() == b"x" * 100_000  # unchanged
@@ -558,13 +558,13 @@ def test_header_sniff_is_bounded(tmp_path, monkeypatch):
 
 
 def test_header_sniff_rejects_a_non_sweep_first_line_before_the_rest(tmp_path, monkeypatch):
-    monkeypatch.setattr(sweeps, "_HEADER_LIMIT", 64)
+    monkeypatch.setattr(sweeps.store, "_HEADER_LIMIT", 64)
     f = tmp_path / "notes.csv"
     f.write_bytes(b"a,b,c\n" + b"y" * 10_000)
     calls = []
-    real = sweeps._scan
+    real = sweeps.store._scan
     monkeypatch.setattr(
-        sweeps, "_scan", lambda path, raw, *a, **k: (calls.append(len(raw)), real(path, raw, *a, **k))[1]
+        sweeps.store, "_scan", lambda path, raw, *a, **k: (calls.append(len(raw)), real(path, raw, *a, **k))[1]
     )
     with pytest.raises(SweepFileError, match="not the header of a sweep file"):
         load_sweep(f)
@@ -575,7 +575,7 @@ def test_huge_range_refused_while_parsing(monkeypatch):
     def no_linspace(*a, **k):
         raise AssertionError("the range was built")
 
-    monkeypatch.setattr(sweeps.np, "linspace", no_linspace)
+    monkeypatch.setattr(sweeps.command_line.np, "linspace", no_linspace)
     with pytest.raises(ValueError, match=r"N = 1,000,000,000 values, more than the 1,000,000 runs") as err:
         sweeps.parse_grid(["noise_magnitude=0:1:1000000000"])
     assert "1000 sweeps" in str(err.value) and "--max-runs" in str(err.value)
@@ -589,7 +589,7 @@ def test_grid_size_refused_before_building(base, tmp_path, monkeypatch):
     def no_key(*a, **k):
         raise AssertionError("a run was built")
 
-    monkeypatch.setattr(sweeps, "run_key", no_key)
+    monkeypatch.setattr(sweeps.grid, "run_key", no_key)
     grid = {"decay": range(1, 1001), "seed": range(1001)}  # 1,001,000 runs, never made lists
     with pytest.raises(ValueError, match=r"1,001,000 runs, more than max_runs=1,000,000") as err:
         sweeps.expand_grid(base, grid)
