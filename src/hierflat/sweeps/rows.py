@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -61,25 +63,73 @@ def _error_row(key, params, exc: BaseException, wall: float) -> dict:
     }
 
 
-def _result_row(key, params, *, status, message, arch, final, mx, bound, held, max_trk, fin_trk, t_stop,
-                peaks_w, peaks_x, nfev, wall) -> dict:  # fmt: skip
+class _Figures(NamedTuple):
+    """What a row records of a run that ran, read from a ``Result`` or from one entry of a ``BatchResult``."""
+
+    status: str
+    message: str
+    architecture: str
+    final_error: float
+    max_error: float
+    bound: float
+    bound_held: bool
+    max_tracking_error: float
+    final_tracking_error: float
+    t_stop: float
+    peak_inputs: np.ndarray
+    peak_states: np.ndarray
+    rhs_evaluations: int
+
+
+def _batch_figures(res, i: int, n_plant: int) -> _Figures:
+    """The figures of run ``i`` of a :class:`~hierflat.engine.BatchResult` (peaks of the plant's states)."""
+    return _Figures(
+        res.status[i].value, res.message[i], res.architecture[i], res.final_output_error[i],
+        res.max_output_error[i], res.bound[i], res.bound_held[i], res.max_tracking_error[i],
+        res.final_tracking_error[i], res.t_stop[i], res.peak_inputs[i], res.peak_states[i, :n_plant],
+        res.rhs_evaluations[i],
+    )  # fmt: skip
+
+
+def _run_figures(r, n_plant: int) -> _Figures:
+    """The figures of a :class:`~hierflat.simulation.Result`: tracking errors and peaks from its trajectories."""
+    three = r.tracking_error is not None
+    return _Figures(
+        r.status.value, r.message, r.architecture, r.final_output_error, r.max_output_error, r.bound,
+        r.bound_held, r.max_tracking_error if three else math.nan,
+        float(r.tracking_error[-1]) if three and r.tracking_error.size else math.nan,
+        r.t_stop,
+        np.nanmax(np.abs(r.w), axis=0) if r.w.shape[0] else np.full(r.w.shape[1], math.nan),
+        np.max(np.abs(r.x[:, :n_plant]), axis=0) if r.x.shape[0] else np.full(n_plant, math.nan),
+        r.rhs_evaluations,
+    )  # fmt: skip
+
+
+def _result_row(key: str, params: dict, result, *, n_plant: int, wall: float, index: int | None = None) -> dict:
+    """The row of a run that ran, from a ``Result`` or (with ``index``) from that entry of a ``BatchResult``.
+
+    Both give the same figures (status, message, architecture, final and maximum output error, bound (7)
+    and whether it held, tracking errors, peaks of the inputs and of the plant's ``n_plant`` states,
+    right-hand-side evaluations), so a run's row is the same whichever way it was integrated.
+    """
+    f = _run_figures(result, n_plant) if index is None else _batch_figures(result, index, n_plant)
     return {
         "run_key": key,
         "params": params,
-        "status": status,
+        "status": f.status,
         "error_type": "",
-        "message": message.replace("\r", " ").replace("\n", " "),
-        "architecture": arch,
-        "final_error": final,
-        "max_error": mx,
-        "bound": bound,
-        "bound_held": bool(held) and status == "ok",
-        "max_tracking_error": max_trk,
-        "final_tracking_error": fin_trk,
-        "t_stop": t_stop,
-        "peak_inputs": [float(v) for v in peaks_w],
-        "peak_states": [float(v) for v in peaks_x],
-        "rhs_evaluations": int(nfev),
+        "message": f.message.replace("\r", " ").replace("\n", " "),
+        "architecture": f.architecture,
+        "final_error": f.final_error,
+        "max_error": f.max_error,
+        "bound": f.bound,
+        "bound_held": bool(f.bound_held) and f.status == "ok",
+        "max_tracking_error": f.max_tracking_error,
+        "final_tracking_error": f.final_tracking_error,
+        "t_stop": f.t_stop,
+        "peak_inputs": [float(v) for v in f.peak_inputs],
+        "peak_states": [float(v) for v in f.peak_states],
+        "rhs_evaluations": int(f.rhs_evaluations),
         "wall_time": wall,
     }
 

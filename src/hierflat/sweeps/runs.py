@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -82,26 +81,43 @@ def _x0_for(run: Mapping[str, Any], built, names: Sequence[str] | None = None) -
 
 def _run_group(scenario, design: Mapping, runs: Sequence[tuple[str, dict]], cache: dict, threads: int | None,
                on_rows=None) -> list[dict]:  # fmt: skip
-    """Build one design and run its runs (compiled batch when possible); one row dict per run."""
-    from ..engine import RunSpec, simulate_batch, unsupported_reason
-    from ..simulation import Status
+    """Build one design and run its runs (compiled batch when possible); one row dict per run.
 
-    rows: list[dict] = []
+    A failure of the design, of a run's inputs or of a run is that run's row; a failure outside the runs
+    (see :func:`~hierflat.sweeps.failures._is_infrastructure`) raises ``_InfraFailure`` instead.
+    """
     t0 = time.perf_counter()
     try:
         sc = scenario.with_changes(**_design_changes(design)) if design else scenario
         built = sc.build(cache)
     except Exception as exc:  # a design failure is this group's status, never the sweep's end
-        if _is_infrastructure(exc):
-            raise _InfraFailure(_describe(exc)) from exc
+        _raise_if_infrastructure(exc)
         wall = (time.perf_counter() - t0) / max(len(runs), 1)
         rows = [_error_row(k, p, exc, wall) for k, p in runs]
-        if on_rows is not None:
-            on_rows(rows)
-        return rows
+    else:
+        rows, prepared = _prepare(built, runs)
+        done = _run_compiled(built, prepared, threads)
+        rows += _run_each(built, prepared) if done is None else done
+    if on_rows is not None:
+        on_rows(rows)
+    return rows
+
+
+def _raise_if_infrastructure(exc: Exception) -> None:
+    """Raise ``_InfraFailure`` when ``exc`` is a failure outside the run (never a row)."""
+    if _is_infrastructure(exc):
+        raise _InfraFailure(_describe(exc)) from exc
+
+
+def _prepare(built, runs: Sequence[tuple[str, dict]]) -> tuple[list[dict], list[tuple]]:
+    """The start state and noise of each run: ``(error rows, [(key, params, x0, noise), ...])``.
+
+    A run whose start state or noise cannot be made (e.g. an offset of a state the model lacks) gets an
+    error row instead.
+    """
     kw = built.simulate_kwargs
-    n_plant = built.plant.n
     names = built.linearization.extended_system.state_names
+    rows: list[dict] = []
     prepared = []
     for k, p in runs:
         t1 = time.perf_counter()
@@ -109,69 +125,69 @@ def _run_group(scenario, design: Mapping, runs: Sequence[tuple[str, dict]], cach
             _, run = _split(p)
             prepared.append((k, p, _x0_for(run, built, names), _noise_for(run, kw["noise"])))
         except Exception as exc:
-            if _is_infrastructure(exc):
-                raise _InfraFailure(_describe(exc)) from exc
+            _raise_if_infrastructure(exc)
             rows.append(_error_row(k, p, exc, time.perf_counter() - t1))
+    return rows, prepared
+
+
+def _run_compiled(built, prepared: Sequence[tuple], threads: int | None) -> list[dict] | None:
+    """The rows of the runs integrated together by the compiled batch kernel; None when they cannot be.
+
+    None when the scenario's method or controller is not for the kernel, or when the batch raised (e.g. a
+    bad noise value in one run: the runs are then done one by one to find it).  The batch's wall time is
+    shared among the runs in proportion to their right-hand-side evaluations.
+    """
+    from ..engine import RunSpec, simulate_batch, unsupported_reason
+
+    kw = built.simulate_kwargs
     ctl = built.controller
-    compiled = kw["method"] in ("auto", "compiled")
-    compiled = compiled and unsupported_reason(ctl, kw["disturbance"], built.t_span[1]) is None
-    if compiled and prepared:
-        specs = [RunSpec(ctl, x0, noise=nz, disturbance=kw["disturbance"]) for _, _, x0, nz in prepared]
+    if kw["method"] not in ("auto", "compiled"):
+        return None
+    if unsupported_reason(ctl, kw["disturbance"], built.t_span[1]) is not None or not prepared:
+        return None
+    specs = [RunSpec(ctl, x0, noise=nz, disturbance=kw["disturbance"]) for _, _, x0, nz in prepared]
+    t1 = time.perf_counter()
+    try:
+        res = simulate_batch(
+            built.plant,
+            specs,
+            built.t_span,
+            t_eval=kw["t_eval"],
+            rtol=kw["rtol"],
+            atol=kw["atol"],
+            noise_on_compensator=kw["noise_on_compensator"],
+            divergence_limit=kw["divergence_limit"],
+            max_step=kw["max_step"],
+            threads=threads,
+        )
+    except Exception as exc:
+        _raise_if_infrastructure(exc)
+        return None
+    wall = time.perf_counter() - t1
+    share = res.rhs_evaluations / max(int(res.rhs_evaluations.sum()), 1)
+    n_plant = built.plant.n
+    return [
+        _result_row(k, p, res, index=i, n_plant=n_plant, wall=wall * share[i])
+        for i, (k, p, _, _) in enumerate(prepared)
+    ]
+
+
+def _run_each(built, prepared: Sequence[tuple]) -> list[dict]:
+    """The rows of the runs done one at a time with the scenario's method (a singular start is ``singular``)."""
+    from ..errors import SingularityError
+
+    n_plant = built.plant.n
+    rows: list[dict] = []
+    for k, p, x0, nz in prepared:
         t1 = time.perf_counter()
         try:
-            res = simulate_batch(
-                built.plant,
-                specs,
-                built.t_span,
-                t_eval=kw["t_eval"],
-                rtol=kw["rtol"],
-                atol=kw["atol"],
-                noise_on_compensator=kw["noise_on_compensator"],
-                divergence_limit=kw["divergence_limit"],
-                max_step=kw["max_step"],
-                threads=threads,
-            )
-        except Exception as exc:  # e.g. a bad noise value in one run: run them one by one to find it
-            if _is_infrastructure(exc):
-                raise _InfraFailure(_describe(exc)) from exc
-            compiled = False
-        else:
-            wall = time.perf_counter() - t1
-            share = res.rhs_evaluations / max(int(res.rhs_evaluations.sum()), 1)
-            for i, (k, p, _, _) in enumerate(prepared):
-                rows.append(_result_row(
-                    k, p, status=res.status[i].value, message=res.message[i], arch=res.architecture[i],
-                    final=res.final_output_error[i], mx=res.max_output_error[i], bound=res.bound[i],
-                    held=res.bound_held[i], max_trk=res.max_tracking_error[i], fin_trk=res.final_tracking_error[i],
-                    t_stop=res.t_stop[i], peaks_w=res.peak_inputs[i], peaks_x=res.peak_states[i, :n_plant],
-                    nfev=res.rhs_evaluations[i], wall=wall * share[i],
-                ))  # fmt: skip
-    if not compiled:
-        from ..errors import SingularityError
-
-        for k, p, x0, nz in prepared:
-            t1 = time.perf_counter()
-            try:
-                r = built.run(x0=x0, noise=nz)
-            except SingularityError as exc:
-                rows.append({**_error_row(k, p, exc, time.perf_counter() - t1), "status": "singular"})
-                continue
-            except Exception as exc:
-                if _is_infrastructure(exc):
-                    raise _InfraFailure(_describe(exc)) from exc
-                rows.append(_error_row(k, p, exc, time.perf_counter() - t1))
-                continue
-            three = r.tracking_error is not None
-            rows.append(_result_row(
-                k, p, status=r.status.value, message=r.message, arch=r.architecture, final=r.final_output_error,
-                mx=r.max_output_error, bound=r.bound, held=r.bound_held and r.status is Status.OK,
-                max_trk=r.max_tracking_error if three else math.nan,
-                fin_trk=float(r.tracking_error[-1]) if three and r.tracking_error.size else math.nan,
-                t_stop=r.t_stop,
-                peaks_w=np.nanmax(np.abs(r.w), axis=0) if r.w.shape[0] else np.full(r.w.shape[1], math.nan),
-                peaks_x=np.max(np.abs(r.x[:, :n_plant]), axis=0) if r.x.shape[0] else np.full(n_plant, math.nan),
-                nfev=r.rhs_evaluations, wall=time.perf_counter() - t1,
-            ))  # fmt: skip
-    if on_rows is not None:
-        on_rows(rows)
+            r = built.run(x0=x0, noise=nz)
+        except SingularityError as exc:
+            rows.append({**_error_row(k, p, exc, time.perf_counter() - t1), "status": "singular"})
+            continue
+        except Exception as exc:
+            _raise_if_infrastructure(exc)
+            rows.append(_error_row(k, p, exc, time.perf_counter() - t1))
+            continue
+        rows.append(_result_row(k, p, r, n_plant=n_plant, wall=time.perf_counter() - t1))
     return rows
