@@ -74,7 +74,9 @@ plan
     ``t0``, ``tf`` default to ``t_span``.
 noise, noise_on_compensator, disturbance
     ``{kind: constant, value}``, ``{kind: uniform, magnitude, rate, seed}``,
-    ``{kind: gaussian, std, rate, seed}`` or null; a constant input disturbance.
+    ``{kind: gaussian, std, rate, seed}``, the kind of a model registered with
+    :func:`hierflat.noise.register_noise` with its parameters, or null; a
+    constant input disturbance.
 solver
     ``{method, rtol, atol, t_eval, max_step, divergence_limit}`` of
     :func:`~hierflat.simulation.simulate`.
@@ -107,9 +109,9 @@ from .builder import BuiltScenario
 from .command_line import add_allow_import_argument, add_run_arguments, cli_run
 from .command_line import scenario_error_fix as scenario_error_fix
 from .errors import ScenarioError
-from .fields import _FIELDS as _FIELDS  # used by hierflat.sweeps
-from .fields import MODELS
-from .fields import _as_data as _as_data  # used by hierflat.sweeps
+from .fields import _FIELDS as _FIELDS  # the former private name of SCENARIO_FIELDS
+from .fields import MODELS, SCENARIO_FIELDS, to_scenario_data
+from .fields import _as_data as _as_data  # the former private name of to_scenario_data
 from .loader import load_scenarios, shipped_scenarios
 from .model_refs import LIBRARIES_REFUSED as LIBRARIES_REFUSED
 from .runner import run_file
@@ -118,6 +120,8 @@ from .yaml_reader import MAX_DEPTH, MAX_FILE_BYTES, read_yaml
 
 __all__ = [
     "MODELS",
+    "SCENARIO_FIELDS",
+    "to_scenario_data",
     "Scenario",
     "BuiltScenario",
     "ScenarioError",

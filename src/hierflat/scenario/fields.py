@@ -12,7 +12,7 @@ import numpy as np
 
 from ..controllers import check_gain_order, gains_from_poles, hurwitz_gains
 from ..models.catalog import SHIPPED_MODELS
-from ..noise import ConstantBias, GaussianNoise, UniformNoise
+from ..noise import PARAMETER_FORMS, NoiseModel, noise_class, noise_from_data, noise_kinds
 from ..status import check_solver_options
 from .errors import _At, _blame
 from .values import (
@@ -33,7 +33,8 @@ from .values import (
 #: :func:`hierflat.models.register_model` or declared as entry points are usable too.
 MODELS: Mapping[str, str] = SHIPPED_MODELS
 
-_FIELDS = (
+#: The fields of a scenario, in the order of the file's documentation (``Scenario.to_dict`` keys).
+SCENARIO_FIELDS = (
     "description",
     "model",
     "model_params",
@@ -58,6 +59,7 @@ _FIELDS = (
     "disturbance",
     "solver",
 )
+_FIELDS = SCENARIO_FIELDS  # the former private name
 _REQUIRED = {
     "model": "a registered model name (shipped: " + ", ".join(repr(k) for k in MODELS) + ")",
     "architecture": "'two-level' or 'three-level'",
@@ -83,13 +85,6 @@ _PLAN_KEYS = MappingProxyType(
         ),
     }
 )  # fmt: skip
-_NOISE_KEYS = MappingProxyType(
-    {
-        "constant": ("kind", "value"),
-        "uniform": ("kind", "magnitude", "rate", "seed"),
-        "gaussian": ("kind", "std", "rate", "seed"),
-    }
-)
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 
@@ -333,28 +328,43 @@ def _v_plan(at: _At, v):
 
 
 def _v_noise(at: _At, v):
+    """A noise mapping ``{kind: ..., <parameters>}`` of a registered kind (see :mod:`hierflat.noise`), checked
+    field by field with its model's parameters, then by the model itself."""
     if v is None:
         return None
-    form = "null or a mapping with a kind: " + ", ".join(repr(k) for k in _NOISE_KEYS)
+    kinds = noise_kinds()
+    form = "null or a mapping with a kind: " + ", ".join(repr(k) for k in kinds)
     m = _mapping(at, v, form)
     if "kind" not in m:
-        raise (at / "kind").error(f"missing required field; expected one of {', '.join(repr(k) for k in _NOISE_KEYS)}")
-    kind = _choice(at / "kind", m["kind"], tuple(_NOISE_KEYS), "a noise kind, one of")
-    _check_keys(at, m, _NOISE_KEYS[kind], what=f"field for noise kind {kind!r}")
-    amp = {"constant": "value", "uniform": "magnitude", "gaussian": "std"}[kind]
-    if m.get(amp) is None:
-        raise (at / amp).error("missing required field; expected a number or one number per measured state")
-    a = at / amp
-    val = m[amp]
-    nonneg = kind != "constant"
-    value = (
-        _vector(a, val, nonneg=nonneg) if isinstance(val, (list, tuple, np.ndarray)) else _number(a, val, nonneg=nonneg)
-    )
-    out: dict[str, Any] = {"kind": kind, amp: value}
-    if kind != "constant":
-        out["rate"] = 100.0 if m.get("rate") is None else _number(at / "rate", m["rate"], positive=True)
-        out["seed"] = 0 if m.get("seed") is None else _integer(at / "seed", m["seed"], minimum=0)
+        raise (at / "kind").error(f"missing required field; expected one of {', '.join(repr(k) for k in kinds)}")
+    kind = _choice(at / "kind", m["kind"], kinds, "a noise kind, one of")
+    cls = noise_class(kind)
+    _check_keys(at, m, ("kind", *(p.name for p in cls.parameters)), what=f"field for noise kind {kind!r}")
+    out: dict[str, Any] = {"kind": kind}
+    for prm in cls.parameters:
+        out[prm.name] = _noise_parameter(at / prm.name, prm, m.get(prm.name))
+    with _blame(at):
+        cls.from_data(out)  # the model's own checks, reported at this field
     return MappingProxyType(out)
+
+
+def _noise_parameter(at: _At, prm, val):
+    """One parameter of a noise mapping, checked by its form (see :data:`hierflat.noise.PARAMETER_FORMS`)."""
+    if val is None:
+        if prm.required:
+            need = "a number or one number per measured state" if prm.form in ("size", "offset") else None
+            raise at.error(f"missing required field; expected {need or PARAMETER_FORMS[prm.form]}")
+        return prm.default
+    if prm.form in ("size", "offset"):
+        nonneg = prm.form == "size"
+        if isinstance(val, (list, tuple, np.ndarray)):
+            return _vector(at, val, nonneg=nonneg)
+        return _number(at, val, nonneg=nonneg)
+    if prm.form == "positive":
+        return _number(at, val, positive=True)
+    if prm.form == "count":
+        return _integer(at, val, minimum=0)
+    return _number(at, val)
 
 
 def _v_solver(at: _At, v):
@@ -379,22 +389,22 @@ def _v_solver(at: _At, v):
 
 
 def _noise_object(spec):
-    if spec is None:
-        return None
-    kind = spec["kind"]
-    if kind == "constant":
-        return ConstantBias(_plain(spec["value"]))
-    if kind == "uniform":
-        return UniformNoise(_plain(spec["magnitude"]), rate=spec["rate"], seed=spec["seed"])
-    return GaussianNoise(_plain(spec["std"]), rate=spec["rate"], seed=spec["seed"])
+    """The noise model of a validated noise mapping (None for none)."""
+    return None if spec is None else noise_from_data(_plain(spec))
 
 
-def _as_data(value):
-    """Python objects accepted by with_changes (arrays, noise models) -> plain data."""
-    if isinstance(value, ConstantBias):
-        return {"kind": "constant", "value": _plain(value.value)}
-    if isinstance(value, UniformNoise):
-        return {"kind": "uniform", "magnitude": _plain(value.magnitude), "rate": value.rate, "seed": value.seed}
-    if isinstance(value, GaussianNoise):
-        return {"kind": "gaussian", "std": _plain(value.std), "rate": value.rate, "seed": value.seed}
+def to_scenario_data(value):
+    """A value ``Scenario.with_changes`` accepts (arrays, noise models, plain data) in the data form of a file.
+
+    Examples
+    --------
+    >>> from hierflat.noise import UniformNoise
+    >>> to_scenario_data(UniformNoise(0.1, rate=20.0))
+    {'kind': 'uniform', 'magnitude': 0.1, 'rate': 20.0, 'seed': 0}
+    """
+    if isinstance(value, NoiseModel):
+        return value.to_data()
     return _plain(value)
+
+
+_as_data = to_scenario_data  # the former private name

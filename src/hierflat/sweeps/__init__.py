@@ -37,7 +37,10 @@ Grid parameters
     Measurement noise: ``"none"``, ``"constant"`` (a bias of
     ``noise_magnitude`` on every measured state), ``"uniform"`` (in
     ``[-a, a]``) or ``"gaussian"`` (std ``a``), sampled at ``noise_rate`` Hz
-    (default: the base scenario's, else 100) with seed ``seed``.
+    (default: the base scenario's, else 100) with seed ``seed``; or the kind
+    of a model registered with :func:`hierflat.noise.register_noise`
+    (``noise_magnitude`` sets its ``amplitude`` parameter, its other
+    parameters are the base scenario's when it has that kind).
 ``noise``
     A whole noise specification, as in a scenario file.
 ``x0_offset.<state>``

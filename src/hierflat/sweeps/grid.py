@@ -13,7 +13,6 @@ import numpy as np
 
 from .base import _base_fingerprint
 
-_NOISE_KINDS = ("none", "constant", "uniform", "gaussian")
 _RUN_LEVEL = ("noise", "noise_kind", "noise_magnitude", "noise_rate", "seed", "x0", "x0_perturbation", "x0_seed")
 _NOT_IN_GRID = ("name", "description", "noise_on_compensator", "solver", "model", "design_model")
 
@@ -21,6 +20,13 @@ _NOT_IN_GRID = ("name", "description", "noise_on_compensator", "solver", "model"
 #: Runs a sweep may have at most unless ``max_runs=`` (``--max-runs``) says otherwise: a larger grid is
 #: refused before it is built (split it into several sweeps, or draw ``samples=`` runs from it).
 MAX_RUNS = 1_000_000
+
+
+def _noise_kinds() -> tuple[str, ...]:
+    """The values of ``noise_kind``: ``none`` and the registered noise kinds (see :mod:`hierflat.noise`)."""
+    from ..noise import noise_kinds
+
+    return ("none", *noise_kinds())
 
 
 def _fail(param: str, msg: str) -> ValueError:
@@ -65,8 +71,9 @@ def _check_value(param: str, v, base):
             raise _fail(param, f"values must be integers >= 0, got {v!r}")
         return int(v)
     if param == "noise_kind":
-        if v not in _NOISE_KINDS:
-            raise _fail(param, f"values must be one of {', '.join(_NOISE_KINDS)}, got {v!r}")
+        kinds = _noise_kinds()
+        if v not in kinds:
+            raise _fail(param, f"values must be one of {', '.join(kinds)}, got {v!r}")
         return v
     if param.startswith("x0_offset."):
         if not (_is_num(v) and math.isfinite(v)):
@@ -91,18 +98,18 @@ def _check_value(param: str, v, base):
 
 
 def _check_param(param, base) -> None:
-    from ..scenario import _FIELDS
+    from ..scenario import SCENARIO_FIELDS
 
     if not isinstance(param, str) or not param:
         raise ValueError(f"grid keys must be parameter names (strings), got {param!r}")
     if param in _RUN_LEVEL or param.startswith("x0_offset."):
         return
-    if param in _NOT_IN_GRID or param not in _FIELDS:
+    if param in _NOT_IN_GRID or param not in SCENARIO_FIELDS:
         import difflib
 
         known = ["decay", "K", "architecture", "noise_kind", "noise_magnitude", "noise_rate", "seed", "noise",
                  "x0_offset.<state>", "x0_perturbation", "x0_seed"]  # fmt: skip
-        others = [f for f in _FIELDS if f not in known and f not in _NOT_IN_GRID]
+        others = [f for f in SCENARIO_FIELDS if f not in known and f not in _NOT_IN_GRID]
         close = difflib.get_close_matches(param, known + others, n=1)
         hint = f"did you mean {close[0]!r}? " if close else ""
         why = "cannot be swept" if param in _NOT_IN_GRID else "is not a sweep parameter"

@@ -228,9 +228,9 @@ def _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progr
         if executor == "batch":
             _run_here(base, tasks, cache, write, retries, counts, stopped)
         else:
-            data, designs = base.to_dict(), _ship(used.used)
+            data, designs, models = base.to_dict(), _ship(used.used), _noise_models(base, pending)
             for t in tasks:
-                t["data"], t["designs"] = data, designs
+                t["data"], t["designs"], t["noise_models"] = data, designs, models
             if executor == "processes":
                 _run_processes(tasks, nworkers, write, retries, counts, stopped)
             else:
@@ -304,3 +304,17 @@ def _tasks(base, groups: Mapping[str, tuple[dict, list]], size: int, fp: str) ->
         for design, members in groups.values()
         for a in range(0, len(members), size)
     ]
+
+
+def _noise_models(base, pending: Sequence[tuple[str, dict]]) -> tuple[type, ...]:
+    """The classes of the registered noise kinds of a sweep that are not shipped ones, for the workers.
+
+    A worker process registers them before it reads the scenario (unpickling a class imports its module).
+    """
+    from ..noise import SHIPPED_NOISE_KINDS, noise_class
+
+    kinds = {base.noise["kind"]} if base.noise is not None else set()
+    for _, p in pending:
+        spec = p.get("noise")
+        kinds |= {k for k in (p.get("noise_kind"), spec.get("kind") if isinstance(spec, Mapping) else None) if k}
+    return tuple(noise_class(k) for k in sorted(kinds) if k not in SHIPPED_NOISE_KINDS and k != "none")

@@ -9,51 +9,48 @@ from typing import Any
 import numpy as np
 
 from .failures import _describe, _InfraFailure, _is_infrastructure
-from .grid import _design_changes, _split
+from .grid import _design_changes, _noise_kinds, _split
 from .rows import _error_row, _result_row
 
 
 def _noise_for(run: Mapping[str, Any], base_noise):
-    """The noise object of a run (None: no noise) from its parameters and the scenario's noise."""
-    from ..noise import ConstantBias, GaussianNoise, UniformNoise
-    from ..scenario import _as_data
+    """The noise object of a run (None: no noise) from its parameters and the scenario's noise.
+
+    ``noise`` is a whole specification (as in a scenario file); otherwise ``noise_kind`` (default: the
+    base scenario's kind) names a registered model, ``noise_magnitude`` sets its amplitude parameter
+    (default: the base scenario's, for its own kind), ``noise_rate`` and ``seed`` its ``rate`` and
+    ``seed`` where the model has them (default: the base scenario's, else the model's defaults); its
+    other parameters are the base scenario's when the kind is the same, else the model's defaults.
+    """
+    from ..noise import noise_class, noise_from_data
 
     if "noise" in run:
-        spec = run["noise"]
-        if spec is None:
-            return None
-        kind = spec.get("kind")
-        if kind == "constant":
-            return ConstantBias(spec["value"])
-        if kind == "uniform":
-            return UniformNoise(spec["magnitude"], rate=float(spec.get("rate", 100.0)), seed=int(spec.get("seed", 0)))
-        return GaussianNoise(spec["std"], rate=float(spec.get("rate", 100.0)), seed=int(spec.get("seed", 0)))
+        return noise_from_data(run["noise"])
     keys = ("noise_kind", "noise_magnitude", "noise_rate", "seed")
     if not any(k in run for k in keys):
         return base_noise
-    bspec = _as_data(base_noise) if base_noise is not None else {}
+    bspec = base_noise.to_data() if base_noise is not None else {}
     kind = run.get("noise_kind", bspec.get("kind"))
     if kind is None:
         raise ValueError(
             "the base scenario has no noise and the grid gives no noise_kind; add noise_kind to the grid "
-            "(none, constant, uniform, gaussian)"
+            f"({', '.join(_noise_kinds())})"
         )
     if kind == "none":
         return None
-    amp_key = {"constant": "value", "uniform": "magnitude", "gaussian": "std"}[kind]
+    cls = noise_class(kind)
+    data = dict(bspec) if bspec.get("kind") == kind else {"kind": kind}
     if "noise_magnitude" in run:
-        amp = run["noise_magnitude"]
-    elif bspec.get("kind") == kind:
-        amp = bspec[amp_key]
-    else:
+        data[cls.amplitude] = run["noise_magnitude"]
+    elif bspec.get("kind") != kind:
         raise ValueError(f"noise_kind {kind!r} needs a magnitude: add noise_magnitude to the grid")
-    rate = float(run.get("noise_rate", bspec.get("rate", 100.0)))
-    seed = int(run.get("seed", bspec.get("seed", 0)))
-    if kind == "constant":
-        return ConstantBias(amp)
-    if kind == "uniform":
-        return UniformNoise(amp, rate=rate, seed=seed)
-    return GaussianNoise(amp, rate=rate, seed=seed)
+    defaults = {p.name: p.default for p in cls.parameters}
+    for name, key, cast in (("rate", "noise_rate", float), ("seed", "seed", int)):
+        if name in defaults:
+            value = run.get(key, bspec.get(name, defaults[name]))
+            if value is not None:
+                data[name] = cast(value)
+    return cls.from_data(data)
 
 
 def _x0_for(run: Mapping[str, Any], built, names: Sequence[str] | None = None) -> np.ndarray:

@@ -20,8 +20,11 @@ def _run_task(task: Mapping[str, Any]) -> list[dict]:
 
     Raises (instead of returning rows) when the attempt failed for a reason outside the runs.
     """
+    from ..noise import register_noise
     from ..scenario import Scenario
 
+    for cls in task.get("noise_models", ()):  # unpickled by reference: their modules are imported here
+        register_noise(cls)
     extra = {"allow_import": True} if task.get("allow_import") else {}
     sc = Scenario.from_dict(task["name"], task["data"], source=task["source"], **extra)
     key = task["cache_key"]
