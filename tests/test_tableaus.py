@@ -400,14 +400,17 @@ def paper_two_level():
     return load_scenarios("paper_quadrotor")["two_level"].build()
 
 
+@pytest.mark.parametrize("tab", [DOPRI5, TSIT5], ids=lambda t: t.name)
 @pytest.mark.parametrize("rtol", [1e-6, 1e-8, 1e-10])
-def test_reference_takes_the_engines_steps(paper_two_level, rtol):
+def test_reference_takes_the_engines_steps(paper_two_level, rtol, tab):
     import hierflat
 
     b = paper_two_level
     T = np.linspace(*b.t_span, 201)
-    res = hierflat.simulate(b.plant, b.controller, b.x0, b.t_span, t_eval=T, rtol=rtol, atol=rtol / 100)
-    ours = integrate(compiled_closed_loop_rhs(b.controller, b.plant), b.t_span[0], b.x0, T, rtol=rtol, atol=rtol / 100)
+    kw = dict(t_eval=T, rtol=rtol, atol=rtol / 100, integrator=tab.name.lower())
+    res = hierflat.simulate(b.plant, b.controller, b.x0, b.t_span, **kw)
+    rhs = compiled_closed_loop_rhs(b.controller, b.plant)
+    ours = integrate(rhs, b.t_span[0], b.x0, T, tableau=tab, rtol=rtol, atol=rtol / 100)
     assert ours.nfev == res.rhs_evaluations
     # the same steps; only the dense output's evaluation order differs
     np.testing.assert_allclose(ours.y, res.x, rtol=0, atol=1e-13 * np.abs(res.x).max())
@@ -423,7 +426,8 @@ def test_reference_on_the_public_closed_loop(paper_two_level):
     cl = closed_loop_iosystem(b.plant, b.controller)
     T = np.linspace(*b.t_span, 21)
     rtol = 1e-8
-    res = hierflat.simulate(b.plant, b.controller, b.x0, b.t_span, t_eval=T, rtol=rtol, atol=rtol / 100)
+    kw = dict(t_eval=T, rtol=rtol, atol=rtol / 100, integrator="dopri5")
+    res = hierflat.simulate(b.plant, b.controller, b.x0, b.t_span, **kw)
     ours = integrate(lambda t, y: cl.updfcn(t, y, np.zeros(0), {}), b.t_span[0], b.x0, T, rtol=rtol, atol=rtol / 100)
     assert abs(ours.nfev - res.rhs_evaluations) <= 0.05 * res.rhs_evaluations
     assert np.abs(ours.y - res.x).max() < 10 * rtol * np.abs(res.x).max()

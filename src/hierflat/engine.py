@@ -671,6 +671,27 @@ class ClosedLoopKernels:
         return self.sizes.nstats
 
 
+#: The Runge–Kutta pairs the compiled engine runs (lower-case names of :data:`hierflat.sim.tableau.TABLEAUS`).
+COMPILED_INTEGRATORS = ("dopri5", "tsit5")
+
+INTEGRATOR_NAMES = {"dopri5": "Dormand-Prince 5(4)", "tsit5": "Tsitouras 5(4)"}
+
+#: The compiled engine's default pair.
+DEFAULT_INTEGRATOR = "tsit5"
+
+
+def check_integrator(name):
+    """The :class:`~hierflat.sim.tableau.ButcherTableau` of a compiled integrator's name (else a ValueError)."""
+    from .sim.tableau import TABLEAUS
+
+    if not isinstance(name, str) or name.lower() not in COMPILED_INTEGRATORS:
+        raise ValueError(
+            f"integrator must be one of {list(COMPILED_INTEGRATORS)} (the compiled engine's Runge-Kutta pairs), "
+            f"got {name!r}; for DOP853 or an implicit method use simulate(..., method='DOP853' or 'Radau')"
+        )
+    return TABLEAUS[name.upper()]
+
+
 def _description(controller):
     """``controller.describe()``, memoized on its linearization while the controller lives."""
     return memoize_on(controller.linearization, "description", controller, controller.describe)
@@ -683,11 +704,12 @@ def structure_key(controller, plant) -> tuple:
     return (id(lin), plant.fingerprint, _description(controller).structure(), ab.p)
 
 
-def kernels_for(controller, plant) -> ClosedLoopKernels:
+def kernels_for(controller, plant, integrator: str = DEFAULT_INTEGRATOR) -> ClosedLoopKernels:
     """Generate (or fetch from the cache) the compiled closed loop for ``controller`` on ``plant``.
 
     The code depends on the structure only (the model, the law's operations and the
-    zero patterns of its matrices); gains, λ, plan and disturbance are run-time data.
+    zero patterns of its matrices) and on the integrator (a name of
+    :data:`COMPILED_INTEGRATORS`); gains, λ, plan and disturbance are run-time data.
 
     Examples
     --------
@@ -698,11 +720,12 @@ def kernels_for(controller, plant) -> ClosedLoopKernels:
     ab = controller.simulation_function.abstraction
     lin = controller.linearization
     desc = _description(controller)
-    key = ("kernels", plant.fingerprint, desc.structure(), ab.p)
+    tableau = check_integrator(integrator)
+    key = ("kernels", plant.fingerprint, desc.structure(), ab.p, tableau.name)
     hit = lin._engine_memo.get(key)
     if hit is not None:
         return hit
-    source, lay = _module_source(lin, plant, desc, ab.p)
+    source, lay = _module_source(lin, plant, desc, ab.p, tableau)
     kern = ClosedLoopKernels(_load(source), source, lay)
     lin._engine_memo[key] = kern
     return kern
@@ -955,6 +978,7 @@ def simulate_batch(
     threads: int | None = None,
     chunk_size: int | None = None,
     memory_limit: float = MEMORY_LIMIT,
+    integrator: str = DEFAULT_INTEGRATOR,
 ) -> BatchResult:
     """Integrate many runs of one model structure in one compiled, parallel call.
 
@@ -981,6 +1005,9 @@ def simulate_batch(
         :func:`hierflat.status.check_solver_options`).
     threads : int, optional
         Number of threads (default: numba's, usually all cores).
+    integrator : str
+        The Runge–Kutta pair, one of :data:`COMPILED_INTEGRATORS` (as for
+        :func:`~hierflat.simulation.simulate`).
     chunk_size : int, optional
         Runs per kernel call (default: sized so the noise offsets of a chunk
         take at most about 32 MB).
@@ -1046,7 +1073,8 @@ def simulate_batch(
                 f"runs[0]; split the runs into batches of one model (hierflat.sweeps does)"
             )
     # runs whose laws differ in structure (architecture, zero patterns) run on their own kernels
-    kern_of = [kernels_for(r.controller, plant) for r in runs]
+    check_integrator(integrator)
+    kern_of = [kernels_for(r.controller, plant, integrator) for r in runs]
     lay = kern_of[0].sizes
     n = lin.n
     times = _output_times(t_eval, t0, tf, memory_limit)
@@ -1247,7 +1275,7 @@ def simulate_batch(
         architecture=tuple(arch),
         state_names=ext[0],
         input_names=ext[1],
-        method="compiled (Dormand-Prince 5(4), batch)",
+        method=f"compiled ({INTEGRATOR_NAMES[integrator.lower()]}, batch)",
         wall_time=time.perf_counter() - wall0,
         integration_time=t_int,
         bound_initial=b_init,

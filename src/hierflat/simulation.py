@@ -424,6 +424,7 @@ class _Setup:
     divergence_limit: float
     wall0: float
     times_key: str | None = None
+    integrator: str = "tsit5"
 
 
 # --------------------------------------------------------------------------- simulate
@@ -631,6 +632,7 @@ def simulate(
     divergence_limit: float = 1e6,
     max_step: float | None = math.inf,
     memory_limit: float = MEMORY_LIMIT,
+    integrator: str | None = None,
 ) -> Result:
     """Run ``controller`` on ``plant`` from ``x0`` over ``t_span``.
 
@@ -681,6 +683,11 @@ def simulate(
         Bytes the output grid and the noise schedule may each take (default
         :data:`hierflat.status.MEMORY_LIMIT`, 2 GiB); more is refused with the
         number needed, before anything is allocated.
+    integrator : str, optional
+        The compiled engine's Runge–Kutta pair: ``"dopri5"`` (Dormand–Prince
+        5(4)) or ``"tsit5"`` (Tsitouras 5(4)); default
+        :data:`hierflat.engine.DEFAULT_INTEGRATOR`.  Only for the compiled
+        engine (a scipy ``method`` names its own).
 
     Returns
     -------
@@ -703,6 +710,16 @@ def simulate(
     wall0 = time.perf_counter()
     opts = check_solver_options(rtol, atol, max_step, divergence_limit)
     _check_method(method)
+    from .engine import DEFAULT_INTEGRATOR, check_integrator
+
+    if integrator is not None:
+        check_integrator(integrator)
+        if method not in ("auto", "compiled"):
+            raise ValueError(
+                f"integrator={integrator!r} chooses the compiled engine's pair; method={method!r} runs scipy's "
+                f"own: give one of the two"
+            )
+    integrator = DEFAULT_INTEGRATOR if integrator is None else integrator.lower()
     hierarchy = isinstance(controller, Hierarchy)
     if method == "compiled" and not hierarchy:
         raise ValueError(
@@ -750,6 +767,7 @@ def simulate(
         opts.divergence_limit,
         wall0,
         _times_key(t_eval, times),
+        integrator,
     )
     if method in ("auto", "compiled") and hierarchy:
         result = _try_compiled(setup, method)
@@ -1108,10 +1126,10 @@ def stop_message(code: int, t: float, *, index: int, value: float, aux: float, n
 
 def _simulate_compiled(setup: _Setup) -> Result:
     """One run on the compiled engine; the :class:`Result` is views of what the kernel stored."""
-    from .engine import _S_INFO, kernels_for, run_single
+    from .engine import _S_INFO, INTEGRATOR_NAMES, kernels_for, run_single
 
     controller, plant, disturbance = setup.controller, setup.plant, setup.disturbance
-    kern = kernels_for(controller, plant)
+    kern = kernels_for(controller, plant, setup.integrator)
     dconst = None if disturbance is None else np.asarray(disturbance, dtype=float)
     if dconst is None:  # (the kernel only reads it)
         key = ("parameters", id(kern))
@@ -1178,7 +1196,7 @@ def _simulate_compiled(setup: _Setup) -> Result:
         abstracted_outputs=tuple(lab.names[i] for i in lab.abstracted),
         input_names=plant.input_names,
         noise=setup.noise.describe() if setup.noise is not None else "none",
-        method="compiled (Dormand-Prince 5(4))",
+        method=f"compiled ({INTEGRATOR_NAMES[setup.integrator]})",
         bound_initial=float(sf.value(z0, xi0)),
         bound_gamma=float(sf.gamma(v_sup)),
         wall_time=time.perf_counter() - setup.wall0,
