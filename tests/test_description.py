@@ -87,3 +87,22 @@ def test_a_bad_description_is_refused():
         LawDescription(1, (Affine("u", 1, (("K", "xi"),)),), {}, frozenset(), (), "output_error")
     with pytest.raises(ValueError, match="bounded figure"):
         LawDescription(0, (Affine("u", 1, (("K", "xi"),)),), {"K": np.ones((1, 2))}, frozenset(), (), "x")
+
+
+def test_model_parameter_values_are_run_time_data_not_compiled():
+    """Changing a mass or a stiffness reuses the compiled module; each run uses its own values."""
+    plan = hf.straight_line([0.0], [0.5], 0.0, 4.0)
+    runs = []
+    for stiffness in (10.0, 25.0):
+        plant = catalog.flexible_joint(stiffness=stiffness)
+        lin = hf.feedback_linearize(plant)
+        sf = hf.simulation_function(lin.linear_system, decay=2.0)
+        ctl = hf.TwoLevelController(lin, sf, plan)
+        compiled = hf.simulate(plant, ctl, [0.0, 0.0, 0.0, 0.0], (0.0, 4.0), method="compiled")
+        scipy_run = hf.simulate(plant, ctl, [0.0, 0.0, 0.0, 0.0], (0.0, 4.0), method="RK45", rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(compiled.x, scipy_run.x, atol=1e-6)
+        runs.append((kernels_for(ctl, plant), compiled))
+    (k1, r1), (k2, r2) = runs
+    assert k1.source == k2.source and k1.module is k2.module  # one compiled module for both stiffnesses
+    assert not np.allclose(k1.model_values, k2.model_values)
+    assert np.max(np.abs(r1.x[:, 2] - r2.x[:, 2])) > 1e-3  # the motor angle differs: the values took effect

@@ -153,7 +153,7 @@ def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, 
         for j in range(NOBS):
             O[nout, j] = B[B_OBS + j]
         if noisy:  # xi = T(x) of the true state (the law saw the measured one)
-            design_Tin(B, src, B_DV2)
+            design_Tin(B, src, P_DESIGN, B_DV2)
             for i in range(N):
                 XI[nout, i] = B[B_DV2 + i]
         else:
@@ -167,7 +167,7 @@ def _det_at(B, s0):
     # det D of the design's input map at the measured state B[s0:] + B[B_OFF:]
     for i in range(N):
         B[B_XM + i] = B[s0 + i] + B[B_OFF + i]
-    design_Tin(B, B_XM, B_DV)
+    design_Tin(B, B_XM, P_DESIGN, B_DV)
     return B[B_DV + N]
 
 
@@ -449,8 +449,9 @@ class _Layout:
     law: object  # the description's LawLayout
 
 
-def _layout(n, m, nc, mabs, pz, ny, law, stages: int = 7) -> _Layout:
-    sizes = [("LAW", law.n_params), ("DIST", m), ("TC", 1), ("HW", 1), ("STOL", 1), ("NC", 1)]
+def _layout(n, m, nc, mabs, pz, ny, law, stages: int = 7, n_plant: int = 0, n_design: int = 0) -> _Layout:
+    sizes = [("LAW", law.n_params), ("PLANT", n_plant), ("DESIGN", n_design), ("DIST", m), ("TC", 1), ("HW", 1),
+             ("STOL", 1), ("NC", 1)]  # fmt: skip
     prm, k = {}, 0
     for name, size in sizes:
         prm[name] = k
@@ -474,6 +475,11 @@ def _layout(n, m, nc, mabs, pz, ny, law, stages: int = 7) -> _Layout:
     buf["P_BASE"] = w
     buf["NSM"] = ns
     return _Layout(n, m, nc, mabs, pz, ny, prm, buf, k, nstats, law.n_observe, law)
+
+
+def model_parameters(system) -> list:
+    """A model's parameter symbols in a fixed order (by name): the order of their values at run time."""
+    return sorted(system.params, key=str)
 
 
 def _plant_feed(lin, plant) -> tuple[np.ndarray, np.ndarray]:
@@ -500,14 +506,14 @@ def _module_source(lin, plant, desc, pz: int, tableau=None) -> tuple[str, _Layou
 
     ext = lin.extended_system
     n, m = ext.n, ext.m
-    plant_src, _ = kernel_source(plant.rhs, [plant.states, plant.inputs], name="plant_f", subs=dict(plant.params))
-    h_src, _ = kernel_source(list(plant.outputs), [plant.states], name="plant_h", subs=dict(plant.params))
-    tin_src, _ = kernel_source(
-        list(lin.T_expr) + list(lin._input_exprs), [ext.states], name="design_Tin", subs=dict(ext.params)
-    )
+    # the models' parameter values are run-time data (P_PLANT, P_DESIGN): changing one never recompiles
+    pp, dp = model_parameters(plant), model_parameters(ext)
+    plant_src, _ = kernel_source(plant.rhs, [plant.states, plant.inputs, pp], name="plant_f")
+    h_src, _ = kernel_source(list(plant.outputs), [plant.states, pp], name="plant_h")
+    tin_src, _ = kernel_source(list(lin.T_expr) + list(lin._input_exprs), [ext.states, dp], name="design_Tin")
     src, ends = _plant_feed(lin, plant)
     law = law_layout(desc, plant.p)
-    lay = _layout(n, m, desc.n_states, law.mabs, pz, plant.p, law, tableau.stages)
+    lay = _layout(n, m, desc.n_states, law.mabs, pz, plant.p, law, tableau.stages, len(pp), len(dp))
     consts = {
         "N": n,
         "M": m,
@@ -635,6 +641,7 @@ class ClosedLoopKernels:
     module: object
     source: str
     sizes: _Layout
+    model_values: np.ndarray = None  # the plant's, then the design's parameter values (model_parameters order)
 
     def parameters(self, controller, disturbance=None) -> np.ndarray:
         """The flat parameter vector of one run: the law's numbers, disturbance, plan (see :func:`_layout`)."""
@@ -654,6 +661,8 @@ class ClosedLoopKernels:
         if law.size != lay.law.n_params:
             raise ValueError(f"engine: the law has {law.size} parameters, the kernels {lay.law.n_params}")
         prm[o["LAW"] : o["LAW"] + law.size] = law
+        if self.model_values is not None and self.model_values.size:
+            prm[o["PLANT"] : o["PLANT"] + self.model_values.size] = self.model_values
         if disturbance is not None:
             d = np.asarray(disturbance, dtype=float).ravel()
             if d.shape != (lay.m,) or not np.all(np.isfinite(d)):
@@ -726,7 +735,11 @@ def kernels_for(controller, plant, integrator: str = DEFAULT_INTEGRATOR) -> Clos
     if hit is not None:
         return hit
     source, lay = _module_source(lin, plant, desc, ab.p, tableau)
-    kern = ClosedLoopKernels(_load(source), source, lay)
+    ext = lin.extended_system
+    values = [float(plant.params[s]) for s in model_parameters(plant)] + [
+        float(ext.params[s]) for s in model_parameters(ext)
+    ]
+    kern = ClosedLoopKernels(_load(source), source, lay, np.array(values, dtype=float))
     lin._engine_memo[key] = kern
     return kern
 

@@ -122,7 +122,7 @@ def law_source(desc: LawDescription, lay: LawLayout, *, n: int, m: int, src: np.
     L.append("    # the law at (t, s = B[s0:]) with the measurement offset B[o0:]; returns 1 if singular")
     L.append("    _plan(t, B)")
     L += [f"    B[B_XM + {i}] = B[s0 + {i}] + B[o0 + {i}]" for i in range(n)]
-    L.append("    design_Tin(B, B_XM, B_DV)")
+    L.append("    design_Tin(B, B_XM, P_DESIGN, B_DV)")
     L.append(f"    det = B[B_DV + {n}]")
     # singular where |det D| <= tol * prod_i ||row_i D|| (compared squared: no square roots)
     rows = []
@@ -150,7 +150,7 @@ def law_source(desc: LawDescription, lay: LawLayout, *, n: int, m: int, src: np.
     for j in range(m):
         feed = f"B[s0 + {int(src[j])}]" if src[j] >= 0 else f"B[W_WEXT + {j}]"
         L.append(f"    B[B_WP + {j}] = {feed} + B[P_DIST + {j}]")
-    L.append("    plant_f(B, s0, B_WP, out0)")
+    L.append("    plant_f(B, s0, B_WP, P_PLANT, out0)")
     for j in range(m):
         if src[j] >= 0:
             for k in range(int(src[j]), int(ends[j])):
@@ -167,7 +167,7 @@ def law_source(desc: LawDescription, lay: LawLayout, *, n: int, m: int, src: np.
     L.append("    code = _command(t, B, s0, B_OFFO)")
     L.append("    if sing:")
     L.append("        code = 1")
-    L.append("    plant_h(B, s0, B_HO)")
+    L.append("    plant_h(B, s0, P_PLANT, B_HO)")
     for op in obs:
         L += em.op_lines(op)
     p = lay.n_observe - 2 * lay.mabs - len(FIGURES)
