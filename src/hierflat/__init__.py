@@ -18,6 +18,7 @@ from .engine import BatchResult, RunSpec, simulate_batch
 from .errors import (
     CacheWarning,
     CodegenMismatchError,
+    FallbackWarning,
     InfeasibleLMIError,
     ModelError,
     NotLinearizableError,
@@ -132,4 +133,5 @@ __all__ = [
     "InfeasibleLMIError",
     "CodegenMismatchError",
     "CacheWarning",
+    "FallbackWarning",
 ]

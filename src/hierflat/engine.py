@@ -69,7 +69,8 @@ __all__ = [
 
 #: What the compiled engine handles; anything else runs on scipy.
 SUPPORTED = (
-    "polynomial plans (straight line, polynomial, constrained), constant auxiliary references, constant disturbances"
+    "polynomial plans (straight line, polynomial, constrained; held after their end with hold=True), constant "
+    "auxiliary references, constant disturbances"
 )
 
 #: Integrator status codes and their meaning, as ``"status: what happened"`` (from the one table,
@@ -101,10 +102,12 @@ _LOOP = r"""
 
 @njit(cache=True, error_model="numpy")
 def _plan(t, B):
-    # z and dz/dt of the polynomial plan at t (centred basis sigma = (t - centre) / half-width)
+    # z and dz/dt of the polynomial plan at t (centred basis sigma = (t - centre) / half-width); after
+    # P_TEND (the end of a plan built with hold=True; +inf otherwise) z(t_end) is held with dz/dt = 0
     nc = int(B[P_NC])
     hw = B[P_HW]
-    sig = (t - B[P_TC]) / hw
+    held = t > B[P_TEND]
+    sig = ((B[P_TEND] if held else t) - B[P_TC]) / hw
     for j in range(PZ):
         base = P_COEF + j * nc
         acc = 0.0
@@ -115,7 +118,7 @@ def _plan(t, B):
             if k > 0:
                 dacc = dacc * sig + k * c
         B[W_Z + j] = acc
-        B[W_ZD + j] = dacc / hw
+        B[W_ZD + j] = 0.0 if held else dacc / hw
 
 
 # --- the law (generated) ---
@@ -451,7 +454,7 @@ class _Layout:
 
 def _layout(n, m, nc, mabs, pz, ny, law, stages: int = 7, n_plant: int = 0, n_design: int = 0) -> _Layout:
     sizes = [("LAW", law.n_params), ("PLANT", n_plant), ("DESIGN", n_design), ("DIST", m), ("TC", 1), ("HW", 1),
-             ("STOL", 1), ("NC", 1)]  # fmt: skip
+             ("STOL", 1), ("TEND", 1), ("NC", 1)]  # fmt: skip
     prm, k = {}, 0
     for name, size in sizes:
         prm[name] = k
@@ -475,6 +478,19 @@ def _layout(n, m, nc, mabs, pz, ny, law, stages: int = 7, n_plant: int = 0, n_de
     buf["P_BASE"] = w
     buf["NSM"] = ns
     return _Layout(n, m, nc, mabs, pz, ny, prm, buf, k, nstats, law.n_observe, law)
+
+
+def split_at_plan_end(breaks: np.ndarray, offsets: np.ndarray, plan) -> tuple[np.ndarray, np.ndarray]:
+    """The segments of a run, with one more break where a held plan ends inside it.
+
+    A plan built with ``hold=True`` keeps z(tf) after tf: its derivative jumps there, so the
+    integrator restarts at tf (as it does at a noise sample) instead of stepping over the corner.
+    """
+    tend = float(plan.tf)
+    if not getattr(plan, "hold", False) or not (breaks[0] < tend < breaks[-1]) or np.any(breaks == tend):
+        return breaks, offsets
+    k = int(np.searchsorted(breaks, tend))  # breaks[k - 1] < tend < breaks[k]: inside segment k - 1
+    return np.insert(breaks, k, tend), np.insert(offsets, k, offsets[k - 1], axis=0)
 
 
 def model_parameters(system) -> list:
@@ -671,6 +687,8 @@ class ClosedLoopKernels:
         prm[o["TC"]] = tc
         prm[o["HW"]] = hw
         prm[o["STOL"]] = controller.linearization.singular_tol
+        plan = controller.plan
+        prm[o["TEND"]] = float(plan.tf) if getattr(plan, "hold", False) else np.inf
         prm[o["NC"]] = nc
         prm[o["COEF"] :] = coef.ravel()
         return prm
@@ -753,8 +771,8 @@ def unsupported_reason(controller, disturbance, t_end: float | None = None) -> s
     for loop in controller.auxiliary.values():
         if callable(loop.reference):
             return "a time-varying auxiliary reference"
-    if t_end is not None and t_end > float(controller.plan.tf):
-        return "a plan held beyond its end time"
+    if t_end is not None and t_end > float(controller.plan.tf) and not getattr(controller.plan, "hold", False):
+        return "a plan evaluated beyond its end time"
     if _controller_plan(controller) is None:
         return "a plan that is not polynomial"
     try:
@@ -1141,6 +1159,7 @@ def simulate_batch(
             breaks, offsets = noise_schedule(r.noise, n, t0, tf, mask, memory_limit=memory_limit)
         except (TypeError, ValueError) as exc:
             raise type(exc)(f"runs[{i}]: {exc}") from None
+        breaks, offsets = split_at_plan_end(breaks, offsets, ctl.plan)
         try:
             check_step_budget(float(np.max(np.diff(breaks))), opts.max_step, _stretch(breaks))
         except ValueError as exc:

@@ -14,6 +14,7 @@ __all__ = [
     "ModelError",
     "CodegenMismatchError",
     "CacheWarning",
+    "FallbackWarning",
 ]
 
 
@@ -108,4 +109,14 @@ class CacheWarning(UserWarning):
     The message names the folder or file and how to fix it; the run itself goes
     on (compiling in memory, or rebuilding the entry) and its results are the
     same as with a healthy cache.
+    """
+
+
+class FallbackWarning(RuntimeWarning):
+    """A hierarchy ran on the scipy reference loop because the compiled engine cannot run it.
+
+    The message says why (for example a time-varying auxiliary reference, or a plan that
+    is not polynomial) and what would let the compiled engine run it.  The results are
+    correct, only slower (about 100 times on the paper's quadrotor).  Python shows it once
+    per reason; ``warnings.simplefilter("ignore", FallbackWarning)`` silences it.
     """

@@ -738,6 +738,10 @@ def simulate(
     if not noise_on_compensator:
         mask[plant.n :] = False
     breaks, offsets = noise_schedule(noise, loop.n, t0, tf, mask, memory_limit=memory_limit)
+    if hierarchy:
+        from .engine import split_at_plan_end
+
+        breaks, offsets = split_at_plan_end(breaks, offsets, controller.plan)
     check_step_budget(float(np.max(np.diff(breaks))), opts.max_step, _stretch(breaks))
     dist = _disturbance_fn(disturbance, plant.m)
 
@@ -1004,6 +1008,17 @@ def _try_compiled(setup: _Setup, method: str) -> Result | None:
         raise ValueError(
             f"the compiled engine does not support {reason}; use method='auto' or a scipy method "
             f"such as 'RK45' (the compiled engine handles {_supported()})"
+        )
+    if reason != "kernels that numba could not compile":  # (that one has warned already)
+        import warnings
+
+        from .errors import FallbackWarning
+
+        warnings.warn(
+            f"this run uses scipy's RK45 reference loop, about 100 times slower than the compiled engine, which "
+            f"does not support {reason} (it handles {_supported()}); pass method='RK45' to choose it knowingly",
+            FallbackWarning,
+            stacklevel=3,
         )
     return None
 
