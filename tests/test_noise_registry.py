@@ -41,7 +41,7 @@ class SineBias(SampledNoise):
         NoiseParameter("phase", "number", 0.0),
         NoiseParameter("rate", "positive", 100.0),
     )
-    amplitude: ClassVar[str] = "magnitude"
+    magnitude_parameter: ClassVar[str] = "magnitude"
 
     magnitude: float
     frequency: float
@@ -138,7 +138,7 @@ def test_a_malformed_schedule_of_a_model_is_refused():
     class Wrong(NoiseModel):
         kind: ClassVar[str] = "wrong"
         parameters: ClassVar[tuple[NoiseParameter, ...]] = (NoiseParameter("value", "offset"),)
-        amplitude: ClassVar[str] = "value"
+        magnitude_parameter: ClassVar[str] = "value"
         value: float
         shape: tuple = (1, 2)
 
@@ -258,10 +258,19 @@ def test_registration_is_checked():
     @dataclass(frozen=True)
     class NoAmplitude(SineBias):
         kind: ClassVar[str] = "no_amplitude"
-        amplitude: ClassVar[str] = "size"
+        magnitude_parameter: ClassVar[str] = "size"
 
-    with pytest.raises(ValueError, match="amplitude must name the parameter that sets its size"):
+    with pytest.raises(ValueError, match="magnitude_parameter must name the parameter that sets its size"):
         register_noise(NoAmplitude)
+
+    @dataclass(frozen=True)
+    class Shadowing(SineBias):
+        kind: ClassVar[str] = "shadowing"
+        parameters: ClassVar[tuple[NoiseParameter, ...]] = (NoiseParameter("parameters", "size"),)
+        magnitude_parameter: ClassVar[str] = "parameters"
+
+    with pytest.raises(ValueError, match="'parameters' is an attribute of every noise model"):
+        register_noise(Shadowing)
 
     @dataclass(frozen=True)
     class BadKind(SineBias):

@@ -25,7 +25,7 @@ as ``noise: {kind: <kind>, ...}`` and sweeps as ``noise_kind: [<kind>]``::
         parameters: ClassVar[tuple] = (NoiseParameter("magnitude", "size"),
                                        NoiseParameter("frequency", "positive"),
                                        NoiseParameter("rate", "positive", 100.0))
-        amplitude: ClassVar[str] = "magnitude"
+        magnitude_parameter: ClassVar[str] = "magnitude"
         magnitude: float
         frequency: float
         rate: float = 100.0

@@ -97,13 +97,13 @@ class NoiseModel(ABC):
         The model's name in the ``kind`` key of its data form.
     parameters : tuple of NoiseParameter
         The other keys of its data form, in order.
-    amplitude : str
-        The parameter that sets its size (a sweep's ``noise_magnitude``).
+    magnitude_parameter : str
+        The parameter that sets its size (what a sweep's ``noise_magnitude`` sets).
     """
 
     kind: ClassVar[str]
     parameters: ClassVar[tuple[NoiseParameter, ...]]
-    amplitude: ClassVar[str]
+    magnitude_parameter: ClassVar[str]
 
     @abstractmethod
     def schedule(

@@ -27,7 +27,7 @@ class ConstantBias(NoiseModel):
 
     kind: ClassVar[str] = "constant"
     parameters: ClassVar[tuple[NoiseParameter, ...]] = (NoiseParameter("value", "offset"),)
-    amplitude: ClassVar[str] = "value"
+    magnitude_parameter: ClassVar[str] = "value"
 
     value: float | Sequence[float]
 

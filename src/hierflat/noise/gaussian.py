@@ -25,7 +25,7 @@ class GaussianNoise(SampledNoise):
         NoiseParameter("rate", "positive", 100.0),
         NoiseParameter("seed", "count", 0),
     )
-    amplitude: ClassVar[str] = "std"
+    magnitude_parameter: ClassVar[str] = "std"
 
     std: float | Sequence[float]
     rate: float = 100.0

@@ -44,7 +44,8 @@ def register_noise(cls: _C | None = None, *, replace: bool = False):
     Parameters
     ----------
     cls : type
-        A subclass of :class:`~hierflat.noise.NoiseModel` with ``kind``, ``parameters`` and ``amplitude``;
+        A subclass of :class:`~hierflat.noise.NoiseModel` with ``kind``, ``parameters`` and
+        ``magnitude_parameter``;
         omitted, a decorator is returned.
     replace : bool
         Re-bind a kind already registered to another class (default: refuse).  Shipped kinds are reserved.
@@ -59,7 +60,8 @@ def register_noise(cls: _C | None = None, *, replace: bool = False):
     TypeError
         ``cls`` is not a NoiseModel subclass, or its ``parameters`` are not NoiseParameter.
     ValueError
-        A malformed, reserved or taken kind, or an ``amplitude`` that is not one of its parameters.
+        A malformed, reserved or taken kind, a ``magnitude_parameter`` that is not one of
+        its parameters, or a parameter named like an attribute of the class (``kind``, ``parameters``, ...).
     """
 
     def decorate(c: _C) -> _C:
@@ -103,10 +105,13 @@ def _check_class(c) -> None:
     names = [p.name for p in params]
     if len(set(names)) != len(names):
         raise ValueError(f"{c.__name__}.parameters names a parameter twice: {names}")
-    if getattr(c, "amplitude", None) not in names:
+    clash = [n for n in names if n in ("kind", "parameters", "magnitude_parameter")]
+    if clash:
+        raise ValueError(f"{c.__name__}.parameters: {clash[0]!r} is an attribute of every noise model; rename it")
+    if getattr(c, "magnitude_parameter", None) not in names:
         raise ValueError(
-            f"{c.__name__}.amplitude must name the parameter that sets its size (one of {names}), got "
-            f"{getattr(c, 'amplitude', None)!r}"
+            f"{c.__name__}.magnitude_parameter must name the parameter that sets its size (one of {names}), got "
+            f"{getattr(c, 'magnitude_parameter', None)!r}"
         )
 
 

@@ -25,7 +25,7 @@ class UniformNoise(SampledNoise):
         NoiseParameter("rate", "positive", 100.0),
         NoiseParameter("seed", "count", 0),
     )
-    amplitude: ClassVar[str] = "magnitude"
+    magnitude_parameter: ClassVar[str] = "magnitude"
 
     magnitude: float | Sequence[float]
     rate: float = 100.0

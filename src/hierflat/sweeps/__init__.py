@@ -39,7 +39,7 @@ Grid parameters
     ``[-a, a]``) or ``"gaussian"`` (std ``a``), sampled at ``noise_rate`` Hz
     (default: the base scenario's, else 100) with seed ``seed``; or the kind
     of a model registered with :func:`hierflat.noise.register_noise`
-    (``noise_magnitude`` sets its ``amplitude`` parameter, its other
+    (``noise_magnitude`` sets its ``magnitude_parameter``, its other
     parameters are the base scenario's when it has that kind).
 ``noise``
     A whole noise specification, as in a scenario file.

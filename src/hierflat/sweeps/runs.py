@@ -17,7 +17,7 @@ def _noise_for(run: Mapping[str, Any], base_noise):
     """The noise object of a run (None: no noise) from its parameters and the scenario's noise.
 
     ``noise`` is a whole specification (as in a scenario file); otherwise ``noise_kind`` (default: the
-    base scenario's kind) names a registered model, ``noise_magnitude`` sets its amplitude parameter
+    base scenario's kind) names a registered model, ``noise_magnitude`` sets its ``magnitude_parameter``
     (default: the base scenario's, for its own kind), ``noise_rate`` and ``seed`` its ``rate`` and
     ``seed`` where the model has them (default: the base scenario's, else the model's defaults); its
     other parameters are the base scenario's when the kind is the same, else the model's defaults.
@@ -41,7 +41,7 @@ def _noise_for(run: Mapping[str, Any], base_noise):
     cls = noise_class(kind)
     data = dict(bspec) if bspec.get("kind") == kind else {"kind": kind}
     if "noise_magnitude" in run:
-        data[cls.amplitude] = run["noise_magnitude"]
+        data[cls.magnitude_parameter] = run["noise_magnitude"]
     elif bspec.get("kind") != kind:
         raise ValueError(f"noise_kind {kind!r} needs a magnitude: add noise_magnitude to the grid")
     defaults = {p.name: p.default for p in cls.parameters}
