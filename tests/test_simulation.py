@@ -206,24 +206,26 @@ def test_polynomial_plan_runs_compiled_and_matches_reference(quad_exact, chains1
     assert fast.max_output_error <= fast.bound * (1 + 1e-6)
 
 
-def test_held_plan_beyond_its_end_uses_the_reference_loop(quad_design, paper_sf3):
+def test_held_plan_beyond_its_end_runs_compiled(quad_design, paper_sf3):
+    # (held plans used to fall back to the reference loop; the compiled engine now holds z(tf) itself)
     plan = straight_line([1, 2, 3], [5, 7, 8], 0.0, 2.0, hold=True)
     ctl = TwoLevelController(quad_design, paper_sf3, plan)
     res = simulate(quadrotor.full_model(), ctl, quadrotor.PAPER_XE0, (0.0, 3.0), t_eval=31)
-    assert res.method == "RK45" and res.ok
-    with pytest.raises(ValueError, match="plan held beyond its end"):
-        simulate(quadrotor.full_model(), ctl, quadrotor.PAPER_XE0, (0.0, 3.0), method="compiled")
+    assert res.method.startswith("compiled") and res.ok
+    ref = simulate(quadrotor.full_model(), ctl, quadrotor.PAPER_XE0, (0.0, 3.0), t_eval=31, method="RK45")
+    assert ref.ok
+    np.testing.assert_allclose(res.x, ref.x, atol=1e-5 * np.abs(ref.x).max())
 
 
 def test_kernels_numba_cannot_compile_fall_back_with_a_warning(monkeypatch, quad_design, paper_sf3):
     import numba
 
-    import hierflat.engine as engine
+    import hierflat.simulation as simulation_module
 
     def broken(*args, **kwargs):
         raise numba.core.errors.TypingError("cannot type this model")
 
-    monkeypatch.setattr(engine, "kernels_for", broken)
+    monkeypatch.setattr(simulation_module, "kernels_for", broken)
     ctl = TwoLevelController(quad_design, paper_sf3, straight_line([1, 2, 3], [5, 7, 8], 0.0, 1.0))
     with pytest.warns(RuntimeWarning, match="could not compile"):
         res = simulate(quadrotor.full_model(), ctl, quadrotor.PAPER_XE0, (0.0, 1.0), t_eval=11)

@@ -50,6 +50,7 @@ import numpy as np
 from .codegen import kernel_source
 from .controllers import ThreeLevelController, TwoLevelController
 from .sim.memo import memoize_on
+from .sim.run_inputs import check_hierarchy_inputs, output_times, stop_message, stretch, v_sup
 from .status import ENGINE_CODES, MAX_STEPS, MEMORY_LIMIT, Status, bound_held, check_memory
 
 __all__ = [
@@ -80,7 +81,7 @@ STATUS_CODES = {code: (f"{st.value}: {what}" if what else st.value) for code, (s
 
 # indices of the per-run statistics vector written by the kernels
 _S_MAXOUT, _S_LASTOUT, _S_MAXREF, _S_LASTREF, _S_MAXTRK, _S_LASTTRK, _S_NSING, _S_TLAST = range(8)
-_S_INFO = 8  # (index of the state that diverged, its value, step size at underflow or step count)
+STATS_INFO = 8  # (index of the state that diverged, its value, step size at underflow or step count)
 _S_PEAKS = 11
 
 
@@ -536,7 +537,7 @@ def _module_source(lin, plant, desc, pz: int, tableau=None) -> tuple[str, _Layou
         "MABS": lay.mabs,
         "PZ": pz,
         "NOBS": lay.nobs,
-        "S_INFO": _S_INFO,
+        "S_INFO": STATS_INFO,
         "S_PEAKS": _S_PEAKS,
         "MAX_STEPS": MAX_STEPS,
     }
@@ -990,9 +991,7 @@ class BatchResult:
 
 
 def _output_times(t_eval, t0: float, tf: float, memory_limit: float | None = None) -> np.ndarray:
-    from .simulation import _output_times as ot
-
-    return ot(t_eval, t0, tf, 8.0, memory_limit)
+    return output_times(t_eval, t0, tf, 8.0, memory_limit)
 
 
 def simulate_batch(
@@ -1070,7 +1069,6 @@ def simulate_batch(
     """
     wall0 = time.perf_counter()
     from .noise import noise_schedule, schedule_bytes
-    from .simulation import _check_inputs, _stretch, _v_sup, stop_message
     from .status import SolverOptions, check_solver_options, check_step_budget
 
     runs = list(runs)
@@ -1088,7 +1086,7 @@ def simulate_batch(
     skey = None
     for i, r in enumerate(runs):
         try:
-            x0, t0, tf = _check_inputs(r.controller, r.x0, t_span, opts.divergence_limit)
+            x0, t0, tf = check_hierarchy_inputs(r.controller, r.x0, t_span, opts.divergence_limit)
         except ValueError as exc:
             raise ValueError(f"runs[{i}]: {exc}") from None
         x0s.append(x0)
@@ -1128,7 +1126,7 @@ def simulate_batch(
         hit = per_ctl.get(id(ctl))
         if hit is None:
             prm = kern.parameters(ctl, None)
-            hit = (ctl, prm, np.asarray(ctl.abstract_state(t0), dtype=float), _v_sup(ctl, t0, tf, times))
+            hit = (ctl, prm, np.asarray(ctl.abstract_state(t0), dtype=float), v_sup(ctl, t0, tf, times))
             per_ctl[id(ctl)] = hit
         return hit
 
@@ -1147,7 +1145,7 @@ def simulate_batch(
     for i, r in enumerate(runs):
         ctl = r.controller
         arch.append(ctl.architecture)
-        _, prm0, z0, v_sup = ctl_info(ctl, kern_of[i])
+        _, prm0, z0, v_inf = ctl_info(ctl, kern_of[i])
         prm = prm0
         if r.disturbance is not None:
             prm = prm0.copy()
@@ -1161,7 +1159,7 @@ def simulate_batch(
             raise type(exc)(f"runs[{i}]: {exc}") from None
         breaks, offsets = split_at_plan_end(breaks, offsets, ctl.plan)
         try:
-            check_step_budget(float(np.max(np.diff(breaks))), opts.max_step, _stretch(breaks))
+            check_step_budget(float(np.max(np.diff(breaks))), opts.max_step, stretch(breaks))
         except ValueError as exc:
             raise ValueError(f"runs[{i}]: {exc}") from None
         x0 = x0s[i]
@@ -1170,9 +1168,9 @@ def simulate_batch(
         y0 = np.concatenate([x0, c0])
         xi0 = ctl.bound_start(x0, c0)
         on_reference.append(ctl.flat_reference(c0[None, :]) is not None)
-        bounds[i] = sf.bound(z0, xi0, v_sup)
+        bounds[i] = sf.bound(z0, xi0, v_inf)
         b_init[i] = sf.value(z0, xi0)
-        b_gamma[i] = sf.gamma(v_sup)
+        b_gamma[i] = sf.gamma(v_inf)
         NS[i] = y0.size
         sched.append((breaks, offsets))
         prms.append(prm)
@@ -1271,9 +1269,9 @@ def simulate_batch(
             message[i] = stop_message(
                 code,
                 float(TSTOP[i]),
-                index=int(ST[i, _S_INFO]),
-                value=float(ST[i, _S_INFO + 1]),
-                aux=float(ST[i, _S_INFO + 2]),
+                index=int(ST[i, STATS_INFO]),
+                value=float(ST[i, STATS_INFO + 1]),
+                aux=float(ST[i, STATS_INFO + 2]),
                 names=ext[0],
                 opts=so,
                 condition=lin.singular_condition,

@@ -22,11 +22,30 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .controllers import Hierarchy, ThreeLevelController, TwoLevelController
+from .engine import (
+    DEFAULT_INTEGRATOR,
+    INTEGRATOR_NAMES,
+    STATS_INFO,
+    SUPPORTED,
+    check_integrator,
+    kernels_for,
+    run_single,
+    split_at_plan_end,
+    unsupported_reason,
+)
 from .errors import ModelError, SingularityError
 from .linearization import prolong as prolong_system
 from .noise import noise_schedule
 from .sim.memo import memoize_on
 from .sim.protocol import check_controller, controller_name
+from .sim.run_inputs import check_hierarchy_inputs as _check_inputs
+from .sim.run_inputs import output_times as _output_times
+from .sim.run_inputs import plan_values as _plan_values
+from .sim.run_inputs import stop_message
+from .sim.run_inputs import stretch as _stretch
+from .sim.run_inputs import time_span as _time_span
+from .sim.run_inputs import times_key as _times_key
+from .sim.run_inputs import v_sup as _v_sup
 from .status import (
     ENGINE_CODES,
     MAX_STEPS,
@@ -34,7 +53,6 @@ from .status import (
     SolverOptions,
     Status,
     bound_held,
-    check_memory,
     check_solver_options,
     check_step_budget,
 )
@@ -446,63 +464,6 @@ def _disturbance_fn(disturbance, m: int) -> Callable[[float], np.ndarray] | None
     return lambda t: d
 
 
-def _output_times(t_eval, t0: float, tf: float, row_bytes: float = 8.0, memory_limit: float | None = None):
-    """The output grid of a run, refused before allocation when ``count * row_bytes`` exceeds the limit."""
-
-    def check(count: int) -> None:
-        check_memory(
-            float(count) * row_bytes,
-            f"an output grid of {count} times (about {row_bytes:.0f} bytes of results per time)",
-            "ask for fewer output times (t_eval as a count) or shorten t_span",
-            memory_limit,
-        )
-
-    if t_eval is None:
-        count = int(round((tf - t0) * 100)) + 1 if tf - t0 <= 1000 else 100001
-        check(count)
-        return np.linspace(t0, tf, count)
-    if isinstance(t_eval, (bool, np.bool_)):
-        raise TypeError("t_eval must be a count (integer >= 2), an array of times or None, not a bool")
-    if isinstance(t_eval, (int, np.integer)):
-        if t_eval < 2:
-            raise ValueError(f"t_eval as a count must be at least 2, got {t_eval}")
-        check(int(t_eval))
-        return np.linspace(t0, tf, int(t_eval))
-    if np.ndim(t_eval) != 1:
-        if np.ndim(t_eval) == 0:
-            raise TypeError(
-                f"t_eval = {t_eval!r} is a single {type(t_eval).__name__}: give a count of output times as an "
-                f"integer (e.g. t_eval=101), or the output times as a 1-D array (e.g. t_eval=[{t_eval!r}])"
-            )
-        raise ValueError(
-            f"t_eval has shape {np.shape(t_eval)}; give the output times as a 1-D array (or a count as an integer)"
-        )
-    te = np.asarray(t_eval, dtype=float)
-    check(te.size)
-    if te.size == 0 or not np.all(np.isfinite(te)):
-        raise ValueError(f"t_eval must be finite, increasing times inside t_span = ({t0}, {tf})")
-    if np.any(np.diff(te) < 0) or te[0] < t0 - 1e-12 or te[-1] > tf + 1e-12:
-        raise ValueError(f"t_eval must be increasing times inside t_span = ({t0}, {tf})")
-    return te
-
-
-def _time_span(t_span) -> tuple[float, float]:
-    try:
-        t0, tf = (float(v) for v in t_span)
-    except (TypeError, ValueError):
-        raise ValueError(f"t_span must be a pair (t0, tf), got {t_span!r}") from None
-    if not (math.isfinite(t0) and math.isfinite(tf) and tf > t0):
-        raise ValueError(f"t_span must be finite with tf > t0, got {t_span!r}")
-    return t0, tf
-
-
-def _times_key(t_eval, times: np.ndarray) -> str | None:
-    """A name for an evenly spaced output grid (t_eval None or a count), None for a grid the user gave."""
-    if t_eval is None or (isinstance(t_eval, (int, np.integer)) and not isinstance(t_eval, (bool, np.bool_))):
-        return f"linspace:{times.size}"
-    return None
-
-
 def _check_user_inputs(plant, controller, x0, t_span, divergence_limit: float):
     """Start state and horizon of a run with a controller of the user's own (on the plant's own states)."""
     t0, tf = _time_span(t_span)
@@ -523,53 +484,6 @@ def _check_user_inputs(plant, controller, x0, t_span, divergence_limit: float):
     return x0, t0, tf
 
 
-def _check_inputs(controller, x0, t_span, divergence_limit: float | None = None):
-    if not isinstance(controller, Hierarchy):
-        raise TypeError(
-            f"controller must be a TwoLevelController or ThreeLevelController, got {type(controller).__name__}"
-        )
-    t0, tf = _time_span(t_span)
-    plan = controller.plan
-    eps = 1e-9 * max(1.0, abs(tf))
-    covers = plan.covers((t0, tf)) if hasattr(plan, "covers") else (plan.t0 <= t0 + eps and plan.tf >= tf - eps)
-    if not covers:
-        raise ValueError(
-            f"the plan covers [{plan.t0:g}, {plan.tf:g}] but t_span is [{t0:g}, {tf:g}]; plan over the "
-            f"whole run or shorten t_span"
-        )
-    lin = controller.linearization
-    x0 = np.asarray(x0, dtype=float)
-    if x0.ndim != 1:
-        raise ValueError(
-            f"x0 has shape {x0.shape}; give it as a 1-D array of the {lin.n} initial states "
-            f"{[*lin.system.state_names, *lin.compensator_states]} (one run at a time; simulate_batch runs several)"
-        )
-    if x0.size != lin.n:
-        extra = ""
-        if lin.compensator_states:
-            extra = (
-                f" the design prolongs {dict(lin.prolongation)}, so x0 holds the {lin.system.n} plant states "
-                f"then the compensator states {list(lin.compensator_states)} (like the paper's 14-component x(t0))."
-            )
-        raise ValueError(f"x0 has {x0.size} components; expected {lin.n}.{extra}")
-    if not np.all(np.isfinite(x0)):
-        bad = int(np.flatnonzero(~np.isfinite(x0))[0])
-        raise ValueError(f"x0 has non-finite entries: {_state_label(lin, bad)} = {x0[bad]}; give finite numbers")
-    if divergence_limit is not None and not np.all(np.abs(x0) < divergence_limit):
-        bad = int(np.flatnonzero(~(np.abs(x0) < divergence_limit))[0])
-        raise ValueError(
-            f"x0 starts outside the divergence limit: {_state_label(lin, bad)} = {x0[bad]:.6g}, and a run stops "
-            f"as diverged once a state leaves |x| < divergence_limit = {divergence_limit:g}; start inside the "
-            f"limit or raise divergence_limit (at most 1e150)"
-        )
-    return x0, t0, tf
-
-
-def _state_label(lin, i: int) -> str:
-    names = tuple(lin.system.state_names) + tuple(lin.compensator_states)
-    return f"{names[i]} (x0[{i}])" if i < len(names) else f"x0[{i}]"
-
-
 def _row_bytes(loop, controller) -> float:
     """About how many bytes a run's results take per output time (trajectories and work arrays)."""
     n, m, p = loop.n, loop.plant.m, loop.plant.p
@@ -577,43 +491,6 @@ def _row_bytes(loop, controller) -> float:
     mabs = len(lay.abstracted) if lay is not None else p
     ns = n + int(controller.n_states)
     return 8.0 * (3 * ns + 2 * n + 2 * p + 4 * m + 4 * mabs + 8)
-
-
-def _plan_values(controller, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """z(t) and v(t) of the abstract system at the times ``ts`` (vectorized when the plan allows)."""
-    plan = controller.plan
-    ab = controller.simulation_function.abstraction
-    N = ts.size
-    try:
-        Z = np.asarray(plan.z(ts), dtype=float).reshape(N, ab.p)
-        Zd = np.asarray(plan.v(ts), dtype=float).reshape(N, ab.p)
-    except (TypeError, ValueError):
-        Z = np.array([np.asarray(plan.z(t), dtype=float) for t in ts]).reshape(N, ab.p)
-        Zd = np.array([np.asarray(plan.v(t), dtype=float) for t in ts]).reshape(N, ab.p)
-    V = (Zd - Z @ np.asarray(ab.F).T) @ np.linalg.pinv(ab.G).T
-    return Z, V
-
-
-def _v_sup(controller, t0: float, tf: float, times: np.ndarray, times_key: str | None = None) -> float:
-    """sup ‖v(t)‖ over the run, evaluated on a fine grid and the output times (memoized per plan).
-
-    ``times_key`` names the output grid when it is an evenly spaced one (see :func:`_times_key`), so that
-    its bytes need no hash.
-    """
-    import hashlib
-
-    def compute() -> float:
-        grid = np.union1d(np.linspace(t0, tf, 2001), times)
-        _, V = _plan_values(controller, grid)
-        return float(np.max(np.linalg.norm(V, axis=-1)))
-
-    if times_key is not None:
-        digest = times_key
-    else:
-        digest = hashlib.blake2b(np.ascontiguousarray(times, dtype=float).tobytes(), digest_size=16).hexdigest()
-    ab = controller.simulation_function.abstraction
-    key = ("v_sup", float(t0), float(tf), digest, id(ab))
-    return memoize_on(controller.linearization, key, controller.plan, compute)
 
 
 def simulate(
@@ -710,8 +587,6 @@ def simulate(
     wall0 = time.perf_counter()
     opts = check_solver_options(rtol, atol, max_step, divergence_limit)
     _check_method(method)
-    from .engine import DEFAULT_INTEGRATOR, check_integrator
-
     if integrator is not None:
         check_integrator(integrator)
         if method not in ("auto", "compiled"):
@@ -724,7 +599,7 @@ def simulate(
     if method == "compiled" and not hierarchy:
         raise ValueError(
             f"the compiled engine does not support a controller of the user's own ({type(controller).__name__}); "
-            f"use method='auto' or a scipy method such as 'RK45' (the compiled engine handles {_supported()})"
+            f"use method='auto' or a scipy method such as 'RK45' (the compiled engine handles {SUPPORTED})"
         )
     if hierarchy:
         x0, t0, tf = _check_inputs(controller, x0, t_span, opts.divergence_limit)
@@ -739,8 +614,6 @@ def simulate(
         mask[plant.n :] = False
     breaks, offsets = noise_schedule(noise, loop.n, t0, tf, mask, memory_limit=memory_limit)
     if hierarchy:
-        from .engine import split_at_plan_end
-
         breaks, offsets = split_at_plan_end(breaks, offsets, controller.plan)
     check_step_budget(float(np.max(np.diff(breaks))), opts.max_step, _stretch(breaks))
     dist = _disturbance_fn(disturbance, plant.m)
@@ -978,8 +851,6 @@ def _start_check(controller, t0: float, xm0: np.ndarray, c0: np.ndarray) -> None
 
 def _try_compiled(setup: _Setup, method: str) -> Result | None:
     """The run on the compiled engine, or None (after a warning) where it cannot run it."""
-    from .engine import unsupported_reason
-
     controller = setup.controller
     reason = unsupported_reason(controller, setup.disturbance, setup.tf)
     if reason is None:
@@ -1007,7 +878,7 @@ def _try_compiled(setup: _Setup, method: str) -> Result | None:
     if method == "compiled":
         raise ValueError(
             f"the compiled engine does not support {reason}; use method='auto' or a scipy method "
-            f"such as 'RK45' (the compiled engine handles {_supported()})"
+            f"such as 'RK45' (the compiled engine handles {SUPPORTED})"
         )
     if reason != "kernels that numba could not compile":  # (that one has warned already)
         import warnings
@@ -1016,7 +887,7 @@ def _try_compiled(setup: _Setup, method: str) -> Result | None:
 
         warnings.warn(
             f"this run uses scipy's RK45 reference loop, about 100 times slower than the compiled engine, which "
-            f"does not support {reason} (it handles {_supported()}); pass method='RK45' to choose it knowingly",
+            f"does not support {reason} (it handles {SUPPORTED}); pass method='RK45' to choose it knowingly",
             FallbackWarning,
             stacklevel=3,
         )
@@ -1035,11 +906,6 @@ def _no_real_value(exc: BaseException) -> bool:
     """Whether ``exc`` says that a model expression had no real value (complex result or math domain error)."""
     text = str(exc).lower()
     return "complex" in text or "math domain" in text
-
-
-def _stretch(breaks: np.ndarray) -> str:
-    """What one stretch of integration is, for messages: the horizon or the longest noise segment."""
-    return "t_span" if len(breaks) <= 2 else "the longest noise segment"
 
 
 def _locate_crossing(g, a: float, b: float, ga: float, gb: float) -> float:
@@ -1073,12 +939,6 @@ def _locate_crossing(g, a: float, b: float, ga: float, gb: float) -> float:
     return a
 
 
-def _supported() -> str:
-    from .engine import SUPPORTED
-
-    return SUPPORTED
-
-
 def _stop_message(setup: _Setup, code: int, t: float, index: int = -1, value: float = math.nan,
                   aux: float = math.nan) -> str:  # fmt: skip
     """Why a run stopped (empty for ``ok``), worded once for both engines and batches."""
@@ -1097,52 +957,8 @@ def _stop_message(setup: _Setup, code: int, t: float, index: int = -1, value: fl
     )
 
 
-def stop_message(code: int, t: float, *, index: int, value: float, aux: float, names: Sequence[str],
-                 opts: SolverOptions, condition: str, t0: float) -> str:  # fmt: skip
-    """The message of a run that ended with :data:`~hierflat.status.ENGINE_CODES` ``code`` at ``t``.
-
-    ``index`` and ``value``: the state that diverged (index past ``names``: ξ_d of the
-    three-level hierarchy); ``aux``: the step size at an underflow, or the step count.
-    """
-    status, what = ENGINE_CODES[code]
-    if status is Status.OK:
-        return ""
-    head = f"{status.value} at t = {t:.6g}: "
-    if code == 1:
-        msg = head + f"{what} (singular where {condition})"
-        if t <= t0:
-            msg += "; the start state is on the singular set"
-        return msg
-    if code == 4:
-        return head + (
-            f"{what} (det D changed sign; the crossing is located to the integrator's tolerance and the "
-            f"trajectory ends there; singular where {condition})"
-        )
-    if code == 2:
-        if index < 0:
-            return head + "the state became non-finite"
-        name = names[index] if index < len(names) else f"xi_d[{index - len(names)}]"
-        if not math.isfinite(value):
-            return head + f"state {name} became non-finite ({value})"
-        return head + f"state {name} = {value:.6g} left |x| < divergence_limit = {opts.divergence_limit:g}"
-    tol = f"rtol = {opts.rtol:g}, atol = {opts.atol:g}"
-    if code == 3:
-        h = f" (h = {aux:.3g})" if math.isfinite(aux) else ""
-        return head + (
-            f"{what}{h}: the integrator failed, this says nothing about the closed loop; loosen the tolerances "
-            f"({tol}) or, for a stiff loop, use an implicit scipy method (method='LSODA' or 'Radau')"
-        )
-    return head + (
-        f"{what} (more than {MAX_STEPS} in one noise segment): the integrator failed, this says nothing about "
-        f"the closed loop; loosen the tolerances ({tol}), raise max_step (now {opts.max_step:g}) if it is "
-        f"small, or lower the noise rate"
-    )
-
-
 def _simulate_compiled(setup: _Setup) -> Result:
     """One run on the compiled engine; the :class:`Result` is views of what the kernel stored."""
-    from .engine import _S_INFO, INTEGRATOR_NAMES, kernels_for, run_single
-
     controller, plant, disturbance = setup.controller, setup.plant, setup.disturbance
     kern = kernels_for(controller, plant, setup.integrator)
     dconst = None if disturbance is None else np.asarray(disturbance, dtype=float)
@@ -1166,7 +982,7 @@ def _simulate_compiled(setup: _Setup) -> Result:
     )
     if code == 1 and t_stop <= setup.t0:  # the start is on the singular set: refused, as on the scipy path
         _start_check(controller, setup.t0, setup.x0 + setup.offsets[0], setup.c0)
-    info = (int(st[_S_INFO]), float(st[_S_INFO + 1]), float(st[_S_INFO + 2]))
+    info = (int(st[STATS_INFO]), float(st[STATS_INFO + 1]), float(st[STATS_INFO + 2]))
     message = _stop_message(setup, code, t_stop, *info)
     status = ENGINE_CODES[code][0]
     loop, lay = setup.loop, kern.sizes
