@@ -211,7 +211,55 @@ class Result:
     def max_tracking_error(self) -> float | None:
         if self.tracking_error is None:
             return None
-        return float(np.max(self.tracking_error))
+        return float(np.max(self.tracking_error)) if self.tracking_error.size else math.nan
+
+    # ------------------------------------------------ the figures a batch gives per run (same names)
+    @property
+    def max_reference_error(self) -> float:
+        """max ‖y_d − η‖ (three-level; NaN otherwise)."""
+        e = self.reference_error
+        return float(np.max(e)) if e is not None and e.size else math.nan
+
+    @property
+    def final_tracking_error(self) -> float:
+        """‖y − y_d‖ at the last output time (three-level; NaN otherwise)."""
+        e = self.tracking_error
+        return float(e[-1]) if e is not None and e.size else math.nan
+
+    @property
+    def t_final(self) -> float:
+        """The last output time reached."""
+        return float(self.t[-1]) if self.t.size else math.nan
+
+    @property
+    def x_final(self) -> np.ndarray:
+        """The extended plant state at :attr:`t_final`."""
+        return self.x[-1] if self.t.size else np.full(self.x.shape[1], np.nan)
+
+    @property
+    def xi_d_final(self) -> np.ndarray | None:
+        """ξ_d at :attr:`t_final` (three-level; None otherwise)."""
+        if self.xi_d is None:
+            return None
+        return self.xi_d[-1] if self.t.size else np.full(self.xi_d.shape[1], np.nan)
+
+    @property
+    def peak_inputs(self) -> np.ndarray:
+        """max |w_j| of the inputs reaching the plant, over the output times (NaN samples skipped)."""
+        if not self.t.size:
+            return np.full(len(self.input_names), np.nan)
+        w = np.abs(self.w)
+        return np.where(np.all(np.isnan(w), axis=0), np.nan, np.nanmax(np.where(np.isnan(w), -np.inf, w), axis=0))
+
+    @property
+    def peak_states(self) -> np.ndarray:
+        """max |x_i| of the extended plant state, over the output times."""
+        return np.max(np.abs(self.x), axis=0) if self.t.size else np.full(len(self.state_names), np.nan)
+
+    @property
+    def singular_outputs(self) -> int:
+        """Output times at which the commands are undefined (NaN: the input map was singular there)."""
+        return int(np.count_nonzero(np.any(np.isnan(self.w_ext), axis=1))) if self.t.size else 0
 
     def state(self, name: str) -> np.ndarray:
         """The trajectory of one state by name."""

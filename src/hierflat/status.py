@@ -74,6 +74,19 @@ class Status(str, enum.Enum):
     def __str__(self) -> str:
         return self.value
 
+    @property
+    def meaning(self) -> str:
+        """What this status says about a run, in one sentence (for reports and messages)."""
+        return _MEANINGS[self]
+
+
+_MEANINGS = {
+    Status.OK: "the run reached the end of its horizon",
+    Status.DIVERGED: "a state left the divergence limit or became non-finite",
+    Status.SINGULAR: "the closed loop reached the singular set of the design's input map",
+    Status.INTEGRATOR_FAILED: "the integrator gave up (this says nothing about the closed loop)",
+}
+
 
 #: The compiled integrator's status codes: code -> (Status, what happened).
 ENGINE_CODES: dict[int, tuple[Status, str]] = {
