@@ -53,6 +53,29 @@ class SineBias(SampledNoise):
         return wave[:, None] * np.broadcast_to(np.asarray(self.magnitude, dtype=float), (nm,))
 
 
+@register_noise
+@dataclass(frozen=True)
+class DelayedBias(NoiseModel):
+    """A bias ``amplitude`` on every measured state from ``t_on`` on (zero before): its size is ``amplitude``."""
+
+    kind: ClassVar[str] = "delayed_bias"
+    parameters: ClassVar[tuple[NoiseParameter, ...]] = (
+        NoiseParameter("amplitude", "offset"),
+        NoiseParameter("t_on", "number", 0.0),
+    )
+    magnitude_parameter: ClassVar[str] = "amplitude"
+
+    amplitude: float | tuple[float, ...]
+    t_on: float = 0.0
+
+    def schedule(self, n, t0, tf, mask=None, *, memory_limit=None):
+        mask = np.ones(n, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        t_on = min(max(self.t_on, t0), tf)
+        off = np.zeros((2, n))
+        off[1, mask] = np.broadcast_to(np.asarray(self.amplitude, dtype=float), (int(mask.sum()),))
+        return np.array([t0, t_on, tf]), off
+
+
 #: Cheap runs: the paper's two-level scenario over 2 s, 21 output times.
 SHORT = dict(t_span=[0.0, 2.0], solver={"method": "auto", "rtol": 1e-6, "atol": 1e-8, "t_eval": 21})
 SINE = {"kind": "sine_bias", "magnitude": 0.05, "frequency": 2.0, "rate": 50}
@@ -283,3 +306,36 @@ def test_registration_is_checked():
     with pytest.raises(ValueError, match="form must be one of"):
         NoiseParameter("x", "vector")
     assert noise_class("sine_bias") is SineBias and "no_amplitude" not in noise_kinds()
+
+
+# ----------------------------------------------------------------------------------- a size parameter of another name
+def test_a_model_whose_size_is_called_amplitude_builds_through_a_scenario(base, cache, built, tmp_path):
+    data = {**base.to_dict(), "noise": {"kind": "delayed_bias", "amplitude": 0.05, "t_on": 1.0}}
+    b = Scenario.from_dict("delayed", data).build(cache)
+    nz = DelayedBias(0.05, t_on=1.0)
+    assert b.simulate_kwargs["noise"] == nz
+    res = b.run()
+    assert res.ok and res.noise == nz.describe()
+    np.testing.assert_array_equal(res.x, run(built, nz).x)
+    clean = run(built, None)
+    t_on = np.searchsorted(res.t, 1.0)  # the bias starts at t_on: the runs agree before it, not after
+    np.testing.assert_allclose(res.x[:t_on], clean.x[:t_on], rtol=0, atol=1e-9)
+    assert not np.allclose(res.x[t_on + 1 :], clean.x[t_on + 1 :], rtol=0, atol=1e-9)
+    # one amplitude per measured state is accepted; another count is refused at the amplitude, naming the count
+    n = built.plant.n
+    per_state = {**data, "noise": {"kind": "delayed_bias", "amplitude": [0.05] * n, "t_on": 1.0}}
+    np.testing.assert_array_equal(Scenario.from_dict("per_state", per_state).build(cache).run().x, res.x)
+    wrong = {**data, "noise": {"kind": "delayed_bias", "amplitude": [0.05, 0.05]}}
+    with pytest.raises(
+        ScenarioError, match=rf"noise\.amplitude: has 2 entries; expected one number or one per measured state \({n}"
+    ):
+        Scenario.from_dict("wrong", wrong).build(cache)
+    # a sweep's noise_magnitude sets the amplitude
+    out = tmp_path / "delayed.csv"
+    sweep(Scenario.from_dict("delayed", data), {"noise_magnitude": [0.0, 0.05]}, out=out, executor="batch",
+          progress=False, cache=cache)  # fmt: skip
+    df = load_sweep(out).sort_values("noise_magnitude")
+    for (_, row), amplitude in zip(df.iterrows(), (0.0, 0.05)):
+        ref = run(built, DelayedBias(amplitude, t_on=1.0))
+        assert row["status"] == ref.status.value
+        assert row["max_error"] == pytest.approx(ref.max_output_error, abs=1e-12)

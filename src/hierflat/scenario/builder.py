@@ -14,6 +14,7 @@ import numpy as np
 from ..abstraction import Abstraction, abstract
 from ..controllers import ChainLayout, ThreeLevelController, TrackingLoop, TwoLevelController
 from ..linearization import Linearization, feedback_linearize
+from ..noise import noise_class
 from ..simfunction import SimulationFunction, simulation_function
 from ..simulation import Result, simulate
 from ..systems import ControlAffineSystem, LinearSystem
@@ -212,6 +213,21 @@ def _tracking_gains(sc: Scenario, at: _At, layout: ChainLayout) -> dict[str, Any
     return {"tracking_poles": poles}
 
 
+def _check_noise_lengths(sc: Scenario, at: _At, measured: int) -> None:
+    """Every per-state parameter of the noise model (its declared ``size``/``offset`` parameters, its
+    ``magnitude_parameter`` first) has one entry per measured state when it is given as a sequence."""
+    cls = noise_class(sc.noise["kind"])
+    per_state = [p.name for p in cls.parameters if p.form in ("size", "offset")]
+    per_state.sort(key=lambda name: name != cls.magnitude_parameter)
+    for name in per_state:
+        val = sc.noise.get(name)
+        if isinstance(val, (tuple, list)) and len(val) != measured:
+            raise (at / "noise" / name).error(
+                f"has {len(val)} entries; expected one number or one per measured state ({measured}: the plant "
+                f"states{' and the compensator states' if sc.noise_on_compensator else ''})"
+            )
+
+
 def _build(sc: Scenario, cache: MutableMapping | None) -> BuiltScenario:
     t_start = time.perf_counter()
     if cache is None:
@@ -306,13 +322,7 @@ def _build(sc: Scenario, cache: MutableMapping | None) -> BuiltScenario:
     measured = plant.n + (lin.n - lin.system.n if sc.noise_on_compensator else 0)
     noise = _noise_object(sc.noise)
     if sc.noise is not None:
-        amp = next(k for k in ("value", "magnitude", "std") if k in sc.noise)
-        val = sc.noise[amp]
-        if isinstance(val, tuple) and len(val) != measured:
-            raise (at / "noise" / amp).error(
-                f"has {len(val)} entries; expected one number or one per measured state ({measured}: the plant "
-                f"states{' and the compensator states' if sc.noise_on_compensator else ''})"
-            )
+        _check_noise_lengths(sc, at, measured)
     dist = None
     if sc.disturbance is not None:
         if len(sc.disturbance) != plant.m:
