@@ -21,7 +21,7 @@ def test_a_held_plan_runs_compiled_and_agrees_with_scipy(joint):
     plan = hf.straight_line([0.0], [0.5], 0.0, 2.0, hold=True)
     ctl = hf.TwoLevelController(lin, sf, plan)
     with warnings.catch_warnings():
-        warnings.simplefilter("error", hf.FallbackWarning)
+        warnings.simplefilter("error", hf.errors.FallbackWarning)
         fast = hf.simulate(plant, ctl, [0.0] * 4, (0.0, 5.0), rtol=1e-11, atol=1e-13)
     assert fast.method.startswith("compiled") and fast.status is hf.Status.OK
     ref = hf.simulate(plant, ctl, [0.0] * 4, (0.0, 5.0), method="DOP853", rtol=1e-11, atol=1e-13)
@@ -38,10 +38,10 @@ def test_a_fallback_warns_once_and_says_why(joint):
         warnings.simplefilter("default")
         for _ in range(3):
             res = hf.simulate(plant, ctl, [0.0] * 4, (0.0, 2.0), disturbance=lambda t: np.array([0.1 * np.sin(t)]))
-    fallbacks = [w for w in caught if issubclass(w.category, hf.FallbackWarning)]
+    fallbacks = [w for w in caught if issubclass(w.category, hf.errors.FallbackWarning)]
     assert len(fallbacks) == 1
     assert "time-varying (callable) disturbance" in str(fallbacks[0].message)
     assert res.method == "RK45"
     with warnings.catch_warnings():  # choosing scipy knowingly does not warn
-        warnings.simplefilter("error", hf.FallbackWarning)
+        warnings.simplefilter("error", hf.errors.FallbackWarning)
         hf.simulate(plant, ctl, [0.0] * 4, (0.0, 2.0), method="RK45", disturbance=lambda t: np.zeros(1))
