@@ -25,6 +25,21 @@ Execution (``executor=``):
 Every executor runs the same batches through the same code, so a sweep gives
 identical rows (the wall time aside) wherever it runs.
 
+A controller of your own
+------------------------
+``sweep(base, grid, controller=factory, ...)`` runs, instead of the
+scenario's hierarchy, the controller ``factory(built)`` returns for each
+design (``built``: its :class:`~hierflat.scenario.BuiltScenario`), any
+object following :mod:`hierflat.sim.protocol`.  Its runs go through
+:func:`hierflat.simulate` one at a time (not the compiled batch), on the
+plant's own states; their rows have the same columns, with ``bound`` NaN,
+``bound_held`` False and ``architecture`` the controller's class name.  The
+factory must be a function or class at the top level of a module, so that
+worker processes and Dask workers can import it (a lambda or closure is
+refused before anything runs); its qualified name is part of the run keys.
+On the command line: ``hierflat sweep FILE --controller package.module:function
+--allow-import``.
+
 Grid parameters
 ---------------
 ``decay``

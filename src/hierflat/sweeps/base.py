@@ -34,6 +34,9 @@ def _resolve_base(base, scenario: str | None, allow_import: bool = False):
     )
 
 
-def _base_fingerprint(base) -> str:
+def _base_fingerprint(base, controller: str | None = None) -> str:
+    """A hash of the base scenario (and of the qualified name of a sweep's ``controller=`` factory, if any)."""
     data = {"name": base.name, "scenario": base.to_dict()}
+    if controller is not None:  # rows of the hierarchies keep their keys; a user's controller has its own
+        data["controller"] = controller
     return hashlib.sha256(json.dumps(data, sort_keys=True, default=str).encode()).hexdigest()[:16]

@@ -145,6 +145,51 @@ def _oserror_message(exc: OSError, out) -> str:
     return f"{text} (not the sweep file {out}, which was left unchanged); fix that cause and run the same command again"
 
 
+def _controller_from_ref(ref: str | None, allow_import: bool):
+    """The factory ``--controller package.module:function`` names (None for None), behind ``--allow-import``.
+
+    As for ``model: "package.module:function"`` in a scenario file, nothing is imported without the opt-in,
+    and even with it never the standard library, builtins, common libraries, private names or hierflat.
+    """
+    import importlib
+    import inspect
+
+    from ..scenario.model_refs import _MODEL_REF_RE, LIBRARIES_REFUSED
+
+    if ref is None:
+        return None
+    if not _MODEL_REF_RE.match(ref):
+        raise ValueError(f"--controller {ref!r}: expected PACKAGE.MODULE:FUNCTION, e.g. mycontrollers:pid")
+    mod_name, fn_name = ref.split(":")
+    if not allow_import:
+        raise ValueError(
+            f"--controller {ref} imports and calls code of yours, which hierflat does only with the opt-in: add "
+            f"--allow-import (the same opt-in as model: 'package.module:function' in a scenario file)"
+        )
+    top = mod_name.split(".")[0]
+    if top == "builtins" or top in sys.builtin_module_names or top in sys.stdlib_module_names:
+        raise ValueError(f"--controller {ref}: refusing a module of Python's standard library; name a function "
+                         f"of your own module that returns a controller")  # fmt: skip
+    if top in LIBRARIES_REFUSED or top == "hierflat":
+        raise ValueError(f"--controller {ref}: refusing a function of the library {top!r}; name a function of "
+                         f"your own module that returns a controller")  # fmt: skip
+    private = [p for p in (*mod_name.split("."), fn_name) if p.startswith("_")]
+    if private:
+        raise ValueError(f"--controller {ref}: {private[0]!r} is private (starts with '_'); name a public function")
+    try:
+        module = importlib.import_module(mod_name)
+    except ImportError as exc:
+        raise ValueError(f"--controller {ref}: cannot import module {mod_name!r} ({type(exc).__name__}: {exc}); put "
+                         f"the folder that holds it on PYTHONPATH or install it") from None  # fmt: skip
+    fn = getattr(module, fn_name, None)
+    if not (inspect.isfunction(fn) or inspect.isclass(fn)):
+        what = "nothing" if fn is None else f"a {type(fn).__name__}"
+        raise ValueError(f"--controller {ref}: module {mod_name!r} has {what} named {fn_name!r}; name a function "
+                         f"(or class) that is called with each design's BuiltScenario and returns a "
+                         f"controller")  # fmt: skip
+    return fn
+
+
 def add_sweep_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the arguments of ``hierflat sweep`` to ``parser`` (see :func:`cli_sweep`)."""
     parser.add_argument("file", help="scenario file (YAML), or the name of a shipped one (e.g. paper_quadrotor)")
@@ -175,6 +220,11 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("--max-runs", type=int, default=MAX_RUNS, metavar="N",
                         help=f"refuse a sweep of more than N runs before building it (default {MAX_RUNS:,}); "
                              "split a larger one into several sweeps")  # fmt: skip
+    parser.add_argument("--controller", default=None, metavar="PACKAGE.MODULE:FUNCTION",
+                        help="run a controller of your own instead of the scenario's hierarchy: the function (or "
+                             "class) is called with each design's BuiltScenario and returns the controller; it "
+                             "imports and calls that code, so it needs --allow-import (the module must be "
+                             "importable: on PYTHONPATH or installed)")  # fmt: skip
     from ..scenario import add_allow_import_argument
 
     add_allow_import_argument(parser)
@@ -184,7 +234,13 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
 
 def cli_sweep(args: argparse.Namespace | Sequence[str] | None = None) -> int:
     """``hierflat sweep FILE [--scenario NAME] --grid KEY=VALUES ... [--samples N] [--out sweep.csv]
-    [--executor ...] [--scheduler tcp://...] [--retries N] [--repair] [--allow-import]``.
+    [--executor ...] [--scheduler tcp://...] [--retries N] [--repair] [--allow-import]
+    [--controller package.module:function]``.
+
+    ``--controller`` runs a controller of your own (see :func:`~hierflat.sweeps.sweep`'s ``controller=``);
+    it imports and calls the code it names, so it needs ``--allow-import``, the opt-in a scenario file's
+    ``model: "package.module:function"`` needs, with the same refusals (the standard library, builtins,
+    common libraries, private names; here also hierflat itself).
 
     Returns 0 when the sweep completed (failed runs are rows, not errors);
     2 for a bad grid, scenario or output file (the file is left unchanged);
@@ -219,18 +275,20 @@ def cli_sweep(args: argparse.Namespace | Sequence[str] | None = None) -> int:
         if args.grid_file:
             for k, v in _read_grid_file(args.grid_file).items():
                 grid.setdefault(k, []).extend(v if isinstance(v, list) else [v])
+        allow_import = getattr(args, "allow_import", False)
+        controller = _controller_from_ref(getattr(args, "controller", None), allow_import)
         res = sweep(args.file, grid or None, args.samples, out=args.out, scenario=args.scenario,
                     executor=args.executor, scheduler=args.scheduler, workers=args.workers,
                     progress=not args.quiet, seed=args.seed, chunk_size=args.chunk_size,
                     retries=getattr(args, "retries", DEFAULT_RETRIES), repair=getattr(args, "repair", False),
-                    allow_import=getattr(args, "allow_import", False), max_runs=max_runs)  # fmt: skip
+                    allow_import=allow_import, max_runs=max_runs, controller=controller)  # fmt: skip
     except KeyboardInterrupt as exc:
         msg = str(exc) if isinstance(exc, SweepInterrupted) else "sweep interrupted; run the same command to resume"
         print(f"hierflat sweep: {msg}", file=sys.stderr, flush=True)
         return 130
     except (SweepLockedError, SweepInfrastructureError, SweepSchedulerError) as exc:  # before OSError: the last is one
         return fail(str(exc), 1)
-    except (ValueError, ScenarioError) as exc:  # SweepFileError included: the file is unchanged
+    except (ValueError, TypeError, ScenarioError) as exc:  # SweepFileError included: the file is unchanged
         return fail(str(exc), 2)
     except yaml_error as exc:
         return fail(f"the grid file {args.grid_file} is not valid YAML ({exc}); fix the grid file", 2)

@@ -31,7 +31,8 @@ def _run_here(base, tasks, cache, write, retries: int, counts: dict, stopped) ->
         attempt = 1
         while True:
             try:
-                _run_group(base, t["design"], t["runs"], cache, threads=None, on_rows=write)
+                _run_group(base, t["design"], t["runs"], cache, threads=None, on_rows=write,
+                           controller=t.get("controller"))  # fmt: skip
                 break
             except _InfraFailure as exc:
                 if attempt > retries:

@@ -158,6 +158,7 @@ def expand_grid(
     *,
     seed: int = 0,
     max_runs: int | None = MAX_RUNS,
+    controller=None,
 ):
     """The runs of a sweep: ``[(run_key, params), ...]`` in a deterministic order, duplicates removed.
 
@@ -177,12 +178,18 @@ def expand_grid(
         Refuse a sweep of more runs than this (the product of the lists'
         lengths, or ``samples``) before building it; default
         :data:`MAX_RUNS`.  None: no limit.
+    controller : callable, optional
+        The sweep's ``controller=`` factory: its qualified name is part of
+        the run keys (the runs of a user's controller are not those of the
+        hierarchy).
 
     Raises
     ------
     ValueError
         A bad grid (the message names the parameter), or more runs than
         ``max_runs``.
+    TypeError
+        ``controller`` is not a module-level function or class.
 
     Examples
     --------
@@ -190,6 +197,9 @@ def expand_grid(
     >>> len(runs), runs[0][1]                                                            # doctest: +SKIP
     (4, {'decay': 1.0, 'noise_magnitude': 0.0})
     """
+    from .user import _factory_name
+
+    fp = _base_fingerprint(base, None if controller is None else _factory_name(controller))
     grid = {} if grid is None else grid
     if not isinstance(grid, Mapping):
         raise TypeError(f"grid must be a mapping of parameter name to a list of values, got {type(grid).__name__}")
@@ -203,7 +213,7 @@ def expand_grid(
         combos = [tuple(columns[p][i] for p in params) for i in range(int(samples))]
     else:
         combos = list(itertools.product(*(columns[p] for p in params))) if params else [()]
-    return _keyed(base, params, combos)
+    return _keyed(fp, params, combos)
 
 
 def _check_params(grid: Mapping[str, Any], base) -> None:
@@ -264,9 +274,9 @@ def _column(p: str, vals, base, samples, rng, max_runs) -> list:
     return checked
 
 
-def _keyed(base, params: list[str], combos) -> list[tuple[str, dict]]:
-    """``[(run_key, params), ...]`` of the combinations, in their order, each run once."""
-    fp = _base_fingerprint(base)
+def _keyed(fp: str, params: list[str], combos) -> list[tuple[str, dict]]:
+    """``[(run_key, params), ...]`` of the combinations, in their order, each run once (``fp``: the base's
+    fingerprint)."""
     out, seen = [], set()
     for combo in combos:
         prm = dict(zip(params, combo))

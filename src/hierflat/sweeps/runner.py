@@ -20,6 +20,7 @@ from .results import SweepResult
 from .rows import _cells, _columns
 from .runs import _noise_for
 from .store import _check_regular, _Sheet
+from .user import _check_method, _factory_name
 from .workers import _Recorder, _ship
 
 #: Pending runs up to which ``executor="auto"`` stays in this process.
@@ -46,6 +47,7 @@ def sweep(
     repair: bool = False,
     allow_import: bool = False,
     max_runs: int | None = MAX_RUNS,
+    controller=None,
 ) -> SweepResult:
     """Run a grid (or a random sample) of variations of a scenario; one CSV row per run.
 
@@ -100,6 +102,22 @@ def sweep(
         Refuse a sweep of more runs than this before building the grid
         (default :data:`MAX_RUNS`, one million); None: no limit.  Split a
         larger sweep into several (they may append to one file in turn).
+    controller : callable, optional
+        Run a controller of your own instead of the scenario's hierarchy:
+        ``controller(built)`` is called with the
+        :class:`~hierflat.scenario.BuiltScenario` of each design (its plant,
+        linearization, x0, t_span, ...) and returns a controller following
+        :mod:`hierflat.sim.protocol`; its runs go through
+        :func:`hierflat.simulate` on the plant's own states (the first
+        ``plant.n`` entries of the scenario's x0), one at a time, and their
+        rows have the same columns (``bound`` NaN, ``bound_held`` False,
+        ``architecture`` the controller's class name).  The controller is
+        made once per design and used for each of its runs, so it must keep
+        its run's state in its states ``c``.  It must be a function or class
+        defined at the top level of a module (worker processes and Dask
+        workers import it by name); a lambda or closure is refused before
+        anything runs.  Its qualified name is part of the run keys: a file
+        of the hierarchy's rows is not resumed as this controller's.
 
     Returns
     -------
@@ -108,8 +126,12 @@ def sweep(
     Raises
     ------
     ValueError
-        A bad grid (the message names the parameter), or more runs than
-        ``max_runs``.
+        A bad grid (the message names the parameter), more runs than
+        ``max_runs``, or a ``controller`` with a base scenario whose
+        ``solver.method`` is ``compiled``.
+    TypeError
+        ``controller`` is not a module-level function or class (a lambda, a
+        closure, a ``functools.partial``, ...).
     SweepFileError
         ``out`` is not a regular file (a device such as ``/dev/zero``, a
         FIFO; refused before reading it), not a file of this sweep, or has malformed rows (a
@@ -139,9 +161,12 @@ def sweep(
     """
     wall0 = time.perf_counter()
     _check_options(executor, scheduler, workers, chunk_size, retries)
+    cname = None if controller is None else _factory_name(controller)  # a lambda: refused before anything
     _check_max_runs(max_runs)
     base = _resolve_base(base, scenario, allow_import=allow_import)
-    runs = expand_grid(base, grid, samples, seed=seed, max_runs=max_runs)
+    if cname is not None:
+        _check_method(base, cname)
+    runs = expand_grid(base, grid, samples, seed=seed, max_runs=max_runs, controller=controller)
     params = list(grid or {})
     path = Path(out)
     _check_regular(path)  # before connecting anywhere: a device or FIFO is refused first
@@ -154,7 +179,7 @@ def sweep(
         sheet.open()
         try:
             return _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progress, chunk_size,
-                                 cache, wall0, retries, repair)  # fmt: skip
+                                 cache, wall0, retries, repair, controller)  # fmt: skip
         finally:
             sheet.close()
     finally:
@@ -182,10 +207,10 @@ def _check_options(executor, scheduler, workers, chunk_size, retries) -> None:
 
 
 def _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progress, chunk_size, cache, wall0,
-                  retries, repair):  # fmt: skip
+                  retries, repair, controller=None):  # fmt: skip
     """The body of :func:`sweep`, with the file locked."""
     path = sheet.path
-    fp = _base_fingerprint(base)
+    fp = _base_fingerprint(base, None if controller is None else _factory_name(controller))
     scanned = sheet.scan(params, fp, repair=repair)
     header = scanned.header
     # rows of an older hierflat that recorded an infrastructure failure as a result: run again
@@ -204,7 +229,9 @@ def _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progr
     built0 = base.build(used)
     inputs = tuple(built0.plant.input_names)
     states = tuple(built0.plant.state_names)
-    _check_offsets(params, base.name, list(built0.linearization.extended_system.state_names))
+    # a controller of the user's own reads the plant's own states; the hierarchies the extended ones
+    names = built0.plant.state_names if controller is not None else built0.linearization.extended_system.state_names
+    _check_offsets(params, base.name, list(names))
     _check_noises(pending, built0.simulate_kwargs["noise"])
     # the first write, once everything was checked
     sheet.start(_columns(params, inputs, states), drop=stale)
@@ -223,7 +250,7 @@ def _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progr
         return SweepInfrastructureError(path, skipped + counts["done"], len(runs), cause, attempts)
 
     nworkers = workers or os.cpu_count() or 1
-    tasks = _tasks(base, _groups(pending), _chunk_size(executor, chunk_size, len(pending), nworkers), fp)
+    tasks = _tasks(base, _groups(pending), _chunk_size(executor, chunk_size, len(pending), nworkers), fp, controller)
     try:
         if executor == "batch":
             _run_here(base, tasks, cache, write, retries, counts, stopped)
@@ -289,8 +316,9 @@ def _chunk_size(executor: str, chunk_size: int | None, pending: int, nworkers: i
     return chunk_size or max(8, min(256, math.ceil(pending / (4 * nworkers))))
 
 
-def _tasks(base, groups: Mapping[str, tuple[dict, list]], size: int, fp: str) -> list[dict]:
-    """The tasks of a sweep: one design and up to ``size`` of its runs each (data and designs added later)."""
+def _tasks(base, groups: Mapping[str, tuple[dict, list]], size: int, fp: str, controller=None) -> list[dict]:
+    """The tasks of a sweep: one design and up to ``size`` of its runs each (data and designs added later);
+    ``controller``: the factory of a controller of the user's own (pickled by reference for workers)."""
     return [
         {
             "name": base.name,
@@ -300,6 +328,7 @@ def _tasks(base, groups: Mapping[str, tuple[dict, list]], size: int, fp: str) ->
             "design": design,
             "runs": members[a : a + size],
             "cache_key": fp,
+            "controller": controller,
         }  # fmt: skip
         for design, members in groups.values()
         for a in range(0, len(members), size)

@@ -8,9 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from .failures import _describe, _InfraFailure, _is_infrastructure
 from .grid import _design_changes, _noise_kinds, _split
 from .rows import _error_row, _result_row
+from .user import _raise_if_infrastructure, _run_user
 
 
 def _noise_for(run: Mapping[str, Any], base_noise):
@@ -53,10 +53,20 @@ def _noise_for(run: Mapping[str, Any], base_noise):
     return cls.from_data(data)
 
 
-def _x0_for(run: Mapping[str, Any], built, names: Sequence[str] | None = None) -> np.ndarray:
-    """The start state of a run: the scenario's x0 with the run's offsets and perturbation."""
-    x0 = np.array(built.x0, dtype=float)
-    names = list(built.linearization.extended_system.state_names) if names is None else list(names)
+def _x0_for(
+    run: Mapping[str, Any], built, names: Sequence[str] | None = None, *, plant_only: bool = False
+) -> np.ndarray:
+    """The start state of a run: the scenario's x0 with the run's offsets and perturbation.
+
+    ``plant_only``: of the plant's own states (the first ``plant.n`` of the scenario's x0; a controller of the
+    user's own), else of the extended system (plant and compensator states).
+    """
+    if plant_only:
+        x0 = np.array(built.x0[: built.plant.n], dtype=float)
+        names = list(built.plant.state_names)
+    else:
+        x0 = np.array(built.x0, dtype=float)
+        names = list(built.linearization.extended_system.state_names) if names is None else list(names)
     if "x0" in run:
         v = np.asarray(run["x0"], dtype=float).ravel()
         if v.size != x0.size:
@@ -77,11 +87,13 @@ def _x0_for(run: Mapping[str, Any], built, names: Sequence[str] | None = None) -
 
 
 def _run_group(scenario, design: Mapping, runs: Sequence[tuple[str, dict]], cache: dict, threads: int | None,
-               on_rows=None) -> list[dict]:  # fmt: skip
+               on_rows=None, controller=None) -> list[dict]:  # fmt: skip
     """Build one design and run its runs (compiled batch when possible); one row dict per run.
 
-    A failure of the design, of a run's inputs or of a run is that run's row; a failure outside the runs
-    (see :func:`~hierflat.sweeps.failures._is_infrastructure`) raises ``_InfraFailure`` instead.
+    With ``controller`` (a factory of a controller of the user's own, see :mod:`~hierflat.sweeps.user`),
+    the runs are those of ``controller(built)``, one at a time through ``simulate``.  A failure of the
+    design, of a run's inputs or of a run is that run's row; a failure outside the runs (see
+    :func:`~hierflat.sweeps.failures._is_infrastructure`) raises ``_InfraFailure`` instead.
     """
     t0 = time.perf_counter()
     try:
@@ -92,25 +104,22 @@ def _run_group(scenario, design: Mapping, runs: Sequence[tuple[str, dict]], cach
         wall = (time.perf_counter() - t0) / max(len(runs), 1)
         rows = [_error_row(k, p, exc, wall) for k, p in runs]
     else:
-        rows, prepared = _prepare(built, runs)
-        done = _run_compiled(built, prepared, threads)
-        rows += _run_each(built, prepared) if done is None else done
+        rows, prepared = _prepare(built, runs, plant_only=controller is not None)
+        if controller is not None:
+            rows += _run_user(built, controller, prepared)
+        else:
+            done = _run_compiled(built, prepared, threads)
+            rows += _run_each(built, prepared) if done is None else done
     if on_rows is not None:
         on_rows(rows)
     return rows
 
 
-def _raise_if_infrastructure(exc: Exception) -> None:
-    """Raise ``_InfraFailure`` when ``exc`` is a failure outside the run (never a row)."""
-    if _is_infrastructure(exc):
-        raise _InfraFailure(_describe(exc)) from exc
-
-
-def _prepare(built, runs: Sequence[tuple[str, dict]]) -> tuple[list[dict], list[tuple]]:
+def _prepare(built, runs: Sequence[tuple[str, dict]], plant_only: bool = False) -> tuple[list[dict], list[tuple]]:
     """The start state and noise of each run: ``(error rows, [(key, params, x0, noise), ...])``.
 
     A run whose start state or noise cannot be made (e.g. an offset of a state the model lacks) gets an
-    error row instead.
+    error row instead.  ``plant_only``: start states of the plant's own states (see :func:`_x0_for`).
     """
     kw = built.simulate_kwargs
     names = built.linearization.extended_system.state_names
@@ -120,7 +129,8 @@ def _prepare(built, runs: Sequence[tuple[str, dict]]) -> tuple[list[dict], list[
         t1 = time.perf_counter()
         try:
             _, run = _split(p)
-            prepared.append((k, p, _x0_for(run, built, names), _noise_for(run, kw["noise"])))
+            x0 = _x0_for(run, built, names, plant_only=plant_only)
+            prepared.append((k, p, x0, _noise_for(run, kw["noise"])))
         except Exception as exc:
             _raise_if_infrastructure(exc)
             rows.append(_error_row(k, p, exc, time.perf_counter() - t1))

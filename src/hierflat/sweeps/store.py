@@ -167,7 +167,8 @@ def _scan(path: Path, raw: bytes, params: Sequence[str] | None = None, fingerpri
     if fingerprint is not None and foreign and not rows:
         raise SweepFileError(
             f"{path} holds a sweep of another base scenario: none of its {foreign} run keys matches this "
-            f"scenario with its parameters (the scenario or its file changed since). hierflat left it unchanged; "
+            f"scenario with its parameters (the scenario or its file changed since, or its rows were run with "
+            f"another controller: a sweep's controller= is part of its run keys). hierflat left it unchanged; "
             f"write to another file (out=... / -o) or delete it",
             path,
         )

@@ -38,7 +38,7 @@ def _run_task(task: Mapping[str, Any]) -> list[dict]:
             cache.update(pickle.loads(task["designs"]))
         except Exception:  # pragma: no cover - cannot be rebuilt here: derive it again
             cache.clear()
-    return _run_group(sc, task["design"], task["runs"], cache, threads=1)
+    return _run_group(sc, task["design"], task["runs"], cache, threads=1, controller=task.get("controller"))
 
 
 class _Recorder(MutableMapping):
