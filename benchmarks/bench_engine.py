@@ -84,41 +84,60 @@ def compile_times(repeats: int) -> None:
 
 
 def single_run(repeats: int) -> None:
+    for name in ("two_level", "three_level"):
+        _one_loop(name, repeats)
+
+
+def _one_loop(name: str, repeats: int) -> None:
     import control as ct
 
-    from hierflat.engine import kernels_for, run_single
     from hierflat.interop import closed_loop_iosystem
     from hierflat.scenario import load_scenarios
     from hierflat.simulation import simulate
 
-    b = load_scenarios("paper_quadrotor")["two_level"].build()
+    b = load_scenarios("paper_quadrotor")[name].build()
     plant, ctl, x0 = b.plant, b.controller, np.array(b.x0)
     T = np.linspace(0.0, 20.0, 2001)
     tol = dict(rtol=1e-8, atol=1e-10)
-    print("\n2. one 20 s run of the paper's two-level scenario (rtol 1e-8, atol 1e-10, 2001 output times)")
-    res = simulate(plant, ctl, x0, (0.0, 20.0), t_eval=T, **tol)
+    print(f"\n2. one 20 s run of the paper's {name.replace('_', '-')} loop (rtol 1e-8, atol 1e-10)")
     cl = closed_loop_iosystem(plant, ctl)
+    y0 = np.concatenate([x0, ctl.initial_state(x0)])
+    few = max(3, repeats // 10)
     t_pc, resp = median_time(
-        lambda: ct.input_output_response(cl, T, 0, x0, solve_ivp_method="RK45", solve_ivp_kwargs=tol),
-        max(3, repeats // 10),
+        lambda: ct.input_output_response(cl, T, 0, y0, solve_ivp_method="RK45", solve_ivp_kwargs=tol), few
     )
-    kern = kernels_for(ctl, plant)
-    prm = kern.parameters(ctl)
-    br, off = np.array([0.0, 20.0]), np.zeros((1, x0.size))
-    t_k, out = median_time(lambda: run_single(kern, prm, x0, br, off, T, 1e-8, 1e-10, np.inf, 1e6), repeats * 5)
-    t_sim, res = median_time(lambda: simulate(plant, ctl, x0, (0.0, 20.0), t_eval=T, **tol), repeats)
+    t_sp, sp_res = median_time(lambda: simulate(plant, ctl, x0, (0.0, 20.0), t_eval=T, method="RK45", **tol), few)
     ref = simulate(plant, ctl, x0, (0.0, 20.0), t_eval=T, method="DOP853", rtol=1e-12, atol=1e-13)
     x_pc = resp.states[: x0.size, -1]
-    x_k = out[4][-1]
-    print(f"   python-control input_output_response   : {t_pc * 1e3:9.2f} ms")
+    print(f"   python-control input_output_response (scipy RK45) : {t_pc * 1e3:9.2f} ms")
+    print(f"   hierflat.simulate(method='RK45') (scipy backend)  : {t_sp * 1e3:9.2f} ms")
+    for integ in ("tsit5", "dopri5"):
+        for nt in (2001, 2):
+            x_k = _one_engine(plant, ctl, x0, y0, integ, nt, repeats, t_pc)
+        print(
+            f"      final state vs python-control {np.max(np.abs(x_k - x_pc)):.1e}, vs the scipy backend "
+            f"{np.max(np.abs(x_k - sp_res.x[-1])):.1e}, vs DOP853 at 1e-12 {np.max(np.abs(x_k - ref.x[-1])):.1e}"
+        )
+
+
+def _one_engine(plant, ctl, x0, y0, integ: str, nt: int, repeats: int, t_pc: float) -> np.ndarray:
+    from hierflat.engine import kernels_for, run_single
+    from hierflat.simulation import simulate
+
+    kern = kernels_for(ctl, plant, integ)
+    prm = kern.parameters(ctl)
+    br, off, tt = np.array([0.0, 20.0]), np.zeros((1, x0.size)), np.linspace(0.0, 20.0, nt)
+    t_k, out = median_time(lambda: run_single(kern, prm, y0, br, off, tt, 1e-8, 1e-10, np.inf, 1e6), repeats * 5)
+    kw = dict(t_eval=nt, integrator=integ, rtol=1e-8, atol=1e-10)
+    t_sim, _ = median_time(lambda: simulate(plant, ctl, x0, (0.0, 20.0), **kw), repeats * 5)
+    nfev = out[2]
+    label = "2001 output times" if nt > 2 else "end state only"
     print(
-        f"   engine single-run kernel (prepared)     : {t_k * 1e3:9.3f} ms   {t_pc / t_k:7.0f} x faster "
-        f"({out[2]} rhs evaluations, {t_k / out[2] * 1e9:.0f} ns each incl. output)"
+        f"   {integ:6s} {label:17s}: simulate {t_sim * 1e3:6.3f} ms ({t_pc / t_sim:5.0f}x python-control), "
+        f"kernel {t_k * 1e3:6.3f} ms, outside the kernel {(t_sim - t_k) * 1e6:5.0f} us; {nfev} rhs "
+        f"evaluations, {t_k / nfev * 1e9:4.0f} ns each incl. step control" + (" and outputs" if nt > 2 else "")
     )
-    print(f"   hierflat.simulate (whole call)          : {t_sim * 1e3:9.3f} ms   {t_pc / t_sim:7.0f} x faster")
-    print(f"   final state |engine - python-control|   : {np.max(np.abs(x_k - x_pc)):.2e}")
-    print(f"   final state |simulate - python-control| : {np.max(np.abs(res.x[-1] - x_pc)):.2e}")
-    print(f"   final state |engine - DOP853 1e-12|     : {np.max(np.abs(x_k - ref.x[-1])):.2e}")
+    return out[4][-1][: x0.size]
 
 
 def batches(n_runs: int, repeats: int, n_check: int) -> None:

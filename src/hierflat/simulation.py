@@ -39,9 +39,9 @@ from .noise import noise_schedule
 from .sim.memo import memoize_on
 from .sim.protocol import check_controller, controller_name
 from .sim.run_inputs import check_hierarchy_inputs as _check_inputs
+from .sim.run_inputs import check_start_state, stop_message
 from .sim.run_inputs import output_times as _output_times
 from .sim.run_inputs import plan_values as _plan_values
-from .sim.run_inputs import stop_message
 from .sim.run_inputs import stretch as _stretch
 from .sim.run_inputs import time_span as _time_span
 from .sim.run_inputs import times_key as _times_key
@@ -644,6 +644,14 @@ def simulate(
             )
     integrator = DEFAULT_INTEGRATOR if integrator is None else integrator.lower()
     hierarchy = isinstance(controller, Hierarchy)
+    if hierarchy and noise is None and disturbance is None and method in ("auto", "compiled"):
+        prep = _prepared(controller, plant, t_span, t_eval, opts, integrator, memory_limit)
+        if prep is not None:  # the common case: all but the start state prepared once per controller and options
+            x0 = check_start_state(controller.linearization, x0, opts.divergence_limit)
+            c0 = np.asarray(controller.initial_state(x0), dtype=float).reshape(int(controller.n_states))
+            setup = _Setup(plant, prep.loop, controller, True, x0, c0, prep.t0, prep.tf, prep.times, prep.breaks,
+                           prep.offsets, None, None, None, *opts, wall0, prep.times_key, integrator)  # fmt: skip
+            return _simulate_compiled(setup, prep)
     if method == "compiled" and not hierarchy:
         raise ValueError(
             f"the compiled engine does not support a controller of the user's own ({type(controller).__name__}); "
@@ -1005,12 +1013,72 @@ def _stop_message(setup: _Setup, code: int, t: float, index: int = -1, value: fl
     )
 
 
-def _simulate_compiled(setup: _Setup) -> Result:
+@dataclass(frozen=True, eq=False)
+class _Prepared:
+    """What a noise- and disturbance-free compiled run needs besides its start state (memoized)."""
+
+    loop: PlantLoop
+    t0: float
+    tf: float
+    times: np.ndarray
+    times_key: str | None
+    breaks: np.ndarray
+    offsets: np.ndarray
+    kern: object
+    prm: np.ndarray
+    z0: np.ndarray
+    v_sup: float
+    gamma: float
+
+
+def _prepared(controller, plant, t_span, t_eval, opts, integrator: str, memory_limit) -> _Prepared | None:
+    """The run's preparation, memoized per controller and options (None: the compiled engine cannot run it).
+
+    Only for an evenly spaced output grid (``t_eval`` None or a count): an array of times is the user's
+    and may change between calls.  Everything is checked exactly as on the first call.
+    """
+    if not (t_eval is None or (isinstance(t_eval, (int, np.integer)) and not isinstance(t_eval, (bool, np.bool_)))):
+        return None
+    try:
+        span = (float(t_span[0]), float(t_span[1]))
+    except (TypeError, ValueError, IndexError):
+        return None
+    key = ("prepared", plant.fingerprint, span, t_eval, tuple(opts), integrator, memory_limit)
+
+    def make():
+        t0, tf = _time_span(span)
+        lin = controller.linearization
+        _check_inputs(controller, np.zeros(lin.n), span)  # (the horizon and the plan; the start state is per run)
+        if unsupported_reason(controller, None, tf) is not None:
+            return None
+        loop = PlantLoop.build(plant, lin)
+        times = _output_times(t_eval, t0, tf, _row_bytes(loop, controller), memory_limit)
+        breaks, offsets = noise_schedule(None, loop.n, t0, tf, np.zeros(loop.n, dtype=bool), memory_limit=memory_limit)
+        breaks, offsets = split_at_plan_end(breaks, offsets, controller.plan)
+        check_step_budget(float(np.max(np.diff(breaks))), opts.max_step, _stretch(breaks))
+        try:
+            kern = kernels_for(controller, plant, integrator)
+        except Exception as exc:  # numba could not compile: the general path warns and falls back
+            if type(exc).__module__.startswith("numba"):
+                return None
+            raise
+        tkey = _times_key(t_eval, times)
+        z0, v_sup = _plan_start(controller, t0, tf, times, tkey)
+        gamma = float(controller.simulation_function.gamma(v_sup))
+        prm = kern.parameters(controller)
+        return _Prepared(loop, t0, tf, times, tkey, breaks, offsets, kern, prm, z0, v_sup, gamma)
+
+    return memoize_on(controller.linearization, key, controller, make)
+
+
+def _simulate_compiled(setup: _Setup, prep: _Prepared | None = None) -> Result:
     """One run on the compiled engine; the :class:`Result` is views of what the kernel stored."""
     controller, plant, disturbance = setup.controller, setup.plant, setup.disturbance
-    kern = kernels_for(controller, plant, setup.integrator)
+    kern = prep.kern if prep is not None else kernels_for(controller, plant, setup.integrator)
     dconst = None if disturbance is None else np.asarray(disturbance, dtype=float)
-    if dconst is None:  # (the kernel only reads it)
+    if prep is not None:
+        prm = prep.prm
+    elif dconst is None:  # (the kernel only reads it)
         key = ("parameters", id(kern))
         prm = memoize_on(controller.linearization, key, controller, lambda: kern.parameters(controller))
     else:
@@ -1045,11 +1113,16 @@ def _simulate_compiled(setup: _Setup) -> Result:
         Wp += dconst
     fig = p + 2 * mabs  # the observation vector: y, eta, y_d, then the three figures (see hierflat.engine)
     sf = controller.simulation_function
-    z0, v_sup = _plan_start(controller, setup.t0, setup.tf, setup.times, setup.times_key)
+    if prep is not None:
+        z0, gamma = prep.z0, prep.gamma
+    else:
+        z0, v_sup = _plan_start(controller, setup.t0, setup.tf, setup.times, setup.times_key)
+        gamma = float(sf.gamma(v_sup))
     xi0 = controller.bound_start(setup.x0, setup.c0)
     on_reference = controller.n_states > 0 and controller.flat_reference(setup.c0[None, :]) is not None
     bounded = O[:, fig + 1] if on_reference else O[:, fig]
-    bound = float(sf.bound(z0, xi0, v_sup))
+    value = float(sf.value(z0, xi0))
+    bound = max(value, gamma)  # eq. (7)
     lab = controller.layout
     return Result(
         t=T,
@@ -1076,8 +1149,8 @@ def _simulate_compiled(setup: _Setup) -> Result:
         input_names=plant.input_names,
         noise=setup.noise.describe() if setup.noise is not None else "none",
         method=f"compiled ({INTEGRATOR_NAMES[setup.integrator]})",
-        bound_initial=float(sf.value(z0, xi0)),
-        bound_gamma=float(sf.gamma(v_sup)),
+        bound_initial=value,
+        bound_gamma=gamma,
         wall_time=time.perf_counter() - setup.wall0,
         rhs_evaluations=int(nfev),
         controller_states=C,

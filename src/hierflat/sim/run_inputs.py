@@ -20,6 +20,7 @@ from .memo import memoize_on
 __all__ = [
     "time_span",
     "check_hierarchy_inputs",
+    "check_start_state",
     "state_label",
     "output_times",
     "times_key",
@@ -54,7 +55,11 @@ def check_hierarchy_inputs(controller, x0, t_span, divergence_limit: float | Non
             f"the plan covers [{plan.t0:g}, {plan.tf:g}] but t_span is [{t0:g}, {tf:g}]; plan over the "
             f"whole run or shorten t_span"
         )
-    lin = controller.linearization
+    return check_start_state(controller.linearization, x0, divergence_limit), t0, tf
+
+
+def check_start_state(lin, x0, divergence_limit: float | None = None) -> np.ndarray:
+    """The start state of a hierarchy's run as a float array, refused with the reason (shape, NaN, limit)."""
     x0 = np.asarray(x0, dtype=float)
     if x0.ndim != 1:
         raise ValueError(
@@ -79,7 +84,7 @@ def check_hierarchy_inputs(controller, x0, t_span, divergence_limit: float | Non
             f"as diverged once a state leaves |x| < divergence_limit = {divergence_limit:g}; start inside the "
             f"limit or raise divergence_limit (at most 1e150)"
         )
-    return x0, t0, tf
+    return x0
 
 
 def state_label(lin, i: int) -> str:
