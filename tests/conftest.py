@@ -1,13 +1,36 @@
-"""Shared fixtures: the paper's quadrotor designs (built once per session)."""
+"""Shared fixtures: the paper's quadrotor designs (built once per session).
 
-import numpy as np
-import pytest
+The compiled-kernel cache is isolated per test session: a fresh private folder (removed at the end)
+is ``$HIERFLAT_CACHE_DIR`` for the session and every process it starts, so that no test reads kernels
+another run (or the user's own work) left behind.  ``HIERFLAT_TEST_CACHE_DIR`` names a folder to reuse
+instead (faster local reruns).
+"""
 
-from hierflat.abstraction import abstract
-from hierflat.linearization import feedback_linearize
-from hierflat.models import quadrotor
-from hierflat.simfunction import simulation_function
-from hierflat.systems import LinearSystem
+import os
+import shutil
+import tempfile
+
+_OWN_CACHE = None
+if os.environ.get("HIERFLAT_TEST_CACHE_DIR"):
+    os.environ["HIERFLAT_CACHE_DIR"] = os.environ["HIERFLAT_TEST_CACHE_DIR"]
+else:
+    _OWN_CACHE = tempfile.mkdtemp(prefix="hierflat-test-cache-")
+    os.environ["HIERFLAT_CACHE_DIR"] = _OWN_CACHE
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from hierflat.abstraction import abstract  # noqa: E402
+from hierflat.linearization import feedback_linearize  # noqa: E402
+from hierflat.models import quadrotor  # noqa: E402
+from hierflat.simfunction import simulation_function  # noqa: E402
+from hierflat.systems import LinearSystem  # noqa: E402
+
+
+def pytest_unconfigure(config):
+    if _OWN_CACHE is not None:
+        shutil.rmtree(_OWN_CACHE, ignore_errors=True)
+
 
 #: The paper's interface gains per 4-chain (Section IV-A and IV-B).
 KB_LAMBDA3 = 1e3 * np.array([-3.129, -1.678, -0.3294, -0.025])
