@@ -220,12 +220,12 @@ def test_held_plan_beyond_its_end_runs_compiled(quad_design, paper_sf3):
 def test_kernels_numba_cannot_compile_fall_back_with_a_warning(monkeypatch, quad_design, paper_sf3):
     import numba
 
-    import hierflat.simulation as simulation_module
+    import hierflat.sim.compiled_backend as compiled_backend
 
     def broken(*args, **kwargs):
         raise numba.core.errors.TypingError("cannot type this model")
 
-    monkeypatch.setattr(simulation_module, "kernels_for", broken)
+    monkeypatch.setattr(compiled_backend, "kernels_for", broken)
     ctl = TwoLevelController(quad_design, paper_sf3, straight_line([1, 2, 3], [5, 7, 8], 0.0, 1.0))
     with pytest.warns(RuntimeWarning, match="could not compile"):
         res = simulate(quadrotor.full_model(), ctl, quadrotor.PAPER_XE0, (0.0, 1.0), t_eval=11)

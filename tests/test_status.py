@@ -18,6 +18,7 @@ from hierflat.linearization import feedback_linearize
 from hierflat.models import catalog, quadrotor
 from hierflat.noise import ConstantBias, GaussianNoise, UniformNoise, noise_schedule
 from hierflat.planning import straight_line
+from hierflat.sim import compiled_backend, scipy_backend
 from hierflat.simfunction import simulation_function
 from hierflat.simulation import simulate
 from hierflat.status import ENGINE_CODES, Status, bound_held, check_solver_options
@@ -132,6 +133,7 @@ def test_too_many_steps_is_an_integrator_failure_not_divergence(uni, monkeypatch
     # 1.5e6 steps at max_step: refused up front by simulate; bypass that check to reach the engine's own
     # limit, which still guards runs whose tolerances (not max_step) force more than MAX_STEPS steps
     monkeypatch.setattr(simulation, "check_step_budget", lambda *a: None)
+    monkeypatch.setattr(compiled_backend, "check_step_budget", lambda *a: None)
     ctl = _ctl(uni, [6.0, 0.0])
     res = simulate(catalog.unicycle(), ctl, [0.0, 0.0, 0.0, 1.0], (0.0, 0.15), method="compiled", max_step=1e-7)
     assert res.status is Status.INTEGRATOR_FAILED and res.t_stop < 0.15
@@ -140,7 +142,7 @@ def test_too_many_steps_is_an_integrator_failure_not_divergence(uni, monkeypatch
 
 
 def test_scipy_step_limit_is_an_integrator_failure(uni, monkeypatch):
-    monkeypatch.setattr(simulation, "MAX_STEPS", 50)
+    monkeypatch.setattr(scipy_backend, "MAX_STEPS", 50)
     ctl = _ctl(uni, [6.0, 0.0])
     res = simulate(catalog.unicycle(), ctl, [0.0, 0.0, 0.0, 1.0], (0.0, 1.0), method="RK45", max_step=1e-3)
     assert res.status is Status.INTEGRATOR_FAILED and 0 < res.t_stop <= 0.05 + 1e-12

@@ -28,6 +28,7 @@ __all__ = [
     "plan_values",
     "v_sup",
     "stop_message",
+    "plan_start",
 ]
 
 
@@ -222,3 +223,14 @@ def stop_message(code: int, t: float, *, index: int, value: float, aux: float, n
         f"the closed loop; loosen the tolerances ({tol}), raise max_step (now {opts.max_step:g}) if it is "
         f"small, or lower the noise rate"
     )
+
+
+def plan_start(controller, t0: float, tf: float, times: np.ndarray, times_key=None) -> tuple[np.ndarray, float]:
+    """z(t0) and sup ‖v‖ of a run's plan (both memoized per plan)."""
+    z0 = memoize_on(
+        controller.linearization,
+        ("z0", float(t0)),
+        controller.plan,
+        lambda: np.asarray(controller.abstract_state(t0), dtype=float),
+    )
+    return z0, v_sup(controller, t0, tf, times, times_key)

@@ -1,0 +1,79 @@
+"""One run's checked inputs (:class:`RunSetup`), shared by the compiled and scipy backends, and what both say
+when a run stops or starts on the singular set."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import SingularityError
+from ..status import SolverOptions
+from ..systems import ControlAffineSystem
+from .plant_loop import PlantLoop
+from .run_inputs import stop_message
+
+__all__ = ["RunSetup", "run_stop_message", "start_check", "refuse_singular_start"]
+
+
+@dataclass(frozen=True, eq=False)
+class RunSetup:
+    """Everything one run needs, checked once by :func:`simulate` and shared by both engines."""
+
+    plant: ControlAffineSystem
+    loop: PlantLoop
+    controller: object
+    hierarchy: bool
+    x0: np.ndarray
+    c0: np.ndarray
+    t0: float
+    tf: float
+    times: np.ndarray
+    breaks: np.ndarray
+    offsets: np.ndarray
+    disturbance: object
+    dist: Callable | None
+    noise: object
+    rtol: float
+    atol: float
+    max_step: float
+    divergence_limit: float
+    wall0: float
+    times_key: str | None = None
+    integrator: str = "tsit5"
+
+
+def refuse_singular_start(exc: SingularityError):
+    raise SingularityError(
+        f"the start state is on the singular set of the design's input map: {exc}",
+        condition=exc.condition,
+        value=exc.value,
+    ) from None
+
+
+def start_check(controller, t0: float, xm0: np.ndarray, c0: np.ndarray) -> None:
+    """The controller's command at the start, to refuse a start on the singular set before integrating."""
+    try:
+        controller.output(t0, xm0, c0)
+    except SingularityError as exc:
+        refuse_singular_start(exc)
+
+
+def run_stop_message(setup: RunSetup, code: int, t: float, index: int = -1, value: float = math.nan,
+                  aux: float = math.nan) -> str:  # fmt: skip
+    """Why a run stopped (empty for ``ok``), worded once for both engines and batches."""
+    if code == 0:
+        return ""
+    return stop_message(
+        code,
+        t,
+        index=index,
+        value=value,
+        aux=aux,
+        names=tuple(setup.loop.extended.state_names),
+        opts=SolverOptions(setup.rtol, setup.atol, setup.max_step, setup.divergence_limit),
+        condition=setup.controller.linearization.singular_condition if setup.hierarchy else "",
+        t0=setup.t0,
+    )
