@@ -13,12 +13,13 @@ from scipy.optimize import brentq
 
 import hierflat.simulation as simulation
 from hierflat.controllers import TwoLevelController
-from hierflat.engine import RunSpec, _module_source, simulate_batch
+from hierflat.engine import RunSpec, simulate_batch
 from hierflat.linearization import feedback_linearize
 from hierflat.models import catalog, quadrotor
 from hierflat.noise import ConstantBias, GaussianNoise, UniformNoise, noise_schedule
 from hierflat.planning import straight_line
 from hierflat.sim import compiled_backend, scipy_backend
+from hierflat.sim.kernels import _module_source
 from hierflat.simfunction import simulation_function
 from hierflat.simulation import simulate
 from hierflat.status import ENGINE_CODES, Status, bound_held, check_solver_options

@@ -8,7 +8,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..engine import (
+from ..errors import SingularityError
+from ..noise import noise_schedule
+from ..status import ENGINE_CODES, bound_held, check_step_budget
+from .kernels import (
     INTEGRATOR_NAMES,
     STATS_INFO,
     SUPPORTED,
@@ -17,9 +20,6 @@ from ..engine import (
     split_at_plan_end,
     unsupported_reason,
 )
-from ..errors import SingularityError
-from ..noise import noise_schedule
-from ..status import ENGINE_CODES, bound_held, check_step_budget
 from .memo import memoize_on
 from .plant_loop import PlantLoop
 from .protocol import controller_name

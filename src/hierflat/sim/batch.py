@@ -1,0 +1,522 @@
+"""Many runs of one model in one compiled, parallel call.
+
+:func:`simulate_batch` runs them, :class:`RunSpec` describes one, :class:`BatchResult` holds their figures.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..status import ENGINE_CODES, MEMORY_LIMIT, Status, bound_held, check_memory
+from .kernels import (
+    DEFAULT_INTEGRATOR,
+    INTEGRATOR_NAMES,
+    S_LASTOUT,
+    S_LASTTRK,
+    S_MAXOUT,
+    S_MAXREF,
+    S_MAXTRK,
+    S_NSING,
+    S_PEAKS,
+    S_TLAST,
+    STATS_INFO,
+    SUPPORTED,
+    check_integrator,
+    kernels_for,
+    split_at_plan_end,
+    unsupported_reason,
+)
+from .run_inputs import check_hierarchy_inputs, output_times, stop_message, stretch, v_sup
+
+__all__ = ["RunSpec", "BatchResult", "simulate_batch"]
+
+
+@dataclass(frozen=True, eq=False)
+class RunSpec:
+    """One run of a batch: a controller, a start state and what disturbs it.
+
+    Parameters
+    ----------
+    controller : TwoLevelController or ThreeLevelController
+        All runs of a batch must share one model structure (the same design
+        linearization, plant and abstracted outputs); gains, λ, plan and
+        architecture may differ.
+    x0 : array_like
+        Extended start state (plant states, then compensator states).
+    noise : ConstantBias, UniformNoise, GaussianNoise or None
+    disturbance : array (m,) or None
+        Constant input disturbance.
+
+    Examples
+    --------
+    >>> runs = [RunSpec(ctl, x0, noise=ConstantBias(a)) for a in (0.0, 0.1)]   # doctest: +SKIP
+    """
+
+    controller: object
+    x0: object
+    noise: object = None
+    disturbance: object = None
+
+
+def _ro(a):
+    arr = np.array(a)
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class BatchResult:
+    """Outcome of :func:`simulate_batch`: one entry per run, in the order given.
+
+    The figures of merit are those of :class:`~hierflat.simulation.Result`,
+    evaluated inside the compiled kernel at the same output times (default
+    100 per unit time): ``max_output_error[i]`` equals
+    ``simulate(...).max_output_error`` of run ``i``, and so on.  Arrays are
+    read-only; NaN where a quantity does not apply (three-level errors of a
+    two-level run) or where a run stopped before its first output.
+
+    Attributes
+    ----------
+    status : tuple of Status
+    message : tuple of str
+    t_stop : (R,) ndarray
+        Time the integration reached.
+    t_final : (R,) ndarray
+        The last output time reached (``Result.t[-1]``).
+    x_final : (R, n) ndarray
+        Extended plant state at ``t_final`` (``Result.x[-1]``).
+    xi_d_final : (R, n_abs) ndarray
+        ξ_d at ``t_final`` (three-level; NaN otherwise).
+    max_output_error, final_output_error : (R,) ndarray
+        ‖y − η‖ over the abstracted outputs.
+    max_reference_error, max_tracking_error, final_tracking_error : (R,) ndarray
+        Three-level: ‖y_d − η‖ and ‖y − y_d‖.
+    bound : (R,) ndarray
+        Bound (7) of each run, as computed by :func:`~hierflat.simulation.simulate`.
+    bound_held : (R,) bool ndarray
+        As ``Result.bound_held`` (the one rule, :func:`hierflat.status.bound_held`):
+        True only for a run that finished (status ``ok``) with the bounded error
+        below the bound at every output time.
+    peak_inputs : (R, m) ndarray
+        max |w_j| of the inputs reaching the plant, over the output times.
+    peak_states : (R, n) ndarray
+        max |x_i| of the extended plant state, over the output times.
+    singular_outputs : (R,) ndarray of int
+        Output times at which the input map was singular (commands NaN there).
+    rhs_evaluations : (R,) ndarray of int
+    architecture : tuple of str
+    state_names, input_names : tuple of str
+    method : str
+    wall_time : float
+        Seconds for the whole call (preparation included).
+    integration_time : float
+        Seconds spent in the compiled kernels.
+    bound_initial, bound_gamma : (R,) ndarray
+        The two terms of bound (7): V(z0, ξ0) and γ(‖v‖∞) (as in ``Result``).
+    """
+
+    status: tuple
+    message: tuple
+    t_stop: np.ndarray
+    t_final: np.ndarray
+    x_final: np.ndarray
+    xi_d_final: np.ndarray
+    max_output_error: np.ndarray
+    final_output_error: np.ndarray
+    max_reference_error: np.ndarray
+    max_tracking_error: np.ndarray
+    final_tracking_error: np.ndarray
+    bound: np.ndarray
+    bound_held: np.ndarray
+    peak_inputs: np.ndarray
+    peak_states: np.ndarray
+    singular_outputs: np.ndarray
+    rhs_evaluations: np.ndarray
+    architecture: tuple
+    state_names: tuple
+    input_names: tuple
+    method: str
+    wall_time: float = 0.0
+    integration_time: float = 0.0
+    bound_initial: np.ndarray | None = None
+    bound_gamma: np.ndarray | None = None
+
+    def __post_init__(self):
+        for k in ("t_stop", "t_final", "x_final", "xi_d_final", "max_output_error", "final_output_error",
+                  "max_reference_error", "max_tracking_error", "final_tracking_error", "bound", "bound_held",
+                  "peak_inputs", "peak_states", "singular_outputs", "rhs_evaluations"):  # fmt: skip
+            object.__setattr__(self, k, _ro(getattr(self, k)))
+        for k in ("bound_initial", "bound_gamma"):
+            v = getattr(self, k)
+            object.__setattr__(self, k, _ro(np.full(len(self.status), np.nan) if v is None else np.asarray(v, float)))
+
+    def __len__(self) -> int:
+        return len(self.status)
+
+    @property
+    def ok(self) -> np.ndarray:
+        """True for the runs that reached the end of t_span."""
+        return np.array([s is Status.OK for s in self.status], dtype=bool)
+
+    def to_pandas(self):
+        """A ``pandas.DataFrame`` with one row per run."""
+        import pandas as pd
+
+        cols = {
+            "status": [s.value for s in self.status],
+            "message": list(self.message),
+            "architecture": list(self.architecture),
+            "t_stop": self.t_stop,
+            "max_output_error": self.max_output_error,
+            "final_output_error": self.final_output_error,
+            "max_reference_error": self.max_reference_error,
+            "max_tracking_error": self.max_tracking_error,
+            "bound": self.bound,
+            "bound_held": self.bound_held,
+            "bound_initial": self.bound_initial,
+            "bound_gamma": self.bound_gamma,
+            "rhs_evaluations": self.rhs_evaluations,
+        }
+        for j, nm in enumerate(self.input_names):
+            cols[f"peak_{nm}"] = self.peak_inputs[:, j]
+        for i, nm in enumerate(self.state_names):
+            cols[f"peak_abs_{nm}"] = self.peak_states[:, i]
+        return pd.DataFrame(cols)
+
+
+def _output_times(t_eval, t0: float, tf: float, memory_limit: float | None = None) -> np.ndarray:
+    return output_times(t_eval, t0, tf, 8.0, memory_limit)
+
+
+def simulate_batch(
+    plant,
+    runs: Sequence[RunSpec],
+    t_span: tuple[float, float],
+    *,
+    t_eval=None,
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+    noise_on_compensator: bool = False,
+    divergence_limit: float = 1e6,
+    max_step: float | None = math.inf,
+    threads: int | None = None,
+    chunk_size: int | None = None,
+    memory_limit: float = MEMORY_LIMIT,
+    integrator: str = DEFAULT_INTEGRATOR,
+) -> BatchResult:
+    """Integrate many runs of one model structure in one compiled, parallel call.
+
+    Every run is integrated by the same Dormand–Prince 5(4) as
+    :func:`~hierflat.simulation.simulate` (method ``"compiled"``), so run
+    ``i`` gives the numbers ``simulate(plant, runs[i].controller, runs[i].x0,
+    t_span, noise=..., ...)`` gives, without the trajectories: errors, bound
+    (7), peaks and status are evaluated inside the kernel at the output times.
+
+    Parameters
+    ----------
+    plant : ControlAffineSystem
+        The true plant, shared by all runs.
+    runs : sequence of RunSpec
+        The runs; their controllers must share one design linearization and
+        layout (see :func:`structure_key`).  Gains, λ, plan, architecture,
+        start state, noise and disturbance may differ.
+    t_span : (t0, tf)
+    t_eval : int or array, optional
+        Output times at which errors and peaks are evaluated (as for
+        :func:`~hierflat.simulation.simulate`; default 100 per unit time).
+    rtol, atol, noise_on_compensator, divergence_limit, max_step
+        As for :func:`~hierflat.simulation.simulate` (checked the same way,
+        :func:`hierflat.status.check_solver_options`).
+    threads : int, optional
+        Number of threads (default: numba's, usually all cores).
+    integrator : str
+        The Runge–Kutta pair, one of :data:`COMPILED_INTEGRATORS` (as for
+        :func:`~hierflat.simulation.simulate`).
+    chunk_size : int, optional
+        Runs per kernel call (default: sized so the noise offsets of a chunk
+        take at most about 32 MB).
+    memory_limit : float
+        Bytes the noise schedules of all runs together may take (default
+        :data:`hierflat.status.MEMORY_LIMIT`, 2 GiB); more is refused with the
+        number needed.
+
+    Returns
+    -------
+    BatchResult
+        Statuses as for :func:`~hierflat.simulation.simulate`:
+        :class:`hierflat.status.Status`.
+
+    Raises
+    ------
+    ValueError
+        Runs of different structures, a scenario the compiled engine does not
+        support (see :data:`SUPPORTED`), bad dimensions, bad solver options, or
+        noise schedules above ``memory_limit``.
+
+    Examples
+    --------
+    >>> from hierflat.noise import ConstantBias
+    >>> runs = [RunSpec(ctl, x0, noise=ConstantBias(a)) for a in np.linspace(0, 0.5, 100)]  # doctest: +SKIP
+    >>> out = simulate_batch(plant, runs, (0.0, 20.0))                                       # doctest: +SKIP
+    >>> out.max_output_error.shape                                                             # doctest: +SKIP
+    (100,)
+    """
+    wall0 = time.perf_counter()
+    from ..noise import noise_schedule, schedule_bytes
+    from ..status import SolverOptions, check_solver_options, check_step_budget
+
+    runs = list(runs)
+    if not runs:
+        raise ValueError("runs is empty; give at least one RunSpec")
+    for i, r in enumerate(runs):
+        if not isinstance(r, RunSpec):
+            raise TypeError(
+                f"runs[{i}] must be a RunSpec(controller, x0, noise=None, disturbance=None), got {type(r).__name__}"
+            )
+    opts = check_solver_options(rtol, atol, max_step, divergence_limit)
+    first = runs[0].controller
+    lin = first.linearization
+    x0s, t0, tf = [], None, None
+    skey = None
+    for i, r in enumerate(runs):
+        try:
+            x0, t0, tf = check_hierarchy_inputs(r.controller, r.x0, t_span, opts.divergence_limit)
+        except ValueError as exc:
+            raise ValueError(f"runs[{i}]: {exc}") from None
+        x0s.append(x0)
+        reason = unsupported_reason(r.controller, r.disturbance, tf)
+        if reason is not None:
+            raise ValueError(f"runs[{i}]: the compiled engine does not support {reason} (it handles {SUPPORTED})")
+        ab = r.controller.simulation_function.abstraction
+        key = (id(r.controller.linearization), plant.fingerprint, ab.p)
+        skey = key if skey is None else skey
+        if key != skey:
+            raise ValueError(
+                f"runs[{i}] has a different model structure (design linearization, plant or abstraction) from "
+                f"runs[0]; split the runs into batches of one model (hierflat.sweeps does)"
+            )
+    # runs whose laws differ in structure (architecture, zero patterns) run on their own kernels
+    check_integrator(integrator)
+    kern_of = [kernels_for(r.controller, plant, integrator) for r in runs]
+    lay = kern_of[0].sizes
+    n = lin.n
+    times = _output_times(t_eval, t0, tf, memory_limit)
+    need = sum(schedule_bytes(r.noise, n, t0, tf) for r in runs)
+    check_memory(
+        need,
+        f"the noise schedules of {len(runs)} runs over [{t0:g}, {tf:g}]",
+        "lower the noise rate, shorten t_span or split the runs into smaller batches",
+        memory_limit,
+    )
+    mask = np.ones(n, dtype=bool)
+    if not noise_on_compensator:
+        mask[plant.n :] = False
+    R = len(runs)
+
+    # per controller: parameters, z0, sup ||v|| (shared by the runs of one controller)
+    per_ctl: dict[int, tuple] = {}
+
+    def ctl_info(ctl, kern):
+        hit = per_ctl.get(id(ctl))
+        if hit is None:
+            prm = kern.parameters(ctl, None)
+            hit = (ctl, prm, np.asarray(ctl.abstract_state(t0), dtype=float), v_sup(ctl, t0, tf, times))
+            per_ctl[id(ctl)] = hit
+        return hit
+
+    nabs = max(k.sizes.nabs for k in kern_of)
+    NS = np.empty(R, dtype=np.int64)
+    bounds = np.empty(R)
+    b_init = np.empty(R)
+    b_gamma = np.empty(R)
+    arch = []
+    on_reference = []  # runs whose bound (7) covers a flat reference system (y_d), not the plant's output
+    status = [None] * R
+    message = [""] * R
+    sched = []
+    prms = []
+    y0s = []
+    for i, r in enumerate(runs):
+        ctl = r.controller
+        arch.append(ctl.architecture)
+        _, prm0, z0, v_inf = ctl_info(ctl, kern_of[i])
+        prm = prm0
+        if r.disturbance is not None:
+            prm = prm0.copy()
+            d = np.asarray(r.disturbance, dtype=float).ravel()
+            if d.shape != (lay.m,) or not np.all(np.isfinite(d)):
+                raise ValueError(f"runs[{i}]: disturbance must be {lay.m} finite numbers (one per plant input)")
+            prm[lay.prm["DIST"] : lay.prm["DIST"] + lay.m] = d
+        try:
+            breaks, offsets = noise_schedule(r.noise, n, t0, tf, mask, memory_limit=memory_limit)
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"runs[{i}]: {exc}") from None
+        breaks, offsets = split_at_plan_end(breaks, offsets, ctl.plan)
+        try:
+            check_step_budget(float(np.max(np.diff(breaks))), opts.max_step, stretch(breaks))
+        except ValueError as exc:
+            raise ValueError(f"runs[{i}]: {exc}") from None
+        x0 = x0s[i]
+        sf = ctl.simulation_function
+        c0 = np.asarray(ctl.initial_state(x0 + offsets[0]), dtype=float)
+        y0 = np.concatenate([x0, c0])
+        xi0 = ctl.bound_start(x0, c0)
+        on_reference.append(ctl.flat_reference(c0[None, :]) is not None)
+        bounds[i] = sf.bound(z0, xi0, v_inf)
+        b_init[i] = sf.value(z0, xi0)
+        b_gamma[i] = sf.gamma(v_inf)
+        NS[i] = y0.size
+        sched.append((breaks, offsets))
+        prms.append(prm)
+        y0s.append(y0)
+
+    nsmax = n + nabs
+    nst = lay.nstats
+    CODE = np.zeros(R, dtype=np.int64)
+    TSTOP = np.zeros(R)
+    NOUT = np.zeros(R, dtype=np.int64)
+    NFEV = np.zeros(R, dtype=np.int64)
+    ST = np.zeros((R, nst))
+    XL = np.full((R, nsmax), np.nan)
+    kmax_all = max(b.size - 1 for b, _ in sched)
+    if chunk_size is None:
+        chunk_size = max(8, int(32e6 // (8 * max(kmax_all, 1) * n)))
+    chunk_size = max(1, int(chunk_size))
+    t_int = 0.0
+    groups: dict[int, list[int]] = {}
+    for i, k in enumerate(kern_of):
+        groups.setdefault(id(k), []).append(i)
+    import numba
+
+    old_threads = numba.get_num_threads()
+    if threads is not None:
+        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+    try:
+        for members, a in ((g, a) for g in groups.values() for a in range(0, len(g), chunk_size)):
+            idx = members[a : a + chunk_size]
+            kern = kern_of[idx[0]]
+            nprm = max(prms[i].size for i in idx)
+            c = len(idx)
+            kmax = max(sched[i][0].size - 1 for i in idx)
+            Y0 = np.zeros((c, kern.sizes.n + kern.sizes.nabs))
+            BRK = np.empty((c, kmax + 1))
+            NSEG = np.empty(c, dtype=np.int64)
+            OFFS = np.zeros((c, kmax, n))
+            PRM = np.zeros((c, nprm))
+            for k, i in enumerate(idx):
+                br, off = sched[i]
+                BRK[k, : br.size] = br
+                BRK[k, br.size :] = br[-1]
+                NSEG[k] = br.size - 1
+                OFFS[k, : off.shape[0]] = off
+                Y0[k, : y0s[i].size] = y0s[i]
+                PRM[k, : prms[i].size] = prms[i]
+            sl = np.asarray(idx)
+            CODE_c, TSTOP_c, NOUT_c, NFEV_c = CODE[sl], TSTOP[sl], NOUT[sl], NFEV[sl]
+            ST_c, XL_c = ST[sl], np.full((c, kern.sizes.n + kern.sizes.nabs), np.nan)
+            ti = time.perf_counter()
+            with numba.parallel_chunksize(1):
+                kern.module.integrate_batch(
+                    NS[sl].copy(),
+                    Y0,
+                    BRK,
+                    NSEG,
+                    OFFS,
+                    np.ascontiguousarray(times, dtype=float),
+                    opts.rtol,
+                    opts.atol,
+                    float(min(opts.max_step, 1e300)),
+                    opts.divergence_limit,
+                    PRM,
+                    CODE_c,
+                    TSTOP_c,
+                    NOUT_c,
+                    NFEV_c,
+                    ST_c,
+                    XL_c,
+                )
+            t_int += time.perf_counter() - ti
+            CODE[sl], TSTOP[sl], NOUT[sl], NFEV[sl], ST[sl] = CODE_c, TSTOP_c, NOUT_c, NFEV_c, ST_c
+            XL[sl, : XL_c.shape[1]] = XL_c
+    finally:
+        if threads is not None:
+            numba.set_num_threads(old_threads)
+
+    m = lay.m
+    none = NOUT == 0
+    three_mask = np.array(on_reference, dtype=bool)
+    nan = np.nan
+    max_out = np.where(none, nan, ST[:, S_MAXOUT])
+    fin_out = np.where(none, nan, ST[:, S_LASTOUT])
+    max_ref = np.where(none | ~three_mask, nan, ST[:, S_MAXREF])
+    max_trk = np.where(none | ~three_mask, nan, ST[:, S_MAXTRK])
+    fin_trk = np.where(none | ~three_mask, nan, ST[:, S_LASTTRK])
+    bounded = np.where(three_mask, ST[:, S_MAXREF], ST[:, S_MAXOUT])
+    peak_w = np.where(none[:, None], nan, ST[:, S_PEAKS : S_PEAKS + m])
+    peak_x = np.where(none[:, None], nan, ST[:, S_PEAKS + m : S_PEAKS + m + n])
+    ext = _names(plant, lin)
+    so = SolverOptions(*opts)
+    for i in range(R):
+        code = int(CODE[i])
+        status[i] = ENGINE_CODES[code][0]
+        if code:
+            message[i] = stop_message(
+                code,
+                float(TSTOP[i]),
+                index=int(ST[i, STATS_INFO]),
+                value=float(ST[i, STATS_INFO + 1]),
+                aux=float(ST[i, STATS_INFO + 2]),
+                names=ext[0],
+                opts=so,
+                condition=lin.singular_condition,
+                t0=t0,
+            )
+    held = bound_held(status, np.where(none, nan, bounded), bounds)
+    xi_d = np.full((R, nabs), nan)
+    if np.any(three_mask):
+        xi_d[three_mask] = XL[three_mask, n : n + nabs]
+    xi_d[none] = nan
+    x_fin = XL[:, :n].copy()
+    x_fin[none] = nan
+    return BatchResult(
+        status=tuple(status),
+        message=tuple(message),
+        t_stop=TSTOP,
+        t_final=np.where(none, nan, ST[:, S_TLAST]),
+        x_final=x_fin,
+        xi_d_final=xi_d,
+        max_output_error=max_out,
+        final_output_error=fin_out,
+        max_reference_error=max_ref,
+        max_tracking_error=max_trk,
+        final_tracking_error=fin_trk,
+        bound=bounds,
+        bound_held=held,
+        peak_inputs=peak_w,
+        peak_states=peak_x,
+        singular_outputs=ST[:, S_NSING].astype(np.int64),
+        rhs_evaluations=NFEV,
+        architecture=tuple(arch),
+        state_names=ext[0],
+        input_names=ext[1],
+        method=f"compiled ({INTEGRATOR_NAMES[integrator.lower()]}, batch)",
+        wall_time=time.perf_counter() - wall0,
+        integration_time=t_int,
+        bound_initial=b_init,
+        bound_gamma=b_gamma,
+    )
+
+
+def _names(plant, lin) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(extended state names, plant input names) of a structure (memoized with the kernels)."""
+    key = ("names", plant.fingerprint)
+    hit = lin._engine_memo.get(key)
+    if hit is None:
+        hit = (tuple(plant.state_names) + tuple(lin.compensator_states), tuple(plant.input_names))
+        lin._engine_memo[key] = hit
+    return hit

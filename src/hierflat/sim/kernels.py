@@ -1,0 +1,809 @@
+"""The compiled closed loop's kernels: generated from the design and the law's description, compiled once.
+
+For a (design linearization, plant, law structure, integrator) this module generates one Python module:
+the model's kernels (:mod:`hierflat.codegen`, with the models' parameter values as run-time data), the
+law (:mod:`hierflat.sim.emit_numba`, from the hierarchy's :class:`~hierflat.sim.description.LawDescription`),
+the Runge–Kutta pair (:mod:`hierflat.sim.emit_integrator`, from a :class:`~hierflat.sim.tableau.ButcherTableau`)
+and the run loop of ``_LOOP`` below (segments of sampled noise, step control, singular-set crossings,
+figures of merit at the output times).  The module is compiled with numba through the verified cache
+(:mod:`hierflat._cache`).  :func:`kernels_for` returns it with the layout of its run buffer.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..codegen import kernel_source
+from ..controllers import ThreeLevelController, TwoLevelController
+from ..status import ENGINE_CODES, MAX_STEPS
+from .memo import memoize_on
+
+__all__ = [
+    "ClosedLoopKernels",
+    "kernels_for",
+    "structure_key",
+    "cache_dir",
+    "plan_polynomial",
+    "run_single",
+    "unsupported_reason",
+    "check_integrator",
+    "split_at_plan_end",
+    "model_parameters",
+    "SUPPORTED",
+    "STATUS_CODES",
+    "COMPILED_INTEGRATORS",
+    "DEFAULT_INTEGRATOR",
+    "INTEGRATOR_NAMES",
+    "STATS_INFO",
+]
+
+
+SUPPORTED = (
+    "polynomial plans (straight line, polynomial, constrained; held after their end with hold=True), constant "
+    "auxiliary references, constant disturbances"
+)
+
+#: Integrator status codes and their meaning, as ``"status: what happened"`` (from the one table,
+#: :data:`hierflat.status.ENGINE_CODES`).
+STATUS_CODES = {code: (f"{st.value}: {what}" if what else st.value) for code, (st, what) in ENGINE_CODES.items()}
+
+
+# indices of the per-run statistics vector written by the kernels
+S_MAXOUT, S_LASTOUT, S_MAXREF, S_LASTREF, S_MAXTRK, S_LASTTRK, S_NSING, S_TLAST = range(8)
+STATS_INFO = 8  # (index of the state that diverged, its value, step size at underflow or step count)
+S_PEAKS = 11
+
+
+def cache_dir() -> Path:
+    """Folder of the compiled-kernel cache: ``$HIERFLAT_CACHE_DIR/kernels`` (default ``~/.cache/hierflat/kernels``).
+
+    What is checked before anything in it is used is described in :mod:`hierflat._cache`.
+    """
+    from .._cache import cache_dir as _cache_dir
+
+    return _cache_dir()
+
+
+_LOOP = r"""
+# Everything a run touches in its hot loop lives in one private float64 buffer B (work areas at the
+# B_* offsets, then the run's parameter vector at P_*), and the kernels take B plus integer offsets:
+# no arrays are passed between functions in the hot path, so no reference counts are touched there
+# and parallel runs share no cache lines.
+
+@njit(cache=True, error_model="numpy")
+def _plan(t, B):
+    # z and dz/dt of the polynomial plan at t (centred basis sigma = (t - centre) / half-width); after
+    # P_TEND (the end of a plan built with hold=True; +inf otherwise) z(t_end) is held with dz/dt = 0
+    nc = int(B[P_NC])
+    hw = B[P_HW]
+    held = t > B[P_TEND]
+    sig = ((B[P_TEND] if held else t) - B[P_TC]) / hw
+    for j in range(PZ):
+        base = P_COEF + j * nc
+        acc = 0.0
+        dacc = 0.0
+        for k in range(nc - 1, -1, -1):
+            c = B[base + k]
+            acc = acc * sig + c
+            if k > 0:
+                dacc = dacc * sig + k * c
+        B[W_Z + j] = acc
+        B[W_ZD + j] = 0.0 if held else dacc / hw
+
+
+# --- the law (generated) ---
+
+@njit(cache=True, error_model="numpy")
+def _norm(B, e0, a0, b0, rtol, atol, ns):
+    acc = 0.0
+    for i in range(ns):
+        sc_ = atol + rtol * max(abs(B[a0 + i]), abs(B[b0 + i]))
+        q = B[e0 + i] / sc_
+        acc += q * q
+    return math.sqrt(acc / ns)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, TT, O, XI, sing):
+    # observe the state at B[src:] at output time tq (with the offset of its noise segment) and
+    # store it; returns the segment index in force at tq
+    while oseg + 1 < nseg and breaks[oseg + 1] <= tq:
+        oseg += 1
+    noisy = False
+    for i in range(N):
+        B[B_OFFO + i] = offsets[oseg, i]
+        if offsets[oseg, i] != 0.0:
+            noisy = True
+    code = _observe(tq, B, src, ns, sing)
+    if store:
+        TT[nout] = tq
+        for i in range(ns):
+            Y[nout, i] = B[src + i]
+        for j in range(M):
+            W[nout, j] = np.nan if code else B[W_WEXT + j]
+        for j in range(MABS):
+            UV[nout, j] = np.nan if code else B[W_UV + j]
+        for j in range(NOBS):
+            O[nout, j] = B[B_OBS + j]
+        if noisy:  # xi = T(x) of the true state (the law saw the measured one)
+            design_Tin(B, src, P_DESIGN, B_DV2)
+            for i in range(N):
+                XI[nout, i] = B[B_DV2 + i]
+        else:
+            for i in range(N):
+                XI[nout, i] = B[B_DV + i]
+    return oseg
+
+
+@njit(cache=True, error_model="numpy")
+def _det_at(B, s0):
+    # det D of the design's input map at the measured state B[s0:] + B[B_OFF:]
+    for i in range(N):
+        B[B_XM + i] = B[s0 + i] + B[B_OFF + i]
+    design_Tin(B, B_XM, P_DESIGN, B_DV)
+    return B[B_DV + N]
+
+
+@njit(cache=True, error_model="numpy")
+def _crossing(B, t, h, ns, g0, g1):
+    # the singular-set crossing inside the accepted step (t, t + h), where det D changed sign from g0
+    # (at t) to g1 (at t + h): Illinois (modified regula falsi) on det D along the dense output, to
+    # a bracket of a few ulps of t.  Returns th in [0, 1]: the end of the final bracket on the
+    # side of g0, so the kept trajectory never passes the crossing.
+    a = 0.0
+    b = 1.0
+    ga = g0
+    gb = g1
+    side = 0
+    tol = 4.0 * 2.220446049250313e-16 * max(1.0, abs(t) + h) / h
+    for _ in range(200):
+        if b - a <= tol:
+            break
+        c = b - gb * (b - a) / (gb - ga) if gb != ga else 0.5 * (a + b)
+        if not (a < c < b):
+            c = 0.5 * (a + b)
+        _dense(B, t, h, c, ns, B_YT)
+        gc = _det_at(B, B_YT)
+        if gc == 0.0:
+            return c
+        if (gc > 0.0) == (ga > 0.0):
+            a = c
+            ga = gc
+            if side == -1:
+                gb *= 0.5
+            side = -1
+        else:
+            b = c
+            gb = gc
+            if side == 1:
+                ga *= 0.5
+            side = 1
+    return a
+
+
+@njit(cache=True, error_model="numpy")
+def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, prm, Y, W, UV, TT, O, XI, store, st,
+         xl):
+    # Dormand-Prince 5(4) with dense output over the noise segments of one run.
+    # Returns (status, t_reached, outputs_written, rhs_evaluations) with the status codes of
+    # hierflat.status.ENGINE_CODES: 0 ok, 1 a stage on the singular set, 2 diverged, 3 step size
+    # underflow, 4 the singular set was crossed (located; the last output is the crossing),
+    # 5 too many steps.  st[S_INFO:] holds (state index, its value, step size or step count).
+    B = np.zeros(P_BASE + prm.size + 16)  # 16: padding, as B_PAD
+    for i in range(prm.size):
+        B[P_BASE + i] = prm[i]
+    for i in range(ns):
+        B[B_Y + i] = y0[i]
+    B[B_ST + S_INFO] = -1.0
+    B[B_ST + S_INFO + 1] = np.nan
+    B[B_ST + S_INFO + 2] = np.nan
+    nfev = 0
+    nout = 0
+    t = breaks[0]
+    nt = t_out.size
+    t_rec = -np.inf  # time of the last output written
+    oseg = 0  # segment of the offset in force at the next output time: last break <= t_out
+    while nout < nt and t_out[nout] <= t:
+        oseg = _record(t_out[nout], nout, oseg, nseg, breaks, offsets, B, B_Y, ns, store, Y, W, UV, TT, O, XI, False)
+        t_rec = t_out[nout]
+        nout += 1
+    h = 0.0
+    det_prev = 0.0  # sign of det D along the accepted steps: a change means the singular set was crossed
+    status = 0
+    for seg in range(nseg):
+        tb = breaks[seg + 1]
+        for i in range(N):
+            B[B_OFF + i] = offsets[seg, i]
+        if _rhs(t, B, B_Y, B_K):
+            status = 1
+            break
+        nfev += 1
+        det_seg = B[B_DV + N]
+        if det_prev != 0.0 and det_seg * det_prev < 0.0:
+            # the measured state jumped across the singular set at this noise sample instant
+            if t_rec < t:
+                oseg = _record(t, nout, oseg, nseg, breaks, offsets, B, B_Y, ns, store, Y, W, UV, TT, O, XI, True)
+                nout += 1
+            status = 4
+            break
+        det_prev = det_seg
+        if h <= 0.0:  # initial step (Hairer & Wanner, II.4)
+            d0 = _norm(B, B_Y, B_Y, B_Y, rtol, atol, ns)
+            d1 = _norm(B, B_K, B_Y, B_Y, rtol, atol, ns)
+            h0 = 1e-6 if (d0 < 1e-5 or d1 < 1e-5 or not (d0 < np.inf and d1 < np.inf)) else 0.01 * d0 / d1
+            h0 = min(h0, tb - t)
+            for i in range(ns):
+                B[B_YT + i] = B[B_Y + i] + h0 * B[B_K + i]
+            if _rhs(t + h0, B, B_YT, B_K + NSM):
+                status = 1
+                break
+            nfev += 1
+            for i in range(ns):
+                B[B_ERR + i] = (B[B_K + NSM + i] - B[B_K + i]) / h0
+            d2 = _norm(B, B_ERR, B_Y, B_Y, rtol, atol, ns)
+            mx = max(d1, d2)
+            h1 = max(1e-6, h0 * 1e-3) if (mx <= 1e-15 or not (mx < np.inf)) else (0.01 / mx) ** 0.2
+            h = min(100.0 * h0, h1)
+        steps = 0
+        while t < tb:
+            steps += 1
+            if steps > MAX_STEPS:
+                status = 5
+                B[B_ST + S_INFO + 2] = steps - 1
+                break
+            h = min(h, max_step)
+            h_prop = h
+            last = False
+            if t + h >= tb - 1e-12 * max(1.0, abs(tb)):
+                h = tb - t
+                last = True
+            # the new stages of the pair (FSAL: the first is the last stage of the previous step); the
+            # last one is evaluated at the new solution, which it leaves in B_YT
+            st_ = _stages(t, h, B, ns)
+            for i in range(ns):
+                B[B_YN + i] = B[B_YT + i]
+            nfev += TAB_S - 1
+            if st_ > 0:
+                # a stage hit the singular set: retry smaller, give up below a tiny step
+                if h < 1e-10 * max(1.0, abs(t)):
+                    status = 1
+                    break
+                h *= 0.25
+                continue
+            det_new = B[B_DV + N]  # the last stage was evaluated at (t + h, ynew)
+            _error(h, B, ns)
+            en = _norm(B, B_ERR, B_Y, B_YN, rtol, atol, ns)
+            if not (en == en):  # NaN: some stage or the new state is not finite
+                # a trial stage may leave the model's domain (sqrt, log, cbrt of a negative number) although the
+                # solution does not: retry smaller, and call it divergence only when a tiny step still fails
+                if h >= 1e-10 * max(1.0, abs(t)):
+                    h *= 0.25
+                    continue
+                status = 2
+                for i in range(ns):
+                    if not (abs(B[B_YN + i]) < np.inf):
+                        B[B_ST + S_INFO] = i
+                        B[B_ST + S_INFO + 1] = B[B_YN + i]
+                        break
+                break
+            if en <= 1.0:
+                tnew = tb if last else t + h
+                bad = -1
+                for i in range(ns):
+                    if not (abs(B[B_YN + i]) < div_limit):
+                        bad = i
+                        break
+                tend = tnew
+                cross = bad < 0 and det_new * det_prev < 0.0
+                if cross:  # locate the crossing on the dense output; the run ends there
+                    th = _crossing(B, t, h, ns, det_prev, det_new)
+                    tend = t + th * h
+                    if tend > tnew:
+                        tend = tnew
+                # dense output (Hairer's contd5) for the requested times in (t, tend]
+                while nout < nt and (t_out[nout] < tend or (not cross and t_out[nout] <= tend)):
+                    tq = t_out[nout]
+                    _dense(B, t, h, (tq - t) / h, ns, B_YT)
+                    oseg = _record(tq, nout, oseg, nseg, breaks, offsets, B, B_YT, ns, store, Y, W, UV, TT,
+                                   O, XI, False)
+                    t_rec = tq
+                    nout += 1
+                if cross:
+                    _dense(B, t, h, (tend - t) / h, ns, B_YT)
+                    if tend > t_rec:  # (a crossing at the step's start: that output is the crossing)
+                        oseg = _record(tend, nout, oseg, nseg, breaks, offsets, B, B_YT, ns, store, Y, W, UV, TT,
+                                       O, XI, True)
+                        nout += 1
+                    for i in range(ns):
+                        B[B_Y + i] = B[B_YT + i]
+                    t = tend
+                    status = 4
+                    break
+                for i in range(ns):
+                    B[B_Y + i] = B[B_YN + i]
+                    B[B_K + i] = B[B_K + (TAB_S - 1) * NSM + i]
+                t = tnew
+                if bad >= 0:
+                    status = 2
+                    B[B_ST + S_INFO] = bad
+                    B[B_ST + S_INFO + 1] = B[B_YN + bad]
+                    break
+                det_prev = det_new
+                fac = 0.9 * en**TAB_EXP if en > 0.0 else 10.0
+                h = h * min(10.0, max(0.2, fac))
+                if last:  # the step was cut to land on the segment end: keep the proposal
+                    h = max(h, h_prop)
+            else:
+                h = h * max(0.2, 0.9 * en**TAB_EXP)
+                if h < 1e-14 * max(1.0, abs(t)):
+                    status = 3
+                    B[B_ST + S_INFO + 2] = h
+                    break
+        if status:
+            break
+    for i in range(st.size):
+        st[i] = B[B_ST + i]
+    for i in range(ns):
+        xl[i] = B[B_XL + i]
+    return status, t, nout, nfev
+
+
+@njit(cache=True, error_model="numpy")
+def integrate(ns, y0, breaks, offsets, t_out, rtol, atol, max_step, div_limit, prm, Y, W, UV, TT, O, XI, st, xl):
+    # one run, trajectory stored: (status, t_reached, outputs_written, rhs_evaluations); Y, W, UV
+    # and the output times TT have room for one sample more than t_out (a located crossing)
+    store = Y.shape[0] > 0  # a run-time flag, so that one compiled _run serves both entry points
+    return _run(ns, y0, breaks, offsets.shape[0], offsets, t_out, rtol, atol, max_step, div_limit, prm,
+                Y, W, UV, TT, O, XI, store, st, xl)
+
+
+@njit(cache=True, parallel=True, error_model="numpy")
+def integrate_batch(NS, Y0, BRK, NSEG, OFFS, t_out, rtol, atol, max_step, div_limit, PRM, CODE, TSTOP, NOUT,
+                    NFEV, ST, XL):
+    # many runs of this structure, in parallel over runs; only the statistics are kept
+    for r in prange(Y0.shape[0]):
+        Yd = np.empty((0, Y0.shape[1]))
+        Wd = np.empty((0, M))
+        Ud = np.empty((0, MABS))
+        Td = np.empty(0)
+        Od = np.empty((0, NOBS))
+        Xd = np.empty((0, N))
+        c, tr, no, nf = _run(NS[r], Y0[r], BRK[r], NSEG[r], OFFS[r], t_out, rtol, atol, max_step, div_limit,
+                             PRM[r], Yd, Wd, Ud, Td, Od, Xd, Yd.shape[0] > 0, ST[r], XL[r])
+        CODE[r] = c
+        TSTOP[r] = tr
+        NOUT[r] = no
+        NFEV[r] = nf
+"""
+
+
+def _array_literal(a) -> str:
+    return "np.array([" + ", ".join(str(int(v)) for v in a) + "], dtype=np.int64)"
+
+
+_ARG_RE = re.compile(r"\b_x(\d+)\[(\d+)\]")
+_OUT_RE = re.compile(r"^(\s+)out\[(\d+)\] = ", re.MULTILINE)
+
+
+def _buffer_kernel(source: str) -> str:
+    """Rewrite a :func:`~hierflat.codegen.kernel_source` kernel to read and write the run buffer ``B``.
+
+    ``def f(_x0, _x1, out)`` with ``_x0[i]`` and ``out[k] = ...`` becomes
+    ``def f(B, _x0, _x1, out)`` with ``B[_x0 + i]`` and ``B[out + k] = ...``:
+    the arguments are offsets into ``B``.
+    """
+    head, body = source.split("\n", 1)
+    if not head.startswith("def ") or "(" not in head:
+        raise ValueError(f"unexpected kernel source header {head!r}")
+    name, args = head[4:].split("(", 1)
+    head = f"def {name}(B, {args}"
+    body = _ARG_RE.sub(lambda mo: f"B[_x{mo.group(1)} + {mo.group(2)}]", body)
+    body = _OUT_RE.sub(lambda mo: f"{mo.group(1)}B[out + {mo.group(2)}] = ", body)
+    if re.search(r"\bout\[|\b_x\d+\[", body):
+        raise ValueError(f"kernel {name}: unexpected use of its arguments; cannot place it in the run buffer")
+    return head + "\n" + body
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Sizes of the structure and the offsets of the parameter vector and the run buffer."""
+
+    n: int
+    m: int
+    nabs: int  # controller states (xi_d of the three-level hierarchy)
+    mabs: int
+    pz: int
+    ny: int
+    prm: dict  # name -> offset in the parameter vector
+    buf: dict  # name -> offset in the run buffer (P_BASE: where the parameter vector starts)
+    nprm: int  # parameters before the plan coefficients
+    nstats: int
+    nobs: int  # the observation vector: y, eta, y_d, figures
+    law: object  # the description's LawLayout
+
+
+def _layout(n, m, nc, mabs, pz, ny, law, stages: int = 7, n_plant: int = 0, n_design: int = 0) -> _Layout:
+    sizes = [("LAW", law.n_params), ("PLANT", n_plant), ("DESIGN", n_design), ("DIST", m), ("TC", 1), ("HW", 1),
+             ("STOL", 1), ("TEND", 1), ("NC", 1)]  # fmt: skip
+    prm, k = {}, 0
+    for name, size in sizes:
+        prm[name] = k
+        k += size
+    prm["COEF"] = k
+    nvals = 1 + 2 * m * m + m
+    ns = n + nc
+    nstats = S_PEAKS + m + n
+    regions = [
+        ("B_PAD", 16),  # keeps the hot start of a run's buffer off the cache lines of its neighbours
+        ("B_XM", n), ("B_DV", n + nvals), ("B_DV2", n + nvals), ("B_WP", m), ("B_HO", ny),
+        ("W_Z", pz), ("W_ZD", pz), ("W_UV", mabs), ("W_WEXT", m), ("W_DC", nc), ("B_OBS", law.n_observe),
+        ("B_OFF", n), ("B_OFFO", n), ("B_Y", ns), ("B_YN", ns), ("B_YT", ns),
+        ("B_K", stages * ns),
+        ("B_ERR", ns), ("B_ST", nstats), ("B_XL", ns),
+    ]  # fmt: skip
+    buf, w = {}, 0
+    for name, size in regions:
+        buf[name] = w
+        w += size
+    buf["P_BASE"] = w
+    buf["NSM"] = ns
+    return _Layout(n, m, nc, mabs, pz, ny, prm, buf, k, nstats, law.n_observe, law)
+
+
+def split_at_plan_end(breaks: np.ndarray, offsets: np.ndarray, plan) -> tuple[np.ndarray, np.ndarray]:
+    """The segments of a run, with one more break where a held plan ends inside it.
+
+    A plan built with ``hold=True`` keeps z(tf) after tf: its derivative jumps there, so the
+    integrator restarts at tf (as it does at a noise sample) instead of stepping over the corner.
+    """
+    tend = float(plan.tf)
+    if not getattr(plan, "hold", False) or not (breaks[0] < tend < breaks[-1]) or np.any(breaks == tend):
+        return breaks, offsets
+    k = int(np.searchsorted(breaks, tend))  # breaks[k - 1] < tend < breaks[k]: inside segment k - 1
+    return np.insert(breaks, k, tend), np.insert(offsets, k, offsets[k - 1], axis=0)
+
+
+def model_parameters(system) -> list:
+    """A model's parameter symbols in a fixed order (by name): the order of their values at run time."""
+    return sorted(system.params, key=str)
+
+
+def _plant_feed(lin, plant) -> tuple[np.ndarray, np.ndarray]:
+    """For each plant input: -1 (the command reaches it) or its prolongation chain's first and last states."""
+    src = np.full(plant.m, -1)
+    ends = np.full(plant.m, -1)
+    k = plant.n
+    for j, w in enumerate(plant.input_names):
+        kj = dict(lin.prolongation).get(w, 0)
+        if kj:
+            src[j], ends[j] = k, k + kj - 1
+            k += kj
+    if k != lin.n:
+        raise ValueError(f"the plant prolonged as the design has {k} states, the design {lin.n}")
+    return src, ends
+
+
+def _module_source(lin, plant, desc, pz: int, tableau=None) -> tuple[str, _Layout]:
+    from .emit_integrator import integrator_source
+    from .emit_numba import law_layout, law_source
+    from .tableau import DOPRI5
+
+    tableau = DOPRI5 if tableau is None else tableau
+
+    ext = lin.extended_system
+    n, m = ext.n, ext.m
+    # the models' parameter values are run-time data (P_PLANT, P_DESIGN): changing one never recompiles
+    pp, dp = model_parameters(plant), model_parameters(ext)
+    plant_src, _ = kernel_source(plant.rhs, [plant.states, plant.inputs, pp], name="plant_f")
+    h_src, _ = kernel_source(list(plant.outputs), [plant.states, pp], name="plant_h")
+    tin_src, _ = kernel_source(list(lin.T_expr) + list(lin._input_exprs), [ext.states, dp], name="design_Tin")
+    src, ends = _plant_feed(lin, plant)
+    law = law_layout(desc, plant.p)
+    lay = _layout(n, m, desc.n_states, law.mabs, pz, plant.p, law, tableau.stages, len(pp), len(dp))
+    consts = {
+        "N": n,
+        "M": m,
+        "MABS": lay.mabs,
+        "PZ": pz,
+        "NOBS": lay.nobs,
+        "S_INFO": STATS_INFO,
+        "S_PEAKS": S_PEAKS,
+        "MAX_STEPS": MAX_STEPS,
+    }
+    lines = [
+        "# generated by hierflat.engine: closed-loop kernels for",
+        # names are user text: ascii() escapes newlines (and everything else), so they stay one comment line
+        f"#   design: {ascii(str(lin.system.name))} {ascii(dict(lin.prolongation))}; plant: {ascii(str(plant.name))}",
+        "import math",
+        "import numpy as np",
+        "from numba import njit, prange",
+        "",
+    ]
+    lines += [f"{k_} = {v_}" for k_, v_ in consts.items()]
+    lines += [f"{k_} = {v_}" for k_, v_ in lay.buf.items()]
+    lines += [f"P_{k_} = P_BASE + {v_}" for k_, v_ in lay.prm.items()]
+    lines.append("")
+    for ksrc in (plant_src, h_src, tin_src):
+        lines.append('@njit(cache=True, error_model="numpy")')
+        lines.append(_buffer_kernel(ksrc))
+    head, tail = _LOOP.split("# --- the law (generated) ---\n")
+    law_text = law_source(desc, law, n=n, m=m, src=src, ends=ends)
+    return "\n".join(lines) + head + law_text + integrator_source(tableau) + tail, lay
+
+
+def _load(source: str):
+    """The compiled module generated as ``source``, through the verified kernel cache (:mod:`hierflat._cache`).
+
+    The module is executed from ``source`` itself (never from a bytecode file), numba caches its kernels
+    in a private folder it checks file by file, and an unusable cache means an in-memory compile with a
+    :class:`~hierflat._cache.CacheWarning`, never an error.
+    """
+    from .._cache import load_module
+
+    return load_module(source)
+
+
+# --------------------------------------------------------------------------- plans
+def _plan_polynomial(plan, max_degree: int = 40):
+    t0, tf = float(plan.t0), float(plan.tf)
+    tc, hw = 0.5 * (t0 + tf), 0.5 * (tf - t0)
+    z0 = np.atleast_1d(np.asarray(plan.z(tc), dtype=float))
+    p = z0.size
+    coef = None
+    deriv = getattr(plan, "derivatives", None)
+    if deriv is not None:
+        try:
+            d = np.asarray(deriv(tc, max_degree), dtype=float).reshape(max_degree + 1, p)
+        except (TypeError, ValueError):  # a plan without high-order derivatives
+            d = None
+        if d is not None:
+            k = np.arange(max_degree + 1)
+            fact = np.cumprod(np.concatenate([[1.0], np.arange(1, max_degree + 1)]))
+            coef = (d * (hw**k / fact)[:, None]).T
+            nz = np.nonzero(np.any(np.abs(coef) > 0, axis=0))[0]
+            coef = coef[:, : (nz[-1] + 1 if nz.size else 1)]
+    if coef is None:
+        coef = np.stack([z0, np.atleast_1d(np.asarray(plan.v(tc), dtype=float)) * hw], axis=1)
+    P = np.polynomial.polynomial
+    ts = t0 + (tf - t0) * np.array([0.0, 0.13, 0.37, 0.5, 0.71, 0.94, 1.0])
+    try:
+        refs = np.asarray(plan.z(ts), dtype=float).reshape(ts.size, p)
+        drefs = np.asarray(plan.v(ts), dtype=float).reshape(ts.size, p)
+    except (TypeError, ValueError):
+        refs = np.array([np.atleast_1d(np.asarray(plan.z(t), dtype=float)) for t in ts])
+        drefs = np.array([np.atleast_1d(np.asarray(plan.v(t), dtype=float)) for t in ts])
+    sig = (ts - tc) / hw
+    vals = P.polyval(sig, coef.T).T  # (len(ts), p)
+    dvals = (P.polyval(sig, P.polyder(coef.T)).T / hw) if coef.shape[1] > 1 else np.zeros_like(drefs)
+    for ref, val, dref, dval in zip(refs, vals, drefs, dvals):
+        if not np.allclose(val, ref, rtol=1e-9, atol=1e-9 * (1 + np.max(np.abs(ref)))):
+            return None
+        if not np.allclose(dval, dref, rtol=1e-8, atol=1e-8 * (1 + np.max(np.abs(dref)))):
+            return None
+    coef = np.ascontiguousarray(coef)
+    coef.setflags(write=False)
+    return tc, hw, coef
+
+
+def plan_polynomial(plan, max_degree: int = 40):
+    """A polynomial plan as ``(centre, half_width, coefficients)``, or None if it is not polynomial.
+
+    ``z(t) = Σ_k c_k σ^k`` with ``σ = (t − centre) / half_width`` on the plan's
+    interval (well conditioned for high degrees).  The coefficients come from
+    the plan's exact derivatives at the centre and are checked against
+    ``plan.z`` and ``plan.v`` at several times.
+
+    Examples
+    --------
+    >>> from hierflat.planning import straight_line
+    >>> tc, hw, c = plan_polynomial(straight_line([0.0], [2.0], 0.0, 2.0))
+    >>> tc, hw, c.tolist()
+    (1.0, 1.0, [[1.0, 1.0]])
+    """
+    return _plan_polynomial(plan, max_degree)
+
+
+def _controller_plan(controller):
+    """plan_polynomial of a controller's plan, memoized on its linearization while the plan lives."""
+    plan = controller.plan
+    return memoize_on(controller.linearization, "plan_polynomial", plan, lambda: _plan_polynomial(plan))
+
+
+# --------------------------------------------------------------------------- kernels
+@dataclass(frozen=True, eq=False)
+class ClosedLoopKernels:
+    """The compiled module for one (design, plant, layout) structure and how to feed it.
+
+    Attributes
+    ----------
+    module : module
+        The generated, numba-compiled module (``integrate``, ``integrate_batch``).
+    source : str
+        Its source (what the cache is keyed on).
+    sizes : _Layout
+        Dimensions and the offsets of the parameter vector.
+    """
+
+    module: object
+    source: str
+    sizes: _Layout
+    model_values: np.ndarray = None  # the plant's, then the design's parameter values (model_parameters order)
+
+    def parameters(self, controller, disturbance=None) -> np.ndarray:
+        """The flat parameter vector of one run: the law's numbers, disturbance, plan (see :func:`_layout`)."""
+        lay = self.sizes
+        desc = _description(controller)
+        poly = _controller_plan(controller)
+        if poly is None:
+            raise ValueError(
+                "the compiled engine needs a polynomial plan (straight line, polynomial, constrained); "
+                "use simulate(..., method='RK45') for this plan"
+            )
+        tc, hw, coef = poly
+        nc = coef.shape[1]
+        prm = np.zeros(lay.nprm + lay.pz * nc)
+        o = lay.prm
+        law = desc.parameters()
+        if law.size != lay.law.n_params:
+            raise ValueError(f"engine: the law has {law.size} parameters, the kernels {lay.law.n_params}")
+        prm[o["LAW"] : o["LAW"] + law.size] = law
+        if self.model_values is not None and self.model_values.size:
+            prm[o["PLANT"] : o["PLANT"] + self.model_values.size] = self.model_values
+        if disturbance is not None:
+            d = np.asarray(disturbance, dtype=float).ravel()
+            if d.shape != (lay.m,) or not np.all(np.isfinite(d)):
+                raise ValueError(f"disturbance must be {lay.m} finite numbers (one per plant input)")
+            prm[o["DIST"] : o["DIST"] + lay.m] = d
+        prm[o["TC"]] = tc
+        prm[o["HW"]] = hw
+        prm[o["STOL"]] = controller.linearization.singular_tol
+        plan = controller.plan
+        prm[o["TEND"]] = float(plan.tf) if getattr(plan, "hold", False) else np.inf
+        prm[o["NC"]] = nc
+        prm[o["COEF"] :] = coef.ravel()
+        return prm
+
+    @property
+    def n_stats(self) -> int:
+        return self.sizes.nstats
+
+
+#: The Runge–Kutta pairs the compiled engine runs (lower-case names of :data:`hierflat.sim.tableau.TABLEAUS`).
+COMPILED_INTEGRATORS = ("dopri5", "tsit5")
+
+INTEGRATOR_NAMES = {"dopri5": "Dormand-Prince 5(4)", "tsit5": "Tsitouras 5(4)"}
+
+#: The compiled engine's default pair.
+DEFAULT_INTEGRATOR = "tsit5"
+
+
+def check_integrator(name):
+    """The :class:`~hierflat.sim.tableau.ButcherTableau` of a compiled integrator's name (else a ValueError)."""
+    from .tableau import TABLEAUS
+
+    if not isinstance(name, str) or name.lower() not in COMPILED_INTEGRATORS:
+        raise ValueError(
+            f"integrator must be one of {list(COMPILED_INTEGRATORS)} (the compiled engine's Runge-Kutta pairs), "
+            f"got {name!r}; for DOP853 or an implicit method use simulate(..., method='DOP853' or 'Radau')"
+        )
+    return TABLEAUS[name.upper()]
+
+
+def _description(controller):
+    """``controller.describe()``, memoized on its linearization while the controller lives."""
+    return memoize_on(controller.linearization, "description", controller, controller.describe)
+
+
+def structure_key(controller, plant) -> tuple:
+    """What decides the generated code: runs with equal keys share one compiled batch."""
+    ab = controller.simulation_function.abstraction
+    lin = controller.linearization
+    return (id(lin), plant.fingerprint, _description(controller).structure(), ab.p)
+
+
+def kernels_for(controller, plant, integrator: str = DEFAULT_INTEGRATOR) -> ClosedLoopKernels:
+    """Generate (or fetch from the cache) the compiled closed loop for ``controller`` on ``plant``.
+
+    The code depends on the structure only (the model, the law's operations and the
+    zero patterns of its matrices) and on the integrator (a name of
+    :data:`COMPILED_INTEGRATORS`); gains, λ, plan and disturbance are run-time data.
+
+    Examples
+    --------
+    >>> kern = kernels_for(controller, plant)               # doctest: +SKIP
+    >>> kern.parameters(controller).shape                   # doctest: +SKIP
+    (33,)
+    """
+    ab = controller.simulation_function.abstraction
+    lin = controller.linearization
+    desc = _description(controller)
+    tableau = check_integrator(integrator)
+    key = ("kernels", plant.fingerprint, desc.structure(), ab.p, tableau.name)
+    hit = lin._engine_memo.get(key)
+    if hit is not None:
+        return hit
+    source, lay = _module_source(lin, plant, desc, ab.p, tableau)
+    ext = lin.extended_system
+    values = [float(plant.params[s]) for s in model_parameters(plant)] + [
+        float(ext.params[s]) for s in model_parameters(ext)
+    ]
+    kern = ClosedLoopKernels(_load(source), source, lay, np.array(values, dtype=float))
+    lin._engine_memo[key] = kern
+    return kern
+
+
+def unsupported_reason(controller, disturbance, t_end: float | None = None) -> str | None:
+    """Why the compiled engine cannot run this scenario (None if it can)."""
+    if not isinstance(controller, (TwoLevelController, ThreeLevelController)):
+        return f"a controller of class {type(controller).__name__} (it runs the two hierarchies of Figs. 1 and 2)"
+    if disturbance is not None and callable(disturbance):
+        return "a time-varying (callable) disturbance"
+    for loop in controller.auxiliary.values():
+        if callable(loop.reference):
+            return "a time-varying auxiliary reference"
+    if t_end is not None and t_end > float(controller.plan.tf) and not getattr(controller.plan, "hold", False):
+        return "a plan evaluated beyond its end time"
+    if _controller_plan(controller) is None:
+        return "a plan that is not polynomial"
+    try:
+        import numba  # noqa: F401
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return "numba is not installed"
+    if controller.simulation_function.abstraction.H.shape[0] != len(controller.layout.abstracted):
+        return "an abstraction whose output η does not match the abstracted outputs one to one"
+    return None
+
+
+# --------------------------------------------------------------------------- one run (used by simulate)
+def run_single(kern: ClosedLoopKernels, prm, y0, breaks, offsets, times, rtol, atol, max_step, div_limit):
+    """Integrate one run and keep its trajectory: ``(code, t_stop, nfev, T, S, W, UV, stats, O, XI)``.
+
+    ``code`` is one of :data:`hierflat.status.ENGINE_CODES`.  ``T`` holds the
+    output times reached: those of ``times`` up to ``t_stop`` and, when the
+    run crossed the singular set (code 4), the located crossing as its last
+    entry (equal to ``t_stop``).  ``S`` holds the integrator state there
+    (extended plant state, then ξ_d for the three-level hierarchy); ``W`` the
+    commands (NaN where singular, and at a crossing), ``UV`` the interface
+    output; ``O`` the observation vector (y, η, y_d, the three figures of
+    merit; NaN where a figure does not apply) and ``XI`` ξ = T(x) of the true
+    state.
+    """
+    lay = kern.sizes
+    y0 = np.ascontiguousarray(y0, dtype=float)
+    ns = y0.size
+    nt = times.size + 1  # room for a located crossing
+    Y = np.empty((nt, ns))
+    W = np.empty((nt, lay.m))
+    UV = np.empty((nt, lay.mabs))
+    TT = np.empty(nt)
+    O = np.empty((nt, lay.nobs))
+    XI = np.empty((nt, lay.n))
+    st = np.zeros(kern.n_stats)
+    xl = np.zeros(ns)
+    code, t_stop, nout, nfev = kern.module.integrate(
+        ns,
+        y0,
+        np.ascontiguousarray(breaks, dtype=float),
+        np.ascontiguousarray(offsets, dtype=float),
+        np.ascontiguousarray(times, dtype=float),
+        float(rtol),
+        float(atol),
+        float(min(max_step, 1e300)),
+        float(div_limit),
+        prm,
+        Y,
+        W,
+        UV,
+        TT,
+        O,
+        XI,
+        st,
+        xl,
+    )
+    for a in (Y, W, UV, TT, O, XI):  # what a Result views: nothing writes to it any more
+        a.setflags(write=False)
+    return int(code), float(t_stop), int(nfev), TT[:nout], Y[:nout], W[:nout], UV[:nout], st, O[:nout], XI[:nout]
