@@ -53,7 +53,7 @@ from .abstraction import Abstraction
 from .controllers import ThreeLevelController, TrackingLoop, TwoLevelController
 from .linearization import Linearization, feedback_linearize
 from .planning import ConstrainedPlan, Plan, PlanReport, PolynomialPlan, StraightLinePlan
-from .simfunction import SimulationFunction, _gamma_gain, certify_lemma1, min_gamma_R, zero_lag_R
+from .simfunction import SimulationFunction, certify_lemma1, gamma_gain, min_gamma_R, zero_lag_R
 from .systems import ControlAffineSystem, LinearSystem
 
 __all__ = [
@@ -749,7 +749,7 @@ def _read_sf(rd: _Reader, doc) -> SimulationFunction:
             f"design again from its source.",
             check="Lemma 1 certificate (eq. 3)",
         )
-    gain = _gamma_gain(M, B, R, P @ G, decay)
+    gain = gamma_gain(M, B, R, P @ G, decay)
     recorded = rd.float_(doc["gamma_gain"], "simulation_function.gamma_gain")
     if not abs(recorded - gain) <= 1e-9 * max(abs(gain), 1e-300):
         raise DesignVerificationError(

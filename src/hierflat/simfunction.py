@@ -59,6 +59,7 @@ __all__ = [
     "default_R_rule",
     "min_gamma_R",
     "zero_lag_R",
+    "gamma_gain",
 ]
 
 RRule = Literal["min_gamma", "zero_lag", "given"]
@@ -788,7 +789,23 @@ class _PGView:
     G: np.ndarray
 
 
-def _gamma_gain(M, B, R, PG, lam) -> float:
+def gamma_gain(M, B, R, PG, lam) -> float:
+    """The gain of γ in eq. (5): ``‖√M (BR − PG)‖₂ / λ`` (so that γ(‖v‖) = gain · ‖v‖).
+
+    Parameters
+    ----------
+    M : (n, n) ndarray
+        The simulation function's matrix.
+    B, R, PG : ndarray
+        Σ1's input matrix, the interface's R, and P G of the abstraction.
+    lam : float
+        The decay rate λ.
+
+    Examples
+    --------
+    >>> float(gamma_gain(np.eye(1), np.eye(1), np.eye(1), np.zeros((1, 1)), 2.0))
+    0.5
+    """
     X = B @ R - PG
     if X.size == 0:
         return 0.0
@@ -1064,7 +1081,7 @@ def simulation_function(
         margin = max(margin, delta)
     rule = rules.pop() if len(rules) == 1 else "given"
     M_full = _sym(M_full)
-    gain = _gamma_gain(M_full, sys.B, R_full, ab.P @ ab.G, lam)
+    gain = gamma_gain(M_full, sys.B, R_full, ab.P @ ab.G, lam)
     sf = SimulationFunction(
         system=sys,
         abstraction=ab,
