@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -11,10 +13,23 @@ from .rows import _statuses
 from .store import load_sweep
 
 _FAIL_STYLE = {"diverged": ("x", "tab:red"), "singular": ("^", "tab:purple"), "error": ("s", "black")}
+#: Markers of the other failure labels an ``outcome=`` gives, in the order they first appear.
+_OTHER_STYLES = (("v", "tab:orange"), ("D", "tab:brown"), ("P", "tab:pink"), ("*", "tab:olive"), ("h", "tab:cyan"))
+
+
+def _marker(label: str, seen: list[str]) -> tuple[str, str]:
+    """The marker and colour of a failure label (``seen``: the labels in their order of appearance)."""
+    if label in _FAIL_STYLE:
+        return _FAIL_STYLE[label]
+    others = [s for s in seen if s not in _FAIL_STYLE]
+    k = others.index(label) if label in others else len(others)
+    return _OTHER_STYLES[k] if k < len(_OTHER_STYLES) else ("o", "gray")
 
 
 def plot_sweep(path, out_png=None, *, x: str = "decay", y: str = "noise_magnitude", color: str = "max_error",
-               title: str | None = None):  # fmt: skip
+               title: str | None = None, outcome: Callable[[Any], str] | None = None, annotate: bool = False,
+               ax=None, vmin: float | None = None, vmax: float | None = None,
+               labels: Mapping[str, str] | None = None):  # fmt: skip
     """Stability map and error distribution of a sweep file.
 
     Left: a map over ``x`` × ``y`` (default λ × noise magnitude); each cell's
@@ -35,14 +50,45 @@ def plot_sweep(path, out_png=None, *, x: str = "decay", y: str = "noise_magnitud
     color : str
         Numeric column coloured on the map.
     title : str, optional
+        The figure's title; with ``ax``, the title of that map.
+    outcome : callable, optional
+        ``outcome(row)`` of each row (a ``pandas.Series`` of
+        :func:`load_sweep`'s frame): ``"ok"`` for a run that counts, whose
+        ``color`` colours its cell, else a label that marks the cell as
+        failed (default: the row's ``status``).  Use it for a criterion
+        stricter than the status, e.g. a run that finished but tilted beyond
+        a limit (``lambda row: "attitude" if row["peak_abs_theta"] > 1 else
+        row["status"]``).  Labels other than ``diverged``, ``singular`` and
+        ``error`` get markers of their own, named in the legend.
+    annotate : bool
+        Write each coloured cell's value in it (3 significant digits).
+    ax : matplotlib Axes, optional
+        Draw only the map, into this Axes (the error distribution is left
+        out): several maps in one figure.  ``out_png`` then saves that
+        Axes' figure.
+    vmin, vmax : float, optional
+        Limits of the (log) colour scale; default the range of the coloured
+        cells.  Give the same limits to maps that are to be compared.
+    labels : mapping of column name to text, optional
+        Axis labels of ``x`` and ``y`` and the colour bar's label of
+        ``color`` (default: the column names; λ for ``decay``).
 
     Returns
     -------
     matplotlib.figure.Figure
 
+    Raises
+    ------
+    ValueError
+        The file holds no runs, lacks a column, or ``vmin``/``vmax`` are not
+        positive with ``vmin <= vmax``.
+
     Examples
     --------
     >>> fig = plot_sweep("sweep.csv", "sweep.png")            # doctest: +SKIP
+    >>> fig, axes = plt.subplots(1, 2)                                            # doctest: +SKIP
+    >>> for a, f in zip(axes, ["two.csv", "three.csv"]):                          # doctest: +SKIP
+    ...     plot_sweep(f, x="noise_magnitude", y="decay", ax=a, annotate=True, vmin=1e-2, vmax=10)
     """
     import matplotlib
 
@@ -61,25 +107,50 @@ def plot_sweep(path, out_png=None, *, x: str = "decay", y: str = "noise_magnitud
     for col in (x, color):
         if col not in df.columns:
             raise ValueError(f"{path} has no column {col!r}; columns: {', '.join(df.columns)}")
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.5))
-    _draw_map(fig, ax0, df, x, y, color)
-    _draw_distribution(ax1, df)
-    fig.suptitle(title or f"sweep {Path(path).name}: {len(df)} runs")
-    fig.tight_layout()
+    for name, v in (("vmin", vmin), ("vmax", vmax)):
+        if v is not None and not (isinstance(v, (int, float, np.integer, np.floating)) and 0 < v < math.inf):
+            raise ValueError(f"{name} must be a positive number (the colour scale is logarithmic), got {v!r}")
+    if vmin is not None and vmax is not None and vmin > vmax:
+        raise ValueError(f"vmin ({vmin:g}) must not exceed vmax ({vmax:g})")
+    status = df["status"] if outcome is None else df.apply(lambda row: str(outcome(row)), axis=1)
+    style = _Style(x, y, color, dict(labels or {}), annotate, vmin, vmax)
+    if ax is not None:
+        fig = ax.figure
+        _draw_map(fig, ax, df, status, style)
+        if title is not None:
+            ax.set_title(title)
+    else:
+        fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.5))
+        _draw_map(fig, ax0, df, status, style)
+        _draw_distribution(ax1, df)
+        fig.suptitle(title or f"sweep {Path(path).name}: {len(df)} runs")
+        fig.tight_layout()
     if out_png is not None:
         fig.savefig(out_png, dpi=110)
     return fig
 
 
-def _map_cells(df, x: str, ys, color: str, xv: list, yv: list):
-    """The map's cells: the worst ``color`` of the runs that finished, and the worst failure of the others."""
+class _Style(NamedTuple):
+    """How a map is drawn: its columns, labels, cell values and colour limits."""
+
+    x: str
+    y: str
+    color: str
+    labels: dict
+    annotate: bool
+    vmin: float | None
+    vmax: float | None
+
+
+def _map_cells(df, status, x: str, ys, color: str, xv: list, yv: list):
+    """The map's cells: the worst ``color`` of the runs that count (``status`` ok), and the worst failure of the
+    others (error, then diverged, then singular, then any other label, the first seen)."""
     xi = {v: i for i, v in enumerate(xv)}
     yi = {v: i for i, v in enumerate(yv)}
     val = np.full((len(yv), len(xv)), np.nan)
     fail: dict[tuple[int, int], str] = {}
-    for (_, row), yy in zip(df.iterrows(), ys):
+    for (_, row), yy, st in zip(df.iterrows(), ys, status):
         i, j = yi[yy], xi[row[x]]
-        st = row["status"]
         if st != "ok":
             prev = fail.get((i, j))
             order = {"error": 3, "diverged": 2, "singular": 1}
@@ -92,26 +163,36 @@ def _map_cells(df, x: str, ys, color: str, xv: list, yv: list):
     return val, fail
 
 
-def _draw_map(fig, ax0, df, x: str, y: str, color: str) -> None:
+def _draw_map(fig, ax0, df, status, style: _Style) -> None:
     """The stability map over ``x`` × ``y``: worst ``color`` on a log scale, failed cells marked by kind."""
     from matplotlib.colors import LogNorm
 
+    x, y, color, labels = style.x, style.y, style.color, style.labels
     has_y = y in df.columns and df[y].nunique(dropna=False) > 1
     xs = df[x]
     ys = df[y] if has_y else np.zeros(len(df))
     xv = sorted(set(xs.tolist()), key=_sort_key)
     yv = sorted(set(list(ys)), key=_sort_key)
-    val, fail = _map_cells(df, x, ys, color, xv, yv)
+    val, fail = _map_cells(df, status, x, ys, color, xv, yv)
     pos = val[np.isfinite(val) & (val > 0)]
-    norm = LogNorm(vmin=pos.min(), vmax=max(pos.max(), pos.min() * 1.0001)) if pos.size else None
+    norm = None
+    if pos.size or (style.vmin is not None and style.vmax is not None):
+        lo = style.vmin if style.vmin is not None else float(pos.min())
+        hi = style.vmax if style.vmax is not None else float(pos.max())
+        norm = LogNorm(vmin=lo, vmax=max(hi, lo * 1.0001))
     im = ax0.imshow(np.where(val > 0, val, np.nan), origin="lower", aspect="auto", cmap="viridis", norm=norm)
-    if pos.size:
-        fig.colorbar(im, ax=ax0, label=f"worst {color} (runs that finished)")
-    seen = set()
+    if norm is not None:
+        fig.colorbar(im, ax=ax0, label=labels.get(color, f"worst {color} (runs that finished)"))
+    if style.annotate:
+        for i, j in zip(*np.nonzero(np.isfinite(val))):
+            ax0.text(j, i, f"{val[i, j]:.3g}", ha="center", va="center", fontsize=7, color="w")
+    seen: list[str] = []  # the failure labels, in their order of appearance (one legend entry each)
     for (i, j), st in fail.items():
-        mk, col = _FAIL_STYLE.get(st, ("o", "gray"))
-        ax0.scatter([j], [i], marker=mk, color=col, s=80, label=st if st not in seen else None, zorder=3)
-        seen.add(st)
+        first = st not in seen
+        if first:
+            seen.append(st)
+        mk, col = _marker(st, seen)
+        ax0.scatter([j], [i], marker=mk, color=col, s=80, label=st if first else None, zorder=3)
     if seen:
         ax0.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=len(seen), fontsize=8,
                    title="a run in the cell failed", title_fontsize=8, frameon=False)  # fmt: skip
@@ -119,8 +200,8 @@ def _draw_map(fig, ax0, df, x: str, y: str, color: str) -> None:
     ax0.set_xticklabels([_label(v) for v in xv], rotation=45 if len(xv) > 8 else 0, fontsize=8)
     ax0.set_yticks(range(len(yv)))
     ax0.set_yticklabels([_label(v) for v in yv] if has_y else [""], fontsize=8)
-    ax0.set_xlabel("λ" if x == "decay" else x)
-    ax0.set_ylabel(y if has_y else "")
+    ax0.set_xlabel(labels.get(x, "λ" if x == "decay" else x))
+    ax0.set_ylabel(labels.get(y, "λ" if y == "decay" else y) if has_y else "")
     ax0.set_title("stability map")
 
 
