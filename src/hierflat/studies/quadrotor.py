@@ -10,7 +10,10 @@ output folder:
   model stated), and what goes beyond the paper;
 * ``summary.json`` — all of it, machine readable;
 * further figures: the λ × noise stability map, the yaw maneuver, the planned
-  trajectory against the straight line.
+  trajectory against the straight line;
+* ``sweeps/`` — the runs of the experiments over λ and noise (sections 4–6),
+  one sweep file (CSV) per experiment and architecture, run with
+  :func:`hierflat.sweeps.sweep` in this process; ``hierflat plot`` draws them.
 
 The scenarios come from the shipped scenario file ``paper_quadrotor.yaml``
 (see :mod:`hierflat.scenario`); nothing here types in a result.
@@ -23,9 +26,10 @@ import math
 import shutil
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import sympy as sp
@@ -116,18 +120,23 @@ class _Progress:
             print(f"[{self.k}/{self.total}] {msg}  ({el:.1f} s)", file=self.stream, flush=True)
 
 
+def _verdict(status: str, tilt: float, err: float, settings: StudySettings) -> tuple[bool, str]:
+    """Whether a run is stable (see :meth:`StudySettings.definition`), and why not: its status, ``attitude``
+    or ``error`` (the limits), else ``ok``."""
+    stable = bool(status == "ok" and tilt <= settings.attitude_limit and err <= settings.error_limit)
+    if status != "ok":
+        return stable, status
+    if tilt > settings.attitude_limit:
+        return stable, "attitude"
+    if err > settings.error_limit:
+        return stable, "error"
+    return stable, "ok"
+
+
 def _outcome(res, settings: StudySettings) -> dict:
     tilt = float(max(np.max(np.abs(res.state("theta"))), np.max(np.abs(res.state("psi"))))) if res.t.size else math.nan
     err = res.max_output_error
-    stable = bool(res.ok and tilt <= settings.attitude_limit and err <= settings.error_limit)
-    if not res.ok:
-        why = res.status.value
-    elif tilt > settings.attitude_limit:
-        why = "attitude"
-    elif err > settings.error_limit:
-        why = "error"
-    else:
-        why = "ok"
+    stable, why = _verdict(res.status.value, tilt, err, settings)
     out = {
         "status": res.status.value,
         "t_stop": res.t_stop,
@@ -227,10 +236,10 @@ def reproduce(
     _figures_section(doc, summary, out, b2, b3, st)
 
     prog.step("claim: the largest lambda each architecture affords")
-    _lambda_section(doc, summary, two, three, cache, st)
+    _lambda_section(doc, summary, out, two, three, cache, st)
 
     prog.step("claim: the largest measurement noise each architecture stays stable under")
-    _noise_section(doc, summary, two, three, cache, st)
+    _noise_section(doc, summary, out, two, three, cache, st)
 
     prog.step("lambda x noise stability map")
     _map_section(doc, summary, out, two, three, cache, st)
@@ -500,6 +509,75 @@ def _headline_rows(o2: dict, o3: dict) -> list:
     ]
 
 
+# --------------------------------------------------------------------------- the experiments' sweeps
+#: The folder of the results that holds the sweep files of the experiments (sections 4-6).
+SWEEP_FOLDER = "sweeps"
+
+
+def _params_id(params: Mapping[str, Any]) -> str:
+    """A run's parameters as a key (the plain values a sweep's grid holds: floats, words, noise mappings)."""
+    return json.dumps(params, sort_keys=True)
+
+
+def _swept(base, grid: Mapping[str, list], out: Path, name: str, cache: dict, st: StudySettings):
+    """Run one experiment: :func:`hierflat.sweeps.sweep` of ``base`` over ``grid`` in this process, written to
+    ``<out>/sweeps/<name>.csv``.
+
+    Returns the file (relative to ``out``) and the record of each run (see :func:`_row_outcome`) by
+    :func:`_params_id` of its parameters.  The file is written anew (never resumed from an earlier run of the
+    study); a run that raised (status ``error``) stops the study, naming it.
+    """
+    from ..sweeps import expand_grid, sweep
+    from ..sweeps.store import _read_rows
+
+    path = out / SWEEP_FOLDER / f"{name}.csv"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.unlink(missing_ok=True)
+    sweep(base, grid, out=path, executor="batch", progress=False, cache=cache)
+    rows = {r["run_key"]: r for r in _read_rows(path)}
+    table = {}
+    for key, params in expand_grid(base, grid):
+        row = rows[key]
+        if row["status"] == "error":
+            raise RuntimeError(f"a run of the study failed ({params} in {path}): {row['message']}")
+        table[_params_id(params)] = _row_outcome(row, st)
+    return f"{SWEEP_FOLDER}/{name}.csv", table
+
+
+def _row_outcome(row: Mapping[str, str], st: StudySettings) -> dict:
+    """The record of a run from its row in a sweep file (the cells as written: exact decimal text)."""
+
+    def num(col: str) -> float:
+        cell = row.get(col, "")
+        return float(cell) if cell != "" else math.nan
+
+    tilt = max(num("peak_abs_theta"), num("peak_abs_psi"))
+    err = num("max_error")
+    stable, why = _verdict(row["status"], tilt, err, st)
+    out = {
+        "status": row["status"],
+        "t_stop": num("t_stop"),
+        "stable": stable,
+        "why": why,
+        "max_output_error": err,
+        "final_output_error": num("final_error"),
+        "bound": num("bound"),
+        "bound_held": row["bound_held"] == "True",
+        "max_tilt": tilt,
+        "max_thrust": num("peak_w1"),
+    }
+    if math.isfinite(num("max_tracking_error")):  # a three-level run
+        out["max_tracking_error"] = num("max_tracking_error")
+        out["final_tracking_error"] = num("final_tracking_error")
+    return out
+
+
+def _files_text(files: Sequence[str]) -> str:
+    """``a``, ``b`` and ``c`` (file names in the report's code style)."""
+    names = [f"`{f}`" for f in files]
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+
+
 def _largest(values: Sequence[float], ok: Sequence[bool]) -> float | None:
     """Largest value such that it and every smaller tried value passed."""
     best = None
@@ -510,24 +588,24 @@ def _largest(values: Sequence[float], ok: Sequence[bool]) -> float | None:
     return best
 
 
-def _lambda_section(doc, summary, two, three, cache, st) -> None:
+def _lambda_section(doc, summary, out: Path, two, three, cache, st) -> None:
     yaw0 = 0.3
+    conditions = (("nominal (zero yaw)", 0.0), (f"initial yaw {yaw0} rad", yaw0))  # x0_offset.phi (yaw)
+    lambdas = [float(lam) for lam in st.lambdas]
     data = {}
     rows = []
+    files = []
     for label, base in (("two-level", two), ("three-level", three)):
-        for cond, changes in (("nominal (zero yaw)", {}), (f"initial yaw {yaw0} rad", {"yaw0": yaw0})):
-            outs = []
-            for lam in st.lambdas:
-                sc = base.with_changes(decay=float(lam), K="synthesize")
-                if changes:
-                    x0 = list(sc.x0)
-                    x0[3] = changes["yaw0"]
-                    sc = sc.with_changes(x0=x0)
-                outs.append(_outcome(sc.build(cache).run(), st))
+        grid = {"decay": lambdas, "x0_offset.phi": [phi0 for _, phi0 in conditions]}
+        file, table = _swept(base.with_changes(K="synthesize"), grid, out, f"lambda_{label}", cache, st)
+        files.append(file)
+        for cond, phi0 in conditions:
+            outs = [table[_params_id({"decay": lam, "x0_offset.phi": phi0})] for lam in lambdas]
             key = f"{label}/{cond}"
             best = _largest(st.lambdas, [o["stable"] for o in outs])
             first_fail = next((lam for lam, o in zip(st.lambdas, outs) if not o["stable"]), None)
-            data[key] = {"lambdas": st.lambdas, "runs": outs, "largest_afforded": best, "first_failure": first_fail}
+            data[key] = {"lambdas": st.lambdas, "runs": outs, "largest_afforded": best, "first_failure": first_fail,
+                         "sweep_file": file}  # fmt: skip
             fails = (
                 ", ".join(
                     f"λ={lam:g}: {o['why']} (max tilt {o['max_tilt']:.2f} rad)"
@@ -547,7 +625,9 @@ def _lambda_section(doc, summary, two, three, cache, st) -> None:
         + st.definition()
         + " Tried λ: "
         + ", ".join(f"{v:g}" for v in st.lambdas)
-        + ". No measurement noise."
+        + ". No measurement noise. Each run is a row of the sweep files "
+        + _files_text(files)
+        + "."
     )
     doc.table(
         ["architecture", "condition", "largest λ afforded", "largest tilt among afforded runs (rad)", "failures"], rows
@@ -588,26 +668,41 @@ def _lambda_section(doc, summary, two, three, cache, st) -> None:
     doc.p(text)
 
 
-def _noise_section(doc, summary, two, three, cache, st) -> None:
+def _noise_section(doc, summary, out: Path, two, three, cache, st) -> None:
     data = {}
     rows = []
+    files = []
     models = (
         ("constant", "constant", {}),
         ("constant, compensator too", "constant", {"noise_on_compensator": True}),
         ("uniform", "uniform", {}),
     )
+
+    def seeds_of(kind: str) -> tuple[int, ...]:
+        return st.seeds if kind == "uniform" else (st.seed,)
+
+    def specs(kind: str) -> list:
+        return [_noise(kind, float(a), st, seed) for a in st.magnitudes for seed in seeds_of(kind)]
+
     for label, base in (("two-level", two), ("three-level", three)):
         lam = _PAPER_CLAIMS[label]["noise_lambda"]
         claim = _PAPER_CLAIMS[label]["noise_claim"]
         sc0 = base.with_changes(decay=lam, K="synthesize")
+        # one sweep per base: the noise models on the plant states, and the bias on the compensator states too
+        # (noise_on_compensator is a field of the scenario, not a run's parameter)
+        swept = {}
+        for suffix, extra in (("", {}), ("_compensator", {"noise_on_compensator": True})):
+            kinds = [kind for _, kind, e in models if e == extra]
+            noises = list({_params_id({"n": nz}): nz for kind in kinds for nz in specs(kind)}.values())
+            swept[suffix] = _swept(sc0.with_changes(**extra), {"noise": noises}, out, f"noise_{label}{suffix}", cache,
+                                   st)  # fmt: skip
+            files.append(swept[suffix][0])
         for name, kind, extra in models:
-            seeds = st.seeds if kind == "uniform" else (st.seed,)
+            seeds = seeds_of(kind)
+            file, table = swept["_compensator" if extra else ""]
             outs, ok = [], []
             for a in st.magnitudes:
-                per_seed = [
-                    _outcome(sc0.with_changes(noise=_noise(kind, float(a), st, seed), **extra).build(cache).run(), st)
-                    for seed in seeds
-                ]
+                per_seed = [table[_params_id({"noise": _noise(kind, float(a), st, seed)})] for seed in seeds]
                 outs.append(per_seed[0] if len(per_seed) == 1 else {"seeds": list(seeds), "runs": per_seed})
                 ok.append(all(o["stable"] for o in per_seed))
             best = _largest(st.magnitudes, ok)
@@ -623,6 +718,7 @@ def _noise_section(doc, summary, two, three, cache, st) -> None:
                 "largest_stable": best,
                 "first_unstable": first,
                 "paper_claim": claim,
+                "sweep_file": file,
             }
             verdict = "reproduced" if best is not None and best >= claim else "not reproduced"
             rows.append([label, fmt(lam), name, fmt(best), fmt(first), fmt(claim), verdict])
@@ -641,7 +737,14 @@ def _noise_section(doc, summary, two, three, cache, st) -> None:
             f"**uniform**: {_noise_text('uniform', st)}; stable only if stable for every seed in {list(st.seeds)}.",
         ]
     )
-    doc.p(st.definition() + " Magnitudes tried: " + ", ".join(f"{v:g}" for v in st.magnitudes) + ".")
+    doc.p(
+        st.definition()
+        + " Magnitudes tried: "
+        + ", ".join(f"{v:g}" for v in st.magnitudes)
+        + ". Each run is a row of the sweep files "
+        + _files_text(files)
+        + "."
+    )
     doc.table(["architecture", "λ", "noise", "largest stable magnitude", "first unstable", "paper", "verdict"], rows)
     doc.p(
         "The paper gives neither its noise model, nor gains for λ = 1 and λ = 20, nor its stability criterion, "
@@ -652,50 +755,64 @@ def _noise_section(doc, summary, two, three, cache, st) -> None:
 def _map_section(doc, summary, out: Path, two, three, cache, st) -> None:
     import matplotlib.pyplot as plt
 
-    data = {}
+    from ..sweeps import plot_sweep
+
+    lambdas = [float(lam) for lam in st.map_lambdas]
+    magnitudes = [float(a) for a in st.map_magnitudes]
+    data, files = {}, {}
     for label, base in (("two-level", two), ("three-level", three)):
-        grid = np.full((len(st.map_lambdas), len(st.map_magnitudes)), np.nan)
-        whys = [["" for _ in st.map_magnitudes] for _ in st.map_lambdas]
-        for i, lam in enumerate(st.map_lambdas):
-            sc = base.with_changes(decay=float(lam), K="synthesize")
-            for j, a in enumerate(st.map_magnitudes):
-                o = _outcome(sc.with_changes(noise=_noise("constant", float(a), st)).build(cache).run(), st)
-                grid[i, j] = o["max_output_error"] if o["stable"] else np.nan
+        grid = {"decay": lambdas, "noise_kind": ["constant"], "noise_magnitude": magnitudes}
+        file, table = _swept(base.with_changes(K="synthesize"), grid, out, f"map_{label}", cache, st)
+        files[label] = file
+        values = np.full((len(lambdas), len(magnitudes)), np.nan)
+        whys = [["" for _ in magnitudes] for _ in lambdas]
+        for i, lam in enumerate(lambdas):
+            for j, a in enumerate(magnitudes):
+                o = table[_params_id({"decay": lam, "noise_kind": "constant", "noise_magnitude": a})]
+                values[i, j] = o["max_output_error"] if o["stable"] else np.nan
                 whys[i][j] = o["why"]
         data[label] = {
             "lambdas": st.map_lambdas,
             "magnitudes": st.map_magnitudes,
-            "max_output_error": grid,
+            "max_output_error": values,
             "why": whys,
+            "sweep_file": file,
         }
     finite = np.concatenate([d["max_output_error"][np.isfinite(d["max_output_error"])] for d in data.values()])
-    lo, hi = (float(np.log10(finite.min())), float(np.log10(finite.max()))) if finite.size else (0.0, 1.0)
-    marks = {"diverged": "D", "singular": "S", "integrator_failed": "I", "attitude": "A", "error": "E"}
+    scale = {"vmin": float(finite.min()), "vmax": float(finite.max())} if finite.size else {}
+    labels = {"noise_magnitude": "constant bias magnitude a", "decay": "λ", "max_error": "max ‖y − η‖ (m)"}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), squeeze=False)
     for ax, label in zip(axes[0], data):
-        grid, whys = data[label]["max_output_error"], data[label]["why"]
-        im = ax.imshow(np.log10(grid), origin="lower", aspect="auto", cmap="viridis", vmin=lo, vmax=max(hi, lo + 1e-9))
-        for i in range(grid.shape[0]):
-            for j in range(grid.shape[1]):
-                ok = whys[i][j] == "ok"
-                txt = fmt(grid[i, j], 2) if ok else marks.get(whys[i][j], "?")
-                ax.text(j, i, txt, ha="center", va="center", fontsize=7, color="w" if ok else "red")
-        ax.set_xticks(range(len(st.map_magnitudes)), [f"{a:g}" for a in st.map_magnitudes])
-        ax.set_yticks(range(len(st.map_lambdas)), [f"{v:g}" for v in st.map_lambdas])
-        ax.set_xlabel("constant bias magnitude a")
-        ax.set_ylabel("λ")
-        ax.set_title(f"{label}: max ‖y − η‖ (m)")
-        fig.colorbar(im, ax=ax, label="log10 max ‖y − η‖")
-    fig.suptitle("Stability map (constant bias): D diverged, S singular, A attitude limit, E error limit")
+        plot_sweep(out / files[label], x="noise_magnitude", y="decay", color="max_error", ax=ax, annotate=True,
+                   outcome=_map_outcome(st), labels=labels, title=f"{label}: max ‖y − η‖ (m)", **scale)  # fmt: skip
+    fig.suptitle("Stability map (constant bias): the runs that are not stable are marked with the reason")
     fig.tight_layout()
     fig.savefig(out / "stability_map.png", dpi=110)
     plt.close(fig)
     summary["stability_map"] = data
     doc.h(1, "6. λ × noise stability map")
     doc.p(
-        f"Constant bias ({_noise_text('constant', st)}), synthesized designs, the paper's scenario. " + st.definition()
+        f"Constant bias ({_noise_text('constant', st)}), synthesized designs, the paper's scenario. "
+        + st.definition()
+        + " Each run is a row of the sweep files "
+        + _files_text(list(files.values()))
+        + " (`hierflat plot FILE --x noise_magnitude --y decay` draws one)."
     )
     doc.img("stability_map.png", "Stability map over λ and constant-bias magnitude; numbers are max ‖y − η‖ (m)")
+
+
+#: The marks of the stability map for the runs that are not stable (the ``why`` of :func:`_verdict`).
+_MAP_MARKS = {"attitude": "attitude limit", "error": "error limit"}
+
+
+def _map_outcome(st: StudySettings):
+    """``outcome=`` of :func:`~hierflat.sweeps.plot_sweep` for the map: ``ok`` for a stable run, else why not."""
+
+    def outcome(row) -> str:
+        stable, why = _verdict(row["status"], max(row["peak_abs_theta"], row["peak_abs_psi"]), row["max_error"], st)
+        return "ok" if stable else _MAP_MARKS.get(why, why if why != "ok" else "not stable")
+
+    return outcome
 
 
 def _yaw_section(doc, summary, out: Path, two, three, cache, st) -> None:
