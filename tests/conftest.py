@@ -1,5 +1,9 @@
 """Shared fixtures: the paper's quadrotor designs (built once per session).
 
+Tests are in three folders: ``unit/`` (one part at a time, on tiny systems), ``integration/`` (the
+pipeline's parts together, on the paper's quadrotor and textbook models) and ``e2e/`` (the command
+line, the README, the examples, the study, sweeps across processes).
+
 The compiled-kernel cache is isolated per test session: a fresh private folder (removed at the end)
 is ``$HIERFLAT_CACHE_DIR`` for the session and every process it starts, so that no test reads kernels
 another run (or the user's own work) left behind.  ``HIERFLAT_TEST_CACHE_DIR`` names a folder to reuse
@@ -8,7 +12,10 @@ instead (faster local reruns).
 
 import os
 import shutil
+import sys
 import tempfile
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # (helpers shared by tests: sweep_rows)
 
 _OWN_CACHE = None
 if os.environ.get("HIERFLAT_TEST_CACHE_DIR"):

@@ -537,6 +537,7 @@ class Hierarchy:
         Sy = np.zeros((len(lay.abstracted), len(lay.names)))
         Sy[np.arange(len(lay.abstracted)), list(lay.abstracted)] = 1.0
         Gaux, aux0 = np.zeros((m, n)), np.zeros(m)
+        Gmask, amask = np.zeros((m, n), dtype=bool), np.zeros((m, 1), dtype=bool)
         off = lay.offsets
         for i, loop in self.auxiliary.items():
             if callable(loop.reference):
@@ -545,9 +546,15 @@ class Hierarchy:
             ref = loop.reference_derivatives(0.0)
             Gaux[i, off[i] : off[i] + r] = -g
             aux0[i] = ref[r] + g @ ref[:r]
+            Gmask[i, off[i] : off[i] + r] = True
+            amask[i] = True
         mP = -np.asarray(ab.P, dtype=float)
+        # which entries the compiled law reads: the gains' entries all (a gain that is zero by chance is a
+        # value, not a structure), the auxiliary loops' by their chains; the abstraction's maps by their nonzeros
+        patterns = {"K": np.ones(K.shape, bool), "Mz": np.ones(Mz.shape, bool),
+                    "Mzd": np.ones((K.shape[0], GP.shape[1]), bool), "Gaux": Gmask, "aux0": amask}  # fmt: skip
         return {"K": K, "mP": mP, "Mz": Mz, "Mzd": R @ GP, "Sabs": Sabs, "Su": Su, "Sy": Sy, "Gaux": Gaux,
-                "aux0": aux0, "H": np.asarray(ab.H, dtype=float)}  # fmt: skip
+                "aux0": aux0, "H": np.asarray(ab.H, dtype=float), "patterns": patterns}  # fmt: skip
 
     def describe(self):
         """The law as a :class:`~hierflat.sim.description.LawDescription` (what the compiled engine emits)."""
@@ -646,6 +653,7 @@ class TwoLevelController(Hierarchy):
             structural={"Sabs", "Su", "Sy"},
             figures=(("output_error", "y_abs", "eta"),),
             bounded="output_error",
+            patterns=M["patterns"],
         )
 
 
@@ -826,14 +834,19 @@ class ThreeLevelController(Hierarchy):
         M = self._law_matrices()
         mabs, nabs, m = M["Su"].shape[1], self._xi_abs.size, self.linearization.m
         trk = np.zeros((mabs, nabs))
+        tmask = np.zeros((mabs, nabs), dtype=bool)
         k = 0
         for j, g in enumerate(self.tracking_gains):
             trk[j, k : k + g.size] = g
+            tmask[j, k : k + g.size] = True
             k += g.size
         rs = self.reference_system
         M["Uc"] = M["Su"] @ trk  # u^F = u_v - TRK (xi_abs - xi_d), eq. (12)
         M["Ux"] = M["Gaux"] - M["Su"] @ trk @ M["Sabs"]
         M["AD"], M["BD"], M["CR"], M["Ic"] = rs.A, rs.B, rs.C, np.eye(nabs)
+        pat = dict(M["patterns"])
+        pat["Uc"] = (M["Su"] @ tmask) != 0
+        pat["Ux"] = M["patterns"]["Gaux"] | ((M["Su"] @ tmask @ M["Sabs"]) != 0)
         ops = (
             Affine("e", nabs, (("Ic", "c"), ("mP", "z"))),
             Affine("uv", mabs, (("K", "e"), ("Mz", "z"), ("Mzd", "zd"))),
@@ -852,4 +865,5 @@ class ThreeLevelController(Hierarchy):
             structural={"Ic", "Su", "Sy"},
             figures=figures,
             bounded="reference_error",
+            patterns=pat,
         )

@@ -73,8 +73,8 @@ class Affine:
     observe: bool = False
 
 
-def _pattern(a: np.ndarray) -> tuple:
-    return tuple(map(tuple, np.argwhere(a != 0.0).tolist()))
+def _pattern(mask: np.ndarray) -> tuple:
+    return tuple(map(tuple, np.argwhere(mask).tolist()))
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,6 +96,11 @@ class LawDescription:
         ``‖a − b‖`` at output times, ``figure`` one of :data:`FIGURES`.
     bounded : str
         The figure the bound (7) covers.
+    patterns : mapping of str to bool ndarray, optional
+        Which entries of a parameter matrix the compiled code reads (the others are
+        structural zeros, skipped).  A matrix without a pattern uses its nonzero
+        entries.  Give a pattern for design values that may be zero by chance (gains):
+        a K that happens to be sparse is then not another structure.
     """
 
     n_states: int
@@ -104,6 +109,7 @@ class LawDescription:
     structural: frozenset
     figures: tuple[tuple[str, str, str], ...]
     bounded: str
+    patterns: Mapping[str, np.ndarray] | None = None
 
     def __post_init__(self):
         mats = {}
@@ -114,6 +120,15 @@ class LawDescription:
             a.setflags(write=False)
             mats[k] = a
         object.__setattr__(self, "matrices", FrozenMap(mats))
+        masks = {}
+        for k, a in mats.items():
+            given = (self.patterns or {}).get(k)
+            mask = (a != 0.0) if given is None else np.array(given, dtype=bool).reshape(a.shape)
+            if given is not None and np.any(a[~mask] != 0.0):
+                raise ValueError(f"matrix {k}: nonzero entries outside its pattern")
+            mask.setflags(write=False)
+            masks[k] = mask
+        object.__setattr__(self, "patterns", FrozenMap(masks))
         object.__setattr__(self, "structural", frozenset(self.structural))
         names = set(INPUTS)
         for op in self.ops:
@@ -132,7 +147,7 @@ class LawDescription:
     @cached_property
     def _structure(self) -> tuple:
         pats = tuple(
-            (k, a.shape, tuple(a.ravel().tolist()) if k in self.structural else _pattern(a))
+            (k, a.shape, tuple(a.ravel().tolist()) if k in self.structural else _pattern(self.patterns[k]))
             for k, a in sorted(self.matrices.items())
         )
         return (self.n_states, self.ops, pats, self.figures, self.bounded)
@@ -144,15 +159,15 @@ class LawDescription:
     def parameter_entries(self) -> tuple[tuple[str, int, int], ...]:
         """(matrix, row, column) of every run-time number, in the order of :meth:`parameters`."""
         out = []
-        for k, a in sorted(self.matrices.items()):
+        for k in sorted(self.matrices):
             if k in self.structural:
                 continue
-            out.extend((k, int(i), int(j)) for i, j in np.argwhere(a != 0.0))
+            out.extend((k, int(i), int(j)) for i, j in np.argwhere(self.patterns[k]))
         return tuple(out)
 
     @cached_property
     def _parameters(self) -> np.ndarray:
-        vals = [a[a != 0.0] for k, a in sorted(self.matrices.items()) if k not in self.structural]
+        vals = [a[self.patterns[k]] for k, a in sorted(self.matrices.items()) if k not in self.structural]
         out = np.concatenate(vals) if vals else np.zeros(0)
         out.setflags(write=False)
         return out

@@ -53,11 +53,17 @@ def integrator_source(tab: ButcherTableau) -> str:
     L = [f"TAB_S = {s}", f"TAB_EXP = {-1.0 / (tab.error_order + 1)!r}", "", ""]
     L += ['@njit(cache=True, error_model="numpy")', "def _stages(t, h, B, ns):"]
     L.append(f"    # the {s - 1} new stages of {tab.name} (FSAL: stage 1 is the last of the previous step)")
+    # one call site of _rhs (in a loop over the stages), so that the closed loop's code is compiled once;
+    # each stage's combination is unrolled over the tableau's nonzero coefficients
     L.append("    st_ = 0")
+    L.append(f"    for sg in range(1, {s}):")
+    L.append("        ct = 1.0")
     for sg in range(1, s):
-        L.append("    for i in range(ns):")
-        L.append(f"        B[B_YT + i] = B[B_Y + i] + h * ({_lin(tab.a[sg, :sg], k)})")
-        L.append(f"    st_ += _rhs(t + {float(tab.c[sg])!r} * h, B, B_YT, B_K + {sg} * NSM)")
+        L.append(f"        {'if' if sg == 1 else 'elif'} sg == {sg}:")
+        L.append(f"            ct = {float(tab.c[sg])!r}")
+        L.append("            for i in range(ns):")
+        L.append(f"                B[B_YT + i] = B[B_Y + i] + h * ({_lin(tab.a[sg, :sg], k)})")
+    L.append("        st_ += _rhs(t + ct * h, B, B_YT, B_K + sg * NSM)")
     L.append("    return st_")
     L += ["", "", '@njit(cache=True, error_model="numpy")', "def _error(h, B, ns):"]
     L.append("    for i in range(ns):")

@@ -76,7 +76,7 @@ class _Emitter:
             terms = []
             for mname, sname in op.terms:
                 a = self.desc.matrices[mname]
-                for j in np.flatnonzero(a[i] != 0.0):
+                for j in np.flatnonzero(self.desc.patterns[mname][i]):
                     val = a[i, j]
                     s = self.src(sname, int(j))
                     if mname in self.desc.structural:
@@ -90,7 +90,7 @@ class _Emitter:
                         terms.append(("+", f"B[P_BASE + {self.lay.offsets[(mname, i, int(j))]}] * {s}"))
             if op.const is not None:
                 a = self.desc.matrices[op.const]
-                if a[i, 0] != 0.0:
+                if self.desc.patterns[op.const][i, 0]:
                     if op.const in self.desc.structural:
                         terms.append(("+", _num(a[i, 0])))
                     else:

@@ -107,7 +107,7 @@ def _norm(B, e0, a0, b0, rtol, atol, ns):
     return math.sqrt(acc / ns)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, TT, O, XI, sing):
     # observe the state at B[src:] at output time tq (with the offset of its noise segment) and
     # store it; returns the segment index in force at tq

@@ -9,7 +9,7 @@ from typing import ClassVar
 import numpy as np
 import pytest
 import yaml
-from test_sweeps import rows_of  # run_key -> row (without the wall time)
+from sweep_rows import rows_of  # run_key -> row (without the wall time)
 
 import hierflat
 from hierflat.engine import RunSpec, simulate_batch

@@ -1,6 +1,5 @@
 """Sweeps: one row per run, resumable, identical on a Dask cluster, failures recorded, bad grids refused."""
 
-import csv
 import os
 import signal
 import subprocess
@@ -10,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sweep_rows import rows_of  # run_key -> row (other sweep tests use it too)
 
 from hierflat.noise import UniformNoise
 from hierflat.scenario import load_scenarios
@@ -34,15 +34,6 @@ def base():
 @pytest.fixture(scope="module")
 def cache():
     return {}
-
-
-def rows_of(path, drop=("wall_time",)):
-    """The rows of a sweep file as a dict run_key -> row (without the columns in drop); keys must be unique."""
-    with open(path, newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    keys = [r["run_key"] for r in rows]
-    assert len(keys) == len(set(keys)), "a run key appears twice"
-    return {r["run_key"]: {k: v for k, v in r.items() if k not in drop} for r in rows}
 
 
 def test_one_row_per_run_with_the_numbers_of_a_single_run(tmp_path, base, cache):

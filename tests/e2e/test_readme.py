@@ -9,7 +9,7 @@ matplotlib.use("Agg")
 
 
 def test_readme_python_block_runs(capsys):
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
     assert blocks, "README has no python example"
     ns: dict = {}
@@ -23,7 +23,7 @@ def test_readme_python_block_runs(capsys):
 
 def test_readme_registered_model_runs_through_a_scenario(capsys):
     """The README's user-model example: registered from Python, named by a scenario (1/p² in its input map)."""
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "README.md").read_text()
     blocks = [b for b in re.findall(r"```python\n(.*?)```", text, flags=re.S) if "register_model" in b]
     assert len(blocks) == 1
     ns: dict = {}

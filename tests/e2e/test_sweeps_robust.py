@@ -21,7 +21,7 @@ from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import pytest
-from test_sweeps import rows_of  # run_key -> row (without the wall time); every run key exactly once
+from sweep_rows import rows_of  # run_key -> row (without the wall time); every run key exactly once
 
 import hierflat.engine
 from hierflat import sweeps

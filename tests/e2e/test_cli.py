@@ -91,7 +91,7 @@ def test_python_dash_m_and_bad_arguments():
 def test_linearization_example_runs():
     from pathlib import Path
 
-    ex = Path(__file__).resolve().parents[1] / "examples" / "linearize_your_model.py"
+    ex = Path(__file__).resolve().parents[2] / "examples" / "linearize_your_model.py"
     r = subprocess.run([sys.executable, str(ex)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "prolongation={'v': 1}" in r.stdout and "symbolic=True" in r.stdout

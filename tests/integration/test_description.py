@@ -60,11 +60,14 @@ def test_gains_and_plans_are_run_time_data_zero_patterns_are_structure(quad_desi
     assert not np.array_equal(kernels_for(a, plant).parameters(a), kernels_for(b, plant).parameters(b))
     three = hf.ThreeLevelController(quad_design, paper_sf3, plan, [40, 70, 50, 12])
     assert structure_key(three, plant) != structure_key(a, plant)  # another law: other code
-    # a dense K has another zero pattern, hence other code
-    dense = hf.simulation_function(sys12, ab, decay=3.0, R="min_gamma")
-    if np.count_nonzero(dense.K) != np.count_nonzero(paper_sf3.K):
-        c = hf.TwoLevelController(quad_design, dense, plan)
-        assert structure_key(c, plant) != structure_key(a, plant)
+    # gains are values, zero or not: a K with other zero entries reuses the code
+    K = np.array(paper_sf3.K)
+    K[0, 4] = K[1, 0] = -1.0  # couple the chains a little
+    coupled = hf.simulation_function(sys12, ab, decay=3.0, K=K, R="min_gamma")
+    c = hf.TwoLevelController(quad_design, coupled, plan)
+    assert np.count_nonzero(coupled.K) != np.count_nonzero(paper_sf3.K)
+    assert kernels_for(c, plant) is kernels_for(a, plant)
+    np.testing.assert_allclose(c.describe().matrices["K"], K)
 
 
 def test_a_batch_mixing_architectures_runs_each_on_its_own_kernels(quad_design, paper_sf3):
