@@ -40,7 +40,12 @@ def controller_iosystem(controller, name: str = "controller"):
     >>> # ctrl.ninputs == lin.n, ctrl.noutputs == lin.m
     """
     ct = _ct()
-    lin = controller.linearization
+    lin = getattr(controller, "linearization", None)
+    if lin is None:
+        raise TypeError(
+            f"controller_iosystem wraps a hierarchy (it names its inputs after the design's states); for a "
+            f"controller of your own ({type(controller).__name__}) use closed_loop_iosystem(plant, controller)"
+        )
     ins = [f"{s}_meas" for s in lin.extended_system.state_names]
 
     def out(t, c, xm, params):
@@ -69,7 +74,7 @@ def controller_iosystem(controller, name: str = "controller"):
 def _state_names(controller, nc: int):
     """Names of a controller's states: ξ_d's of a three-level hierarchy, else their count."""
     lay = getattr(controller, "layout", None)
-    if controller.flat_reference(np.zeros((0, nc))) is not None and lay is not None:
+    if lay is not None and controller.flat_reference(np.zeros((0, nc))) is not None:
         xi_names = controller.linearization.xi_names
         names = [f"{xi_names[i]}_d" for i in lay.abstract_xi]
         if len(names) == nc:
@@ -107,8 +112,9 @@ def closed_loop_iosystem(plant, controller, name: str = "closed_loop"):
     >>> # resp = control.input_output_response(cl, T, 0, X0)
     """
     ct = _ct()
-    lin = controller.linearization
-    loop = PlantLoop.build(plant, lin)
+    lin = getattr(controller, "linearization", None)
+    # a controller of the user's own reads the plant's own state (no prolongation in front of it)
+    loop = PlantLoop.build(plant, lin) if lin is not None else PlantLoop.plain(plant)
     n = loop.n
     nc = int(controller.n_states)
     cnames = _state_names(controller, nc) if nc else []

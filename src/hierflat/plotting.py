@@ -40,7 +40,8 @@ def plot_result(result, states: Sequence[str] | None = None, *, labels=None, ax=
         a.plot(result.t, result.state(nm), lw=1.6, label=lab.get(nm, nm))
         if nm in result.abstracted_outputs and result.eta is not None:
             j = result.abstracted_outputs.index(nm)
-            a.plot(result.t, result.eta[:, j], "--", lw=1.2, color="k", label="plan η")
+            label = "plan η" if np.isfinite(result.bound) else "reference"
+            a.plot(result.t, result.eta[:, j], "--", lw=1.2, color="k", label=label)
             if result.y_d is not None:
                 a.plot(result.t, result.y_d[:, j], ":", lw=1.2, color="tab:red", label="reference y_d")
         a.set_ylabel(lab.get(nm, nm))

@@ -28,8 +28,16 @@ from .sim.compiled_backend import prepared, row_bytes, simulate_compiled, try_co
 from .sim.plant_loop import PlantLoop
 from .sim.protocol import check_controller
 from .sim.result import Result
-from .sim.run_inputs import check_hierarchy_inputs, check_start_state, output_times, stretch, time_span, times_key
-from .sim.scipy_backend import run_scipy
+from .sim.run_inputs import (
+    check_hierarchy_inputs,
+    check_start_state,
+    output_times,
+    real_vector,
+    stretch,
+    time_span,
+    times_key,
+)
+from .sim.scipy_backend import ControllerRaised, run_scipy
 from .sim.setup import RunSetup, refuse_singular_start, start_check
 from .status import MEMORY_LIMIT, Status, check_solver_options, check_step_budget
 from .systems import ControlAffineSystem
@@ -58,7 +66,7 @@ def _disturbance_fn(disturbance, m: int) -> Callable[[float], np.ndarray] | None
 def _check_user_inputs(plant, controller, x0, t_span, divergence_limit: float):
     """Start state and horizon of a run with a controller of the user's own (on the plant's own states)."""
     t0, tf = time_span(t_span)
-    x0 = np.asarray(x0, dtype=float)
+    x0 = real_vector(x0, "x0")
     names = list(plant.state_names)
     if x0.ndim != 1 or x0.size != plant.n:
         raise ValueError(
@@ -100,7 +108,9 @@ def simulate(
     plant : ControlAffineSystem
         The true plant (may differ from the design model, with the same states
         and inputs).  The design's prolongation is put in front of it.
-    controller : TwoLevelController or ThreeLevelController
+    controller : TwoLevelController, ThreeLevelController or a controller of your own
+        Anything that follows the controller protocol (:mod:`hierflat.sim.protocol`);
+        a controller of your own runs on the scipy backend, on the plant's own states.
     x0 : array_like
         Initial extended state, 1-D: plant states, then compensator states (14
         components for the prolonged quadrotor).
@@ -111,7 +121,7 @@ def simulate(
         evenly over ``t_span``); default: 100 per unit time.  A float is refused.
     method : str
         ``"auto"`` (default): the compiled engine (generated kernels and a
-        Dormand–Prince 5(4) integrator compiled with numba, see
+        Tsitouras 5(4) integrator (see ``integrator``) compiled with numba, see
         :mod:`hierflat.engine`) when the scenario allows it, else scipy's RK45.
         ``"compiled"`` insists on the compiled engine; a scipy ``solve_ivp``
         method name (``"RK45"``, ``"DOP853"``, ``"LSODA"``, ...) runs the
@@ -176,8 +186,14 @@ def simulate(
                 f"integrator={integrator!r} chooses the compiled engine's pair; method={method!r} runs scipy's "
                 f"own: give one of the two"
             )
-    integrator = DEFAULT_INTEGRATOR if integrator is None else integrator.lower()
+    chosen, integrator = integrator, DEFAULT_INTEGRATOR if integrator is None else integrator.lower()
     hierarchy = isinstance(controller, Hierarchy)
+    if chosen is not None and not hierarchy:
+        raise ValueError(
+            f"integrator={integrator!r} chooses the compiled engine's pair, which runs the two hierarchies; a "
+            f"controller of your own ({type(controller).__name__}) runs on scipy: choose its method instead "
+            f"(method='RK45', 'DOP853', 'Radau', ...)"
+        )
     if hierarchy and noise is None and disturbance is None and method in ("auto", "compiled"):
         prep = prepared(controller, plant, t_span, t_eval, opts, integrator, memory_limit)
         if prep is not None:  # the common case: all but the start state prepared once per controller and options
@@ -242,7 +258,10 @@ def simulate(
             return result
         method = "RK45"
     start_check(controller, t0, xm0, c0)
-    return run_scipy(setup, method)
+    try:
+        return run_scipy(setup, method)
+    except ControllerRaised as exc:  # a bug or a wrong value in the user's controller: its own error
+        raise exc.original from None
 
 
 def _check_method(method) -> None:

@@ -109,3 +109,33 @@ def test_model_parameter_values_are_run_time_data_not_compiled():
     assert k1.source == k2.source and k1.module is k2.module  # one compiled module for both stiffnesses
     assert not np.allclose(k1.model_values, k2.model_values)
     assert np.max(np.abs(r1.x[:, 2] - r2.x[:, 2])) > 1e-3  # the motor angle differs: the values took effect
+
+
+def test_a_mixed_batch_applies_each_runs_disturbance_to_its_own_law():
+    """Two- and three-level runs of one design in one batch, each with its own disturbance, equal simulate."""
+    plant = catalog.flexible_joint()
+    lin = hf.feedback_linearize(plant)
+    sf = hf.simulation_function(lin.linear_system, decay=2.0)
+    plan = hf.straight_line([0.0], [0.5], 0.0, 4.0)
+    two = hf.TwoLevelController(lin, sf, plan)
+    three = hf.ThreeLevelController(lin, sf, plan, tracking_poles=[-5, -6, -7, -8])
+    specs = [(two, None), (three, [0.5]), (three, None), (two, [-0.3])]
+    out = hf.simulate_batch(plant, [hf.RunSpec(c, np.zeros(4), disturbance=d) for c, d in specs], (0.0, 4.0))
+    for i, (c, d) in enumerate(specs):
+        res = hf.simulate(plant, c, np.zeros(4), (0.0, 4.0), disturbance=d)
+        np.testing.assert_allclose(out.x_final[i], res.x[-1], atol=1e-12, err_msg=f"run {i}")
+        assert out.max_output_error[i] == pytest.approx(res.max_output_error, abs=1e-12)
+
+
+def test_a_batch_may_mix_designs_that_differ_in_parameter_values():
+    plan = hf.straight_line([0.0], [0.5], 0.0, 3.0)
+    ctls = []
+    for stiffness in (10.0, 20.0):
+        lin = hf.feedback_linearize(catalog.flexible_joint(stiffness=stiffness))
+        ctls.append(hf.TwoLevelController(lin, hf.simulation_function(lin.linear_system, decay=2.0), plan))
+    plant = catalog.flexible_joint()
+    out = hf.simulate_batch(plant, [hf.RunSpec(c, np.zeros(4)) for c in ctls], (0.0, 3.0))
+    for i, c in enumerate(ctls):
+        np.testing.assert_allclose(out.x_final[i], hf.simulate(plant, c, np.zeros(4), (0.0, 3.0)).x[-1], atol=1e-12)
+    with pytest.raises(ValueError, match="threads must be a positive integer"):
+        hf.simulate_batch(plant, [hf.RunSpec(ctls[0], np.zeros(4))], (0.0, 3.0), threads=0)

@@ -120,3 +120,76 @@ def test_wrong_shapes_are_refused_with_the_expected_shape():
 def test_compiled_method_refuses_a_user_controller_and_says_why():
     with pytest.raises(ValueError, match="controller of the user's own"):
         hf.simulate(_double_integrator(), PID(), [0.0, 0.0], (0.0, 1.0), method="compiled")
+
+
+def test_a_user_controller_is_checked_at_every_call_and_its_errors_are_its_own():
+    plant = _double_integrator()
+
+    class Complex(PID):
+        def output(self, t, x, c):
+            return np.array([1.0 + (1j if t > 0.5 else 0.0)])
+
+    with pytest.raises(TypeError, match=r"Complex.output\(t, x_measured, c\) returned complex values \[1\.\+1\.j\] at t = "):
+        hf.simulate(plant, Complex(), [0.0, 0.0], (0.0, 2.0))
+
+    class Buggy(PID):
+        def output(self, t, x, c):
+            if t > 0.5:
+                raise ZeroDivisionError("user bug")
+            return np.zeros(1)
+
+    with pytest.raises(ZeroDivisionError, match="user bug") as info:  # not a "diverged" run
+        hf.simulate(plant, Buggy(), [0.0, 0.0], (0.0, 2.0))
+    assert any("raised by the controller Buggy" in note for note in info.value.__notes__)
+
+    class NaN(PID):
+        def derivative(self, t, x, c):
+            return np.array([np.nan if t > 1.0 else 0.0])
+
+    with pytest.raises(ValueError, match=r"NaN.derivative\(t, x_measured, c\) returned non-finite values"):
+        hf.simulate(plant, NaN(), [0.0, 0.0], (0.0, 2.0))
+
+    class Grows(PID):
+        def output(self, t, x, c):
+            return np.zeros(2 if t > 1.0 else 1)
+
+    with pytest.raises(ValueError, match=r"Grows.output.* returned shape \(2,\) at t = .* expected \(1,\)"):
+        hf.simulate(plant, Grows(), [0.0, 0.0], (0.0, 2.0))
+
+    class NaNStart(PID):
+        def initial_state(self, x):
+            return np.array([np.nan])
+
+    with pytest.raises(ValueError, match="NaNStart.initial_state.* non-finite"):
+        hf.simulate(plant, NaNStart(), [0.0, 0.0], (0.0, 2.0))
+
+    class BadReference(PID):
+        reference = 1.0
+
+    with pytest.raises(TypeError, match="reference is float, not a method"):
+        hf.simulate(plant, BadReference(), [0.0, 0.0], (0.0, 1.0))
+
+
+def test_options_that_do_not_apply_to_a_user_controller_are_refused():
+    plant = _double_integrator()
+    with pytest.raises(ValueError, match="runs on scipy: choose its method"):
+        hf.simulate(plant, PID(), [0.0, 0.0], (0.0, 1.0), integrator="tsit5")
+    with pytest.raises(TypeError, match="x0 has complex entries"):
+        hf.simulate(plant, PID(), [0.0, 1j], (0.0, 1.0))
+    with pytest.raises(TypeError, match="x0 must be real numbers"):
+        hf.simulate(plant, PID(), ["a", "b"], (0.0, 1.0))
+    with pytest.raises(TypeError, match="simulate .*on the scipy backend.* or hierflat.sweep"):
+        hf.simulate_batch(plant, [hf.RunSpec(PID(), [0.0, 0.0])], (0.0, 1.0))
+
+
+def test_a_user_controller_runs_through_python_control():
+    import control as ct
+
+    from hierflat.interop import closed_loop_iosystem
+
+    plant = _double_integrator()
+    cl = closed_loop_iosystem(plant, PID())
+    T = np.linspace(0.0, 8.0, 81)
+    resp = ct.input_output_response(cl, T, 0, [0.0, 0.0, 0.0], solve_ivp_kwargs=dict(rtol=1e-10, atol=1e-12))
+    res = hf.simulate(plant, PID(), [0.0, 0.0], (0.0, 8.0), t_eval=T, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(resp.states[:2].T, res.x, atol=1e-7)

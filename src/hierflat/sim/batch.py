@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..controllers import ThreeLevelController, TwoLevelController
 from ..status import ENGINE_CODES, MEMORY_LIMIT, Status, bound_held, check_memory
 from .kernels import (
     DEFAULT_INTEGRATOR,
@@ -207,11 +208,11 @@ def simulate_batch(
     threads: int | None = None,
     chunk_size: int | None = None,
     memory_limit: float = MEMORY_LIMIT,
-    integrator: str = DEFAULT_INTEGRATOR,
+    integrator: str | None = DEFAULT_INTEGRATOR,
 ) -> BatchResult:
     """Integrate many runs of one model structure in one compiled, parallel call.
 
-    Every run is integrated by the same Dormand–Prince 5(4) as
+    Every run is integrated by the same compiled Runge–Kutta pair (``integrator``) as
     :func:`~hierflat.simulation.simulate` (method ``"compiled"``), so run
     ``i`` gives the numbers ``simulate(plant, runs[i].controller, runs[i].x0,
     t_span, noise=..., ...)`` gives, without the trajectories: errors, bound
@@ -279,6 +280,13 @@ def simulate_batch(
                 f"runs[{i}] must be a RunSpec(controller, x0, noise=None, disturbance=None), got {type(r).__name__}"
             )
     opts = check_solver_options(rtol, atol, max_step, divergence_limit)
+    for name, value in (("threads", threads), ("chunk_size", chunk_size)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1):
+            raise ValueError(f"{name} must be a positive integer or None (the default), got {value!r}")
+    integrator = DEFAULT_INTEGRATOR if integrator is None else integrator
+    for r in runs:
+        if not isinstance(r.controller, (TwoLevelController, ThreeLevelController)):
+            check_hierarchy_inputs(r.controller, r.x0, t_span)  # (says where a controller of your own runs)
     first = runs[0].controller
     lin = first.linearization
     x0s, t0, tf = [], None, None
@@ -293,7 +301,10 @@ def simulate_batch(
         if reason is not None:
             raise ValueError(f"runs[{i}]: the compiled engine does not support {reason} (it handles {SUPPORTED})")
         ab = r.controller.simulation_function.abstraction
-        key = (id(r.controller.linearization), plant.fingerprint, ab.p)
+        ext = r.controller.linearization.extended_system
+        # designs may differ in their parameters' values (their kernels are shared), not in their equations
+        key = (tuple(ext.state_names), tuple(ext.input_names), str(ext.rhs), str(ext.outputs),
+               tuple(sorted(map(str, ext.params))), ab.p)  # fmt: skip
         skey = key if skey is None else skey
         if key != skey:
             raise ValueError(
@@ -351,7 +362,8 @@ def simulate_batch(
             d = np.asarray(r.disturbance, dtype=float).ravel()
             if d.shape != (lay.m,) or not np.all(np.isfinite(d)):
                 raise ValueError(f"runs[{i}]: disturbance must be {lay.m} finite numbers (one per plant input)")
-            prm[lay.prm["DIST"] : lay.prm["DIST"] + lay.m] = d
+            own = kern_of[i].sizes  # (each structure has its own parameter layout)
+            prm[own.prm["DIST"] : own.prm["DIST"] + own.m] = d
         try:
             breaks, offsets = noise_schedule(r.noise, n, t0, tf, mask, memory_limit=memory_limit)
         except (TypeError, ValueError) as exc:
@@ -473,7 +485,7 @@ def simulate_batch(
                 aux=float(ST[i, STATS_INFO + 2]),
                 names=ext[0],
                 opts=so,
-                condition=lin.singular_condition,
+                condition=runs[i].controller.linearization.singular_condition,
                 t0=t0,
             )
     held = bound_held(status, np.where(none, nan, bounded), bounds)

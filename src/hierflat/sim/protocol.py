@@ -76,12 +76,17 @@ def controller_name(controller) -> str:
 
 
 def _vector(value, size: int, what: str, fix: str) -> np.ndarray:
+    raw = np.asarray(value)
+    if np.iscomplexobj(raw):
+        raise TypeError(f"{what} returned complex values {raw}; return real numbers")
     try:
-        arr = np.asarray(value, dtype=float)
+        arr = raw.astype(float)
     except (TypeError, ValueError):
         raise TypeError(f"{what} returned {type(value).__name__}, not numbers; {fix}") from None
     if arr.shape != (size,):
         raise ValueError(f"{what} returned shape {arr.shape}, expected ({size},); {fix}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} returned non-finite values {arr} at the start; a controller returns finite numbers")
     return arr
 
 

@@ -221,7 +221,7 @@ class Result:
             raise KeyError(f"no state {name!r}; states: {list(self.state_names)}") from None
 
     def to_pandas(self):
-        """A ``pandas.DataFrame`` indexed by time: states, outputs, η, inputs, errors."""
+        """A ``pandas.DataFrame`` indexed by time: states, outputs, η, inputs, commands, controller states, errors."""
         import pandas as pd
 
         cols = {}
@@ -234,6 +234,12 @@ class Result:
                 cols[f"eta_{nm}"] = self.eta[:, i]
         for i, nm in enumerate(self.input_names):
             cols[f"w_{nm}"] = self.w[:, i]
+        if self.w_ext is not None and self.w_ext.shape[1] == len(self.input_names):
+            for i, nm in enumerate(self.input_names):
+                cols[f"command_{nm}"] = self.w_ext[:, i]
+        if self.controller_states is not None:
+            for i in range(self.controller_states.shape[1]):
+                cols[f"controller_state_{i}"] = self.controller_states[:, i]
         if self.output_error is not None:
             cols["output_error"] = self.output_error
         if self.reference_error is not None:

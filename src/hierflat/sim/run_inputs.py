@@ -21,6 +21,7 @@ __all__ = [
     "time_span",
     "check_hierarchy_inputs",
     "check_start_state",
+    "real_vector",
     "state_label",
     "output_times",
     "times_key",
@@ -45,7 +46,9 @@ def time_span(t_span) -> tuple[float, float]:
 def check_hierarchy_inputs(controller, x0, t_span, divergence_limit: float | None = None):
     if not isinstance(controller, Hierarchy):
         raise TypeError(
-            f"controller must be a TwoLevelController or ThreeLevelController, got {type(controller).__name__}"
+            f"controller must be a TwoLevelController or ThreeLevelController here, got {type(controller).__name__}; "
+            f"a controller of your own runs through hierflat.simulate (on the scipy backend) or "
+            f"hierflat.sweep(..., controller=factory)"
         )
     t0, tf = time_span(t_span)
     plan = controller.plan
@@ -59,9 +62,22 @@ def check_hierarchy_inputs(controller, x0, t_span, divergence_limit: float | Non
     return check_start_state(controller.linearization, x0, divergence_limit), t0, tf
 
 
+def real_vector(value, what: str) -> np.ndarray:
+    """``value`` as a float array, refused (TypeError) when it holds complex numbers or things that are not numbers."""
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError):
+        raw = None
+    if raw is None or raw.dtype == object or raw.dtype.kind in "USb":
+        raise TypeError(f"{what} must be real numbers, got {value!r}")
+    if np.iscomplexobj(raw):
+        raise TypeError(f"{what} has complex entries ({value!r}); give real numbers")
+    return raw.astype(float)
+
+
 def check_start_state(lin, x0, divergence_limit: float | None = None) -> np.ndarray:
     """The start state of a hierarchy's run as a float array, refused with the reason (shape, NaN, limit)."""
-    x0 = np.asarray(x0, dtype=float)
+    x0 = real_vector(x0, "x0")
     if x0.ndim != 1:
         raise ValueError(
             f"x0 has shape {x0.shape}; give it as a 1-D array of the {lin.n} initial states "

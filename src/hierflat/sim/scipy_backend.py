@@ -15,7 +15,58 @@ from .result import Result
 from .run_inputs import plan_start, plan_values
 from .setup import RunSetup, run_stop_message
 
-__all__ = ["run_scipy", "locate_crossing"]
+__all__ = ["run_scipy", "locate_crossing", "ControllerRaised", "user_call"]
+
+
+class ControllerRaised(Exception):
+    """What a controller of the user's own raised (or returned wrongly) inside a run; ``original`` is re-raised.
+
+    It passes through the run loop, which turns only the plant's and the design's arithmetic
+    failures into statuses, so that a bug in the user's controller is never reported as a diverged run.
+    """
+
+    def __init__(self, original: BaseException):
+        super().__init__(str(original))
+        self.original = original
+
+
+def user_call(controller, t: float, xm: np.ndarray, c: np.ndarray, n_commands: int) -> tuple[np.ndarray, np.ndarray]:
+    """``output`` and ``derivative`` of a controller of the user's own, checked (shape, real, finite)."""
+    name = type(controller).__name__
+    try:
+        w = controller.output(t, xm, c)
+        dc = controller.derivative(t, xm, c)
+        w = _checked(w, (n_commands,), f"{name}.output(t, x_measured, c)", t, "one command per plant input")
+        dc = _checked(dc, c.shape, f"{name}.derivative(t, x_measured, c)", t, "the rate of each controller state")
+    except Exception as exc:
+        if not isinstance(exc, ControllerRaised):
+            exc.add_note(f"(raised by the controller {name} at t = {t:.6g}; the run stops there)")
+            raise ControllerRaised(exc) from exc
+        raise
+    return w, dc
+
+
+def _checked(value, shape, what: str, t: float, fix: str) -> np.ndarray:
+    arr = np.asarray(value)
+    if np.iscomplexobj(arr):
+        raise ControllerRaised(TypeError(f"{what} returned complex values {arr} at t = {t:.6g}; return real numbers"))
+    try:
+        arr = arr.astype(float)
+    except (TypeError, ValueError):
+        raise ControllerRaised(
+            TypeError(f"{what} returned {arr!r} at t = {t:.6g}, not numbers; return {fix}")
+        ) from None
+    if arr.shape != shape:
+        raise ControllerRaised(
+            ValueError(f"{what} returned shape {arr.shape} at t = {t:.6g}, expected {shape}; return {fix}")
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ControllerRaised(
+            ValueError(
+                f"{what} returned non-finite values {arr} at t = {t:.6g}; a controller must return finite numbers"
+            )
+        )
+    return arr
 
 
 def run_scipy(setup: RunSetup, method) -> Result:
@@ -35,9 +86,12 @@ def run_scipy(setup: RunSetup, method) -> Result:
         x = s[:n_loop]
         c = s[n_loop:]
         xm = x + current["off"]
+        if not hierarchy:  # a controller of the user's own: checked at every call, its errors are its own
+            w_ext, cdot = user_call(controller, t, xm, c, n_commands)
         try:
-            w_ext = controller.output(t, xm, c)
-            cdot = controller.derivative(t, xm, c)
+            if hierarchy:
+                w_ext = controller.output(t, xm, c)
+                cdot = controller.derivative(t, xm, c)
             d = dist(t) if dist is not None else None
             xdot = loop.derivative(x, w_ext, d)
             out = np.concatenate([xdot, cdot]) if cdot.size else xdot
@@ -50,6 +104,7 @@ def run_scipy(setup: RunSetup, method) -> Result:
         return out
 
     from scipy.integrate._ivp.ivp import METHODS
+
     if method in ("auto", "compiled"):
         method = "RK45"  # (a controller of the user's own: the compiled engine runs the hierarchies)
     solver_cls = METHODS[method] if isinstance(method, str) else method
@@ -67,6 +122,8 @@ def run_scipy(setup: RunSetup, method) -> Result:
 
         def det_at(y, off) -> float:
             return 1.0
+
+    n_commands = loop.plant.m
 
     def keep(t, y):
         out_t.append(float(t))
@@ -314,6 +371,11 @@ def assemble(setup: RunSetup, T, S, status, message, t_stop, method_name, nfev, 
 def assemble_user(controller, T, Y, common: dict) -> Result:
     """The :class:`Result` of a controller of the user's own: no bound; its ``reference(t)``, if any, as η."""
     reference = getattr(controller, "reference", None)
+    if reference is not None and not callable(reference):
+        raise TypeError(
+            f"{type(controller).__name__}.reference is {type(reference).__name__}, not a method; define "
+            f"reference(t) returning the plant outputs the controller follows, or leave it out"
+        )
     eta = err = None
     outputs: tuple[str, ...] = ()
     if callable(reference):
