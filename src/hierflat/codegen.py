@@ -490,7 +490,8 @@ def _flatten(exprs, arg_groups, subs):
         shape = (shape[0],)
     dummies = _arg_dummies(arg_groups)
     repl = {s: d for grp, dgrp in zip(arg_groups, dummies) for s, d in zip(grp, dgrp)}
-    flat = [sp.sympify(e).xreplace(subs or {}).xreplace(repl) for e in flat]
+    subs = {k: sp.sympify(v) for k, v in (subs or {}).items()}  # (a bare parameter becomes a sympy number, not a float)
+    flat = [sp.sympify(e).xreplace(subs).xreplace(repl) for e in flat]
     return shape, dummies, flat
 
 

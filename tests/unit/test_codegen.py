@@ -362,3 +362,19 @@ def test_erf_system_dynamics_and_linearization():
         s.dynamics(np.array([[0.3], [1.2]]), np.zeros((2, 1)))[:, 0], [math.erf(0.3), math.erf(1.2)], rtol=1e-14
     )
     assert hf.feedback_linearize(s) is not None
+
+
+def test_a_parameter_standing_alone_in_a_model_is_generated():
+    """f = [v, g] with g a parameter: the substituted entry is a number, not a Python float."""
+    import sympy as sp
+
+    import hierflat as hf
+
+    p, v, u, g = sp.symbols("p v u g")
+    sys_ = hf.ControlAffineSystem(
+        states=[p, v], inputs=[u], f=[v, g], g=[0, -1e-4 / (0.05 * p**2)], outputs=[p], params={g: 9.81}
+    )
+    lin = hf.feedback_linearize(sys_)
+    x = np.array([0.1, 0.2])
+    w = lin.w(x, [1.0])  # v' = g + b(p) w = u: w = (u - g) / b(p)
+    assert float(9.81 + (-1e-4 / (0.05 * 0.1**2)) * w[0]) == pytest.approx(1.0, rel=1e-12)

@@ -129,7 +129,8 @@ def test_a_user_controller_is_checked_at_every_call_and_its_errors_are_its_own()
         def output(self, t, x, c):
             return np.array([1.0 + (1j if t > 0.5 else 0.0)])
 
-    with pytest.raises(TypeError, match=r"Complex.output\(t, x_measured, c\) returned complex values \[1\.\+1\.j\] at t = "):
+    complex_msg = r"Complex.output\(t, x_measured, c\) returned complex values \[1\.\+1\.j\] at t = "
+    with pytest.raises(TypeError, match=complex_msg):
         hf.simulate(plant, Complex(), [0.0, 0.0], (0.0, 2.0))
 
     class Buggy(PID):

@@ -17,7 +17,7 @@ from .errors import _At, _blame, _suggest
 from .fields import _REQUIRED, MODELS
 from .values import _plain
 
-_MODEL_REF_RE = re.compile(r"^[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*:[A-Za-z_]\w*$")
+MODEL_REF_RE = re.compile(r"^[A-Za-z_][\w]*(\.[A-Za-z_][\w]*)*:[A-Za-z_]\w*$")
 
 _HOW_TO_REGISTER = (
     "register the function from Python before loading the file (@hierflat.models.register_model('name') on it, "
@@ -87,7 +87,7 @@ def _resolve_model(at: _At, ref: str, allow_import: bool = False) -> Callable[..
                 f"unknown model {ref!r}; {_suggest(ref, known)}registered models: "
                 f"{', '.join(repr(k) for k in known)}. To use a model of your own, {_HOW_TO_REGISTER}"
             ) from None
-    if not _MODEL_REF_RE.match(ref):
+    if not MODEL_REF_RE.match(ref):
         raise at.expected("a registered model name, or 'package.module:function' (with allow_import)", ref)
     mod_name, fn_name = ref.split(":")
     if not allow_import:

@@ -528,13 +528,13 @@ def _swept(base, grid: Mapping[str, list], out: Path, name: str, cache: dict, st
     study); a run that raised (status ``error``) stops the study, naming it.
     """
     from ..sweeps import expand_grid, sweep
-    from ..sweeps.store import _read_rows
+    from ..sweeps.store import read_rows
 
     path = out / SWEEP_FOLDER / f"{name}.csv"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.unlink(missing_ok=True)
     sweep(base, grid, out=path, executor="batch", progress=False, cache=cache)
-    rows = {r["run_key"]: r for r in _read_rows(path)}
+    rows = {r["run_key"]: r for r in read_rows(path)}
     table = {}
     for key, params in expand_grid(base, grid):
         row = rows[key]

@@ -10,7 +10,7 @@ import numpy as np
 from .base import _base_fingerprint, _resolve_base
 from .grid import _design_changes, _split, run_key
 from .runs import _noise_for, _x0_for
-from .store import _read_rows
+from .store import read_rows
 
 
 @dataclass(frozen=True)
@@ -90,7 +90,7 @@ def check_sample(
     from ..errors import SingularityError
 
     base = _resolve_base(base, scenario)
-    rows = _read_rows(path)
+    rows = read_rows(path)
     fp = _base_fingerprint(base)
     usable = [r for r in rows if r["status"] != "error"]
     if keys is None:

@@ -154,11 +154,11 @@ def _controller_from_ref(ref: str | None, allow_import: bool):
     import importlib
     import inspect
 
-    from ..scenario.model_refs import _MODEL_REF_RE, LIBRARIES_REFUSED
+    from ..scenario.model_refs import LIBRARIES_REFUSED, MODEL_REF_RE
 
     if ref is None:
         return None
-    if not _MODEL_REF_RE.match(ref):
+    if not MODEL_REF_RE.match(ref):
         raise ValueError(f"--controller {ref!r}: expected PACKAGE.MODULE:FUNCTION, e.g. mycontrollers:pid")
     mod_name, fn_name = ref.split(":")
     if not allow_import:

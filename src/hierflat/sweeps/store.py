@@ -398,7 +398,7 @@ def _read_text(path) -> tuple[_Scan, str]:
     return sc, "".join(ln + "\n" for n, ln in enumerate(lines[:-1], start=1) if n in keep)
 
 
-def _read_rows(path) -> list[dict]:
+def read_rows(path) -> list[dict]:
     """The complete rows of a sweep file as dicts, parameters parsed back (``row["params"]``)."""
     sc, _ = _read_text(path)
     header = sc.header
