@@ -47,7 +47,6 @@ from .sim.kernels import (
     STATUS_CODES,
     SUPPORTED,
     ClosedLoopKernels,
-    _module_source,  # noqa: F401  (a test reads the generated text)
     cache_dir,
     check_integrator,
     kernels_for,
