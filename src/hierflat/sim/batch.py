@@ -291,6 +291,19 @@ def simulate_batch(
     lin = first.linearization
     x0s, t0, tf = [], None, None
     skey = None
+    keys: dict[int, tuple] = {}
+
+    def model_key(ctl) -> tuple:
+        # designs may differ in their parameters' values (their kernels are shared), not in their equations;
+        # computed once per design (the equations' text is not cheap)
+        lin = ctl.linearization
+        hit = keys.get(id(lin))
+        if hit is None:
+            ext = lin.extended_system
+            hit = (tuple(ext.state_names), tuple(ext.input_names), str(ext.rhs), str(ext.outputs),
+                   tuple(sorted(map(str, ext.params))), ctl.simulation_function.abstraction.p)  # fmt: skip
+            keys[id(lin)] = hit
+        return hit
     for i, r in enumerate(runs):
         try:
             x0, t0, tf = check_hierarchy_inputs(r.controller, r.x0, t_span, opts.divergence_limit)
@@ -300,11 +313,7 @@ def simulate_batch(
         reason = unsupported_reason(r.controller, r.disturbance, tf)
         if reason is not None:
             raise ValueError(f"runs[{i}]: the compiled engine does not support {reason} (it handles {SUPPORTED})")
-        ab = r.controller.simulation_function.abstraction
-        ext = r.controller.linearization.extended_system
-        # designs may differ in their parameters' values (their kernels are shared), not in their equations
-        key = (tuple(ext.state_names), tuple(ext.input_names), str(ext.rhs), str(ext.outputs),
-               tuple(sorted(map(str, ext.params))), ab.p)  # fmt: skip
+        key = model_key(r.controller)
         skey = key if skey is None else skey
         if key != skey:
             raise ValueError(
