@@ -17,6 +17,7 @@ controller against a plant.
 
 from __future__ import annotations
 
+import abc
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -451,7 +452,7 @@ def _plan_check(plan, dim: int) -> None:
         raise ValueError(f"the plan has {z0.size} components; the abstraction has {dim} abstract states")
 
 
-class Hierarchy:
+class Hierarchy(abc.ABC):
     """Shared parts of the two- and three-level controllers.
 
     Both follow the controller protocol (:mod:`hierflat.sim.protocol`): ``n_states``,
@@ -506,9 +507,9 @@ class Hierarchy:
         """Number of internal controller states (beyond the prolongation's)."""
         return 0
 
+    @abc.abstractmethod
     def bound_start(self, x0, c) -> np.ndarray:
         """ξ0 of the bound (7), from the true start state ``x0`` and the controller's start state ``c``."""
-        raise NotImplementedError
 
     def flat_reference(self, c) -> np.ndarray | None:
         """The output the bound (7) covers when it is not the plant's: y_d = Cξ_d (None: the plant's own y)."""
@@ -556,9 +557,9 @@ class Hierarchy:
         return {"K": K, "mP": mP, "Mz": Mz, "Mzd": R @ GP, "Sabs": Sabs, "Su": Su, "Sy": Sy, "Gaux": Gaux,
                 "aux0": aux0, "H": np.asarray(ab.H, dtype=float), "patterns": patterns}  # fmt: skip
 
+    @abc.abstractmethod
     def describe(self):
         """The law as a :class:`~hierflat.sim.description.LawDescription` (what the compiled engine emits)."""
-        raise NotImplementedError
 
     @property
     def n_inputs(self) -> int:
@@ -694,6 +695,8 @@ class ThreeLevelController(Hierarchy):
         study.
     """
 
+    architecture = "three-level"
+
     def __init__(
         self,
         design_linearization,
@@ -706,7 +709,6 @@ class ThreeLevelController(Hierarchy):
         auxiliary=None,
         xi_d0="measured",
     ):
-        self.architecture = "three-level"
         super().__init__(design_linearization, simulation_function, plan, outputs, auxiliary)
         self.reference_system = simulation_function.abstraction.system
         lay = self.layout
