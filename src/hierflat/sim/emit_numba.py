@@ -106,6 +106,15 @@ class _Emitter:
         return out
 
 
+def _peak(value: str, slot: int, indent: str) -> list[str]:
+    """Lines that raise the running peak ``B[B_ST + S_PEAKS + slot]`` to ``|value|``."""
+    return [
+        f"{indent}_a = abs({value})",
+        f"{indent}if _a > B[B_ST + S_PEAKS + {slot}]:",
+        f"{indent}    B[B_ST + S_PEAKS + {slot}] = _a",
+    ]
+
+
 def law_source(desc: LawDescription, lay: LawLayout, *, n: int, m: int, src: np.ndarray, ends: np.ndarray) -> str:
     """The numba source of ``_command``, ``_rhs`` and ``_observe`` for ``desc`` (see the module documentation).
 
@@ -193,20 +202,15 @@ def law_source(desc: LawDescription, lay: LawLayout, *, n: int, m: int, src: np.
     L.append("    if code:")
     L.append("        B[B_ST + 6] += 1.0")
     L.append("    B[B_ST + 7] = t")
+    # peaks |w_j| of the plant's inputs (a command only where it is defined) and |x_i| of the state
     for j in range(m):
         if src[j] >= 0:
-            L.append(f"    _a = abs(B[s0 + {int(src[j])}] + B[P_DIST + {j}])")
-            L.append(f"    if _a > B[B_ST + S_PEAKS + {j}]:")
-            L.append(f"        B[B_ST + S_PEAKS + {j}] = _a")
+            L += _peak(f"B[s0 + {int(src[j])}] + B[P_DIST + {j}]", j, "    ")
         else:
             L.append("    if code == 0:")
-            L.append(f"        _a = abs(B[W_WEXT + {j}] + B[P_DIST + {j}])")
-            L.append(f"        if _a > B[B_ST + S_PEAKS + {j}]:")
-            L.append(f"            B[B_ST + S_PEAKS + {j}] = _a")
+            L += _peak(f"B[W_WEXT + {j}] + B[P_DIST + {j}]", j, "        ")
     for i in range(n):
-        L.append(f"    _a = abs(B[s0 + {i}])")
-        L.append(f"    if _a > B[B_ST + S_PEAKS + {m + i}]:")
-        L.append(f"        B[B_ST + S_PEAKS + {m + i}] = _a")
+        L += _peak(f"B[s0 + {i}]", m + i, "    ")
     L.append("    for i in range(ns):")
     L.append("        B[B_XL + i] = B[s0 + i]")
     L.append("    return code")
