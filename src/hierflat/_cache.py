@@ -301,26 +301,46 @@ def _ensure_source(path: Path, data: bytes, uid: int | None) -> None:
         _write_private(path, data)
 
 
-def _without_cache_flags(source: str, filename: str) -> tuple[types.CodeType, list[str]]:
-    """``source`` compiled with every ``cache=`` decorator argument set to False; names of the functions that had it.
+def _without_cache_flags(source: str, filename: str) -> tuple[types.CodeType, list[str], list[tuple[str, str]]]:
+    """``source`` compiled with every ``cache=`` decorator argument set to False and signatures taken out.
 
-    The text is parsed, not edited: line numbers (which numba's cache files are
+    Returns the code, the names of the functions that asked for ``cache=True``,
+    and ``(name, signature)`` of those whose decorator gave a signature string
+    as its first argument (``@njit("int64(float64)", ...)``): the signature is
+    removed from the decorator, so nothing compiles while the module executes,
+    and :func:`_compile_typed` compiles them once the cache is in place.  The
+    text is parsed, not edited: line numbers (which numba's cache files are
     named after) and the functions' bytecode are those of the verified source.
     """
     tree = ast.parse(source, filename)
-    cached = []
+    cached, typed = [], []
     for node in tree.body:
         if not isinstance(node, ast.FunctionDef):
             continue
         for dec in node.decorator_list:
             if not isinstance(dec, ast.Call):
                 continue
+            if dec.args and isinstance(dec.args[0], ast.Constant) and isinstance(dec.args[0].value, str):
+                typed.append((node.name, dec.args.pop(0).value))
             for kw in dec.keywords:
                 if kw.arg == "cache":
                     if not (isinstance(kw.value, ast.Constant) and kw.value.value is False):
                         cached.append(node.name)
                     kw.value = ast.copy_location(ast.Constant(False), kw.value)
-    return compile(tree, filename, "exec", dont_inherit=True), cached
+    return compile(tree, filename, "exec", dont_inherit=True), cached, typed
+
+
+def _compile_typed(module: types.ModuleType, typed: list[tuple[str, str]]) -> None:
+    """Compile (or load from the cache) each declared signature, in source order, and allow no other.
+
+    A helper called with constant arguments would otherwise be compiled once per
+    combination of their values (numba types a constant as a literal): with its
+    one signature fixed, every call site shares one compiled function.
+    """
+    for name, sig in typed:
+        disp = module.__dict__[name]
+        disp.compile(sig)
+        disp.disable_compile()
 
 
 @functools.cache
@@ -513,7 +533,7 @@ def _exec_module(source: str, key: str, disk: tuple[Path, Path, bytes, int | Non
         linecache.cache[filename] = (len(source), None, source.splitlines(True), filename)
     else:
         filename = str(disk[0])
-    code, cached = _without_cache_flags(source, filename)
+    code, cached, typed = _without_cache_flags(source, filename)
     module = types.ModuleType(name)
     module.__file__ = filename
     sys.modules[name] = module
@@ -532,6 +552,11 @@ def _exec_module(source: str, key: str, disk: tuple[Path, Path, bytes, int | Non
         else:
             py_file, numba_dir, stamp, uid = disk
             install(module, cached, str(numba_dir), str(py_file), stamp, uid)
+    try:
+        _compile_typed(module, typed)
+    except BaseException:
+        sys.modules.pop(name, None)
+        raise
     return module
 
 

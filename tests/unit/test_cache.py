@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import sympy as sp
+from numba.core.dispatcher import Dispatcher
 
 import hierflat
 from hierflat import _cache
@@ -465,14 +466,31 @@ def engine_cache(tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("HIERFLAT_CACHE_DIR", str(root))
         mp.setattr(_cache, "_LOADED", {})
-        _, _, res, bat, msgs = _engine_runs()
+        plant, ctl, res, bat, msgs = _engine_runs()
+        compiled = {
+            name: [tuple(map(str, sig)) for sig in disp.signatures]
+            for name, disp in vars(kernels_for(ctl, plant).module).items()
+            if isinstance(disp, Dispatcher)
+        }
     assert msgs == []
     assert abs(res.x[-1, 0] - 1.0) < 0.05  # it tracked the line to p = 1
-    return root, (res, bat)
+    return root, (res, bat), compiled
+
+
+def test_cold_compile_builds_each_kernel_once(engine_cache):
+    # a helper called with constant offsets is compiled per combination of their values unless its
+    # signature is fixed: one run loop serves single runs and batches, and only the hot path's law,
+    # input map and plant are specialized (the law and the input map once more for the observations)
+    *_, compiled = engine_cache
+    assert len(compiled["_run"]) == 1
+    allowed = {"_command": 2, "design_Tin": 2}
+    for name, sigs in compiled.items():
+        assert len(sigs) <= allowed.get(name, 1), (name, sigs)
+    assert all("Literal" not in a for a in compiled["_run"][0])
 
 
 def test_engine_warm_start_and_corrupt_entries_through_simulate(engine_cache, tmp_path, monkeypatch):
-    src_root, ref = engine_cache
+    src_root, ref, _ = engine_cache
     root = tmp_path / "cache"
     shutil.copytree(src_root, root)
     monkeypatch.setenv("HIERFLAT_CACHE_DIR", str(root))
@@ -480,13 +498,12 @@ def test_engine_warm_start_and_corrupt_entries_through_simulate(engine_cache, tm
     assert msgs == []
     _assert_same_runs(res, bat, ref)
     mod = kernels_for(ctl, plant).module
-    assert mod.integrate.stats.cache_hits and not mod.integrate.stats.cache_misses
-    assert mod.integrate_batch.stats.cache_hits and not mod.integrate_batch.stats.cache_misses
+    assert mod._run.stats.cache_hits and not mod._run.stats.cache_misses  # (single runs and batches)
 
     key = Path(mod.__file__).stem
     pyc = root / "kernels" / "__pycache__"
-    for ext in ("nbi", "nbc"):  # the single-run kernel's index, then (once that is rebuilt) its data file
-        (path,) = pyc.glob(f"{key}.integrate-*.{ext}")
+    for ext in ("nbi", "nbc"):  # the run loop's index, then (once that is rebuilt) its data file
+        (path,) = pyc.glob(f"{key}._run-*.{ext}")
         path.write_bytes(path.read_bytes()[:100])
         monkeypatch.setattr(_cache, "_LOADED", {})
         plant, ctl = _design()
@@ -503,7 +520,7 @@ def test_engine_warm_start_and_corrupt_entries_through_simulate(engine_cache, tm
 
 
 def test_engine_without_a_usable_cache_gives_the_same_run(engine_cache, tmp_path, monkeypatch):
-    _, (r_res, _) = engine_cache
+    _, (r_res, _), _ = engine_cache
     blocker = tmp_path / "a_file"
     blocker.write_text("")
     monkeypatch.setenv("HIERFLAT_CACHE_DIR", str(blocker / "cache"))

@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -210,7 +211,7 @@ def simulate_batch(
     memory_limit: float = MEMORY_LIMIT,
     integrator: str | None = DEFAULT_INTEGRATOR,
 ) -> BatchResult:
-    """Integrate many runs of one model structure in one compiled, parallel call.
+    """Integrate many runs of one model structure with the compiled loop, in parallel threads.
 
     Every run is integrated by the same compiled Runge–Kutta pair (``integrator``) as
     :func:`~hierflat.simulation.simulate` (method ``"compiled"``), so run
@@ -234,13 +235,14 @@ def simulate_batch(
         As for :func:`~hierflat.simulation.simulate` (checked the same way,
         :func:`hierflat.status.check_solver_options`).
     threads : int, optional
-        Number of threads (default: numba's, usually all cores).
+        Number of threads running the compiled loop, the GIL released (default:
+        one per core).  Ctrl-C stops them after the runs they are on.
     integrator : str
         The Runge–Kutta pair, one of :data:`COMPILED_INTEGRATORS` (as for
         :func:`~hierflat.simulation.simulate`).
     chunk_size : int, optional
-        Runs per kernel call (default: sized so the noise offsets of a chunk
-        take at most about 32 MB).
+        Runs a thread takes at a time (default 1: runs are handed out one by
+        one, so threads finish together however the runs' lengths differ).
     memory_limit : float
         Bytes the noise schedules of all runs together may take (default
         :data:`hierflat.status.MEMORY_LIMIT`, 2 GiB); more is refused with the
@@ -392,7 +394,7 @@ def simulate_batch(
         b_init[i] = sf.value(z0, xi0)
         b_gamma[i] = sf.gamma(v_inf)
         NS[i] = y0.size
-        sched.append((breaks, offsets))
+        sched.append((np.ascontiguousarray(breaks, dtype=float), np.ascontiguousarray(offsets, dtype=float)))
         prms.append(prm)
         y0s.append(y0)
 
@@ -404,69 +406,10 @@ def simulate_batch(
     NFEV = np.zeros(R, dtype=np.int64)
     ST = np.zeros((R, nst))
     XL = np.full((R, nsmax), np.nan)
-    kmax_all = max(b.size - 1 for b, _ in sched)
-    if chunk_size is None:
-        chunk_size = max(8, int(32e6 // (8 * max(kmax_all, 1) * n)))
-    chunk_size = max(1, int(chunk_size))
-    t_int = 0.0
-    groups: dict[int, list[int]] = {}
-    for i, k in enumerate(kern_of):
-        groups.setdefault(id(k), []).append(i)
-    import numba
-
-    old_threads = numba.get_num_threads()
-    if threads is not None:
-        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
-    try:
-        for members, a in ((g, a) for g in groups.values() for a in range(0, len(g), chunk_size)):
-            idx = members[a : a + chunk_size]
-            kern = kern_of[idx[0]]
-            nprm = max(prms[i].size for i in idx)
-            c = len(idx)
-            kmax = max(sched[i][0].size - 1 for i in idx)
-            Y0 = np.zeros((c, kern.sizes.n + kern.sizes.nabs))
-            BRK = np.empty((c, kmax + 1))
-            NSEG = np.empty(c, dtype=np.int64)
-            OFFS = np.zeros((c, kmax, n))
-            PRM = np.zeros((c, nprm))
-            for k, i in enumerate(idx):
-                br, off = sched[i]
-                BRK[k, : br.size] = br
-                BRK[k, br.size :] = br[-1]
-                NSEG[k] = br.size - 1
-                OFFS[k, : off.shape[0]] = off
-                Y0[k, : y0s[i].size] = y0s[i]
-                PRM[k, : prms[i].size] = prms[i]
-            sl = np.asarray(idx)
-            CODE_c, TSTOP_c, NOUT_c, NFEV_c = CODE[sl], TSTOP[sl], NOUT[sl], NFEV[sl]
-            ST_c, XL_c = ST[sl], np.full((c, kern.sizes.n + kern.sizes.nabs), np.nan)
-            ti = time.perf_counter()
-            with numba.parallel_chunksize(1):
-                kern.module.integrate_batch(
-                    NS[sl].copy(),
-                    Y0,
-                    BRK,
-                    NSEG,
-                    OFFS,
-                    np.ascontiguousarray(times, dtype=float),
-                    opts.rtol,
-                    opts.atol,
-                    float(min(opts.max_step, 1e300)),
-                    opts.divergence_limit,
-                    PRM,
-                    CODE_c,
-                    TSTOP_c,
-                    NOUT_c,
-                    NFEV_c,
-                    ST_c,
-                    XL_c,
-                )
-            t_int += time.perf_counter() - ti
-            CODE[sl], TSTOP[sl], NOUT[sl], NFEV[sl], ST[sl] = CODE_c, TSTOP_c, NOUT_c, NFEV_c, ST_c
-            XL[sl, : XL_c.shape[1]] = XL_c
-    finally:
-        if threads is not None:
-            numba.set_num_threads(old_threads)
+    ti = time.perf_counter()
+    _integrate_runs(kern_of, NS, y0s, sched, prms, np.ascontiguousarray(times, dtype=float), opts,
+                    CODE, TSTOP, NOUT, NFEV, ST, XL, threads, 1 if chunk_size is None else int(chunk_size))  # fmt: skip
+    t_int = time.perf_counter() - ti
 
     m = lay.m
     none = NOUT == 0
@@ -531,6 +474,61 @@ def simulate_batch(
         bound_initial=b_init,
         bound_gamma=b_gamma,
     )
+
+
+def _integrate_runs(kern_of, NS, y0s, sched, prms, times, opts, CODE, TSTOP, NOUT, NFEV, ST, XL, threads, chunk):
+    """Run each run's compiled loop (``_run`` of its kernels, GIL released), ``threads`` at a time.
+
+    Threads take ``chunk`` runs at a time from a shared counter.  The results go
+    to row ``i`` of the output arrays.  On KeyboardInterrupt the threads stop
+    after their current runs and the interrupt is raised again.
+    """
+    import itertools
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    R = len(kern_of)
+    empty = {}
+    stop = threading.Event()
+    claim = itertools.count(0, chunk)  # (next() of a count is atomic)
+    max_step = float(min(opts.max_step, 1e300))
+
+    def run(i: int) -> None:
+        kern = kern_of[i]
+        lay = kern.sizes
+        e = empty.get(id(kern))
+        if e is None:
+            ns = lay.n + lay.nabs
+            e = (np.empty((0, ns)), np.empty((0, lay.m)), np.empty((0, lay.mabs)), np.empty(0),
+                 np.empty((0, lay.nobs)), np.empty((0, lay.n)))  # fmt: skip
+            empty[id(kern)] = e
+        br, off = sched[i]
+        c, tr, no, nf = kern.module._run(
+            int(NS[i]), y0s[i], br, off.shape[0], off, times, opts.rtol, opts.atol, max_step,
+            opts.divergence_limit, prms[i], *e, False, ST[i], XL[i],
+        )  # fmt: skip
+        CODE[i], TSTOP[i], NOUT[i], NFEV[i] = c, tr, no, nf
+
+    def worker() -> None:
+        while not stop.is_set():
+            a = next(claim)
+            if a >= R:
+                return
+            for i in range(a, min(a + chunk, R)):
+                run(i)
+
+    nthreads = max(1, min(R, threads if threads is not None else (os.cpu_count() or 1)))
+    if nthreads == 1:
+        worker()
+        return
+    with ThreadPoolExecutor(nthreads, thread_name_prefix="hierflat-batch") as pool:
+        futures = [pool.submit(worker) for _ in range(nthreads)]
+        try:
+            for f in futures:
+                f.result()
+        except BaseException:
+            stop.set()
+            raise
 
 
 def _names(plant, lin) -> tuple[tuple[str, ...], tuple[str, ...]]:

@@ -185,7 +185,7 @@ def _crossing(B, t, h, ns, g0, g1):
     return a
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, nogil=True, error_model="numpy")
 def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, prm, Y, W, UV, TT, O, XI, store, st,
          xl):
     # Dormand-Prince 5(4) with dense output over the noise segments of one run.
@@ -218,7 +218,9 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
         tb = breaks[seg + 1]
         for i in range(N):
             B[B_OFF + i] = offsets[seg, i]
-        if _rhs(t, B, B_Y, B_K):
+        for i in range(ns):
+            B[B_YT + i] = B[B_Y + i]
+        if _rhs(t, B, B_YT, B_K + 0 * NSM):  # (as the stages call it: one compiled _rhs serves all)
             status = 1
             break
         nfev += 1
@@ -350,34 +352,6 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
     for i in range(ns):
         xl[i] = B[B_XL + i]
     return status, t, nout, nfev
-
-
-@njit(cache=True, error_model="numpy")
-def integrate(ns, y0, breaks, offsets, t_out, rtol, atol, max_step, div_limit, prm, Y, W, UV, TT, O, XI, st, xl):
-    # one run, trajectory stored: (status, t_reached, outputs_written, rhs_evaluations); Y, W, UV
-    # and the output times TT have room for one sample more than t_out (a located crossing)
-    store = Y.shape[0] > 0  # a run-time flag, so that one compiled _run serves both entry points
-    return _run(ns, y0, breaks, offsets.shape[0], offsets, t_out, rtol, atol, max_step, div_limit, prm,
-                Y, W, UV, TT, O, XI, store, st, xl)
-
-
-@njit(cache=True, parallel=True, error_model="numpy")
-def integrate_batch(NS, Y0, BRK, NSEG, OFFS, t_out, rtol, atol, max_step, div_limit, PRM, CODE, TSTOP, NOUT,
-                    NFEV, ST, XL):
-    # many runs of this structure, in parallel over runs; only the statistics are kept
-    for r in prange(Y0.shape[0]):
-        Yd = np.empty((0, Y0.shape[1]))
-        Wd = np.empty((0, M))
-        Ud = np.empty((0, MABS))
-        Td = np.empty(0)
-        Od = np.empty((0, NOBS))
-        Xd = np.empty((0, N))
-        c, tr, no, nf = _run(NS[r], Y0[r], BRK[r], NSEG[r], OFFS[r], t_out, rtol, atol, max_step, div_limit,
-                             PRM[r], Yd, Wd, Ud, Td, Od, Xd, Yd.shape[0] > 0, ST[r], XL[r])
-        CODE[r] = c
-        TSTOP[r] = tr
-        NOUT[r] = no
-        NFEV[r] = nf
 """
 
 
@@ -487,6 +461,58 @@ def _plant_feed(lin, plant) -> tuple[np.ndarray, np.ndarray]:
     return src, ends
 
 
+_A1, _A2 = "float64[::1]", "float64[:, ::1]"
+
+#: The one signature of each helper off the hot path of the generated module (run-buffer offsets are
+#: int64) and of the run loop ``_run``, which Python calls directly (and, with the GIL released, from
+#: several threads for a batch).  numba types a constant argument as a literal and compiles a function
+#: once per combination of literal values its call sites pass: without these signatures the paper's loop
+#: held four copies of the law and seven of the design's input map, and its cold compile took three
+#: times as long.
+_HELPER_SIGNATURES = {
+    "plant_h": f"int64({_A1}, int64, int64, int64)",
+    "_observe": f"int64(float64, {_A1}, int64, int64, boolean)",
+    "_stages": f"int64(float64, float64, {_A1}, int64)",
+    "_error": f"void(float64, {_A1}, int64)",
+    "_dense": f"void({_A1}, float64, float64, float64, int64, int64)",
+    "_norm": f"float64({_A1}, int64, int64, int64, float64, float64, int64)",
+    "_record": f"int64(float64, int64, int64, int64, {_A1}, {_A2}, {_A1}, int64, int64, boolean, "
+    f"{_A2}, {_A2}, {_A2}, {_A1}, {_A2}, {_A2}, boolean)",
+    "_det_at": f"float64({_A1}, int64)",
+    "_crossing": f"float64({_A1}, float64, float64, int64, float64, float64)",
+    # (status, t reached, outputs written, right-hand-side evaluations)
+    "_run": f"Tuple((int64, float64, int64, int64))(int64, {_A1}, {_A1}, int64, {_A2}, {_A1}, float64, float64, "
+    f"float64, float64, {_A1}, {_A2}, {_A2}, {_A2}, {_A1}, {_A2}, {_A2}, boolean, {_A1}, {_A1})",
+}
+#: The hot path, compiled for the constant offsets of its call sites so that they fold into its
+#: addresses: the stages call ``_rhs`` at one set of offsets (and the initial step at the same), so
+#: each of these is compiled once for the stages (``_command`` and ``design_Tin`` once more, off
+#: the hot path, for the observations).
+_SPECIALIZED = ("plant_f", "design_Tin", "_plan", "_command", "_rhs")
+
+_DECORATOR_RE = re.compile(r'^@njit\(cache=True, (nogil=True, )?error_model="numpy"\)\ndef (\w+)\(', re.MULTILINE)
+
+
+def _typed(source: str) -> str:
+    """Give each helper of :data:`_HELPER_SIGNATURES` its signature in its decorator; refuse one not classified."""
+    seen = set()
+
+    def sign(mo: re.Match) -> str:
+        name = mo.group(2)
+        if name in _SPECIALIZED:
+            return mo.group(0)
+        if name not in _HELPER_SIGNATURES:
+            raise ValueError(f"generated kernel {name} is in neither _HELPER_SIGNATURES nor _SPECIALIZED; add it")
+        seen.add(name)
+        return f'@njit("{_HELPER_SIGNATURES[name]}", cache=True, {mo.group(1) or ""}error_model="numpy")\ndef {name}('
+
+    out = _DECORATOR_RE.sub(sign, source)
+    missing = set(_HELPER_SIGNATURES) - seen
+    if missing:
+        raise ValueError(f"_HELPER_SIGNATURES names kernels the module does not define: {sorted(missing)}")
+    return out
+
+
 def _module_source(lin, plant, desc, pz: int, tableau=None) -> tuple[str, _Layout]:
     from .emit_integrator import integrator_source
     from .emit_numba import law_layout, law_source
@@ -520,7 +546,7 @@ def _module_source(lin, plant, desc, pz: int, tableau=None) -> tuple[str, _Layou
         f"#   design: {ascii(str(lin.system.name))} {ascii(dict(lin.prolongation))}; plant: {ascii(str(plant.name))}",
         "import math",
         "import numpy as np",
-        "from numba import njit, prange",
+        "from numba import njit",
         "",
     ]
     lines += [f"{k_} = {v_}" for k_, v_ in consts.items()]
@@ -532,7 +558,7 @@ def _module_source(lin, plant, desc, pz: int, tableau=None) -> tuple[str, _Layou
         lines.append(_buffer_kernel(ksrc))
     head, tail = _LOOP.split("# --- the law (generated) ---\n")
     law_text = law_source(desc, law, n=n, m=m, src=src, ends=ends)
-    return "\n".join(lines) + head + law_text + integrator_source(tableau) + tail, lay
+    return _typed("\n".join(lines) + head + law_text + integrator_source(tableau) + tail), lay
 
 
 def _load(source: str):
@@ -621,7 +647,7 @@ class ClosedLoopKernels:
     Attributes
     ----------
     module : module
-        The generated, numba-compiled module (``integrate``, ``integrate_batch``).
+        The generated, numba-compiled module (its run loop ``_run``).
     source : str
         Its source (what the cache is keyed on).
     sizes : _Layout
@@ -784,11 +810,14 @@ def run_single(kern: ClosedLoopKernels, prm, y0, breaks, offsets, times, rtol, a
     XI = np.empty((nt, lay.n))
     st = np.zeros(kern.n_stats)
     xl = np.zeros(ns)
-    code, t_stop, nout, nfev = kern.module.integrate(
+    breaks = np.ascontiguousarray(breaks, dtype=float)
+    offsets = np.ascontiguousarray(offsets, dtype=float)
+    code, t_stop, nout, nfev = kern.module._run(
         ns,
         y0,
-        np.ascontiguousarray(breaks, dtype=float),
-        np.ascontiguousarray(offsets, dtype=float),
+        breaks,
+        offsets.shape[0],
+        offsets,
         np.ascontiguousarray(times, dtype=float),
         float(rtol),
         float(atol),
@@ -801,6 +830,7 @@ def run_single(kern: ClosedLoopKernels, prm, y0, breaks, offsets, times, rtol, a
         TT,
         O,
         XI,
+        True,
         st,
         xl,
     )
