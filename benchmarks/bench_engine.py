@@ -141,8 +141,6 @@ def _one_engine(plant, ctl, x0, y0, integ: str, nt: int, repeats: int, t_pc: flo
 
 
 def batches(n_runs: int, repeats: int, n_check: int) -> None:
-    import numba
-
     from hierflat.engine import RunSpec, simulate_batch
     from hierflat.noise import ConstantBias, UniformNoise
     from hierflat.scenario import load_scenarios
@@ -160,12 +158,9 @@ def batches(n_runs: int, repeats: int, n_check: int) -> None:
             for i, a in enumerate(np.linspace(0.0, 0.2, n_runs))
         ],
     }
-    nthreads = numba.config.NUMBA_NUM_THREADS
-    print(
-        f"\n3. {n_runs} twenty-second runs in one batch (simulate_batch, {nthreads} threads, threading layer: ", end=""
-    )
+    nthreads = os.cpu_count()
+    print(f"\n3. {n_runs} twenty-second runs in one batch (simulate_batch, {nthreads} threads; medians of {repeats})")
     simulate_batch(plant, cases[next(iter(cases))][:2], (0.0, 20.0))  # warm
-    print(f"{numba.threading_layer()}; medians of {repeats})")
     checks = []
     for label, runs in cases.items():
         walls, kern = [], []

@@ -479,13 +479,11 @@ def engine_cache(tmp_path_factory):
 
 def test_cold_compile_builds_each_kernel_once(engine_cache):
     # a helper called with constant offsets is compiled per combination of their values unless its
-    # signature is fixed: one run loop serves single runs and batches, and only the hot path's law,
-    # input map and plant are specialized (the law and the input map once more for the observations)
+    # signature is fixed, or all its call sites pass the same ones: one run loop serves single runs and
+    # batches, and the law, the input map and the plant are compiled once, for the stages' offsets
     *_, compiled = engine_cache
-    assert len(compiled["_run"]) == 1
-    allowed = {"_command": 2, "design_Tin": 2}
     for name, sigs in compiled.items():
-        assert len(sigs) <= allowed.get(name, 1), (name, sigs)
+        assert len(sigs) == 1, (name, sigs)
     assert all("Literal" not in a for a in compiled["_run"][0])
 
 

@@ -11,9 +11,12 @@ It writes three functions of the compiled engine's run buffer ``B`` (see
 * ``_rhs(t, B, s0, out0)`` — the closed loop's derivative: plant inputs (the
   prolongation's integrators, the disturbance), ``plant_f``, the compensator
   chains, the controller's ``dc``;
-* ``_observe(t, B, s0, ns, sing)`` — the figures of merit at an output time
-  (the description's figures, peak |w| and |x|) and the observation vector
-  (y, η, y_d, the figures) that a stored run keeps.
+* ``_observe(t, B, ns, sing)`` — the figures of merit at an output time for
+  the state in ``B[B_YT:]`` measured with the offset ``B[B_OFF:]`` (the
+  description's figures, peak |w| and |x|) and the observation vector (y, η,
+  y_d, the figures) that a stored run keeps.  It evaluates the law through the
+  very ``_command(t, B, B_YT, B_OFF)`` the stages call, so the law is compiled
+  once.
 
 Nothing here knows which hierarchy it emits: the description says it all.
 """
@@ -169,14 +172,15 @@ def law_source(desc: LawDescription, lay: LawLayout, *, n: int, m: int, src: np.
         L.append(f"    B[out0 + {n + i}] = B[W_DC + {i}]")
     L.append("    return 0")
     L.append("")
-    L += ['@njit(cache=True, error_model="numpy")', "def _observe(t, B, s0, ns, sing):"]
-    L.append("    # figures of merit at an output time (state B[s0:], offset B[B_OFFO:]); the observation vector")
+    L += ['@njit(cache=True, error_model="numpy")', "def _observe(t, B, ns, sing):"]
+    L.append("    # figures of merit at an output time (state B[B_YT:], offset B[B_OFF:]); the observation vector")
     L.append("    # [y, eta, y_d, figures] into B[B_OBS:]; the state into B[B_XL:].  sing: the sample lies on the")
     L.append("    # singular set (a located crossing), so its commands are undefined")
-    L.append("    code = _command(t, B, s0, B_OFFO)")
+    L.append("    s0 = B_YT  # (where the operations read the state)")
+    L.append("    code = _command(t, B, B_YT, B_OFF)")
     L.append("    if sing:")
     L.append("        code = 1")
-    L.append("    plant_h(B, s0, P_PLANT, B_HO)")
+    L.append("    plant_h(B, B_YT, P_PLANT, B_HO)")
     for op in obs:
         L += em.op_lines(op)
     p = lay.n_observe - 2 * lay.mabs - len(FIGURES)
@@ -205,14 +209,14 @@ def law_source(desc: LawDescription, lay: LawLayout, *, n: int, m: int, src: np.
     # peaks |w_j| of the plant's inputs (a command only where it is defined) and |x_i| of the state
     for j in range(m):
         if src[j] >= 0:
-            L += _peak(f"B[s0 + {int(src[j])}] + B[P_DIST + {j}]", j, "    ")
+            L += _peak(f"B[B_YT + {int(src[j])}] + B[P_DIST + {j}]", j, "    ")
         else:
             L.append("    if code == 0:")
             L += _peak(f"B[W_WEXT + {j}] + B[P_DIST + {j}]", j, "        ")
     for i in range(n):
-        L += _peak(f"B[s0 + {i}]", m + i, "    ")
+        L += _peak(f"B[B_YT + {i}]", m + i, "    ")
     L.append("    for i in range(ns):")
-    L.append("        B[B_XL + i] = B[s0 + i]")
+    L.append("        B[B_XL + i] = B[B_YT + i]")
     L.append("    return code")
     L.append("")
     return "\n".join(L) + "\n"

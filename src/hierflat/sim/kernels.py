@@ -110,19 +110,25 @@ def _norm(B, e0, a0, b0, rtol, atol, ns):
 @njit(cache=True, error_model="numpy")
 def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, TT, O, XI, sing):
     # observe the state at B[src:] at output time tq (with the offset of its noise segment) and
-    # store it; returns the segment index in force at tq
+    # store it; returns the segment index in force at tq.  The state is observed in B_YT with the
+    # offset in B_OFF (the integrating segment's offset is kept in B_OFFO meanwhile), where the
+    # stages evaluate the law: one compiled law serves both
     while oseg + 1 < nseg and breaks[oseg + 1] <= tq:
         oseg += 1
+    if src != B_YT:
+        for i in range(ns):
+            B[B_YT + i] = B[src + i]
     noisy = False
     for i in range(N):
-        B[B_OFFO + i] = offsets[oseg, i]
+        B[B_OFFO + i] = B[B_OFF + i]
+        B[B_OFF + i] = offsets[oseg, i]
         if offsets[oseg, i] != 0.0:
             noisy = True
-    code = _observe(tq, B, src, ns, sing)
+    code = _observe(tq, B, ns, sing)
     if store:
         TT[nout] = tq
         for i in range(ns):
-            Y[nout, i] = B[src + i]
+            Y[nout, i] = B[B_YT + i]
         for j in range(M):
             W[nout, j] = np.nan if code else B[W_WEXT + j]
         for j in range(MABS):
@@ -130,12 +136,13 @@ def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, 
         for j in range(NOBS):
             O[nout, j] = B[B_OBS + j]
         if noisy:  # xi = T(x) of the true state (the law saw the measured one)
-            design_Tin(B, src, P_DESIGN, B_DV2)
             for i in range(N):
-                XI[nout, i] = B[B_DV2 + i]
-        else:
-            for i in range(N):
-                XI[nout, i] = B[B_DV + i]
+                B[B_XM + i] = B[B_YT + i]
+            design_Tin(B, B_XM, P_DESIGN, B_DV)
+        for i in range(N):
+            XI[nout, i] = B[B_DV + i]
+    for i in range(N):
+        B[B_OFF + i] = B[B_OFFO + i]
     return oseg
 
 
@@ -413,7 +420,7 @@ def _layout(n, m, nc, mabs, pz, ny, law, stages: int = 7, n_plant: int = 0, n_de
     nstats = S_PEAKS + m + n
     regions = [
         ("B_PAD", 16),  # keeps the hot start of a run's buffer off the cache lines of its neighbours
-        ("B_XM", n), ("B_DV", n + nvals), ("B_DV2", n + nvals), ("B_WP", m), ("B_HO", ny),
+        ("B_XM", n), ("B_DV", n + nvals), ("B_WP", m), ("B_HO", ny),
         ("W_Z", pz), ("W_ZD", pz), ("W_UV", mabs), ("W_WEXT", m), ("W_DC", nc), ("B_OBS", law.n_observe),
         ("B_OFF", n), ("B_OFFO", n), ("B_Y", ns), ("B_YN", ns), ("B_YT", ns),
         ("B_K", stages * ns),
@@ -471,7 +478,7 @@ _A1, _A2 = "float64[::1]", "float64[:, ::1]"
 #: times as long.
 _HELPER_SIGNATURES = {
     "plant_h": f"int64({_A1}, int64, int64, int64)",
-    "_observe": f"int64(float64, {_A1}, int64, int64, boolean)",
+    "_observe": f"int64(float64, {_A1}, int64, boolean)",
     "_stages": f"int64(float64, float64, {_A1}, int64)",
     "_error": f"void(float64, {_A1}, int64)",
     "_dense": f"void({_A1}, float64, float64, float64, int64, int64)",
@@ -485,9 +492,8 @@ _HELPER_SIGNATURES = {
     f"float64, float64, {_A1}, {_A2}, {_A2}, {_A2}, {_A1}, {_A2}, {_A2}, boolean, {_A1}, {_A1})",
 }
 #: The hot path, compiled for the constant offsets of its call sites so that they fold into its
-#: addresses: the stages call ``_rhs`` at one set of offsets (and the initial step at the same), so
-#: each of these is compiled once for the stages (``_command`` and ``design_Tin`` once more, off
-#: the hot path, for the observations).
+#: addresses: the stages call ``_rhs`` at one set of offsets (and the initial step, the observations
+#: and the crossing search at the same), so each of these is compiled once.
 _SPECIALIZED = ("plant_f", "design_Tin", "_plan", "_command", "_rhs")
 
 _DECORATOR_RE = re.compile(r'^@njit\(cache=True, (nogil=True, )?error_model="numpy"\)\ndef (\w+)\(', re.MULTILINE)
