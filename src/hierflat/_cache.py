@@ -80,7 +80,15 @@ from pathlib import Path
 
 from .errors import CacheWarning
 
-__all__ = ["CacheWarning", "cache_root", "cache_dir", "folder_problem", "file_problem", "load_module"]
+__all__ = [
+    "CacheWarning",
+    "cache_root",
+    "cache_dir",
+    "folder_problem",
+    "file_problem",
+    "generated_source",
+    "load_module",
+]
 
 _LOCK = threading.Lock()
 _LOADED: dict[str, types.ModuleType] = {}  # modules of this process, keyed by source hash (results never depend on it)
@@ -558,6 +566,65 @@ def _exec_module(source: str, key: str, disk: tuple[Path, Path, bytes, int | Non
         sys.modules.pop(name, None)
         raise
     return module
+
+
+def generated_source(key: str, build, *, root: str | os.PathLike | None = None) -> str:
+    """The generated source recorded under ``key``, or ``build()`` recorded there; saves generating it again.
+
+    Generating a closed loop's source (common subexpressions, printing and the
+    check of every kernel against its symbolic source) takes longer than
+    loading its compiled code, so the cache also keeps, for each ``key`` (a
+    hash of everything the text depends on, which the caller computes), the
+    SHA-256 of the source it generated: ``kernels/sources/<key>``.  The source
+    is then the module file ``hf_<hash>.py``, read under the checks of every
+    cached file and used only if its text has that SHA-256.  A missing entry
+    means ``build()``; a corrupt one is named in a :class:`CacheWarning` and
+    rebuilt.  Without a usable cache, ``build()`` is returned unrecorded.
+
+    Parameters
+    ----------
+    key : str
+        Hex digits (the name of the record).
+    build : callable
+        ``build() -> str``, the generated source.
+    root : path-like, optional
+        Cache root (default :func:`cache_root`).
+    """
+    if not key or any(ch not in "0123456789abcdef" for ch in key):
+        raise ValueError(f"a source key must be lower-case hex digits, got {key!r}")
+    uid = _euid()
+    try:
+        base = cache_root() if root is None else Path(os.path.abspath(Path(root).expanduser()))
+    except RuntimeError:
+        return build()
+    ready = _prepare(base, uid)
+    if isinstance(ready, str):
+        return build()  # (load_module says why)
+    kernels, _ = ready
+    folder = kernels / "sources"
+    record = folder / key
+    try:
+        digest = _read_trusted(record, uid).decode("ascii").strip()
+        if len(digest) != 64 or any(ch not in "0123456789abcdef" for ch in digest):
+            raise _Refused("does not hold a SHA-256")
+        data = _read_trusted(kernels / f"hf_{digest[:24]}.py", uid)
+    except FileNotFoundError:
+        pass
+    except (_Refused, OSError, UnicodeDecodeError) as exc:
+        _warn(f"hierflat's cached source record {record} cannot be used ({exc}); the source is generated again")
+    else:
+        if hashlib.sha256(data).hexdigest() == digest:
+            return data.decode("utf-8")
+        _warn(f"hierflat's cached source record {record} names a file whose text does not match; generated again")
+    source = build()
+    try:
+        _make_private_dirs(folder)
+        problem = folder_problem(folder, uid)
+        if problem is None:
+            _write_private(record, hashlib.sha256(source.encode("utf-8")).hexdigest().encode("ascii"))
+    except OSError:
+        pass  # (an unwritable cache costs only the generation next time; load_module says so)
+    return source
 
 
 def load_module(source: str, *, root: str | os.PathLike | None = None, memo: bool = True) -> types.ModuleType:

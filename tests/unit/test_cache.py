@@ -529,3 +529,83 @@ def test_engine_without_a_usable_cache_gives_the_same_run(engine_cache, tmp_path
     assert res.status is r_res.status
     np.testing.assert_array_equal(res.x, r_res.x)
     assert res.rhs_evaluations == r_res.rhs_evaluations
+
+
+# --------------------------------------------------------------------------- generated sources
+SKEY = "ab" * 32
+
+
+def _source_via_record(root, key=SKEY, text=TINY):
+    """generated_source at ``root``: (the source, how many times it was built, CacheWarning messages)."""
+    built = []
+
+    def build():
+        built.append(1)
+        return text
+
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        src = _cache.generated_source(key, build, root=root)
+    return src, len(built), [str(w.message) for w in rec if issubclass(w.category, CacheWarning)]
+
+
+def test_a_recorded_source_is_not_generated_again(tiny_cache, tmp_path):
+    root = tmp_path / "cache"
+    shutil.copytree(tiny_cache[0], root)
+    assert _source_via_record(root) == (TINY, 1, [])  # first: built, recorded
+    record = root / "kernels" / "sources" / SKEY
+    assert stat.S_IMODE(record.stat().st_mode) == 0o600
+    assert _source_via_record(root) == (TINY, 0, [])  # then: read back (hf_<hash>.py is the module file)
+    # a record whose module file is gone (or was never written): generated again, silently
+    (root / "kernels" / f"hf_{KEY}.py").unlink()
+    assert _source_via_record(root) == (TINY, 1, [])
+
+
+@pytest.mark.parametrize(
+    "tamper",
+    ["garbage", "path", "other text", "writable"],
+)
+def test_a_tampered_source_record_is_named_and_the_source_generated_again(tiny_cache, tmp_path, tamper):
+    root = tmp_path / "cache"
+    shutil.copytree(tiny_cache[0], root)
+    _source_via_record(root)
+    kernels = root / "kernels"
+    record = kernels / "sources" / SKEY
+    if tamper == "garbage":
+        record.write_bytes(b"\x00\xff not a hash")
+    elif tamper == "path":  # a record naming a file outside the cache is never followed
+        record.write_text("../../../../etc/passwd")
+    elif tamper == "other text":  # the module file now holds code that is not what the record's hash says
+        (kernels / f"hf_{KEY}.py").write_text("import os\nos.system('echo pwned')\n")
+    else:
+        record.chmod(0o666)
+    src, built, msgs = _source_via_record(root)
+    assert (src, built) == (TINY, 1)
+    assert len(msgs) == 1 and str(record) in msgs[0] and "generated again" in msgs[0], msgs
+
+
+def test_source_keys_are_checked(tmp_path):
+    with pytest.raises(ValueError, match="hex digits"):
+        _cache.generated_source("../x", lambda: TINY, root=tmp_path)
+
+
+def test_the_engine_reads_its_source_back_unchanged(engine_cache, monkeypatch):
+    # a warm start takes the closed loop's source from the record instead of generating it
+    from hierflat.sim import kernels as kernels_mod
+
+    root, _, _ = engine_cache
+    monkeypatch.setenv("HIERFLAT_CACHE_DIR", str(root))
+    plant, ctl = _design()
+    fresh = kernels_mod._module_source(
+        ctl.linearization,
+        plant,
+        kernels_mod._description(ctl),
+        ctl.simulation_function.abstraction.p,
+        kernels_mod.check_integrator("tsit5"),
+    )[0]
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("the source was generated again")
+
+    monkeypatch.setattr(kernels_mod, "_module_source", refuse)
+    assert kernels_for(ctl, plant).source == fresh

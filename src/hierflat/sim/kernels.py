@@ -11,7 +11,10 @@ figures of merit at the output times).  The module is compiled with numba throug
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import re
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -519,9 +522,49 @@ def _typed(source: str) -> str:
     return out
 
 
+def _module_layout(lin, plant, desc, pz: int, tableau) -> _Layout:
+    """The layout of the module :func:`_module_source` generates (without generating it)."""
+    from .emit_numba import law_layout
+
+    ext = lin.extended_system
+    law = law_layout(desc, plant.p)
+    n_pp, n_dp = len(model_parameters(plant)), len(model_parameters(ext))
+    return _layout(ext.n, ext.m, desc.n_states, law.mabs, pz, plant.p, law, tableau.stages, n_pp, n_dp)
+
+
+@functools.cache
+def _generator_digest() -> str:
+    """SHA-256 of the code that writes a module (and of the versions of what it uses): part of every source key."""
+    import numba
+    import sympy
+
+    from .. import codegen
+    from . import description, emit_integrator, emit_numba, tableau
+
+    h = hashlib.sha256(f"{sys.version} numba {numba.__version__} sympy {sympy.__version__}".encode())
+    for mod in (codegen, description, emit_integrator, emit_numba, tableau, sys.modules[__name__]):
+        h.update(Path(mod.__file__).read_bytes())
+    return h.hexdigest()
+
+
+def _source_key(lin, plant, desc, pz: int, tableau) -> str:
+    """A hash of everything the generated text depends on (the models' equations, not their parameter values)."""
+    ext = lin.extended_system
+    parts = [
+        _generator_digest(),
+        str(lin.system.name), sorted(dict(lin.prolongation).items()),
+        str(plant.name), plant.state_names, plant.input_names, plant.output_names, str(plant.rhs), str(plant.outputs),
+        [str(s) for s in model_parameters(plant)],
+        ext.state_names, ext.input_names, [str(s) for s in model_parameters(ext)],
+        str(list(lin.T_expr)), str(list(lin._input_exprs)),
+        desc.structure(), int(pz), tableau.name,
+    ]  # fmt: skip
+    return hashlib.sha256(repr(parts).encode()).hexdigest()
+
+
 def _module_source(lin, plant, desc, pz: int, tableau=None) -> tuple[str, _Layout]:
     from .emit_integrator import integrator_source
-    from .emit_numba import law_layout, law_source
+    from .emit_numba import law_source
     from .tableau import DOPRI5
 
     tableau = DOPRI5 if tableau is None else tableau
@@ -534,8 +577,8 @@ def _module_source(lin, plant, desc, pz: int, tableau=None) -> tuple[str, _Layou
     h_src, _ = kernel_source(list(plant.outputs), [plant.states, pp], name="plant_h")
     tin_src, _ = kernel_source(list(lin.T_expr) + list(lin._input_exprs), [ext.states, dp], name="design_Tin")
     src, ends = _plant_feed(lin, plant)
-    law = law_layout(desc, plant.p)
-    lay = _layout(n, m, desc.n_states, law.mabs, pz, plant.p, law, tableau.stages, len(pp), len(dp))
+    lay = _module_layout(lin, plant, desc, pz, tableau)
+    law = lay.law
     consts = {
         "N": n,
         "M": m,
@@ -758,7 +801,12 @@ def kernels_for(controller, plant, integrator: str = DEFAULT_INTEGRATOR) -> Clos
     hit = lin._engine_memo.get(key)
     if hit is not None:
         return hit
-    source, lay = _module_source(lin, plant, desc, ab.p, tableau)
+    from .._cache import generated_source
+
+    # the text is generated once per structure and kept in the cache (it is the same for any parameter values)
+    key_text = _source_key(lin, plant, desc, ab.p, tableau)
+    source = generated_source(key_text, lambda: _module_source(lin, plant, desc, ab.p, tableau)[0])
+    lay = _module_layout(lin, plant, desc, ab.p, tableau)
     ext = lin.extended_system
     values = [float(plant.params[s]) for s in model_parameters(plant)] + [
         float(ext.params[s]) for s in model_parameters(ext)
