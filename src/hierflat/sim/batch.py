@@ -306,6 +306,7 @@ def simulate_batch(
                    tuple(sorted(map(str, ext.params))), ctl.simulation_function.abstraction.p)  # fmt: skip
             keys[id(lin)] = hit
         return hit
+
     for i, r in enumerate(runs):
         try:
             x0, t0, tf = check_hierarchy_inputs(r.controller, r.x0, t_span, opts.divergence_limit)
