@@ -481,9 +481,11 @@ def test_cold_compile_builds_each_kernel_once(engine_cache):
     # a helper called with constant offsets is compiled per combination of their values unless its
     # signature is fixed, or all its call sites pass the same ones: one run loop serves single runs and
     # batches, and the law, the input map and the plant are compiled once, for the stages' offsets
+    # (the kernels inlined at their one call site are not compiled on their own at all)
     *_, compiled = engine_cache
+    assert len(compiled["_run"]) == 1 and len(compiled["_rhs"]) == 1 and len(compiled["_command"]) == 1
     for name, sigs in compiled.items():
-        assert len(sigs) == 1, (name, sigs)
+        assert len(sigs) <= 1, (name, sigs)
     assert all("Literal" not in a for a in compiled["_run"][0])
 
 

@@ -195,6 +195,27 @@ def _crossing(B, t, h, ns, g0, g1):
     return a
 
 
+@intrinsic
+def _unowned(typingctx, arr):
+    # a view of arr without its reference count (meminfo NULL): passing it to a function that is not
+    # inlined then costs no atomic increment and decrement (they were a fifth of a run's time).  The
+    # caller keeps arr itself alive, and uses it last, for as long as the view is used.
+    def codegen(context, builder, signature, args):
+        aty = signature.args[0]
+        src = context.make_array(aty)(context, builder, value=args[0])
+        out = context.make_array(aty)(context, builder)
+        out.meminfo = cgutils.get_null_value(out.meminfo.type)
+        out.parent = cgutils.get_null_value(out.parent.type)
+        out.nitems = src.nitems
+        out.itemsize = src.itemsize
+        out.data = src.data
+        out.shape = src.shape
+        out.strides = src.strides
+        return out._getvalue()
+
+    return arr(arr), codegen
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, prm, Y, W, UV, TT, O, XI, store, st,
          xl):
@@ -203,7 +224,8 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
     # hierflat.status.ENGINE_CODES: 0 ok, 1 a stage on the singular set, 2 diverged, 3 step size
     # underflow, 4 the singular set was crossed (located; the last output is the crossing),
     # 5 too many steps.  st[S_INFO:] holds (state index, its value, step size or step count).
-    B = np.zeros(P_BASE + prm.size + 16)  # 16: padding, as B_PAD
+    B_own = np.zeros(P_BASE + prm.size + 16)  # 16: padding, as B_PAD
+    B = _unowned(B_own)  # (B_own is read last at the end, so it outlives every use of B)
     for i in range(prm.size):
         B[P_BASE + i] = prm[i]
     for i in range(ns):
@@ -358,9 +380,9 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
         if status:
             break
     for i in range(st.size):
-        st[i] = B[B_ST + i]
+        st[i] = B_own[B_ST + i]
     for i in range(ns):
-        xl[i] = B[B_XL + i]
+        xl[i] = B_own[B_XL + i]
     return status, t, nout, nfev
 """
 
@@ -498,6 +520,8 @@ _HELPER_SIGNATURES = {
 #: addresses: the stages call ``_rhs`` at one set of offsets (and the initial step, the observations
 #: and the crossing search at the same), so each of these is compiled once.
 _SPECIALIZED = ("plant_f", "design_Tin", "_plan", "_command", "_rhs")
+#: Of those, the ones with one call site, inlined there by numba (a call less per evaluation, no copy more).
+_INLINED = ("plant_f", "_plan")
 
 _DECORATOR_RE = re.compile(r'^@njit\(cache=True, (nogil=True, )?error_model="numpy"\)\ndef (\w+)\(', re.MULTILINE)
 
@@ -508,6 +532,8 @@ def _typed(source: str) -> str:
 
     def sign(mo: re.Match) -> str:
         name = mo.group(2)
+        if name in _INLINED:
+            return f'@njit(cache=True, error_model="numpy", inline="always")\ndef {name}('
         if name in _SPECIALIZED:
             return mo.group(0)
         if name not in _HELPER_SIGNATURES:
@@ -596,6 +622,8 @@ def _module_source(lin, plant, desc, pz: int, tableau=None) -> tuple[str, _Layou
         "import math",
         "import numpy as np",
         "from numba import njit",
+        "from numba.core import cgutils",
+        "from numba.extending import intrinsic",
         "",
     ]
     lines += [f"{k_} = {v_}" for k_, v_ in consts.items()]
