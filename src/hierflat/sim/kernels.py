@@ -219,13 +219,17 @@ def _unowned(typingctx, arr):
 @njit(cache=True, nogil=True, error_model="numpy")
 def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, prm, Y, W, UV, TT, O, XI, store, st,
          xl):
-    # Dormand-Prince 5(4) with dense output over the noise segments of one run.
+    # One run of the Runge-Kutta pair with dense output over the noise segments of the run.
     # Returns (status, t_reached, outputs_written, rhs_evaluations) with the status codes of
     # hierflat.status.ENGINE_CODES: 0 ok, 1 a stage on the singular set, 2 diverged, 3 step size
     # underflow, 4 the singular set was crossed (located; the last output is the crossing),
     # 5 too many steps.  st[S_INFO:] holds (state index, its value, step size or step count).
     B_own = np.zeros(P_BASE + prm.size + 16)  # 16: padding, as B_PAD
     B = _unowned(B_own)  # (B_own is read last at the end, so it outlives every use of B)
+    # the arrays passed to _record at every output time, as views without reference counts too
+    # (their caller holds them for the whole call)
+    breaks, offsets, Y, W, UV, TT, O, XI = (_unowned(breaks), _unowned(offsets), _unowned(Y), _unowned(W),
+                                            _unowned(UV), _unowned(TT), _unowned(O), _unowned(XI))
     for i in range(prm.size):
         B[P_BASE + i] = prm[i]
     for i in range(ns):
