@@ -117,7 +117,9 @@ class BatchResult:
     wall_time : float
         Seconds for the whole call (preparation included).
     integration_time : float
-        Seconds spent in the compiled kernels.
+        Seconds of the threads that prepare (noise schedule, start state,
+        bound) and integrate the runs; ``wall_time`` adds the checks and the
+        kernels' loading before, and the statuses and messages after.
     bound_initial, bound_gamma : (R,) ndarray
         The two terms of bound (7): V(z0, ξ0) and γ(‖v‖∞) (as in ``Result``).
     """
@@ -329,17 +331,21 @@ def simulate_batch(
     lay = kern_of[0].sizes
     n = lin.n
     times = _output_times(t_eval, t0, tf, memory_limit)
-    need = sum(schedule_bytes(r.noise, n, t0, tf) for r in runs)
+    R = len(runs)
+    nthreads = max(1, min(R, threads if threads is not None else (os.cpu_count() or 1)))
+    # each run's noise schedule is made by the thread that integrates it, and dropped after: at most one
+    # per thread is held at once
+    held = sorted((schedule_bytes(r.noise, n, t0, tf) for r in runs), reverse=True)[:nthreads]
     check_memory(
-        need,
-        f"the noise schedules of {len(runs)} runs over [{t0:g}, {tf:g}]",
-        "lower the noise rate, shorten t_span or split the runs into smaller batches",
+        sum(held),
+        f"the noise schedules of {len(held)} runs over [{t0:g}, {tf:g}] (one per thread, held at once)",
+        "lower the noise rate, shorten t_span, or pass fewer threads (smaller batches help only below the "
+        "number of threads)",
         memory_limit,
     )
     mask = np.ones(n, dtype=bool)
     if not noise_on_compensator:
         mask[plant.n :] = False
-    R = len(runs)
 
     # per controller: parameters, z0, sup ||v|| (shared by the runs of one controller)
     per_ctl: dict[int, tuple] = {}
@@ -358,24 +364,28 @@ def simulate_batch(
     b_init = np.empty(R)
     b_gamma = np.empty(R)
     arch = []
-    on_reference = []  # runs whose bound (7) covers a flat reference system (y_d), not the plant's output
+    on_reference = [False] * R  # runs whose bound (7) covers a flat reference system (y_d), not the plant's output
     status = [None] * R
     message = [""] * R
-    sched = []
     prms = []
-    y0s = []
     for i, r in enumerate(runs):
         ctl = r.controller
         arch.append(ctl.architecture)
-        _, prm0, z0, v_inf = ctl_info(ctl, kern_of[i])
-        prm = prm0
+        _, prm, _, _ = ctl_info(ctl, kern_of[i])
         if r.disturbance is not None:
-            prm = prm0.copy()
+            prm = prm.copy()
             d = np.asarray(r.disturbance, dtype=float).ravel()
             if d.shape != (lay.m,) or not np.all(np.isfinite(d)):
                 raise ValueError(f"runs[{i}]: disturbance must be {lay.m} finite numbers (one per plant input)")
             own = kern_of[i].sizes  # (each structure has its own parameter layout)
             prm[own.prm["DIST"] : own.prm["DIST"] + own.m] = d
+        prms.append(prm)
+
+    def prepare(i: int):
+        # run i's noise schedule, start state and bound (7); called by the thread that integrates it
+        r = runs[i]
+        ctl = r.controller
+        _, _, z0, v_inf = per_ctl[id(ctl)]
         try:
             breaks, offsets = noise_schedule(r.noise, n, t0, tf, mask, memory_limit=memory_limit)
         except (TypeError, ValueError) as exc:
@@ -390,14 +400,12 @@ def simulate_batch(
         c0 = np.asarray(ctl.initial_state(x0 + offsets[0]), dtype=float)
         y0 = np.concatenate([x0, c0])
         xi0 = ctl.bound_start(x0, c0)
-        on_reference.append(ctl.flat_reference(c0[None, :]) is not None)
+        on_reference[i] = ctl.flat_reference(c0[None, :]) is not None
         bounds[i] = sf.bound(z0, xi0, v_inf)
         b_init[i] = sf.value(z0, xi0)
         b_gamma[i] = sf.gamma(v_inf)
         NS[i] = y0.size
-        sched.append((np.ascontiguousarray(breaks, dtype=float), np.ascontiguousarray(offsets, dtype=float)))
-        prms.append(prm)
-        y0s.append(y0)
+        return y0, np.ascontiguousarray(breaks, dtype=float), np.ascontiguousarray(offsets, dtype=float)
 
     nsmax = n + nabs
     nst = lay.nstats
@@ -408,8 +416,9 @@ def simulate_batch(
     ST = np.zeros((R, nst))
     XL = np.full((R, nsmax), np.nan)
     ti = time.perf_counter()
-    _integrate_runs(kern_of, NS, y0s, sched, prms, np.ascontiguousarray(times, dtype=float), opts,
-                    CODE, TSTOP, NOUT, NFEV, ST, XL, threads, 1 if chunk_size is None else int(chunk_size))  # fmt: skip
+    chunk = 1 if chunk_size is None else int(chunk_size)
+    _integrate_runs(kern_of, prepare, prms, np.ascontiguousarray(times, dtype=float), opts,
+                    CODE, TSTOP, NOUT, NFEV, ST, XL, nthreads, chunk)  # fmt: skip
     t_int = time.perf_counter() - ti
 
     m = lay.m
@@ -477,12 +486,15 @@ def simulate_batch(
     )
 
 
-def _integrate_runs(kern_of, NS, y0s, sched, prms, times, opts, CODE, TSTOP, NOUT, NFEV, ST, XL, threads, chunk):
-    """Run each run's compiled loop (``_run`` of its kernels, GIL released), ``threads`` at a time.
+def _integrate_runs(kern_of, prepare, prms, times, opts, CODE, TSTOP, NOUT, NFEV, ST, XL, nthreads, chunk):
+    """Prepare (``prepare(i)``: start, breaks, offsets) and integrate each run, ``nthreads`` threads at a time.
 
-    Threads take ``chunk`` runs at a time from a shared counter.  The results go
-    to row ``i`` of the output arrays.  On KeyboardInterrupt the threads stop
-    after their current runs and the interrupt is raised again.
+    A thread takes ``chunk`` runs at a time from a shared counter, prepares each
+    (Python, holding the GIL) and runs its kernels' ``_run`` (GIL released), so
+    one thread's preparation overlaps the others' integration.  The results go
+    to row ``i`` of the output arrays.  An exception (a run's bad input) or
+    KeyboardInterrupt stops the threads after their current runs and is raised
+    again.
     """
     import itertools
     import threading
@@ -503,22 +515,25 @@ def _integrate_runs(kern_of, NS, y0s, sched, prms, times, opts, CODE, TSTOP, NOU
             e = (np.empty((0, ns)), np.empty((0, lay.m)), np.empty((0, lay.mabs)), np.empty(0),
                  np.empty((0, lay.nobs)), np.empty((0, lay.n)))  # fmt: skip
             empty[id(kern)] = e
-        br, off = sched[i]
+        y0, br, off = prepare(i)
         c, tr, no, nf = kern.module._run(
-            int(NS[i]), y0s[i], br, off.shape[0], off, times, opts.rtol, opts.atol, max_step,
+            y0.size, y0, br, off.shape[0], off, times, opts.rtol, opts.atol, max_step,
             opts.divergence_limit, prms[i], *e, False, ST[i], XL[i],
         )  # fmt: skip
         CODE[i], TSTOP[i], NOUT[i], NFEV[i] = c, tr, no, nf
 
     def worker() -> None:
-        while not stop.is_set():
-            a = next(claim)
-            if a >= R:
-                return
-            for i in range(a, min(a + chunk, R)):
-                run(i)
+        try:
+            while not stop.is_set():
+                a = next(claim)
+                if a >= R:
+                    return
+                for i in range(a, min(a + chunk, R)):
+                    run(i)
+        except BaseException:
+            stop.set()
+            raise
 
-    nthreads = max(1, min(R, threads if threads is not None else (os.cpu_count() or 1)))
     if nthreads == 1:
         worker()
         return
