@@ -73,9 +73,9 @@ def cache_dir() -> Path:
 
 _LOOP = r"""
 # Everything a run touches in its hot loop lives in one private float64 buffer B (work areas at the
-# B_* offsets, then the run's parameter vector at P_*), and the kernels take B plus integer offsets:
-# no arrays are passed between functions in the hot path, so no reference counts are touched there
-# and parallel runs share no cache lines.
+# B_* offsets, then the run's parameter vector at P_*), and the kernels take B plus integer offsets.
+# B (and every array _record writes) is passed as a view without a reference count (_unowned), so a
+# call touches no reference count, and parallel runs share no cache lines.
 
 @njit(cache=True, error_model="numpy")
 def _plan(t, B):
