@@ -238,7 +238,7 @@ def simulate_batch(
         :func:`hierflat.status.check_solver_options`).
     threads : int, optional
         Number of threads running the compiled loop, the GIL released (default:
-        one per core).  Ctrl-C stops them after the runs they are on.
+        one per CPU this process may use).  Ctrl-C stops them after the runs they are on.
     integrator : str
         The Runge–Kutta pair, one of :data:`COMPILED_INTEGRATORS` (as for
         :func:`~hierflat.simulation.simulate`).
@@ -332,7 +332,7 @@ def simulate_batch(
     n = lin.n
     times = _output_times(t_eval, t0, tf, memory_limit)
     R = len(runs)
-    nthreads = max(1, min(R, threads if threads is not None else (os.cpu_count() or 1)))
+    nthreads = max(1, min(R, threads if threads is not None else _cores()))
     # each run's noise schedule is made by the thread that integrates it, and dropped after: at most one
     # per thread is held at once
     held = sorted((schedule_bytes(r.noise, n, t0, tf) for r in runs), reverse=True)[:nthreads]
@@ -484,6 +484,14 @@ def simulate_batch(
         bound_initial=b_init,
         bound_gamma=b_gamma,
     )
+
+
+def _cores() -> int:
+    """The CPUs this process may run on (its affinity where the platform tells it, else the machine's)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
 
 
 def _integrate_runs(kern_of, prepare, prms, times, opts, CODE, TSTOP, NOUT, NFEV, ST, XL, nthreads, chunk):
