@@ -576,10 +576,14 @@ def generated_source(key: str, build, *, root: str | os.PathLike | None = None) 
     loading its compiled code, so the cache also keeps, for each ``key`` (a
     hash of everything the text depends on, which the caller computes), the
     SHA-256 of the source it generated: ``kernels/sources/<key>``.  The source
-    is then the module file ``hf_<hash>.py``, read under the checks of every
-    cached file and used only if its text has that SHA-256.  A missing entry
-    means ``build()``; a corrupt one is named in a :class:`CacheWarning` and
-    rebuilt.  Without a usable cache, ``build()`` is returned unrecorded.
+    (``build()`` after a first line ``# hierflat source key: <key>``) is then
+    the module file ``hf_<hash>.py``, read under the checks of every cached
+    file and used only if its text has that SHA-256 and that first line (a
+    record naming the module of another structure is refused).  A missing
+    entry means ``build()``; a corrupt record is named in a
+    :class:`CacheWarning` and rebuilt (a corrupt module file is named by
+    :func:`load_module`, which rewrites it).  Without a usable cache, the
+    source is returned unrecorded.
 
     Parameters
     ----------
@@ -592,14 +596,15 @@ def generated_source(key: str, build, *, root: str | os.PathLike | None = None) 
     """
     if not key or any(ch not in "0123456789abcdef" for ch in key):
         raise ValueError(f"a source key must be lower-case hex digits, got {key!r}")
+    head = f"# hierflat source key: {key}\n"
     uid = _euid()
     try:
         base = cache_root() if root is None else Path(os.path.abspath(Path(root).expanduser()))
     except RuntimeError:
-        return build()
+        return head + build()
     ready = _prepare(base, uid)
     if isinstance(ready, str):
-        return build()  # (load_module says why)
+        return head + build()  # (load_module says why)
     kernels, _ = ready
     folder = kernels / "sources"
     record = folder / key
@@ -607,16 +612,25 @@ def generated_source(key: str, build, *, root: str | os.PathLike | None = None) 
         digest = _read_trusted(record, uid).decode("ascii").strip()
         if len(digest) != 64 or any(ch not in "0123456789abcdef" for ch in digest):
             raise _Refused("does not hold a SHA-256")
-        data = _read_trusted(kernels / f"hf_{digest[:24]}.py", uid)
     except FileNotFoundError:
-        pass
+        digest = None
     except (_Refused, OSError, UnicodeDecodeError) as exc:
         _warn(f"hierflat's cached source record {record} cannot be used ({exc}); the source is generated again")
-    else:
-        if hashlib.sha256(data).hexdigest() == digest:
-            return data.decode("utf-8")
-        _warn(f"hierflat's cached source record {record} names a file whose text does not match; generated again")
-    source = build()
+        digest = None
+    if digest is not None:
+        try:
+            data = _read_trusted(kernels / f"hf_{digest[:24]}.py", uid)
+        except (FileNotFoundError, _Refused, OSError):
+            data = None  # (a module file that is gone or refused: load_module names and rewrites it)
+        if data is not None and hashlib.sha256(data).hexdigest() == digest:
+            if data.startswith(head.encode("ascii")):
+                return data.decode("utf-8")
+            # a valid module of another structure: running it would compute another model
+            _warn(
+                f"hierflat's cached source record {record} names the module of another structure; "
+                f"the source is generated again"
+            )
+    source = head + build()
     try:
         _make_private_dirs(folder)
         problem = folder_problem(folder, uid)

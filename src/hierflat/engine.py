@@ -1,4 +1,4 @@
-"""The compiled closed-loop engine: generated kernels + a Dormand–Prince 5(4) integrator.
+"""The compiled closed-loop engine: generated kernels + an explicit Runge–Kutta pair (Tsitouras 5(4) by default).
 
 For a (design linearization, plant, layout) structure this module generates
 one Python module containing
@@ -13,13 +13,13 @@ one Python module containing
   ``_LOOP`` below with the model's dimensions as constants and every
   per-run number (K, R, P, Q, plan coefficients, gains, disturbance, ...) in
   one flat parameter vector;
-* an adaptive Dormand–Prince 5(4) integrator with error control and
+* an adaptive Runge–Kutta pair (Tsitouras or Dormand–Prince 5(4)) with error control and
   continuous (dense) output, which restarts at the sample instants of the
   measurement noise and never returns to Python inside a run; at every
   output time it evaluates the run's figures of merit on the fly
   (‖y − η‖, ‖y_d − η‖, ‖y − y_d‖, peak |w_j| and |x_i|);
-* :func:`integrate_batch`, the same integrator run over many runs of one
-  structure in one call, in parallel over runs (``numba.prange``).
+* the run loop ``_run``, compiled once and called for a single run and, with
+  the GIL released, from several threads for a batch (:func:`simulate_batch`).
 
 The module is compiled with numba and written to a cache folder keyed on a
 hash of its source (``$HIERFLAT_CACHE_DIR``, default ``~/.cache/hierflat``),

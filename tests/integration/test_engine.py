@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+import hierflat.noise as hierflat_noise
 from hierflat.controllers import ThreeLevelController, TwoLevelController
 from hierflat.engine import BatchResult, RunSpec, plan_polynomial, simulate_batch
 from hierflat.linearization import feedback_linearize
@@ -153,3 +154,31 @@ def test_plan_polynomial_reproduces_the_plan():
     tc, hw, c = plan_polynomial(plan)
     t = np.linspace(1.0, 3.0, 7)
     np.testing.assert_allclose(np.polynomial.polynomial.polyval((t - tc) / hw, c.T).T, plan.z(t), atol=1e-14)
+
+
+class _TwoPartError(ValueError):
+    def __init__(self, what, fix):
+        super().__init__(f"{what}; {fix}")
+
+
+class _FailingNoise(hierflat_noise.NoiseModel):
+    kind = "failing_for_test"
+    parameters = ()
+    magnitude_parameter = ""
+
+    def schedule(self, n, t0, tf, mask=None, *, memory_limit=None):
+        raise _TwoPartError("the sensor model failed", "check its calibration")
+
+
+def test_a_batch_names_the_run_whose_input_is_bad(controllers):
+    c, x0 = controllers["two"], quadrotor.PAPER_XE0
+    ok = [RunSpec(c, x0)] * 3
+    # a noise model of the user's raising its own exception: that exception, naming the run
+    with pytest.raises(_TwoPartError, match="the sensor model failed; check its calibration") as info:
+        simulate_batch(quadrotor.full_model(), [*ok, RunSpec(c, x0, noise=_FailingNoise())], (0.0, 0.5))
+    assert "runs[3]" in str(info.value) + "".join(getattr(info.value, "__notes__", []))
+    # what is not a noise model at all is refused before any run starts, named
+    with pytest.raises(TypeError, match=r"runs\[1\]: noise must be None or a noise model"):
+        simulate_batch(quadrotor.full_model(), [ok[0], RunSpec(c, x0, noise="uniform"), *ok], (0.0, 0.5))
+    with pytest.raises(ValueError, match=r"runs\[2\]: disturbance must be 4 finite numbers"):
+        simulate_batch(quadrotor.full_model(), [*ok[:2], RunSpec(c, x0, disturbance="abc")], (0.0, 0.5))

@@ -535,10 +535,14 @@ def test_engine_without_a_usable_cache_gives_the_same_run(engine_cache, tmp_path
 
 # --------------------------------------------------------------------------- generated sources
 SKEY = "ab" * 32
+HEAD = f"# hierflat source key: {SKEY}\n"
 
 
-def _source_via_record(root, key=SKEY, text=TINY):
-    """generated_source at ``root``: (the source, how many times it was built, CacheWarning messages)."""
+def _source_via_record(root, key=SKEY, text=TINY, load=True):
+    """generated_source at ``root`` (and the module loaded from it, as the engine does).
+
+    Returns (the source, how many times it was built, CacheWarning messages).
+    """
     built = []
 
     def build():
@@ -548,42 +552,68 @@ def _source_via_record(root, key=SKEY, text=TINY):
     with warnings.catch_warnings(record=True) as rec:
         warnings.simplefilter("always")
         src = _cache.generated_source(key, build, root=root)
+        if load:
+            np.testing.assert_allclose(_cache.load_module(src, root=root, memo=False).f(X), 3.0 / X**2 + np.sin(X))
     return src, len(built), [str(w.message) for w in rec if issubclass(w.category, CacheWarning)]
 
 
-def test_a_recorded_source_is_not_generated_again(tiny_cache, tmp_path):
+def _module_file(root, source) -> Path:
+    return Path(root) / "kernels" / f"hf_{hashlib.sha256(source.encode()).hexdigest()[:24]}.py"
+
+
+def test_a_recorded_source_is_not_generated_again(tmp_path):
     root = tmp_path / "cache"
-    shutil.copytree(tiny_cache[0], root)
-    assert _source_via_record(root) == (TINY, 1, [])  # first: built, recorded
+    assert _source_via_record(root) == (HEAD + TINY, 1, [])  # first: built (with its key line), recorded
     record = root / "kernels" / "sources" / SKEY
     assert stat.S_IMODE(record.stat().st_mode) == 0o600
-    assert _source_via_record(root) == (TINY, 0, [])  # then: read back (hf_<hash>.py is the module file)
+    assert _source_via_record(root) == (HEAD + TINY, 0, [])  # then: read back from the module file
     # a record whose module file is gone (or was never written): generated again, silently
-    (root / "kernels" / f"hf_{KEY}.py").unlink()
-    assert _source_via_record(root) == (TINY, 1, [])
+    _module_file(root, HEAD + TINY).unlink()
+    assert _source_via_record(root) == (HEAD + TINY, 1, [])
 
 
-@pytest.mark.parametrize(
-    "tamper",
-    ["garbage", "path", "other text", "writable"],
-)
-def test_a_tampered_source_record_is_named_and_the_source_generated_again(tiny_cache, tmp_path, tamper):
+@pytest.mark.parametrize("tamper", ["garbage", "path", "writable"])
+def test_a_tampered_source_record_is_named_and_the_source_generated_again(tmp_path, tamper):
     root = tmp_path / "cache"
-    shutil.copytree(tiny_cache[0], root)
     _source_via_record(root)
-    kernels = root / "kernels"
-    record = kernels / "sources" / SKEY
+    record = root / "kernels" / "sources" / SKEY
     if tamper == "garbage":
         record.write_bytes(b"\x00\xff not a hash")
     elif tamper == "path":  # a record naming a file outside the cache is never followed
         record.write_text("../../../../etc/passwd")
-    elif tamper == "other text":  # the module file now holds code that is not what the record's hash says
-        (kernels / f"hf_{KEY}.py").write_text("import os\nos.system('echo pwned')\n")
     else:
         record.chmod(0o666)
     src, built, msgs = _source_via_record(root)
-    assert (src, built) == (TINY, 1)
+    assert (src, built) == (HEAD + TINY, 1)
     assert len(msgs) == 1 and str(record) in msgs[0] and "generated again" in msgs[0], msgs
+
+
+def test_a_record_naming_another_structures_module_is_refused(tmp_path):
+    # the module file is intact and hashes to what the record says, but it is another structure's code:
+    # running it would integrate another model (and index its buffers with the wrong offsets)
+    root = tmp_path / "cache"
+    other_key = "cd" * 32
+    other = TINY.replace("3.0 / x", "5.0 / x")
+    _source_via_record(root)
+    _source_via_record(root, key=other_key, text=other, load=False)
+    _cache.load_module(f"# hierflat source key: {other_key}\n" + other, root=root, memo=False)
+    record = root / "kernels" / "sources" / SKEY
+    record.write_bytes((root / "kernels" / "sources" / other_key).read_bytes())
+    src, built, msgs = _source_via_record(root)
+    assert (src, built) == (HEAD + TINY, 1)
+    assert len(msgs) == 1 and str(record) in msgs[0] and "another structure" in msgs[0], msgs
+
+
+def test_a_modified_module_file_is_named_once_and_never_run(tmp_path):
+    root = tmp_path / "cache"
+    _source_via_record(root)
+    path = _module_file(root, HEAD + TINY)
+    planted = tmp_path / "planted"
+    path.write_text(HEAD + f"import pathlib\npathlib.Path({str(planted)!r}).write_text('ran')\n" + TINY)
+    src, built, msgs = _source_via_record(root)
+    assert (src, built) == (HEAD + TINY, 1)
+    assert len(msgs) == 1 and str(path) in msgs[0] and "corrupt cached kernel" in msgs[0], msgs
+    assert not planted.exists()
 
 
 def test_source_keys_are_checked(tmp_path):
@@ -610,4 +640,6 @@ def test_the_engine_reads_its_source_back_unchanged(engine_cache, monkeypatch):
         raise AssertionError("the source was generated again")
 
     monkeypatch.setattr(kernels_mod, "_module_source", refuse)
-    assert kernels_for(ctl, plant).source == fresh
+    source = kernels_for(ctl, plant).source
+    head, rest = source.split("\n", 1)
+    assert head.startswith("# hierflat source key: ") and rest == fresh

@@ -246,9 +246,9 @@ def simulate_batch(
         Runs a thread takes at a time (default 1: runs are handed out one by
         one, so threads finish together however the runs' lengths differ).
     memory_limit : float
-        Bytes the noise schedules of all runs together may take (default
-        :data:`hierflat.status.MEMORY_LIMIT`, 2 GiB); more is refused with the
-        number needed.
+        Bytes the noise schedules held at once may take: one per thread, the
+        largest ones counted (default :data:`hierflat.status.MEMORY_LIMIT`,
+        2 GiB); more is refused with the number needed, before any run starts.
 
     Returns
     -------
@@ -272,7 +272,7 @@ def simulate_batch(
     (100,)
     """
     wall0 = time.perf_counter()
-    from ..noise import noise_schedule, schedule_bytes
+    from ..noise import NoiseModel, noise_schedule, schedule_bytes
     from ..status import SolverOptions, check_solver_options, check_step_budget
 
     runs = list(runs)
@@ -372,9 +372,17 @@ def simulate_batch(
         ctl = r.controller
         arch.append(ctl.architecture)
         _, prm, _, _ = ctl_info(ctl, kern_of[i])
+        if not (r.noise is None or isinstance(r.noise, NoiseModel)):  # (checked before any run starts)
+            raise TypeError(
+                f"runs[{i}]: noise must be None or a noise model of hierflat.noise (ConstantBias, UniformNoise, "
+                f"GaussianNoise, or a registered NoiseModel subclass), got {type(r.noise).__name__}"
+            )
         if r.disturbance is not None:
             prm = prm.copy()
-            d = np.asarray(r.disturbance, dtype=float).ravel()
+            try:
+                d = np.asarray(r.disturbance, dtype=float).ravel()
+            except (TypeError, ValueError):
+                d = np.full(1, np.nan)
             if d.shape != (lay.m,) or not np.all(np.isfinite(d)):
                 raise ValueError(f"runs[{i}]: disturbance must be {lay.m} finite numbers (one per plant input)")
             own = kern_of[i].sizes  # (each structure has its own parameter layout)
@@ -388,8 +396,8 @@ def simulate_batch(
         _, _, z0, v_inf = per_ctl[id(ctl)]
         try:
             breaks, offsets = noise_schedule(r.noise, n, t0, tf, mask, memory_limit=memory_limit)
-        except (TypeError, ValueError) as exc:
-            raise type(exc)(f"runs[{i}]: {exc}") from None
+        except Exception as exc:  # (a noise model of the user's may raise anything)
+            raise _in_run(exc, i) from None
         breaks, offsets = split_at_plan_end(breaks, offsets, ctl.plan)
         try:
             check_step_budget(float(np.max(np.diff(breaks))), opts.max_step, stretch(breaks))
@@ -486,6 +494,19 @@ def simulate_batch(
     )
 
 
+def _in_run(exc: BaseException, i: int) -> BaseException:
+    """``exc`` with ``runs[i]`` in its message: a copy of its type where that can be built, else itself with a note."""
+    try:
+        out = type(exc)(f"runs[{i}]: {exc}")
+    except Exception:  # an exception class whose constructor takes other arguments
+        out = None
+    if out is None or str(out) != f"runs[{i}]: {exc}":
+        if hasattr(exc, "add_note"):
+            exc.add_note(f"(raised for runs[{i}])")
+        return exc
+    return out
+
+
 def _cores() -> int:
     """The CPUs this process may run on (its affinity where the platform tells it, else the machine's)."""
     try:
@@ -537,6 +558,8 @@ def _integrate_runs(kern_of, prepare, prms, times, opts, CODE, TSTOP, NOUT, NFEV
                 if a >= R:
                     return
                 for i in range(a, min(a + chunk, R)):
+                    if stop.is_set():
+                        return
                     run(i)
         except BaseException:
             stop.set()
