@@ -381,9 +381,9 @@ def simulate_batch(
             prm = prm.copy()
             try:
                 d = np.asarray(r.disturbance, dtype=float).ravel()
-            except (TypeError, ValueError):
-                d = np.full(1, np.nan)
-            if d.shape != (lay.m,) or not np.all(np.isfinite(d)):
+            except (TypeError, ValueError):  # (not numbers)
+                d = None
+            if d is None or d.shape != (lay.m,) or not np.all(np.isfinite(d)):
                 raise ValueError(f"runs[{i}]: disturbance must be {lay.m} finite numbers (one per plant input)")
             own = kern_of[i].sizes  # (each structure has its own parameter layout)
             prm[own.prm["DIST"] : own.prm["DIST"] + own.m] = d
@@ -413,7 +413,7 @@ def simulate_batch(
         b_init[i] = sf.value(z0, xi0)
         b_gamma[i] = sf.gamma(v_inf)
         NS[i] = y0.size
-        return y0, np.ascontiguousarray(breaks, dtype=float), np.ascontiguousarray(offsets, dtype=float)
+        return y0, breaks, offsets
 
     nsmax = n + nabs
     nst = lay.nstats
@@ -530,25 +530,13 @@ def _integrate_runs(kern_of, prepare, prms, times, opts, CODE, TSTOP, NOUT, NFEV
     from concurrent.futures import ThreadPoolExecutor
 
     R = len(kern_of)
-    empty = {}
     stop = threading.Event()
     claim = itertools.count(0, chunk)  # (next() of a count is atomic)
-    max_step = float(min(opts.max_step, 1e300))
 
     def run(i: int) -> None:
-        kern = kern_of[i]
-        lay = kern.sizes
-        e = empty.get(id(kern))
-        if e is None:
-            ns = lay.n + lay.nabs
-            e = (np.empty((0, ns)), np.empty((0, lay.m)), np.empty((0, lay.mabs)), np.empty(0),
-                 np.empty((0, lay.nobs)), np.empty((0, lay.n)))  # fmt: skip
-            empty[id(kern)] = e
         y0, br, off = prepare(i)
-        c, tr, no, nf = kern.module._run(
-            y0.size, y0, br, off.shape[0], off, times, opts.rtol, opts.atol, max_step,
-            opts.divergence_limit, prms[i], *e, False, ST[i], XL[i],
-        )  # fmt: skip
+        c, tr, no, nf = kern_of[i].run(prms[i], y0, br, off, times, opts.rtol, opts.atol, opts.max_step,
+                                       opts.divergence_limit, ST[i], XL[i])  # fmt: skip
         CODE[i], TSTOP[i], NOUT[i], NFEV[i] = c, tr, no, nf
 
     def worker() -> None:

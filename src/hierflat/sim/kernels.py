@@ -740,6 +740,28 @@ class ClosedLoopKernels:
     sizes: _Layout
     model_values: np.ndarray = None  # the plant's, then the design's parameter values (model_parameters order)
 
+    @functools.cached_property
+    def _no_outputs(self) -> tuple:
+        """Empty output arrays for a run that keeps only its statistics (never written; shared by threads)."""
+        lay = self.sizes
+        return (np.empty((0, lay.n + lay.nabs)), np.empty((0, lay.m)), np.empty((0, lay.mabs)), np.empty(0),
+                np.empty((0, lay.nobs)), np.empty((0, lay.n)))  # fmt: skip
+
+    def run(self, prm, y0, breaks, offsets, times, rtol, atol, max_step, div_limit, st, xl, outputs=None) -> tuple:
+        """One run of the compiled loop ``_run`` (GIL released): ``(status code, t reached, outputs, rhs evaluations)``.
+
+        ``outputs`` is ``(Y, W, UV, TT, O, XI)`` to store the trajectory in (see
+        :func:`run_single`), or None to keep only the statistics ``st`` and the
+        last state ``xl`` (a batch run).  Arrays are made contiguous float64.
+        """
+        offsets = np.ascontiguousarray(offsets, dtype=float)
+        y0 = np.ascontiguousarray(y0, dtype=float)
+        return self.module._run(
+            y0.size, y0, np.ascontiguousarray(breaks, dtype=float), offsets.shape[0], offsets,
+            np.ascontiguousarray(times, dtype=float), float(rtol), float(atol), float(min(max_step, 1e300)),
+            float(div_limit), prm, *(self._no_outputs if outputs is None else outputs), outputs is not None, st, xl,
+        )  # fmt: skip
+
     def parameters(self, controller, disturbance=None) -> np.ndarray:
         """The flat parameter vector of one run: the law's numbers, disturbance, plan (see :func:`_layout`)."""
         lay = self.sizes
@@ -896,30 +918,8 @@ def run_single(kern: ClosedLoopKernels, prm, y0, breaks, offsets, times, rtol, a
     XI = np.empty((nt, lay.n))
     st = np.zeros(kern.n_stats)
     xl = np.zeros(ns)
-    breaks = np.ascontiguousarray(breaks, dtype=float)
-    offsets = np.ascontiguousarray(offsets, dtype=float)
-    code, t_stop, nout, nfev = kern.module._run(
-        ns,
-        y0,
-        breaks,
-        offsets.shape[0],
-        offsets,
-        np.ascontiguousarray(times, dtype=float),
-        float(rtol),
-        float(atol),
-        float(min(max_step, 1e300)),
-        float(div_limit),
-        prm,
-        Y,
-        W,
-        UV,
-        TT,
-        O,
-        XI,
-        True,
-        st,
-        xl,
-    )
+    code, t_stop, nout, nfev = kern.run(prm, y0, breaks, offsets, times, rtol, atol, max_step, div_limit, st, xl,
+                                        (Y, W, UV, TT, O, XI))  # fmt: skip
     for a in (Y, W, UV, TT, O, XI):  # what a Result views: nothing writes to it any more
         a.setflags(write=False)
     return int(code), float(t_stop), int(nfev), TT[:nout], Y[:nout], W[:nout], UV[:nout], st, O[:nout], XI[:nout]
