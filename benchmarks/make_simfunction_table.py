@@ -17,7 +17,7 @@ import cvxpy as cp
 import numpy as np
 
 from hierflat.abstraction import abstract
-from hierflat.simfunction import simulation_function
+from hierflat.simfunction import min_gamma_R_range, simulation_function
 from hierflat.systems import LinearSystem
 
 LAMBDAS = (1.0, 3.0, 10.0, 20.0)
@@ -37,26 +37,6 @@ def fmt(x: float, digits: int = 4) -> str:
 
 def fmt_vec(v) -> str:
     return "[" + ", ".join(fmt(x) for x in np.ravel(v)) + "]"
-
-
-def r_range_eq6(kb: np.ndarray, lam: float) -> tuple[float, float]:
-    """Range of eq. (6)'s R = M₁₄/M₄₄ over every M ≻ 0 with (A+BK)ᵀM + M(A+BK) ≼ −2λM.
-
-    (M ≽ CᵀC only fixes the scale of M, which R does not depend on, so it is
-    dropped.)  Solved in the chain's time-scale coordinates for accuracy.
-    """
-    chain = LinearSystem.brunovsky([4])
-    Acl = chain.A + chain.B @ kb[None, :]
-    c = abs(np.linalg.det(Acl)) ** 0.25
-    s = c ** np.arange(4)
-    At = Acl * s[None, :] / s[:, None]
-    Mt = cp.Variable((4, 4), symmetric=True)
-    cons = [At.T @ Mt + Mt @ At + 2 * lam * Mt << 0, Mt >> 0, Mt[3, 3] == 1]
-    lo = cp.Problem(cp.Minimize(Mt[0, 3]), cons)
-    lo.solve(solver="CLARABEL")
-    hi = cp.Problem(cp.Maximize(Mt[0, 3]), cons)
-    hi.solve(solver="CLARABEL")
-    return float(lo.value * c**3), float(hi.value * c**3)
 
 
 def design_rows():
@@ -102,7 +82,7 @@ def paper_rows():
         sfz = simulation_function(quad, ab, decay=lam, K=K, R="zero_lag")
         for sf in (sf6, sfp, sfz):
             assert sf.certificate().passed
-        lo, hi = r_range_eq6(kb, lam)
+        lo, hi = min_gamma_R_range(kb, lam)
         rows.append(
             dict(
                 lam=lam,

@@ -58,6 +58,7 @@ __all__ = [
     "simulation_function",
     "default_R_rule",
     "min_gamma_R",
+    "min_gamma_R_range",
     "zero_lag_R",
     "gamma_gain",
 ]
@@ -257,6 +258,73 @@ def min_gamma_R(linear_system: SystemLike, abstraction: Abstraction, M: ArrayLik
     return np.linalg.solve(B.T @ M @ B, B.T @ M @ PG)
 
 
+def min_gamma_R_range(chain_gain: ArrayLike, decay: float) -> tuple[float, float]:
+    """The range of eq. (6)'s R over every M that certifies ``decay`` for one integrator chain.
+
+    For a chain of length r (``ξ⁽ʳ⁾ = u``, η = ξ₁, abstraction ż = v) with the
+    gain ``u = K_b ξ`` (``K_b`` constant term first), eq. (6) gives
+    ``R = (BᵀMB)⁻¹BᵀMPG = M[r−1, 0] / M[r−1, r−1]``, which depends on M.  This
+    returns its smallest and largest value over all ``M ≻ 0`` with
+    ``(A+BK)ᵀM + M(A+BK) ≼ −2λM`` (``M ≽ CᵀC`` only fixes the scale of M, which
+    R does not depend on).  A published R outside the range cannot come from
+    eq. (6) with any valid M.
+
+    The two semidefinite programs are solved with Clarabel in the chain's
+    time-scale coordinates (``ξ̃ⱼ = ξⱼ/cʲ``, ``c = |det(A+BK)|^(1/r)``) for
+    accuracy; the extreme M of each is re-checked with numpy eigenvalues.
+
+    Parameters
+    ----------
+    chain_gain : (r,) array_like
+        ``K_b``, the gain of the chain (constant term first).
+    decay : float
+        λ.
+
+    Returns
+    -------
+    (float, float)
+        The smallest and the largest R.
+
+    Raises
+    ------
+    InfeasibleLMIError
+        If no M certifies the decay for this gain (A + BK is not faster than −λ).
+    """
+    import cvxpy as cp
+
+    kb = np.asarray(chain_gain, dtype=float).ravel()
+    r = kb.size
+    lam = _check_pos(decay, "decay")
+    if r < 1 or not np.all(np.isfinite(kb)):
+        raise ValueError("chain_gain must be a finite, non-empty vector (K_b, constant term first)")
+    chain = LinearSystem.brunovsky([r])
+    Acl = chain.A + chain.B @ kb[None, :]
+    abscissa = float(np.max(np.linalg.eigvals(Acl).real))
+    if abscissa >= -lam:
+        raise InfeasibleLMIError(
+            f"the chain gain {kb.tolist()} gives closed-loop poles with real part up to {abscissa:.4g}, not faster "
+            f"than -λ = {-lam:g}: no M certifies this decay; choose a smaller decay or a faster gain"
+        )
+    c = abs(float(np.linalg.det(Acl))) ** (1.0 / r)
+    s = c ** np.arange(r)
+    At = Acl * s[None, :] / s[:, None]
+    Mt = cp.Variable((r, r), symmetric=True)
+    cons = [At.T @ Mt + Mt @ At + 2 * lam * Mt << 0, Mt >> 0, Mt[r - 1, r - 1] == 1]
+    out = []
+    for sense in (cp.Minimize, cp.Maximize):
+        prob = cp.Problem(sense(Mt[0, r - 1]), cons)
+        prob.solve(solver="CLARABEL")
+        if Mt.value is None:
+            raise InfeasibleLMIError(f"the range of eq. (6)'s R could not be computed (solver status {prob.status})")
+        Mv = _sym(Mt.value) * np.outer(1 / s, 1 / s)  # back to ξ coordinates
+        Mv = Mv / Mv[r - 1, r - 1]
+        lyap = -(Acl.T @ Mv + Mv @ Acl + 2 * lam * Mv)
+        if np.min(np.linalg.eigvalsh(_sym(lyap))) < -1e-6 * np.max(np.abs(lyap)):
+            raise InfeasibleLMIError("the solver's extreme M does not certify the decay (re-checked with numpy)")
+        out.append(float(Mv[r - 1, 0]))
+    return out[0], out[1]
+
+
 def default_R_rule(linear_system: SystemLike) -> Literal["min_gamma", "zero_lag"]:
     """The interface rule ``R="auto"`` resolves to: ``"zero_lag"`` where it exists, else ``"min_gamma"``.
 
@@ -435,6 +503,52 @@ class SimulationFunction:
             ``sup_t ‖v(t)‖`` (or an upper bound on it).
         """
         return max(float(self.value(z0, xi0)), float(self.gamma(v_inf)))
+
+    def bound_over_time(self, t: ArrayLike, z0: ArrayLike, xi0: ArrayLike, v_inf: float, t0: float = 0.0) -> np.ndarray:
+        """The decaying form of the bound (7): ``e^{−λ(t−t0)} V(z0, ξ0) + (1 − e^{−λ(t−t0)}) γ(‖v‖∞)``.
+
+        From ``V̇ ≤ −λV + λγ(‖v(t)‖)`` (Lemma 1 with the interface (4), see the
+        module notes) the comparison lemma gives ``‖y(t) − η(t)‖ ≤ V(t) ≤`` this
+        envelope, which starts at ``V(z0, ξ0)``, tends to ``γ(‖v‖∞)`` and never
+        exceeds :meth:`bound`: the bound (7) is its supremum.  It is evaluated with
+        what the numpy certificate proves, not with the λ asked for: the decay
+        ``λ' = min(λ, certified decay)`` (so γ becomes ``γ·λ/λ'``) and the output
+        factor ``√(max ‖Ce‖²/eᵀMe)`` when that exceeds 1; both differ from λ and 1
+        by at most the certificate's tolerance when it passes.
+
+        Parameters
+        ----------
+        t : array_like
+            Times, ``≥ t0``.
+        z0, xi0 : array_like
+            The start of Σ2 and of Σ1 (at ``t0``).
+        v_inf : float
+            ``sup ‖v(t)‖`` over the run (or an upper bound on it).
+        t0 : float
+            Start time.
+
+        Returns
+        -------
+        ndarray
+            The envelope at ``t`` (same shape).
+
+        Raises
+        ------
+        ValueError
+            If a time lies before ``t0``, or the certificate fails (there is no bound to give).
+        """
+        tt = np.asarray(t, dtype=float)
+        if np.any(tt < t0) or not np.all(np.isfinite(tt)):
+            raise ValueError(f"bound_over_time() needs finite times t >= t0 = {t0:g} (the start of the run)")
+        cert = self.certificate()
+        if not cert.passed:
+            raise ValueError(f"no bound: the certificate of this design fails ({cert.message})")
+        lam = min(self.decay, cert.certified_decay)
+        scale = max(1.0, float(np.sqrt(cert.output_ratio)))
+        v0 = float(self.value(z0, xi0))
+        g = float(self.gamma(v_inf)) * self.decay / lam
+        decay = np.exp(-lam * (tt - t0))
+        return scale * (decay * v0 + (1.0 - decay) * g)
 
     def interface(self, v: ArrayLike, z: ArrayLike, xi: ArrayLike) -> np.ndarray:
         """The interface of Theorem 2, eq. (4): ``u = Rv + Qz + K(ξ − Pz)``.

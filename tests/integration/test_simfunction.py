@@ -29,6 +29,7 @@ from hierflat.simfunction import (
     certify_lemma1,
     default_R_rule,
     min_gamma_R,
+    min_gamma_R_range,
     simulation_function,
     zero_lag_R,
 )
@@ -105,6 +106,11 @@ def check_trajectory(sf: SimulationFunction, v, v_inf, xi0, z0, T):
     assert np.all(V <= w * (1 + SLACK) + abs_slack), np.max(V - w)
     decay = np.exp(-sf.decay * t)
     assert np.all(V <= (decay * V0 + (1 - decay) * g_inf) * (1 + SLACK) + abs_slack)
+    # the same envelope from the library, evaluated with what the certificate proves
+    env = sf.bound_over_time(t, z0, xi0, v_inf)
+    assert env[0] == pytest.approx(V0 * max(1.0, np.sqrt(sf.certificate().output_ratio)), rel=1e-12)
+    assert np.all(err <= env * (1 + SLACK) + abs_slack) and np.all(V <= env * (1 + SLACK) + abs_slack)
+    assert np.all(env <= bound * (1 + 1e-8))
     return err, V, bound
 
 
@@ -231,6 +237,28 @@ def test_paper_gains_accepted_with_valid_M(lam):
     zl = simulation_function(sys, ab, decay=lam, K=K, R="zero_lag")
     np.testing.assert_allclose(np.diag(zl.R), -KB_PAPER[lam][1], rtol=1e-12)
     assert zl.certificate().passed and zl.gamma_gain > sf.gamma_gain
+
+
+@pytest.mark.parametrize("lam", [3.0, 10.0])
+def test_the_range_of_eq6_R_over_valid_M_holds_every_valid_M(lam):
+    """eq. (6)'s R for the γ-minimising M, and for M of faster decays (valid at λ too), lie in the range;
+    the printed R lies inside it too, so it is consistent with *some* valid M."""
+    lo, hi = min_gamma_R_range(KB_PAPER[lam], lam)
+    assert 0 < lo < hi
+    chain = LinearSystem.brunovsky([4])
+    fastest = -np.max(np.linalg.eigvals(chain.A + chain.B @ KB_PAPER[lam][None, :]).real)
+    for decay in (lam, lam + 0.5 * (fastest - lam), lam + 0.9 * (fastest - lam)):
+        sf = simulation_function(chain, decay=decay, K=KB_PAPER[lam][None, :], R="min_gamma")
+        assert lo * (1 - 1e-6) <= float(sf.R[0, 0]) <= hi * (1 + 1e-6), (decay, sf.R)
+    assert lo < R_PAPER[lam] < hi
+    with pytest.raises(InfeasibleLMIError, match="not faster"):
+        min_gamma_R_range(KB_PAPER[3.0], 5.0)
+
+
+def test_bound_over_time_refuses_times_before_the_start():
+    sf = simulation_function(LinearSystem.brunovsky([2]), decay=1.0)
+    with pytest.raises(ValueError, match="t >= t0"):
+        sf.bound_over_time([0.0, -1.0], [0.0], [1.0, 0.0], 1.0)
 
 
 def test_paper_gain_too_slow_for_larger_decay():
