@@ -4,9 +4,12 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from hierflat.cli import main
+from hierflat.scenario import load_scenarios
+from hierflat.studies.report import fmt
 
 
 @pytest.fixture(scope="module")
@@ -18,59 +21,161 @@ def quick_run(tmp_path_factory):
     return code, out, readme
 
 
+#: The figures of the study (each written as PNG, PDF and SVG).
+FIGURES = ("fig4_two_level", "fig4_two_level_error", "fig4_two_level_eq6", "fig4_two_level_eq6_error",
+           "fig5_three_level", "fig5_three_level_error", "fig5_three_level_eq6", "fig5_three_level_eq6_error",
+           "lambda_sweep", "noise_sweep", "stability_map", "yaw_maneuver", "planning")  # fmt: skip
+
+
 def test_reproduce_quick_writes_every_output(quick_run):
     code, out, _ = quick_run
     assert code == 0
-    for name in ("fig4_two_level.png", "fig5_three_level.png", "stability_map.png", "yaw_maneuver.png", "planning.png"):
-        assert (out / name).stat().st_size > 10_000, name
+    for name in FIGURES:
+        assert (out / f"{name}.png").stat().st_size > 10_000, name
+        assert (out / f"{name}.pdf").read_bytes().startswith(b"%PDF"), name
+        assert "<svg" in (out / f"{name}.svg").read_text(encoding="utf-8"), name
     report = (out / "report.md").read_text()
+    assert report.index("## Paper vs hierflat") < report.index("## Inputs of the study")
     for section in (
+        "Paper vs hierflat",
+        "Inputs of the study",
         "Model and feedback linearization",
-        "Printed formulas that do not match the model",
         "Simulation functions",
         "Figs. 4 and 5",
         "largest λ each architecture affords",
         "largest measurement noise",
         "stability map",
+        "the same λ gives the same bound",
+        "more robust",
         "yaw maneuver",
         "plan that honours",
+        "Errata",
+        "The tracking law u_2^F uses the x error",
+        "How this was produced",
     ):
         assert section in report, section
+    assert "../" not in report and "docs/" not in report  # the report stands alone
     html = (out / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 5
+    assert html.count("data:image/png;base64,") == report.count("](") == len(FIGURES)
+
+
+def test_the_study_figures_carry_the_bound_and_the_three_curves(quick_run):
+    """The SVGs keep the gids of the curves: the bound (7) and its decaying form on every error figure, the
+    actual flight and the plan on every flight figure, the reference on the three-level ones."""
+    _, out, _ = quick_run
+    for name in FIGURES[:8]:
+        svg = (out / f"{name}.svg").read_text(encoding="utf-8")
+        if name.endswith("_error"):
+            for gid in ("bound7", "envelope", "V", "output_error"):
+                assert f'id="{gid}"' in svg, (name, gid)
+        else:
+            for gid in ("actual", "plan"):
+                assert f'id="{gid}"' in svg, (name, gid)
+            assert ('id="reference"' in svg) == name.startswith("fig5"), name
+
+
+def test_fig4_is_the_papers_design_and_its_final_error_is_the_ramp_lag(quick_run):
+    """Fig. 4 is flown with the printed R = 119.868; its final error is the steady ramp lag of that design,
+    computed here by hand from the scenario file (per chain at rest: e1 = v, e2 = e3 = 0, u = Rv + k1 e0 + k2 v = 0)."""
+    _, out, _ = quick_run
+    s = json.loads((out / "summary.json").read_text())
+    sc = load_scenarios("paper_quadrotor")["two_level"]
+    assert sc.R == 119.868
+    fig4 = s["fig4_two_level"]
+    assert fig4["R"] == 119.868 and fig4["R_rule"] == "given" and fig4["design"] == "paper"
+    kb = np.asarray(sc.K["per_chain"], dtype=float) * sc.K["scale"]
+    duration = sc.t_span[1] - sc.t_span[0]
+    v = (np.asarray(sc.plan["zf"], dtype=float) - np.asarray(sc.plan["z0"], dtype=float)) / duration
+    lag = abs(sc.R + kb[1]) / abs(kb[0]) * np.linalg.norm(v)
+    assert fig4["final_output_error"] == pytest.approx(lag, rel=1e-6)
+    assert fig4["status"] == "ok" and fig4["bound_held"] and fig4["error_below_envelope"]
+    # hierflat's eq. (6) design beside it: a different R and a different lag, by the same formula
+    eq6 = s["fig4_two_level_eq6"]
+    assert eq6["R"] != fig4["R"] and eq6["final_output_error"] == pytest.approx(
+        abs(eq6["R"] + kb[1]) / abs(kb[0]) * np.linalg.norm(v), rel=1e-6
+    )
+    # Fig. 5: the printed R = 2880; the three-level bound covers the reference only, and says so
+    assert s["fig5_three_level"]["R"] == 2880.0
+    assert "reference only" in s["headline"][2][4]
+
+
+def test_every_number_of_the_paper_vs_hierflat_table_is_a_computed_field(quick_run):
+    _, out, _ = quick_run
+    s = json.loads((out / "summary.json").read_text())
+    report = (out / "report.md").read_text()
+    rows = s["paper_vs_hierflat"]
+    assert len(rows) >= 20
+    for row in rows:
+        values = []
+        for path in row["fields"]:
+            v = s
+            for k in path:
+                v = v[k]
+            assert not isinstance(v, str) or v in ("nan", "inf"), (row["quantity"], path, v)  # a number or a flag
+            values.append(fmt(v, row["digits"]))
+        assert row["hierflat"] == " vs ".join(values), row
+        cells = [row["quantity"], row["paper"], row["hierflat"], row["difference"], row["verdict"]]
+        assert "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |" in report, row["quantity"]
+        assert row["verdict"], row
 
 
 def test_summary_json_has_every_field_and_the_theory_holds(quick_run):
     _, out, _ = quick_run
     s = json.loads((out / "summary.json").read_text())
     for key in (
+        "provenance",
+        "inputs",
         "linearization",
         "simulation_functions",
         "fig4_two_level",
         "fig5_three_level",
+        "fig5_transient",
         "headline",
         "lambda_affordability",
         "noise_tolerance",
         "stability_map",
+        "same_lambda",
+        "robustness",
         "yaw_maneuver",
         "planning",
+        "errata",
+        "paper_vs_hierflat",
         "settings",
         "seconds",
     ):
         assert key in s, key
+    prov = s["provenance"]
+    for key in ("command", "hierflat", "commit", "date_utc", "python", "libraries", "solver", "quick"):
+        assert key in prov, key
+    assert prov["quick"] is True and prov["solver"]["rtol"] == 1e-8 and prov["libraries"]["numpy"] == np.__version__
     lin = s["linearization"]
     assert lin["relative_degrees"] == [4, 4, 4, 2] and lin["auto_prolongation_full_model"] == {"w1": 2}
     assert lin["max_abs_diff_xi_t0"] < 0.01 and lin["max_abs_diff_xi_tf"] < 0.01
-    assert all(d["certificate"] for d in s["simulation_functions"])
+    designs = s["simulation_functions"]["designs"]
+    assert all(d["certificate"] for d in designs.values())
+    assert all(d["certificate"] for d in s["simulation_functions"]["synthesized"].values())
+    # the printed R lies in the range eq. (6) gives over the valid M
+    for key in ("paper/3", "paper/10"):
+        lo, hi = designs[key]["R_range_eq6"]
+        assert lo < designs[key]["R_paper"] < hi
+    # one definition of the bound: a design's bound (7) is the bound its run reports
+    assert designs["paper/3"]["bound"] == pytest.approx(s["fig4_two_level"]["bound"], rel=1e-12)
+    assert designs["paper/10"]["bound"] == pytest.approx(s["fig5_three_level"]["bound"], rel=1e-12)
     # zero yaw: the small-yaw design is exact, so the two-level bound must hold (Fig. 4)
     assert s["fig4_two_level"]["status"] == "ok" and s["fig4_two_level"]["bound_held"] is True
-    # three-level: bound (7) covers the flat reference
     assert s["fig5_three_level"]["bound_held"] is True
+    # the three-level transient is what the linear tracking dynamics predict
+    tr = s["fig5_transient"]
+    assert tr["predicted_max_tracking_error"] == pytest.approx(tr["simulated_max_tracking_error"], rel=1e-3)
     # the exact dynamic linearization keeps the two-level guarantee during the yaw maneuver
     exact = s["yaw_maneuver"]["runs"]["two-level, exact design (full model)"]
     assert exact["status"] == "ok" and exact["bound_held"] is True
     for key, d in s["noise_tolerance"].items():
         assert d["noise_model"] and "largest_stable" in d, key
+    er = s["errata"]
+    assert er["printed_digits"]["truncated_only"] == ["ξ(t0) y''"] and not er["printed_digits"]["neither"]
+    assert er["tracking_law"]["intended_stable"] and not er["tracking_law"]["printed_stable"]
+    assert all(t["falling"] for t in er["thrust_below_gravity"])
 
 
 def test_readme_block_rendered_from_the_run(quick_run):
@@ -78,7 +183,9 @@ def test_readme_block_rendered_from_the_run(quick_run):
     text = readme.read_text()
     assert text.startswith("intro\n") and text.endswith("rest\n") and "old" not in text
     assert "fig4_two_level.png" in text and "two-level (Fig. 4)" in text
-    assert (readme.parent / "docs" / "figures" / "fig4_two_level.png").exists()
+    assert "the paper's design" in text and "R = 119.868" in text  # the README names the design it shows
+    for name in ("fig4_two_level.png", "fig4_two_level_error.png"):
+        assert (readme.parent / "docs" / "figures" / name).exists()
 
 
 def test_python_dash_m_and_bad_arguments():

@@ -1,14 +1,17 @@
-"""The quadrotor study's experiments (sections 4-6) run as sweeps: each record is what the run gives, and the
-sweep files are under the results folder."""
+"""The quadrotor study's experiments run as sweeps (each record is what the run gives, the sweep files are under
+the results folder), and its definitions: stable runs, the limits, the bound of a run."""
 
 from __future__ import annotations
 
 import csv
+import math
 
+import numpy as np
 import pytest
 
 from hierflat.scenario import load_scenarios
 from hierflat.studies import quadrotor as study
+from hierflat.studies import quadrotor_errata as errata
 from hierflat.studies.report import Document
 
 #: Small grids: λ that is afforded and one that is not, a bias that is tolerated and one that is not.
@@ -19,6 +22,8 @@ SETTINGS = study.StudySettings(
     map_magnitudes=(0.0, 0.7),
     seeds=(0, 1),
 )
+#: The synthesized designs of the experiments: K from the LMIs, R of eq. (6).
+SYNTH = {"K": "synthesize", "R": "min_gamma"}
 
 
 @pytest.fixture(scope="module")
@@ -28,37 +33,37 @@ def scenarios():
 
 
 @pytest.fixture(scope="module")
-def cache():
-    return {}
-
-
-@pytest.fixture(scope="module")
-def ran(scenarios, cache, tmp_path_factory):
-    """Sections 4, 5 and 6 of the study with the small grids: (summary, report text, results folder)."""
+def ran(scenarios, tmp_path_factory):
+    """Sections 4, 5 and 6 of the study with the small grids: (summary, report text, the study)."""
     out = tmp_path_factory.mktemp("study")
     two, three = scenarios
+    s = study._Study(out=out, two=two, three=three, st=SETTINGS, flight=flight_of(two))
     doc = Document("study")
     summary: dict = {}
-    study._lambda_section(doc, summary, out, two, three, cache, SETTINGS)
-    study._noise_section(doc, summary, out, two, three, cache, SETTINGS)
-    study._map_section(doc, summary, out, two, three, cache, SETTINGS)
+    study._lambda_section(doc, summary, s)
+    study._noise_section(doc, summary, s)
+    study._map_section(doc, summary, s)
     doc.write(out)
-    return summary, (out / "report.md").read_text(encoding="utf-8"), out
+    return summary, (out / "report.md").read_text(encoding="utf-8"), s
 
 
-def run_alone(scenario, cache, **changes) -> dict:
-    """The record of one run simulated on its own, as the study did before its experiments were sweeps."""
-    return study._outcome(scenario.with_changes(**changes).build(cache).run(), SETTINGS)
+def flight_of(scenario) -> float:
+    return float(np.linalg.norm(np.subtract(scenario.plan["zf"], scenario.plan["z0"], dtype=float)))
+
+
+def run_alone(s, scenario, **changes) -> dict:
+    """The record of one run simulated on its own, outside the sweep machinery."""
+    return study._outcome(scenario.with_changes(**changes).build(s.cache).run(), s.st, s.flight)
 
 
 def same_record(swept: dict, alone: dict) -> None:
-    """The sweep's record holds the run's numbers exactly (``max_thrust``: the largest |w1|, w1 > 0 here)."""
+    """The sweep's record holds the run's numbers exactly (``max_thrust``: the largest |w1|)."""
     for key, value in swept.items():
         assert alone[key] == value or (value != value and alone[key] != alone[key]), key
 
 
-def test_lambda_records_are_the_runs(ran, scenarios, cache):
-    summary, report, out = ran
+def test_lambda_records_are_the_runs(ran, scenarios):
+    summary, report, s = ran
     two, three = scenarios
     for label, base in (("two-level", two), ("three-level", three)):
         for cond, yaw in (("nominal (zero yaw)", 0.0), ("initial yaw 0.3 rad", 0.3)):
@@ -67,57 +72,120 @@ def test_lambda_records_are_the_runs(ran, scenarios, cache):
             for lam, swept in zip(SETTINGS.lambdas, entry["runs"]):
                 x0 = list(base.x0)
                 x0[3] = yaw
-                same_record(swept, run_alone(base, cache, decay=float(lam), K="synthesize", x0=x0))
-    # the two-level design is afforded at λ = 1, not at 5 (the paper's claim), the three-level one at both
-    assert summary["lambda_affordability"]["two-level/nominal (zero yaw)"]["largest_afforded"] == 1
-    assert summary["lambda_affordability"]["three-level/nominal (zero yaw)"]["first_failure"] is None
+                same_record(swept, run_alone(s, base, decay=float(lam), x0=x0, **SYNTH))
+    # the two-level design is afforded at λ = 1, not at 5 (the paper's claim)
+    two_nom = summary["lambda_affordability"]["two-level/nominal (zero yaw)"]
+    assert two_nom["largest_afforded"] == 1 and two_nom["first_failure"] == 5
     assert "`sweeps/lambda_two-level.csv` and `sweeps/lambda_three-level.csv`" in report
+    assert (s.out / "lambda_sweep.png").stat().st_size > 10_000
 
 
-def test_noise_records_are_the_runs(ran, scenarios, cache):
-    summary, report, _ = ran
+def test_the_largest_lambda_under_each_limit_alone_is_what_the_runs_give(ran):
+    summary, report, s = ran
+    st = s.st
+    for entry in summary["lambda_affordability"].values():
+        for lim, best in entry["largest_afforded_per_limit"].items():
+            ok = []
+            for o in entry["runs"]:
+                value = {"attitude": o["max_tilt"], "thrust": o["max_thrust"], "error": o["max_output_error"]}[lim]
+                limit = {"attitude": st.attitude_limit, "thrust": st.thrust_limit,
+                         "error": st.error_fraction * s.flight}[lim]  # fmt: skip
+                ok.append(o["status"] == "ok" and value <= limit)
+            expected = None
+            for lam, good in zip(st.lambdas, ok):
+                if not good:
+                    break
+                expected = lam
+            assert best == expected, (lim, entry["runs"])
+        # a largest λ at the top of the grid is printed as "≥" in the report
+        assert entry["largest_is_grid_top"] == (entry["largest_afforded"] == max(st.lambdas))
+    assert "≥ 5 (grid top)" in report  # the tilt alone affords λ = 5 for the three-level design
+
+
+def test_noise_records_are_the_runs(ran, scenarios):
+    summary, report, s = ran
     two, _ = scenarios
     data = summary["noise_tolerance"]
-    sc0 = two.with_changes(decay=1.0, K="synthesize")
+    sc0 = two.with_changes(decay=1.0, **SYNTH)
     bias = {"kind": "constant", "value": 0.4}
-    same_record(data["two-level/constant"]["runs"][1], run_alone(sc0, cache, noise=bias))
-    comp = data["two-level/constant, compensator too"]
-    assert comp["sweep_file"] == "sweeps/noise_two-level_compensator.csv"
-    same_record(comp["runs"][1], run_alone(sc0, cache, noise=bias, noise_on_compensator=True))
-    uniform = data["two-level/uniform"]["runs"][1]
+    const = data["two-level/constant bias"]
+    assert const["paper_reading"] and const["sweep_file"] == "sweeps/noise_two-level_constant.csv"
+    same_record(const["runs"][1], run_alone(s, sc0, noise=bias))
+    comp = data["two-level/constant bias, compensator too"]
+    assert comp["sweep_file"] == "sweeps/noise_two-level_constant_compensator.csv"
+    same_record(comp["runs"][1], run_alone(s, sc0, noise=bias, noise_on_compensator=True))
+    sampled = data["two-level/sampled uniform noise"]
+    assert not sampled["paper_reading"] and sampled["verdict"].startswith("—")  # no verdict for another reading
+    uniform = sampled["runs"][1]
     assert uniform["seeds"] == [0, 1]
     for seed, swept in zip((0, 1), uniform["runs"]):
         spec = {"kind": "uniform", "magnitude": 0.4, "rate": SETTINGS.noise_rate, "seed": seed}
-        same_record(swept, run_alone(sc0, cache, noise=spec))
+        same_record(swept, run_alone(s, sc0, noise=spec))
     assert uniform["runs"][0] != uniform["runs"][1]  # the seeds give different runs
-    # no noise: one run, the same for every seed
-    assert data["two-level/uniform"]["runs"][0]["runs"][0] == data["two-level/uniform"]["runs"][0]["runs"][1]
-    assert "`sweeps/noise_three-level_compensator.csv`." in report
+    assert "`sweeps/noise_three-level_sampled.csv`." in report
+    # a verdict on the paper's reading compares the largest stable bias with the claim
+    for entry in data.values():
+        if entry["paper_reading"]:
+            best = entry["largest_stable"]
+            assert entry["verdict"].startswith("holds") == (best is not None and best >= entry["paper_claim"])
 
 
-def test_map_values_are_the_runs_and_the_sweep_files_hold_them(ran, scenarios, cache):
-    summary, _, out = ran
+def test_map_values_are_the_runs_and_the_sweep_files_hold_them(ran, scenarios):
+    summary, _, s = ran
     two, three = scenarios
     for label, base in (("two-level", two), ("three-level", three)):
         entry = summary["stability_map"][label]
         for i, lam in enumerate(SETTINGS.map_lambdas):
             for j, a in enumerate(SETTINGS.map_magnitudes):
                 noise = {"kind": "constant", "value": a} if a else None
-                alone = run_alone(base, cache, decay=float(lam), K="synthesize", noise=noise)
+                alone = run_alone(s, base, decay=float(lam), noise=noise, **SYNTH)
                 assert entry["why"][i][j] == alone["why"]
                 value = entry["max_output_error"][i, j]
                 assert value == alone["max_output_error"] if alone["stable"] else value != value
-        with open(out / entry["sweep_file"], newline="") as fh:
+        with open(s.out / entry["sweep_file"], newline="") as fh:
             rows = list(csv.DictReader(fh))
         assert len(rows) == 4 and {r["architecture"] for r in rows} == {label}
-    assert (out / "stability_map.png").stat().st_size > 10_000
+    for stem in ("stability_map", "noise_sweep"):
+        assert (s.out / f"{stem}.png").stat().st_size > 10_000
+        assert (s.out / f"{stem}.pdf").read_bytes().startswith(b"%PDF")
+        assert "<svg" in (s.out / f"{stem}.svg").read_text(encoding="utf-8")
 
 
-def test_a_second_study_in_the_same_folder_writes_its_files_anew(scenarios, cache, tmp_path):
+def test_a_run_is_stable_only_within_every_limit():
+    st = study.StudySettings()
+    flight = 8.0
+    ok = dict(status="ok", tilt=0.1, thrust=10.0, err=1.0)
+    assert study._verdict(*ok.values(), st, flight) == (True, "ok")
+    assert study._verdict("diverged", 0.1, 10.0, 1.0, st, flight) == (False, "diverged")
+    assert study._verdict("ok", math.pi / 2 + 1e-9, 10.0, 1.0, st, flight) == (False, "attitude")
+    assert study._verdict("ok", 0.1, 2 * 9.81 + 1e-9, 1.0, st, flight) == (False, "thrust")
+    assert study._verdict("ok", 0.1, 10.0, 0.25 * flight + 1e-9, st, flight) == (False, "error")
+    assert study._verdict("ok", math.nan, 10.0, 1.0, st, flight) == (False, "attitude")  # NaN is not within
+    with pytest.raises(ValueError, match="thrust_limit must be a positive number"):
+        study.StudySettings(thrust_limit=0.0)
+
+
+def test_a_second_study_in_the_same_folder_writes_its_files_anew(scenarios, tmp_path):
     two, three = scenarios
     for lambdas in ((1, 5), (3,)):
-        settings = study.StudySettings(lambdas=lambdas)
-        study._lambda_section(Document("x"), {}, tmp_path, two, three, cache, settings)
+        s = study._Study(out=tmp_path, two=two, three=three, st=study.StudySettings(lambdas=lambdas),
+                         flight=flight_of(two))  # fmt: skip
+        study._lambda_section(Document("x"), {}, s)
     with open(tmp_path / "sweeps" / "lambda_two-level.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert sorted(float(r["decay"]) for r in rows) == [3.0, 3.0]  # the two yaw conditions of λ = 3 only
+
+
+def test_printed_digits_tell_rounding_from_truncation():
+    d = errata.printed_digits(["a", "b", "c", "d"], ["0.02", "-0.09", "8", "-8.82"], [0.0199, -0.0998, 8.0, -8.8152])
+    assert d.rounded == (True, False, True, True) and d.truncated == (False, True, True, False)
+    assert d.deciding == (0, 1, 3) and d.rounded_only == (0, 3) and d.truncated_only == (1,)
+    assert d.at_printed_digits(1, "round") == "-0.10" and d.at_printed_digits(1, "truncate") == "-0.09"
+
+
+def test_the_printed_tracking_law_is_unstable_and_the_intended_one_is_not():
+    law = errata.tracking_law_index([40, 70, 50, 12])
+    assert law.intended_stable and not law.printed_stable
+    # the printed polynomial has no s³ term: its roots sum to zero, so some root has a non-negative real part
+    assert abs(sum(law.printed_roots)) < 1e-9
+    np.testing.assert_allclose(np.poly(law.intended_roots).real, [1, 12, 50, 70, 40], rtol=1e-10)

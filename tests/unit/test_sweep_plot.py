@@ -80,3 +80,23 @@ def test_the_colour_limits_are_checked(sweep_file):
         plot_sweep(sweep_file, vmin=0.0)
     with pytest.raises(ValueError, match=r"vmin \(5\) must not exceed vmax \(1\)"):
         plot_sweep(sweep_file, vmin=5.0, vmax=1.0)
+
+
+def test_marks_give_a_failure_the_same_marker_in_maps_side_by_side(sweep_file):
+    """Without marks the first label seen gets the first marker; with marks the order is fixed."""
+
+    def only_tilt(row) -> str:
+        return "attitude" if row["peak_abs_theta"] > 1.0 and row["status"] == "ok" else "ok"
+
+    def styles(ax) -> dict:
+        leg = ax.get_legend()
+        return {t.get_text(): h.get_paths()[0].vertices.tobytes() for t, h in zip(leg.get_texts(), leg.legend_handles)}
+
+    fig, axes = plt.subplots(1, 3)
+    plot_sweep(sweep_file, x="noise_magnitude", y="decay", ax=axes[0], outcome=tilted)  # attitude, diverged
+    plot_sweep(sweep_file, x="noise_magnitude", y="decay", ax=axes[1], outcome=only_tilt)  # attitude only
+    plot_sweep(sweep_file, x="noise_magnitude", y="decay", ax=axes[2], outcome=only_tilt, marks=["thrust", "attitude"])
+    a, b, c = (styles(ax) for ax in axes)
+    assert a["attitude"] == b["attitude"]  # both first among the labels beyond the built-in ones
+    assert c["attitude"] != b["attitude"]  # second in the given order: another marker
+    plt.close(fig)

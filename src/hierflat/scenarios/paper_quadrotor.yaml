@@ -44,12 +44,13 @@ defaults:
     kind: straight_line
     z0: [1, 2, 3]
     zf: [5, 7, 8]
-  # R from eq. (6), the γ-minimising choice for the M found.  The paper's
-  # printed R (119.868 I3 for λ = 3, 2.88e3 I3 for λ = 10) depends on an M it
-  # does not give and is not reproduced by any obvious M (docs/simulation_functions.md
-  # tabulates both); set R: 119.868 to use the printed value instead.  Without
-  # an R, hierflat uses R: auto (zero_lag here: no steady lag behind the plan).
-  R: min_gamma
+  # R: each scenario below uses the R the paper prints with its K_b (the
+  # paper's design).  The paper does not say how it found R: eq. (6) gives an
+  # R that depends on M, which it does not state (any printed R inside the
+  # range eq. (6) produces over the valid M is consistent with some M; the
+  # study `hierflat reproduce quadrotor` computes that range).  Set
+  # R: min_gamma for eq. (6) with the γ-minimising M (hierflat's own design),
+  # or R: zero_lag for no steady lag behind a moving plan.
   # No measurement noise in the nominal runs; see `noise` in hierflat.scenario
   # for the robustness sweeps of Section IV-B (constant, uniform, gaussian).
   noise: null
@@ -58,7 +59,7 @@ defaults:
   solver: {method: auto, rtol: 1.0e-8, atol: 1.0e-10, t_eval: null}
 
 scenarios:
-  # Section IV-A, Fig. 4: two-level hierarchy (Fig. 1), λ = 3 and
+  # Section IV-A, Fig. 4: two-level hierarchy (Fig. 1), λ = 3, R = 119.868 and
   # K = diag(K_b, K_b, K_b) with K_b = 10^3 × [-3.129, -1.678, -0.3294, -0.025].
   two_level:
     description: "Section IV-A (Fig. 4): two-level hierarchy, λ = 3, the paper's K_b."
@@ -67,6 +68,8 @@ scenarios:
     K:
       per_chain: [-3.129, -1.678, -0.3294, -0.025]
       scale: 1.0e+3
+    # "R = 119.868 I3, Q = 0_3" (Section IV-A).
+    R: 119.868
 
   # Section IV-B, Fig. 5: three-level hierarchy (Fig. 2), λ = 10,
   # K_b = 10^5 × [-2.13, -0.41, -0.0281, -0.0007], tracking gains of eq. (12)
@@ -80,6 +83,8 @@ scenarios:
     K:
       per_chain: [-2.13, -0.41, -0.0281, -0.0007]
       scale: 1.0e+5
+    # "R = 2.88 × 10^3 I3, Q = 0_3" (Section IV-B).
+    R: 2880.0
     tracking_gains: [40, 70, 50, 12]
     xi_d0:
       # x(t0) of Section IV (the desired initial state, 14 components).

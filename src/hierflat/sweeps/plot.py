@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -29,7 +29,7 @@ def _marker(label: str, seen: list[str]) -> tuple[str, str]:
 def plot_sweep(path, out_png=None, *, x: str = "decay", y: str = "noise_magnitude", color: str = "max_error",
                title: str | None = None, outcome: Callable[[Any], str] | None = None, annotate: bool = False,
                ax=None, vmin: float | None = None, vmax: float | None = None,
-               labels: Mapping[str, str] | None = None):  # fmt: skip
+               labels: Mapping[str, str] | None = None, marks: Sequence[str] = ()):  # fmt: skip
     """Stability map and error distribution of a sweep file.
 
     Left: a map over ``x`` × ``y`` (default λ × noise magnitude); each cell's
@@ -72,6 +72,11 @@ def plot_sweep(path, out_png=None, *, x: str = "decay", y: str = "noise_magnitud
     labels : mapping of column name to text, optional
         Axis labels of ``x`` and ``y`` and the colour bar's label of
         ``color`` (default: the column names; λ for ``decay``).
+    marks : sequence of str
+        Failure labels of ``outcome`` in the order their markers are given
+        (labels not listed follow, in their order of appearance).  Give the
+        same ``marks`` to maps drawn side by side so that a marker means the
+        same failure in each.
 
     Returns
     -------
@@ -113,7 +118,7 @@ def plot_sweep(path, out_png=None, *, x: str = "decay", y: str = "noise_magnitud
     if vmin is not None and vmax is not None and vmin > vmax:
         raise ValueError(f"vmin ({vmin:g}) must not exceed vmax ({vmax:g})")
     status = df["status"] if outcome is None else df.apply(lambda row: str(outcome(row)), axis=1)
-    style = _Style(x, y, color, dict(labels or {}), annotate, vmin, vmax)
+    style = _Style(x, y, color, dict(labels or {}), annotate, vmin, vmax, tuple(str(m) for m in marks))
     if ax is not None:
         fig = ax.figure
         _draw_map(fig, ax, df, status, style)
@@ -140,6 +145,7 @@ class _Style(NamedTuple):
     annotate: bool
     vmin: float | None
     vmax: float | None
+    marks: tuple[str, ...] = ()
 
 
 def _map_cells(df, status, x: str, ys, color: str, xv: list, yv: list):
@@ -191,7 +197,7 @@ def _draw_map(fig, ax0, df, status, style: _Style) -> None:
         first = st not in seen
         if first:
             seen.append(st)
-        mk, col = _marker(st, seen)
+        mk, col = _marker(st, [*style.marks, *(m for m in seen if m not in style.marks)])
         ax0.scatter([j], [i], marker=mk, color=col, s=80, label=st if first else None, zorder=3)
     if seen:
         ax0.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=len(seen), fontsize=8,

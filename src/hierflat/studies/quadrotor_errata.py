@@ -1,0 +1,243 @@
+"""What the quadrotor study finds wrong in the paper's Section IV, each item computed, not asserted.
+
+Every function returns plain data (a frozen dataclass) that the study writes
+into its report and ``summary.json``: the printed text, the value hierflat
+derives, and the computation that decides between them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from decimal import ROUND_DOWN, ROUND_HALF_EVEN, Decimal
+
+import numpy as np
+
+__all__ = [
+    "PrintedDigits",
+    "printed_digits",
+    "TrackingLawIndex",
+    "tracking_law_index",
+    "tracking_error_peak",
+    "ThrustBelowGravity",
+    "thrust_below_gravity",
+]
+
+#: ξ(t0) and ξ(tf) as Section IV prints them (the text, so that the number of printed digits is known).
+PAPER_XI0_TEXT = ("1", "0.1", "0.02", "0.10", "2", "0.1", "-0.09", "-0.11", "3", "0.3", "-8.82", "0.09")
+PAPER_XIF_TEXT = ("5", "0.02", "0.04", "0", "7", "0.03", "0", "-0.2", "8", "0.03", "-7.81", "0.1")
+
+
+@dataclass(frozen=True)
+class PrintedDigits:
+    """How printed values relate to the values computed from the model: rounded, truncated, or neither.
+
+    Attributes
+    ----------
+    names : tuple of str
+        The quantities.
+    printed : tuple of str
+        The printed text.
+    computed : tuple of float
+        The values computed from the model.
+    rounded, truncated : tuple of bool
+        Whether the computed value, rounded (half to even) or truncated (toward zero) to the printed
+        number of decimals, gives the printed text.
+    """
+
+    names: tuple[str, ...]
+    printed: tuple[str, ...]
+    computed: tuple[float, ...]
+    rounded: tuple[bool, ...]
+    truncated: tuple[bool, ...]
+
+    @property
+    def deciding(self) -> tuple[int, ...]:
+        """Indices where rounding and truncation give different printed text (only these decide between them)."""
+        return tuple(i for i, (r, t) in enumerate(zip(self.rounded, self.truncated)) if r != t)
+
+    @property
+    def rounded_only(self) -> tuple[int, ...]:
+        return tuple(i for i in self.deciding if self.rounded[i])
+
+    @property
+    def truncated_only(self) -> tuple[int, ...]:
+        return tuple(i for i in self.deciding if self.truncated[i])
+
+    @property
+    def neither(self) -> tuple[int, ...]:
+        return tuple(i for i, (r, t) in enumerate(zip(self.rounded, self.truncated)) if not r and not t)
+
+    def at_printed_digits(self, i: int, mode: str = "round") -> str:
+        """The computed value ``i`` to the printed number of decimals (``mode``: ``round`` or ``truncate``)."""
+        return _to_digits(self.computed[i], self.printed[i], mode)
+
+
+def _decimals(text: str) -> int:
+    return len(text.split(".", 1)[1]) if "." in text else 0
+
+
+def _to_digits(value: float, text: str, mode: str) -> str:
+    q = Decimal(1).scaleb(-_decimals(text))
+    d = Decimal(repr(float(value))).quantize(q, rounding=ROUND_HALF_EVEN if mode == "round" else ROUND_DOWN)
+    if d == 0:
+        d = abs(d)  # "-0.00" prints as "0.00"
+    return str(d)
+
+
+def printed_digits(names: Sequence[str], printed: Sequence[str], computed: Sequence[float]) -> PrintedDigits:
+    """Compare printed values with computed ones at the printed number of decimals.
+
+    A printed value is "rounded" when the computed value rounded (half to even) to the decimals shown
+    gives the printed text, and "truncated" when cutting the digits (toward zero) does.  Where both give
+    the same text the entry does not tell the two apart.
+
+    Parameters
+    ----------
+    names, printed, computed : sequence
+        The quantities, their printed text (e.g. ``"-8.82"``) and the computed values.
+    """
+    if not (len(names) == len(printed) == len(computed)):
+        raise ValueError("names, printed and computed must have the same length")
+    comp = tuple(float(c) for c in computed)
+    rounded, truncated = [], []
+    for txt, c in zip(printed, comp):
+        want = Decimal(txt)
+        rounded.append(Decimal(_to_digits(c, txt, "round")) == want)
+        truncated.append(Decimal(_to_digits(c, txt, "truncate")) == want)
+    return PrintedDigits(tuple(names), tuple(printed), comp, tuple(rounded), tuple(truncated))
+
+
+@dataclass(frozen=True)
+class TrackingLawIndex:
+    """The tracking law (12) of the three-level design as intended and as printed.
+
+    Attributes
+    ----------
+    gains : tuple of float
+        ``[k_i4, k_i3, k_i2, k_i1]`` as printed (constant term first).
+    intended_poly, printed_poly : tuple of float
+        Characteristic polynomials of the error ``e_2`` (highest power first): intended
+        ``s⁴ + k_21 s³ + k_22 s² + k_23 s + k_24``; printed (``u_2^F`` uses ``e_1⁽³⁾`` instead of ``e_2⁽³⁾``, so
+        the ``s³`` term of ``e_2`` is missing and ``e_2`` is driven by ``e_1``) ``s⁴ + k_22 s² + k_23 s + k_24``.
+    intended_roots, printed_roots : tuple of complex
+        Their roots.
+    intended_stable, printed_stable : bool
+        Whether every root has a negative real part.
+    """
+
+    gains: tuple[float, ...]
+    intended_poly: tuple[float, ...]
+    printed_poly: tuple[float, ...]
+    intended_roots: tuple[complex, ...]
+    printed_roots: tuple[complex, ...]
+    intended_stable: bool
+    printed_stable: bool
+
+
+def tracking_law_index(gains: Sequence[float]) -> TrackingLawIndex:
+    """Decide the chain index of the printed ``u_2^F``: the error dynamics it gives, and their stability.
+
+    With ``u_i^F = y_i,d⁽⁴⁾ − k_i1 e_i⁽³⁾ − k_i2 ë_i − k_i3 ė_i − k_i4 e_i`` on the exactly linearized plant
+    (``y_i⁽⁴⁾ = u_i``) the error obeys ``e_i⁽⁴⁾ + k_i1 e_i⁽³⁾ + k_i2 ë_i + k_i3 ė_i + k_i4 e_i = 0``.  The
+    printed ``u_2^F`` has ``k_21 e_1⁽³⁾``: then ``e_2⁽⁴⁾ + k_22 ë_2 + k_23 ė_2 + k_24 e_2 = −k_21 e_1⁽³⁾``, a
+    cascade whose poles are those of the x chain and the roots of ``s⁴ + k_22 s² + k_23 s + k_24``.
+
+    Parameters
+    ----------
+    gains : sequence of 4 floats
+        ``[k_i4, k_i3, k_i2, k_i1]`` (constant term first, as the paper lists them).
+    """
+    k4, k3, k2, k1 = (float(g) for g in gains)
+    intended = (1.0, k1, k2, k3, k4)
+    printed = (1.0, 0.0, k2, k3, k4)
+    ri = tuple(complex(r) for r in np.roots(intended))
+    rp = tuple(complex(r) for r in np.roots(printed))
+    return TrackingLawIndex(
+        gains=(k4, k3, k2, k1),
+        intended_poly=intended,
+        printed_poly=printed,
+        intended_roots=ri,
+        printed_roots=rp,
+        intended_stable=all(r.real < 0 for r in ri),
+        printed_stable=all(r.real < 0 for r in rp),
+    )
+
+
+def tracking_error_peak(gains: Sequence[float], e0: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """‖e(t)‖ of the linear tracking-error dynamics of the three-level design, from its initial error.
+
+    Each chain's error ``e_i = (e_i, ė_i, ë_i, e_i⁽³⁾)`` obeys ``e_i⁽⁴⁾ = −k_i1 e_i⁽³⁾ − k_i2 ë_i − k_i3 ė_i −
+    k_i4 e_i`` when the design model is exact (the quadrotor at zero yaw), whatever the reference does;
+    ``e(t) = expm(A_e t) e(0)``.  This is an independent prediction of ``‖y − y_d‖(t)`` of the simulated run.
+
+    Parameters
+    ----------
+    gains : sequence of 4 floats
+        ``[k_i4, k_i3, k_i2, k_i1]`` (constant term first).
+    e0 : (n_chains, 4) array
+        The initial error of each chain (value and three derivatives): ``T(x_e(t0)) − ξ_d(t0)``.
+    t : (n,) array
+        Times from the start.
+
+    Returns
+    -------
+    (n,) ndarray
+        ``‖(e_1(t), …, e_n(t))‖`` (the position errors only).
+    """
+    from scipy.linalg import expm
+
+    k4, k3, k2, k1 = (float(g) for g in gains)
+    Ae = np.zeros((4, 4))
+    Ae[0, 1] = Ae[1, 2] = Ae[2, 3] = 1.0
+    Ae[3] = [-k4, -k3, -k2, -k1]
+    e0 = np.atleast_2d(np.asarray(e0, dtype=float))
+    t = np.asarray(t, dtype=float)
+    pos = np.empty((t.size, e0.shape[0]))
+    for j, tj in enumerate(t):
+        pos[j] = (expm(Ae * tj) @ e0.T)[0]
+    return np.linalg.norm(pos, axis=1)
+
+
+@dataclass(frozen=True)
+class ThrustBelowGravity:
+    """A printed state whose thrust cannot hold the vehicle up.
+
+    Attributes
+    ----------
+    label : str
+        Which state (``x(t0)``, ``x(tf)``).
+    thrust : float
+        Its thrust w1 (per unit mass, m/s²).
+    gravity : float
+        g.
+    vertical_acceleration : float
+        ``z̈ = w1 cos θ cos ψ − g`` at that state (from the model).
+    """
+
+    label: str
+    thrust: float
+    gravity: float
+    vertical_acceleration: float
+
+    @property
+    def falling(self) -> bool:
+        return self.vertical_acceleration < 0 and not math.isclose(self.vertical_acceleration, 0.0, abs_tol=1e-9)
+
+
+def thrust_below_gravity(label: str, x: Sequence[float], xi_z_ddot: float, gravity: float) -> ThrustBelowGravity:
+    """Record the thrust of a printed state and the vertical acceleration ``z̈`` that ξ = T(x) gives it.
+
+    Parameters
+    ----------
+    label : str
+        Which state.
+    x : sequence
+        The 14 components (12 states, then w1, ẇ1).
+    xi_z_ddot : float
+        The ``z̈`` component of ``T(x)`` (computed by the linearization).
+    gravity : float
+        g of the model.
+    """
+    return ThrustBelowGravity(label, float(x[12]), float(gravity), float(xi_z_ddot))
