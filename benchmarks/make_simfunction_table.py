@@ -151,16 +151,20 @@ def build_markdown() -> str:
         "solved with a margin (decay λ(1+δ), M ≽ (1+δ)CᵀC, δ = 1e-6 first) so that it holds strictly."
     )
     w(
-        f"* The bound uses the paper's Section IV data: ξ(t0) as printed, z(t0) = Πξ(t0) = (1, 2, 3), "
-        f"and the straight-line plan v = (0.2, 0.25, 0.25), ‖v‖∞ = {fmt(v_inf)}.  V(z0, ξ0) is large "
-        f"because Πξ(t0) ignores the derivatives in ξ(t0) (z̈(t0) = −8.82 included)."
+        f"* **Which start the bound uses.** The bound (7) of a run is max{{V(z0, ξ0), γ(‖v‖∞)}} with ξ0 the "
+        f"state Σ1 starts from in that run.  The tables here start Σ1 at the paper's printed ξ(t0) (≈ T(x(t0)), "
+        f"the start of the three-level reference), with z(t0) = Πξ(t0) = (1, 2, 3) and the straight-line plan "
+        f"v = (0.2, 0.25, 0.25), ‖v‖∞ = {fmt(v_inf)}; a two-level run starts Σ1 at T(x_e(t0)) instead, 0.87 m "
+        f"off the plan, and its bound is larger (`hierflat reproduce quadrotor` reports both, each with the start "
+        f"it uses).  V(z0, ξ0) is large here because Πξ(t0) ignores the derivatives in ξ(t0) "
+        f"(z̈(t0) = −8.82 included)."
     )
     w("")
     w("## Synthesized designs for the quadrotor chain")
     w("")
     w(
-        "| λ | R rule | K_b | R | γ/‖v‖ | γ(‖v‖∞) | V(z0, ξ0) | bound (7) | steady lag ‖y − η‖ on the plan "
-        "| certified decay | closed-loop poles |"
+        "| λ | R rule | K_b | R | γ/‖v‖ | γ(‖v‖∞) | V(z0, ξ0) | bound (7) from the printed ξ(t0) "
+        "| steady lag ‖y − η‖ on the plan | certified decay | closed-loop poles |"
     )
     w("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
@@ -190,7 +194,7 @@ def build_markdown() -> str:
             f"| [{fmt(r['lo'], 5)}, {fmt(r['hi'], 5)}] |"
         )
     w("")
-    w("| λ | R | M | R value | γ/‖v‖ | γ(‖v‖∞) | bound (7) | steady lag ‖y − η‖ on the plan |")
+    w("| λ | R | M | R value | γ/‖v‖ | γ(‖v‖∞) | bound (7) from the printed ξ(t0) | steady lag ‖y − η‖ on the plan |")
     w("|---|---|---|---|---|---|---|---|")
     for r in prow:
         for label, mlabel, R, g, bnd, lag in (

@@ -1,6 +1,7 @@
 """Command-line interface.
 
-* ``hierflat reproduce quadrotor [--quick] [--out DIR] [--readme README.md]`` — the paper's study;
+* ``hierflat reproduce quadrotor [--quick] [--out DIR] [--readme README.md] [--executor ...] [--scheduler ...]``
+  — the paper's study;
 * ``hierflat run FILE.yaml [--scenario NAME ...] [--out DIR] [--allow-import]`` — run scenarios from a file;
 * ``hierflat sweep FILE.yaml -g decay=1,3,10 -g noise_magnitude=0:1:11 [-o sweep.csv] [--scheduler tcp://..]``;
 * ``hierflat plot sweep.csv [-o map.png]`` — stability map and error distribution of a sweep;
@@ -58,6 +59,14 @@ def _parser() -> argparse.ArgumentParser:
     rep.add_argument("--quick", action="store_true", help="reduced version (under a minute)")
     rep.add_argument("--quiet", action="store_true", help="no progress display")
     rep.add_argument(
+        "--executor",
+        default="batch",
+        choices=["batch", "processes", "dask"],
+        help="where the experiments' sweeps run: batch (default: this process, all cores), processes (worker "
+        "processes), dask (a cluster; implied by --scheduler)",
+    )
+    rep.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="a Dask scheduler address")
+    rep.add_argument(
         "--readme",
         metavar="README",
         help="afterwards, rewrite the headline block of this README (Fig. 4 and the table) from the run",
@@ -89,7 +98,16 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "reproduce":
         from .studies.quadrotor import reproduce, update_readme
 
-        summary = reproduce(args.out, quick=args.quick, stream=None if args.quiet else sys.stderr)
+        executor = "dask" if args.scheduler and args.executor == "batch" else args.executor
+        command = "hierflat " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["reproduce"] else None
+        summary = reproduce(
+            args.out,
+            quick=args.quick,
+            stream=None if args.quiet else sys.stderr,
+            executor=executor,
+            scheduler=args.scheduler,
+            command=command,
+        )
         print(f"wrote {args.out}/report.md, report.html, summary.json and figures ({summary['seconds']:.1f} s)")
         if args.readme:
             readme = Path(args.readme)

@@ -10,12 +10,11 @@ import numpy as np
 import pytest
 
 from hierflat.scenario import load_scenarios
-from hierflat.studies import quadrotor as study
-from hierflat.studies import quadrotor_errata as errata
+from hierflat.studies.quadrotor import _claims, _common, errata
 from hierflat.studies.report import Document
 
 #: Small grids: λ that is afforded and one that is not, a bias that is tolerated and one that is not.
-SETTINGS = study.StudySettings(
+SETTINGS = _common.StudySettings(
     lambdas=(1, 5),
     magnitudes=(0.0, 0.4),
     map_lambdas=(1, 3),
@@ -37,12 +36,12 @@ def ran(scenarios, tmp_path_factory):
     """Sections 4, 5 and 6 of the study with the small grids: (summary, report text, the study)."""
     out = tmp_path_factory.mktemp("study")
     two, three = scenarios
-    s = study._Study(out=out, two=two, three=three, st=SETTINGS, flight=flight_of(two))
+    s = _common.Study(out=out, two=two, three=three, st=SETTINGS, flight=flight_of(two))
     doc = Document("study")
     summary: dict = {}
-    study._lambda_section(doc, summary, s)
-    study._noise_section(doc, summary, s)
-    study._map_section(doc, summary, s)
+    _claims.lambda_section(doc, summary, s)
+    _claims.noise_section(doc, summary, s)
+    _claims.map_section(doc, summary, s)
     doc.write(out)
     return summary, (out / "report.md").read_text(encoding="utf-8"), s
 
@@ -53,7 +52,7 @@ def flight_of(scenario) -> float:
 
 def run_alone(s, scenario, **changes) -> dict:
     """The record of one run simulated on its own, outside the sweep machinery."""
-    return study._outcome(scenario.with_changes(**changes).build(s.cache).run(), s.st, s.flight)
+    return _common.run_record(scenario.with_changes(**changes).build(s.cache).run(), s.st, s.flight)
 
 
 def same_record(swept: dict, alone: dict) -> None:
@@ -152,25 +151,25 @@ def test_map_values_are_the_runs_and_the_sweep_files_hold_them(ran, scenarios):
 
 
 def test_a_run_is_stable_only_within_every_limit():
-    st = study.StudySettings()
+    st = _common.StudySettings()
     flight = 8.0
     ok = dict(status="ok", tilt=0.1, thrust=10.0, err=1.0)
-    assert study._verdict(*ok.values(), st, flight) == (True, "ok")
-    assert study._verdict("diverged", 0.1, 10.0, 1.0, st, flight) == (False, "diverged")
-    assert study._verdict("ok", math.pi / 2 + 1e-9, 10.0, 1.0, st, flight) == (False, "attitude")
-    assert study._verdict("ok", 0.1, 2 * 9.81 + 1e-9, 1.0, st, flight) == (False, "thrust")
-    assert study._verdict("ok", 0.1, 10.0, 0.25 * flight + 1e-9, st, flight) == (False, "error")
-    assert study._verdict("ok", math.nan, 10.0, 1.0, st, flight) == (False, "attitude")  # NaN is not within
+    assert _common.stability_verdict(*ok.values(), st, flight) == (True, "ok")
+    assert _common.stability_verdict("diverged", 0.1, 10.0, 1.0, st, flight) == (False, "diverged")
+    assert _common.stability_verdict("ok", math.pi / 2 + 1e-9, 10.0, 1.0, st, flight) == (False, "attitude")
+    assert _common.stability_verdict("ok", 0.1, 2 * 9.81 + 1e-9, 1.0, st, flight) == (False, "thrust")
+    assert _common.stability_verdict("ok", 0.1, 10.0, 0.25 * flight + 1e-9, st, flight) == (False, "error")
+    assert _common.stability_verdict("ok", math.nan, 10.0, 1.0, st, flight) == (False, "attitude")  # NaN is not within
     with pytest.raises(ValueError, match="thrust_limit must be a positive number"):
-        study.StudySettings(thrust_limit=0.0)
+        _common.StudySettings(thrust_limit=0.0)
 
 
 def test_a_second_study_in_the_same_folder_writes_its_files_anew(scenarios, tmp_path):
     two, three = scenarios
     for lambdas in ((1, 5), (3,)):
-        s = study._Study(out=tmp_path, two=two, three=three, st=study.StudySettings(lambdas=lambdas),
+        s = _common.Study(out=tmp_path, two=two, three=three, st=_common.StudySettings(lambdas=lambdas),
                          flight=flight_of(two))  # fmt: skip
-        study._lambda_section(Document("x"), {}, s)
+        _claims.lambda_section(Document("x"), {}, s)
     with open(tmp_path / "sweeps" / "lambda_two-level.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert sorted(float(r["decay"]) for r in rows) == [3.0, 3.0]  # the two yaw conditions of λ = 3 only

@@ -243,7 +243,8 @@ def test_a_sweep_varies_the_model(base, cache, built, tmp_path):
     df2 = load_sweep(out2)
     assert len(df2) == 2 and set(df2["status"]) == {"ok"}
     ref2 = run(built, SineBias(0.1, 0.5, phase=1.0, rate=20.0))
-    assert df2["max_error"].max() == pytest.approx(ref2.max_output_error, abs=1e-12)
+    spec_row = df2[df2["noise"].notna()].iloc[0]  # the run of the specification (the other has no noise)
+    assert spec_row["max_error"] == pytest.approx(ref2.max_output_error, abs=1e-12)
     # from a base without this kind, its required parameters are missing: a bad grid, refused before running
     with pytest.raises(ValueError, match=r"grid parameters .*missing required field 'frequency'"):
         sweep(base, {"noise_kind": ["sine_bias"], "noise_magnitude": [0.1]}, out=tmp_path / "x.csv", progress=False)

@@ -53,8 +53,8 @@ def run_file(
     Examples
     --------
     >>> results = run_file("paper_quadrotor", "results/paper")     # doctest: +SKIP
-    [1/2] two_level: ok, bound (7) = 3.241 held, max ||y - eta|| = 0.866 (build 0.65 s, run 12.0 ms)
-    [2/2] three_level: ok, bound (7) = 0.06663 held, max ||y - eta|| = 1.518, max ||y - y_d|| = 1.555 (...)
+    [1/2] two_level: ok, bound (7) = 1.967 held, max ||y - eta|| = 0.866 (build 1.06 s, run ...)
+    [2/2] three_level: ok, bound (7) = 0.1118 held, max ||y - eta|| = 1.495, max ||y - y_d|| = 1.555 (...)
     """
     t_all = time.perf_counter()
     scenarios = load_scenarios(source, allow_import=allow_import)

@@ -14,6 +14,10 @@ from decimal import ROUND_DOWN, ROUND_HALF_EVEN, Decimal
 
 import numpy as np
 
+from ...models import quadrotor
+from ..report import Document
+from ._common import PAPER_MATRIX_TEXT, Study
+
 __all__ = [
     "PrintedDigits",
     "printed_digits",
@@ -241,3 +245,104 @@ def thrust_below_gravity(label: str, x: Sequence[float], xi_z_ddot: float, gravi
         g of the model.
     """
     return ThrustBelowGravity(label, float(x[12]), float(gravity), float(xi_z_ddot))
+
+
+def errata_section(doc: Document, summary: dict, s: Study) -> None:
+    lin_part = summary["linearization"]
+    names = [*(f"ξ(t0) {n}" for n in lin_part["xi_names"]), *(f"ξ(tf) {n}" for n in lin_part["xi_names"])]
+    digits = printed_digits(names, PAPER_XI0_TEXT + PAPER_XIF_TEXT, [*lin_part["xi_t0"], *lin_part["xi_tf"]])
+    law = tracking_law_index(s.three.tracking_gains)
+    g = float(s.two.model_params["g"])
+    thrusts = [
+        thrust_below_gravity("x(t0)", quadrotor.PAPER_X0, lin_part["z_ddot_t0"], g),
+        thrust_below_gravity("x(tf)", quadrotor.PAPER_XF, lin_part["z_ddot_tf"], g),
+    ]
+    full = lin_part["auto_prolongation_full_model"]
+    check = lin_part["full_model_check"]
+    data = {
+        "input_map": {"printed": PAPER_MATRIX_TEXT, "derived": lin_part["decoupling_matrix_xyz"]},
+        "printed_digits": {
+            "deciding": [names[i] for i in digits.deciding],
+            "rounded_only": [names[i] for i in digits.rounded_only],
+            "truncated_only": [names[i] for i in digits.truncated_only],
+            "neither": [names[i] for i in digits.neither],
+        },
+        "tracking_law": {
+            "intended_roots": law.intended_roots,
+            "printed_roots": law.printed_roots,
+            "intended_stable": law.intended_stable,
+            "printed_stable": law.printed_stable,
+        },
+        "thrust_below_gravity": [
+            {"state": t.label, "w1": t.thrust, "g": t.gravity, "z_ddot": t.vertical_acceleration, "falling": t.falling}
+            for t in thrusts
+        ],
+        "full_model_flat": {"prolongation": full, **check},
+    }
+    summary["errata"] = data
+    doc.h(1, "11. Errata: what the paper prints that the model does not give")
+    doc.h(2, "The input map")
+    doc.p("The paper prints the matrix whose inverse gives (ẇ1, w2, w3) from u as")
+    doc.code(PAPER_MATRIX_TEXT)
+    doc.p("Derived from the small-yaw model by hierflat (rows x, y, z; columns w1_ddot, w2, w3):")
+    doc.code("\n".join("[" + ", ".join(r) + "]" for r in lin_part["decoupling_matrix_xyz"]))
+    doc.p(
+        "The printed matrix omits the arm length L, calls the roll angle φ (it is ψ in model (13); φ is yaw), and "
+        "its entries differ from the derivation (the x row has no cos ψ factor, the y row is that of −sin ψ, not "
+        "−sin θ). The paper also calls the prolonged input w' = [ẇ1, w2, w3, w4] while its state holds w1 and ẇ1, "
+        "so the new input is ẅ1. hierflat never uses the printed formula: T, a and b are derived symbolically."
+    )
+    doc.h(2, "ξ(t0) and ξ(tf) are rounded, and one entry is not")
+    ro, to = data["printed_digits"]["rounded_only"], data["printed_digits"]["truncated_only"]
+    doc.p(
+        f"Of the 24 printed components, {len(digits.deciding)} tell rounding from truncation (the two give "
+        "different digits). "
+        + (f"{len(ro)} of them agree with rounding only ({', '.join(ro)})" if ro else "None agrees with rounding")
+        + (f"; {len(to)} with truncation only ({', '.join(to)})" if to else "; none with truncation only")
+        + (f"; {len(digits.neither)} with neither" if digits.neither else "")
+        + ". So the paper rounds."
+    )
+    for i in digits.truncated_only:
+        doc.p(
+            f"The exception, {names[i]}: computed {digits.computed[i]:.4f}, which rounds to "
+            f"{digits.at_printed_digits(i, 'round')}, printed {digits.printed[i]} — a typo (or the one truncated "
+            "entry)."
+        )
+    doc.h(2, "The tracking law u_2^F uses the x error")
+    doc.p(
+        "The paper prints u_2^F = y_d⁽⁴⁾ − k_21 e_1⁽³⁾ − k_22 ë_2 − k_23 ė_2 − k_24 e_2, with e_1 (the x error) in "
+        "the third-derivative term. On the exactly linearized plant (y⁽⁴⁾ = u) that makes the y error obey "
+        "e_2⁽⁴⁾ + k_22 ë_2 + k_23 ė_2 + k_24 e_2 = −k_21 e_1⁽³⁾: a cascade whose poles are those of the x chain and "
+        "the roots of s⁴ + 50s² + 70s + 40, which are "
+        + ", ".join(f"{r.real:.3g}{r.imag:+.3g}j" for r in law.printed_roots)
+        + (" — unstable." if not law.printed_stable else ".")
+        + " With e_2⁽³⁾ (as in u_1^F and u_3^F) the polynomial is s⁴ + 12s³ + 50s² + 70s + 40 with roots "
+        + ", ".join(f"{r.real:.3g}{r.imag:+.3g}j" for r in law.intended_roots)
+        + (" (stable)" if law.intended_stable else "")
+        + ": the index is a typo, and hierflat uses e_2⁽³⁾."
+    )
+    doc.h(2, "The desired states x(t0) and x(tf) are falling")
+    doc.p(
+        " ".join(
+            f"{t.label} has thrust w1 = {t.thrust:g} m/s² < g = {t.gravity:g}, so ξ = T(x) gives "
+            f"z̈ = w1 cos θ cos ψ − g = {t.vertical_acceleration:.4g} m/s²."
+            for t in thrusts
+        )
+        + " Neither is a state a quadrotor flies through at rest: the three-level reference, started at "
+        "ξ_d(t0) = T(x(t0)), begins by accelerating downwards (section 3), and a plan that honours ξ(tf) literally "
+        "must dive (section 10)."
+    )
+    doc.h(2, "The full model (13) is itself flat")
+    doc.p(
+        'The paper introduces the three-level design because of "the simplification that were made in the '
+        'dynamics". But the full model (13), with yaw, is dynamically feedback linearizable by the same prolongation: '
+        f"`prolong='auto'` finds {full} on it and the linearization "
+        + (
+            "was proved symbolically"
+            if check["symbolic"]
+            else f"was checked at {check['points']} random states (largest relative residual "
+            f"{check['max_residual']:.1e})"
+        )
+        + ". A two-level design on the exact model needs no simplification (section 9 flies it); the three-level "
+        "architecture is then a choice, not a necessity, for this vehicle."
+    )

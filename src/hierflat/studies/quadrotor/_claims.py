@@ -1,0 +1,480 @@
+"""Sections 4-8 of the quadrotor study: the paper's claims run as experiments (sweeps)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from ..report import Document, fmt
+from ._common import (
+    LIMIT_MARKS,
+    MARKS,
+    PAPER_CLAIMS,
+    Study,
+    StudySettings,
+    at_least,
+    files_text,
+    largest_passing,
+    limits_met,
+    noise_text,
+    params_id,
+    run_record,
+    save_figures,
+    stability_verdict,
+    sweep_outcome,
+)
+from ._designs import designs_of
+
+# --------------------------------------------------------------------------- the experiments' sweeps
+#: The folder of the results that holds the sweep files of the experiments.
+SWEEP_FOLDER = "sweeps"
+
+
+def swept(base, grid: Mapping[str, list], s: Study, name: str):
+    """Run one experiment: :func:`hierflat.sweeps.sweep` of ``base`` over ``grid``, written to
+    ``<out>/sweeps/<name>.csv`` (on the study's executor: this process by default, or a Dask cluster).
+
+    Returns the file (relative to the output folder) and the record of each run (see :func:`row_record`) by
+    :func:`params_id` of its parameters.  The file is written anew (never resumed from an earlier run of the
+    study); a run that raised (status ``error``) stops the study, naming it.
+    """
+    from ...sweeps import expand_grid, sweep
+    from ...sweeps.store import read_rows
+
+    path = s.out / SWEEP_FOLDER / f"{name}.csv"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.unlink(missing_ok=True)
+    sweep(base, grid, out=path, executor=s.executor, scheduler=s.scheduler, progress=False, cache=s.cache)
+    rows = {r["run_key"]: r for r in read_rows(path)}
+    table = {}
+    for key, params in expand_grid(base, grid):
+        row = rows[key]
+        if row["status"] == "error":
+            raise RuntimeError(f"a run of the study failed ({params} in {path}): {row['message']}")
+        table[params_id(params)] = row_record(row, s.st, s.flight)
+    return f"{SWEEP_FOLDER}/{name}.csv", table
+
+
+def row_record(row: Mapping[str, str], st: StudySettings, flight: float) -> dict:
+    """The record of a run from its row in a sweep file (the cells as written: exact decimal text)."""
+
+    def num(col: str) -> float:
+        cell = row.get(col, "")
+        return float(cell) if cell != "" else math.nan
+
+    tilt = max(num("peak_abs_theta"), num("peak_abs_psi"))
+    err = num("max_error")
+    thrust = num("peak_w1")
+    stable, why = stability_verdict(row["status"], tilt, thrust, err, st, flight)
+    out = {
+        "status": row["status"],
+        "t_stop": num("t_stop"),
+        "stable": stable,
+        "why": why,
+        "max_output_error": err,
+        "final_output_error": num("final_error"),
+        "bound": num("bound"),
+        "bound_held": row["bound_held"] == "True",
+        "max_tilt": tilt,
+        "max_thrust": thrust,
+    }
+    if math.isfinite(num("max_tracking_error")):  # a three-level run
+        out["max_tracking_error"] = num("max_tracking_error")
+        out["final_tracking_error"] = num("final_tracking_error")
+    return out
+
+
+def sweep_figure(s: Study, panels: Sequence[tuple[str, str]], stem: str, suptitle: str, *, x: str, y: str,
+                  labels: Mapping[str, str], ncols: int = 2):  # fmt: skip
+    """Maps of sweep files drawn by :func:`~hierflat.sweeps.plot_sweep` (one panel per file, a common colour
+    scale), saved as PNG/PDF/SVG; returns the PNG's name."""
+    import matplotlib.pyplot as plt
+
+    from ...sweeps import load_sweep, plot_sweep
+
+    outcome = sweep_outcome(s.st, s.flight)
+    vals = []
+    for file, _ in panels:  # the colour scale of the runs that count (stable), the same in every panel
+        df = load_sweep(s.out / file)
+        counts = df.apply(lambda row: outcome(row) == "ok", axis=1).to_numpy(dtype=bool)
+        col = df["max_error"].to_numpy(dtype=float)
+        vals.append(col[counts & np.isfinite(col) & (col > 0)])
+    finite = np.concatenate(vals) if vals else np.zeros(0)
+    scale = {"vmin": float(finite.min()), "vmax": float(finite.max())} if finite.size else {}
+    nrows = int(math.ceil(len(panels) / ncols))
+    fig, axes = plt.subplots(nrows, ncols, figsize=(5.6 * ncols, 3.2 * nrows), squeeze=False)
+    for ax, (file, title) in zip(axes.ravel(), panels):
+        plot_sweep(s.out / file, x=x, y=y, color="max_error", ax=ax, annotate=True, outcome=outcome,
+                   labels={**labels, "max_error": "max ‖y − η‖ (m)"}, title=title, marks=MARKS, **scale)  # fmt: skip
+    for ax in axes.ravel()[len(panels) :]:
+        ax.set_visible(False)
+    fig.suptitle(suptitle)
+    fig.tight_layout()
+    return save_figures(fig, s, stem)
+
+
+def lambda_section(doc: Document, summary: dict, s: Study) -> None:
+    st = s.st
+    yaw0 = 0.3
+    conditions = (("nominal (zero yaw)", 0.0), (f"initial yaw {yaw0} rad", yaw0))  # x0_offset.phi (yaw)
+    lambdas = [float(lam) for lam in st.lambdas]
+    data, rows, files = {}, [], []
+    for label, base in (("two-level", s.two), ("three-level", s.three)):
+        grid = {"decay": lambdas, "x0_offset.phi": [phi0 for _, phi0 in conditions]}
+        file, table = swept(base.with_changes(K="synthesize", R="min_gamma"), grid, s, f"lambda_{label}")
+        files.append(file)
+        for cond, phi0 in conditions:
+            outs = [table[params_id({"decay": lam, "x0_offset.phi": phi0})] for lam in lambdas]
+            met = [limits_met(o, st, s.flight) for o in outs]
+            ok_status = [o["status"] == "ok" for o in outs]
+            per_limit = {
+                lim: largest_passing(st.lambdas, [a and m[lim] for a, m in zip(ok_status, met)])
+                for lim in ("attitude", "thrust", "error")
+            }
+            best = largest_passing(st.lambdas, [o["stable"] for o in outs])
+            first_fail = next((lam for lam, o in zip(st.lambdas, outs) if not o["stable"]), None)
+            data[f"{label}/{cond}"] = {
+                "lambdas": st.lambdas, "runs": outs, "largest_afforded": best, "first_failure": first_fail,
+                "largest_afforded_per_limit": per_limit, "grid_top": max(st.lambdas),
+                "largest_is_grid_top": best == max(st.lambdas), "sweep_file": file,
+            }  # fmt: skip
+            fails = (
+                ", ".join(
+                    f"λ={lam:g}: {o['why']} (tilt {o['max_tilt']:.2f} rad, thrust {o['max_thrust']:.3g} m/s²)"
+                    for lam, o in zip(st.lambdas, outs)
+                    if not o["stable"]
+                )
+                or "none"
+            )
+            rows.append(
+                [
+                    label,
+                    cond,
+                    at_least(best, st.lambdas),
+                    at_least(per_limit["attitude"], st.lambdas),
+                    at_least(per_limit["thrust"], st.lambdas),
+                    at_least(per_limit["error"], st.lambdas),
+                    fails,
+                ]
+            )
+    fig = sweep_figure(
+        s,
+        [(files[0], "two-level"), (files[1], "three-level")],
+        "lambda_sweep",
+        "Largest λ afforded: max ‖y − η‖ (m) of each run; runs that break a limit are marked",
+        x="decay",
+        y="x0_offset.phi",
+        labels={"decay": "λ", "x0_offset.phi": "initial yaw (rad)"},
+    )
+    summary["lambda_affordability"] = data
+    doc.h(1, "4. Claim: the largest λ each architecture affords")
+    doc.p(
+        'The paper: "two-level hierarchical control design cannot afford λ ≥ 5, while the three-level hierarchical '
+        'control design can allow λ > 20". It gives gains for λ = 3 and 10 only, so each λ here uses the '
+        "synthesized design (LMIs of Lemma 1, disk centre −3λ, radius 2λ, R of eq. (6)). "
+        + st.definition(s.flight)
+        + " Tried λ: "
+        + ", ".join(f"{v:g}" for v in st.lambdas)
+        + ". No measurement noise. The table also gives the largest λ under each limit alone (status ok and that "
+        "limit); a value at the top of the grid is written ≥ (nothing failed up to there). Each run is a row of "
+        "the sweep files " + files_text(files) + "."
+    )
+    doc.table(
+        ["architecture", "condition", "largest λ afforded", "tilt limit only", "thrust limit only",
+         "error limit only", "failures"],
+        rows,
+    )  # fmt: skip
+    doc.img(fig, "Largest λ afforded: max ‖y − η‖ per run; marks for the runs that break a limit")
+    d2, d3 = data["two-level/nominal (zero yaw)"], data["three-level/nominal (zero yaw)"]
+    two_best, first = d2["largest_afforded"], d2["first_failure"]
+    text = f"**Two-level**: the largest λ afforded is {at_least(two_best, st.lambdas)}"
+    if first is not None:
+        o = d2["runs"][list(st.lambdas).index(first)]
+        text += (
+            f"; at λ = {first:g} the run breaks the {LIMIT_MARKS.get(o['why'], o['why'])} "
+            f"(tilt {o['max_tilt']:.3g} rad, thrust "
+            f"{o['max_thrust']:.3g} m/s²)"
+        )
+    text += (
+        " — "
+        + ("the paper's claim holds" if first is not None and first <= 5 else "the paper's claim does not hold")
+        + " with these limits. The cause is not the small-yaw simplification, which is exact at zero yaw: the "
+        "interface gains grow like λ⁴ (K_b of a chain scales with λ^(r−j+1)), and correcting the initial error "
+        "x_e(t0) − x(t0) that fast asks for large tilts and thrusts."
+    )
+    f3 = d3["first_failure"]
+    text += f" **Three-level**: the largest λ afforded is {at_least(d3['largest_afforded'], st.lambdas)}"
+    if f3 is not None:
+        o = d3["runs"][list(st.lambdas).index(f3)]
+        text += (
+            f"; at λ = {f3:g} the run breaks the {LIMIT_MARKS.get(o['why'], o['why'])} "
+            f"(tilt {o['max_tilt']:.3g} rad, thrust "
+            f"{o['max_thrust']:.3g} m/s²)"
+        )
+    text += (
+        ". In this architecture λ shapes only the flat reference Σ1^d; the tracking loop (12) has gains "
+        "[40 70 50 12] that do not depend on λ, and its error dynamics do not either (section 3). λ reaches the "
+        "quadrotor through the feed-forward y_d⁽⁴⁾ = u_v of the tracking law: the reference, started at "
+        "ξ_d(t0) = T(x(t0)) with z̈_d = −8.8 m/s², is pulled onto the plan by gains that grow like λ⁴, and the "
+        "quadrotor is asked to follow it. The tilt stays small at every λ; the thrust it asks for grows with λ "
+        + (
+            "and breaks the thrust limit."
+            if f3 is not None and d3["runs"][list(st.lambdas).index(f3)]["why"] == "thrust"
+            else "(see the table)."
+        )
+    )
+    doc.p(text)
+
+
+#: The noise experiments: (name, noise kind, scenario changes, the paper's reading?).
+NOISE_MODELS = (
+    ("constant bias", "constant", {}, True),
+    ("constant bias, compensator too", "constant", {"noise_on_compensator": True}, True),
+    ("sampled uniform noise", "uniform", {}, False),
+)
+
+
+def noise_section(doc: Document, summary: dict, s: Study) -> None:
+    st = s.st
+    mags = [float(a) for a in st.magnitudes]
+    data, rows, panels = {}, [], []
+    for label, base in (("two-level", s.two), ("three-level", s.three)):
+        lam = PAPER_CLAIMS[label]["noise_lambda"]
+        claim = PAPER_CLAIMS[label]["noise_claim"]
+        sc0 = base.with_changes(decay=lam, K="synthesize", R="min_gamma")
+        for name, kind, extra, papers in NOISE_MODELS:
+            grid: dict = {"noise_kind": [kind], "noise_magnitude": mags}
+            seeds = list(st.seeds) if kind == "uniform" else []
+            if seeds:
+                grid.update({"noise_rate": [st.noise_rate], "seed": seeds})
+            tag = {"constant": "constant", "uniform": "sampled"}[kind] + ("_compensator" if extra else "")
+            file, table = swept(sc0.with_changes(**extra), grid, s, f"noise_{label}_{tag}")
+            panels.append((file, f"{label} (λ = {lam:g}): {name}"))
+            outs, ok = [], []
+            for a in mags:
+                if seeds:
+                    per = [
+                        table[params_id({"noise_kind": kind, "noise_magnitude": a, "noise_rate": st.noise_rate,
+                                          "seed": sd})]
+                        for sd in seeds
+                    ]  # fmt: skip
+                    outs.append({"seeds": seeds, "runs": per})
+                    ok.append(all(o["stable"] for o in per))
+                else:
+                    o = table[params_id({"noise_kind": kind, "noise_magnitude": a})]
+                    outs.append(o)
+                    ok.append(o["stable"])
+            best = largest_passing(mags, ok)
+            first = next((a for a, good in zip(mags, ok) if not good), None)
+            why = None
+            if first is not None:
+                o = outs[mags.index(first)]
+                why = next(r["why"] for r in o["runs"] if not r["stable"]) if seeds else o["why"]
+                why = LIMIT_MARKS.get(why, why)
+            if papers:
+                verdict = "holds" if best is not None and best >= claim else "does not hold"
+                if first == 0.0:
+                    verdict += f": the noise-free run already breaks the {why}"
+            else:
+                verdict = "— (not the paper's noise)"
+            data[f"{label}/{name}"] = {
+                "decay": lam,
+                "noise_model": noise_text(kind, st)
+                + ("; the compensator states w1, w1_dot are biased too" if extra else ""),
+                "paper_reading": papers,
+                "seeds": seeds,
+                "magnitudes": st.magnitudes,
+                "stable": ok,
+                "runs": outs,
+                "largest_stable": best,
+                "first_unstable": first,
+                "first_unstable_why": why,
+                "largest_is_grid_top": best == max(mags),
+                "paper_claim": claim,
+                "verdict": verdict,
+                "sweep_file": file,
+            }  # fmt: skip
+            rows.append([label, fmt(lam), name, "yes" if papers else "no", at_least(best, mags),
+                         "—" if first is None else f"{first:g} ({why})", fmt(claim), verdict])  # fmt: skip
+    fig = sweep_figure(
+        s,
+        panels,
+        "noise_sweep",
+        "Noise tolerance: max ‖y − η‖ (m) per run; runs that break a limit are marked",
+        x="noise_magnitude",
+        y="seed",
+        labels={"noise_magnitude": "noise magnitude a", "seed": "seed"},
+        ncols=3,
+    )
+    summary["noise_tolerance"] = data
+    doc.h(1, "5. Claim: the largest measurement noise each architecture stays stable under")
+    doc.p(
+        'The paper: "We performed simulations to study the sensitivity of the controllers with respect to constant '
+        'noise … the system remains stable with noise of magnitude up to 0.7 in all states with λ = 1.0" (two-level) '
+        'and "up to 0.4 in all states with λ = 20" (three-level). **The paper\'s reading is a constant bias**; a '
+        "sampled random noise is run too, labelled as another reading and given no verdict. Each on the paper's "
+        "scenario with the synthesized design for that λ:"
+    )
+    doc.ul(
+        [
+            f"**constant bias** (the paper's reading): {noise_text('constant', st)};",
+            "**constant bias, compensator too** (the paper's reading, if 'all states' includes the prolongation): "
+            "the same bias also on w1 and w1_dot, which live in the controller;",
+            f"**sampled uniform noise** (not the paper's reading): {noise_text('uniform', st)}; stable only if "
+            f"stable for every seed in {list(st.seeds)}.",
+        ]
+    )
+    doc.p(
+        st.definition(s.flight)
+        + " Magnitudes tried: "
+        + ", ".join(f"{v:g}" for v in st.magnitudes)
+        + ". Each run is a row of the sweep files "
+        + files_text([f for f, _ in panels])
+        + "."
+    )
+    doc.table(["architecture", "λ", "noise", "the paper's reading", "largest stable magnitude",
+               "first unstable (why)", "paper", "verdict"], rows)  # fmt: skip
+    doc.img(fig, "Noise tolerance: max ‖y − η‖ per run and magnitude; marks for the runs that break a limit")
+    doc.p(
+        "The paper gives neither gains for λ = 1 and λ = 20 nor its stability criterion, so a verdict here is only "
+        "as good as the stated design and limits; `summary.json` holds every run."
+    )
+
+
+def map_section(doc: Document, summary: dict, s: Study) -> None:
+    st = s.st
+    lambdas = [float(lam) for lam in st.map_lambdas]
+    magnitudes = [float(a) for a in st.map_magnitudes]
+    data, files = {}, {}
+    for label, base in (("two-level", s.two), ("three-level", s.three)):
+        grid = {"decay": lambdas, "noise_kind": ["constant"], "noise_magnitude": magnitudes}
+        file, table = swept(base.with_changes(K="synthesize", R="min_gamma"), grid, s, f"map_{label}")
+        files[label] = file
+        values = np.full((len(lambdas), len(magnitudes)), np.nan)
+        whys = [["" for _ in magnitudes] for _ in lambdas]
+        stable = [[False for _ in magnitudes] for _ in lambdas]
+        for i, lam in enumerate(lambdas):
+            for j, a in enumerate(magnitudes):
+                o = table[params_id({"decay": lam, "noise_kind": "constant", "noise_magnitude": a})]
+                values[i, j] = o["max_output_error"] if o["stable"] else np.nan
+                whys[i][j] = o["why"]
+                stable[i][j] = o["stable"]
+        data[label] = {
+            "lambdas": st.map_lambdas,
+            "magnitudes": st.map_magnitudes,
+            "max_output_error": values,
+            "why": whys,
+            "stable": stable,
+            "largest_stable_bias": [largest_passing(magnitudes, row) for row in stable],
+            "sweep_file": file,
+        }
+    fig = sweep_figure(
+        s,
+        [(files["two-level"], "two-level"), (files["three-level"], "three-level")],
+        "stability_map",
+        "Stability map (constant bias): max ‖y − η‖ (m); runs that break a limit are marked",
+        x="noise_magnitude",
+        y="decay",
+        labels={"noise_magnitude": "constant bias magnitude a", "decay": "λ"},
+    )
+    summary["stability_map"] = data
+    doc.h(1, "6. λ × noise stability map")
+    doc.p(
+        f"Constant bias ({noise_text('constant', s.st)}), synthesized designs, the paper's scenario. "
+        + st.definition(s.flight)
+        + " Each run is a row of the sweep files "
+        + files_text(list(files.values()))
+        + " (`hierflat plot FILE --x noise_magnitude --y decay` draws one)."
+    )
+    doc.img(fig, "Stability map over λ and constant-bias magnitude; numbers are max ‖y − η‖ (m)")
+
+
+def same_lambda_section(doc: Document, summary: dict, s: Study) -> None:
+    """The claim "if λ is chosen to be the same, we would obtain the same bound … as well as similar performance"."""
+    designs = designs_of(s)
+    data, rows = {}, []
+    for lam, key in ((3.0, "paper/3"), (10.0, "paper/10")):
+        d = designs[key]
+        pair = {}
+        for arch, sc in (
+            ("two-level", s.two.with_changes(decay=d.decay, K=d.K, R=d.R)),
+            ("three-level", s.three.with_changes(decay=d.decay, K=d.K, R=d.R)),
+        ):
+            res = sc.build(s.cache).run()
+            pair[arch] = run_record(res, s.st, s.flight)
+        o2, o3 = pair["two-level"], pair["three-level"]
+        same_bound = bool(math.isclose(o2["bound"], o3["bound"], rel_tol=0.01))
+        both_ok = o2["status"] == o3["status"] == "ok"
+        final_similar = bool(both_ok and math.isclose(o2["final_output_error"], o3["final_output_error"], rel_tol=0.2))
+        max_similar = bool(both_ok and math.isclose(o2["max_output_error"], o3["max_output_error"], rel_tol=0.2))
+        similar = final_similar and max_similar
+        data[f"{lam:g}"] = {"two-level": o2, "three-level": o3, "same_bound": same_bound,
+                            "similar_performance": similar, "final_similar": final_similar, "max_similar": max_similar,
+                            "gamma_two_level": o2["bound_gamma"], "gamma_three_level": o3["bound_gamma"]}  # fmt: skip
+        for arch, o in pair.items():
+            rows.append([fmt(lam), arch, o["status"], fmt(o["bound_initial"]), fmt(o["bound_gamma"]),
+                         fmt(o["bound"]), fmt(o["max_output_error"]), fmt(o["final_output_error"])])  # fmt: skip
+    summary["same_lambda"] = data
+    doc.h(1, "7. Claim: the same λ gives the same bound and similar performance")
+    doc.p(
+        'The paper: "If λ is chosen to be the same, we would obtain the same bound on the distance between the '
+        "outputs … as well as similar system performance.\" Each architecture is flown with the paper's design of "
+        "λ = 3 and of λ = 10 (its printed K_b and R). The **same bound** means bounds (7) within 1 %; **similar "
+        "performance** means status ok for both and max and final ‖y − η‖ within 20 %."
+    )
+    doc.table(["λ", "architecture", "status", "V(z0, ξ0)", "γ(‖v‖∞)", "bound (7)", "max ‖y−η‖", "final ‖y−η‖"], rows)
+    parts = []
+    for lam, d in data.items():
+        parts.append(
+            f"λ = {lam}: same bound {'yes' if d['same_bound'] else 'no'}, similar performance "
+            f"{'yes' if d['similar_performance'] else 'no'}"
+        )
+    doc.p(
+        "; ".join(parts)
+        + ". The design (M, K, R, λ), hence γ, is the same for both architectures; the bounds differ only through "
+        "V(z0, ξ0), because Σ1 starts elsewhere: at T(x_e(t0)) in the two-level hierarchy (0.87 m off the plan, "
+        "with thrust 10) and at the paper's nominal ξ_d(t0) = T(x(t0)) in the three-level one. Started from the "
+        "same ξ0 the bounds would be equal by construction. The errors differ for the same reason, and because "
+        "the three-level ‖y − η‖ adds the tracking loop's transient."
+    )
+
+
+def robustness_section(doc: Document, summary: dict, s: Study) -> None:
+    """The claim that the three-level design is more robust, evaluated on the stability map (same λ, same bias)."""
+    m = summary["stability_map"]
+    lambdas = list(m["two-level"]["lambdas"])
+    rows, per = [], []
+    for i, lam in enumerate(lambdas):
+        b2, b3 = m["two-level"]["largest_stable_bias"][i], m["three-level"]["largest_stable_bias"][i]
+        n2 = sum(m["two-level"]["stable"][i])
+        n3 = sum(m["three-level"]["stable"][i])
+        more = n3 > n2
+        per.append({"decay": lam, "two_level": b2, "three_level": b3, "stable_two_level": n2,
+                    "stable_three_level": n3, "three_level_more_robust": more})  # fmt: skip
+        rows.append([fmt(lam), at_least(b2, m["two-level"]["magnitudes"]),
+                     at_least(b3, m["three-level"]["magnitudes"]),
+                     f"{n2}/{len(m['two-level']['magnitudes'])}", f"{n3}/{len(m['three-level']['magnitudes'])}",
+                     "yes" if more else "no"])  # fmt: skip
+    holds = all(p["stable_three_level"] >= p["stable_two_level"] for p in per)
+    summary["robustness"] = {"per_lambda": per, "three_level_never_less_robust": holds,
+                             "three_level_more_robust_somewhere": any(p["three_level_more_robust"]
+                                                                      for p in per)}  # fmt: skip
+    doc.h(1, "8. Claim: the three-level design is more robust")
+    doc.p(
+        "The paper motivates the three-level design by robustness to the simplification of the model and reports "
+        "that it affords larger λ. **More robust** here means: stable under more of the constant biases tried at the "
+        "same λ (the stability map of section 6, same designs, same limits)."
+    )
+    doc.table(["λ", "largest stable bias, two-level", "largest stable bias, three-level", "stable runs, two-level",
+               "stable runs, three-level", "three-level more robust"], rows)  # fmt: skip
+    doc.p(
+        (
+            "The three-level design is stable under at least as many biases at every λ tried"
+            if holds
+            else "The three-level design is not stable under at least as many biases at every λ tried"
+        )
+        + " (in this architecture the biased measurements enter the tracking loop, whose gains do not depend on λ)."
+        + " Against the small-yaw simplification itself, see the yaw maneuver (section 9)."
+    )

@@ -1,0 +1,259 @@
+"""The first section of the quadrotor study (Paper vs hierflat), its provenance, and the README block."""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from ..report import Document, fmt
+from ._common import at_least
+
+
+def lookup(summary: Mapping[str, Any], path: Sequence[Any]):
+    v: Any = summary
+    for k in path:
+        v = v[k]
+    return v
+
+
+def paper_vs_hierflat_section(doc: Document, summary: dict) -> None:
+    """The first section: every number and claim of Section IV, what hierflat computes, and a verdict.
+
+    Each row names the fields of ``summary.json`` its hierflat value comes from (``fields``).
+    """
+    rows: list[dict] = []
+
+    def row(quantity, paper, fields, verdict, digits=4, difference="—"):
+        values = [lookup(summary, f) for f in fields]
+        rows.append({"quantity": quantity, "paper": paper, "fields": [list(f) for f in fields], "digits": digits,
+                     "hierflat": " vs ".join(fmt(v, digits) for v in values), "difference": difference,
+                     "verdict": verdict})  # fmt: skip
+
+    lin = summary["linearization"]
+    d = summary["simulation_functions"]["designs"]
+    la, nt = summary["lambda_affordability"], summary["noise_tolerance"]
+    sl, rb = summary["same_lambda"], summary["robustness"]
+    st = summary["settings"]
+    row(
+        "relative degrees",
+        "[4, 4, 4, 2]",
+        [("linearization", "relative_degrees")],
+        "reproduced" if lin["relative_degrees"] == [4, 4, 4, 2] else "differs",
+    )
+    for key, lab in (("xi_t0", "ξ(t0)"), ("xi_tf", "ξ(tf)")):
+        row(
+            f"{lab} = T(x): largest |difference| from the printed values",
+            "12 printed values",
+            [("linearization", f"max_abs_diff_{key}")],
+            "reproduced to the printed digits (rounded; one typo, see errata)"
+            if key == "xi_t0"
+            else "reproduced to the printed digits (rounded)",
+        )
+    for key, lab, paper in (
+        ("z_t0", "z(t0)", "[1, 2, 3]"),
+        ("z_tf", "z(tf)", "[5, 7, 8]"),
+        ("v", "v of the straight line", "[0.2, 0.25, 0.25]"),
+    ):
+        diff_key = f"max_abs_diff_{key}"
+        row(
+            f"{lab}: largest |difference|",
+            paper,
+            [("linearization", diff_key)],
+            "reproduced" if lin[diff_key] < 5e-3 else "differs",
+        )
+    for lam in ("3", "10"):
+        p, e = d[f"paper/{lam}"], d[f"eq6/{lam}"]
+        row(
+            f"K_b (λ = {lam}) certifies the decay: certified decay",
+            f"λ = {lam}",
+            [("simulation_functions", "designs", f"paper/{lam}", "certified_decay")],
+            "reproduced (Lemma 1 re-checked with numpy)" if p["certificate"] else "differs: the certificate fails",
+        )
+        lo, hi = p["R_range_eq6"]
+        row(
+            f"R (λ = {lam}): eq. (6) with the γ-minimising M",
+            fmt(p["R_paper"], 6),
+            [("simulation_functions", "designs", f"eq6/{lam}", "R")],
+            f"not reproducible: eq. (6) depends on M, which the paper does not give; over every valid M it spans "
+            f"[{lo:.5g}, {hi:.5g}], "
+            + (
+                "which holds the printed value" if lo <= p["R_paper"] <= hi else "which does not hold the printed value"
+            ),
+            digits=6,
+            difference=f"{e['R'] - p['R_paper']:+.6g}",
+        )
+    f4, f5 = summary["fig4_two_level"], summary["fig5_three_level"]
+    row(
+        "Fig. 4 (two-level, the paper's design): final ‖y − η‖ (m) and the ramp lag |R + k₂|/|k₁|·‖v‖",
+        "figure only",
+        [("fig4_two_level", "final_output_error"), ("fig4_two_level", "ramp_lag_formula")],
+        "reproduced: the flight follows the plan, bound (7) " + ("held" if f4["bound_held"] else "did NOT hold"),
+        difference=f"{f4['final_output_error'] - f4['ramp_lag_formula']:+.2g}",
+    )
+    row(
+        "Fig. 5 (three-level, the paper's design): final ‖y − η‖ (m) and the ramp lag of the reference",
+        "figure only",
+        [("fig5_three_level", "final_output_error"), ("fig5_three_level", "ramp_lag_formula")],
+        "reproduced: the flight follows the plan after a 1.5 m transient (section 3); bound (7) on the reference "
+        + ("held" if f5["bound_held"] else "did NOT hold"),
+        difference=f"{f5['final_output_error'] - f5['ramp_lag_formula']:+.2g}",
+    )
+    final_ok = f4["final_output_error"] > f5["final_output_error"]
+    max_ok = f4["max_output_error"] > f5["max_output_error"]
+    row(
+        "claim: the output distance in Fig. 4 is larger than in Fig. 5 — final ‖y − η‖ (Fig. 4 vs Fig. 5)",
+        "Fig. 4 > Fig. 5",
+        [("fig4_two_level", "final_output_error"), ("fig5_three_level", "final_output_error")],
+        "holds" if final_ok else "does not hold",
+    )
+    row(
+        "same claim — max ‖y − η‖ (Fig. 4 vs Fig. 5)",
+        "Fig. 4 > Fig. 5",
+        [("fig4_two_level", "max_output_error"), ("fig5_three_level", "max_output_error")],
+        "holds"
+        if max_ok
+        else "does not hold: the three-level transient (section 3) is larger than the two-level initial offset",
+    )
+    for lam in ("3", "10"):
+        row(
+            f"claim: the same λ gives the same bound — bound (7) two- vs three-level, λ = {lam}",
+            "equal",
+            [("same_lambda", lam, "two-level", "bound"), ("same_lambda", lam, "three-level", "bound")],
+            "holds" if sl[lam]["same_bound"] else "does not hold: the same γ, but Σ1 starts elsewhere (section 7)",
+        )
+        row(
+            f"claim: … and similar performance — final ‖y − η‖ two- vs three-level, λ = {lam}",
+            "similar",
+            [
+                ("same_lambda", lam, "two-level", "final_output_error"),
+                ("same_lambda", lam, "three-level", "final_output_error"),
+            ],
+            "holds (max and final within 20 %)"
+            if sl[lam]["similar_performance"]
+            else "does not hold: final "
+            + ("within" if sl[lam]["final_similar"] else "not within")
+            + " 20 %, max "
+            + ("within" if sl[lam]["max_similar"] else "not within")
+            + " 20 % (the three-level transient, section 3)",
+        )
+    top = max(st["lambdas"])
+    b2 = la["two-level/nominal (zero yaw)"]["largest_afforded"]
+    f2 = la["two-level/nominal (zero yaw)"]["first_failure"]
+    row(
+        "claim: two-level cannot afford λ ≥ 5 — largest λ afforded",
+        "< 5",
+        [("lambda_affordability", "two-level/nominal (zero yaw)", "largest_afforded")],
+        "holds (limits of section 4)" if f2 is not None and f2 <= 5 else "does not hold (limits of section 4)",
+    )
+    b3 = la["three-level/nominal (zero yaw)"]["largest_afforded"]
+    row(
+        "claim: three-level can allow λ > 20 — largest λ afforded",
+        "> 20",
+        [("lambda_affordability", "three-level/nominal (zero yaw)", "largest_afforded")],
+        ("holds, by construction (λ shapes only the reference)" if b3 is not None and b3 > 20 else "does not hold")
+        + (f"; ≥ {top:g} is the top of the grid" if b3 == top else ""),
+    )
+    for label, name in (("two-level", "constant bias"), ("three-level", "constant bias")):
+        e = nt[f"{label}/{name}"]
+        row(
+            f"claim: {label} stable under constant noise up to {e['paper_claim']:g} (λ = {e['decay']:g}) — largest "
+            "stable constant bias",
+            fmt(e["paper_claim"]),
+            [("noise_tolerance", f"{label}/{name}", "largest_stable")],
+            e["verdict"] + (" (top of the grid)" if e["largest_is_grid_top"] else ""),
+        )
+    row(
+        "claim: three-level more robust — at least as many stable biases at every λ of the map",
+        "more robust",
+        [("robustness", "three_level_never_less_robust")],
+        "holds" if rb["three_level_never_less_robust"] else "does not hold (section 8)",
+    )
+    _ = b2  # (reported through the row's field)
+    summary["paper_vs_hierflat"] = rows
+    doc.h(1, "Paper vs hierflat")
+    doc.p(
+        "Every number and claim of Section IV against what hierflat computes from the model (the sections below "
+        "give the details; each hierflat value is a field of `summary.json`, named in its `paper_vs_hierflat` "
+        "list). A claim's verdict uses the definition stated in its section; **Figs. 4 and 5 are flown with the "
+        "paper's design** (printed K_b and R); the README's headline shows that design."
+    )
+    doc.table(["quantity", "paper", "hierflat", "difference", "verdict"],
+              [[r["quantity"], r["paper"], r["hierflat"], r["difference"], r["verdict"]] for r in rows])  # fmt: skip
+
+
+def provenance_section(doc: Document, summary: dict) -> None:
+    p = summary["provenance"]
+    doc.h(1, "How this was produced")
+    libs = ", ".join(f"{k} {v}" for k, v in p["libraries"].items())
+    doc.p(
+        f"`{p['command']}` ({'quick' if p['quick'] else 'full'} grids) on {p['date_utc']} in {p['seconds']} s: "
+        f"hierflat {p['hierflat']}, commit {p['commit']}; Python {p['python']} on {p['platform']}; {libs}. "
+        f"Solver: {p['solver']['method']} ({p['integrator']}), rtol {p['solver']['rtol']:g}, atol "
+        f"{p['solver']['atol']:g}; the experiments' sweeps ran on executor `{p['sweep_executor']}`. Scenarios: the "
+        "shipped `paper_quadrotor.yaml` (`hierflat run paper_quadrotor` runs it; `hierflat run` runs a copy)."
+    )
+
+
+# --------------------------------------------------------------------------- README
+_START, _END = "<!-- headline:start -->", "<!-- headline:end -->"
+
+
+def update_readme(
+    summary: dict, results_dir: str | Path, readme: str | Path = "README.md", figure_dir: str | Path = "docs/figures"
+) -> None:
+    """Rewrite the README's headline block (between the markers) from a finished run.
+
+    Copies Fig. 4 (the paper's design) and its error figure into ``figure_dir`` and renders the headline
+    table from ``summary`` (the run's own numbers).
+    """
+    import os
+
+    readme = Path(readme)
+    text = readme.read_text()
+    if _START not in text or _END not in text:
+        raise ValueError(f"{readme} has no {_START} ... {_END} block to update")
+    fig_dir = Path(figure_dir)
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    rels = []
+    for name in ("fig4_two_level.png", "fig4_two_level_error.png"):
+        shutil.copyfile(Path(results_dir) / name, fig_dir / name)
+        rels.append(Path(os.path.relpath(fig_dir / name, readme.parent)).as_posix())
+    head = ["run", "R", "status", "bound (7)", "bound covers", "held", "max ‖y−η‖", "final ‖y−η‖", "max ‖y_d−η‖",
+            "max ‖y−y_d‖"]  # fmt: skip
+    lines = [
+        _START,
+        "Fig. 4 reproduced with **the paper's design** (two-level, λ = 3, the printed K_b and R = 119.868), on the "
+        "full quadrotor model; below it, the output error against the bound (7):",
+        "",
+        f"![Fig. 4, the paper's design: two-level hierarchy on the full quadrotor model]({rels[0]})",
+        "",
+        f"![Fig. 4, the paper's design: output error against the bound (7)]({rels[1]})",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in summary["headline"]]
+    la, nl = summary.get("lambda_affordability", {}), summary.get("noise_tolerance", {})
+    if la and nl:
+        lam = summary["settings"]["lambdas"]
+        mags = summary["settings"]["magnitudes"]
+        lines += [
+            "",
+            "Claims checked (limits and definitions in the report): largest λ afforded — two-level "
+            f"{at_least(la['two-level/nominal (zero yaw)']['largest_afforded'], lam)}, three-level "
+            f"{at_least(la['three-level/nominal (zero yaw)']['largest_afforded'], lam)} "
+            "(paper: two-level < 5, three-level > 20); largest constant bias — two-level (λ = 1) "
+            f"{at_least(nl['two-level/constant bias']['largest_stable'], mags)}, three-level (λ = 20) "
+            f"{at_least(nl['three-level/constant bias']['largest_stable'], mags)} (paper: 0.7 and 0.4).",
+        ]
+    lines += [
+        "",
+        f"_Rendered from `hierflat reproduce quadrotor{' --quick' if summary.get('quick') else ''}` "
+        "by `hierflat reproduce quadrotor --readme README.md`._",
+        _END,
+    ]
+    a, rest = text.split(_START, 1)
+    _, b = rest.split(_END, 1)
+    readme.write_text(a + "\n".join(lines) + b)
