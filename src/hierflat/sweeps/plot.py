@@ -191,7 +191,8 @@ def _draw_map(fig, ax0, df, status, style: _Style) -> None:
         fig.colorbar(im, ax=ax0, label=labels.get(color, f"worst {color} (runs that finished)"))
     if style.annotate:
         for i, j in zip(*np.nonzero(np.isfinite(val))):
-            ax0.text(j, i, f"{val[i, j]:.3g}", ha="center", va="center", fontsize=7, color="w")
+            bright = norm is not None and val[i, j] > 0 and float(norm(val[i, j])) > 0.6  # viridis turns yellow
+            ax0.text(j, i, f"{val[i, j]:.3g}", ha="center", va="center", fontsize=7, color="k" if bright else "w")
     seen: list[str] = []  # the failure labels, in their order of appearance (one legend entry each)
     for (i, j), st in fail.items():
         first = st not in seen

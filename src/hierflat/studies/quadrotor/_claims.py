@@ -110,8 +110,19 @@ def sweep_figure(s: Study, panels: Sequence[tuple[str, str]], stem: str, suptitl
                    labels={**labels, "max_error": "max ‖y − η‖ (m)"}, title=title, marks=MARKS, **scale)  # fmt: skip
     for ax in axes.ravel()[len(panels) :]:
         ax.set_visible(False)
+    # one legend for the figure: the failure marks of every panel (the same marker means the same failure)
+    handles: dict = {}
+    for ax in axes.ravel():
+        leg = ax.get_legend()
+        if leg is not None:
+            for h, t in zip(leg.legend_handles, leg.get_texts()):
+                handles.setdefault(t.get_text(), h)
+            leg.remove()
     fig.suptitle(suptitle)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.07 if handles else 0, 1, 1))
+    if handles:
+        fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=len(handles), fontsize=9,
+                   title="a run in the cell failed", title_fontsize=9, frameon=False)  # fmt: skip
     return save_figures(fig, s, stem)
 
 
