@@ -23,6 +23,7 @@ from hierflat.scenario import (
     run_file,
     shipped_scenarios,
 )
+from hierflat.simfunction import simulation_function
 from hierflat.simulation import simulate
 
 
@@ -72,8 +73,21 @@ def test_shipped_file_holds_the_papers_values(paper):
     assert "two_level" in repr(two) and "three-level" in repr(three)
 
 
-def test_shipped_scenarios_reproduce_the_code_built_runs(paper, cache, quad_design, paper_sf3, paper_sf10):
-    """Loading the file and running both gives exactly the runs of tests/test_simulation.py."""
+#: The paper's K_b (Section IV-A, λ = 3; IV-B, λ = 10).
+KB_PAPER = {
+    3.0: 1e3 * np.array([-3.129, -1.678, -0.3294, -0.025]),
+    10.0: 1e5 * np.array([-2.13, -0.41, -0.0281, -0.0007]),
+}
+
+
+def test_shipped_scenarios_reproduce_the_code_built_runs(paper, cache, quad_design, chains12):
+    """Loading the file and running both gives exactly the runs built in code with the paper's design (its
+    printed K_b and R = 119.868 I3, 2880 I3)."""
+    sys12, ab = chains12
+    paper_sf3 = simulation_function(sys12, ab, decay=3.0, K=np.kron(np.eye(3), KB_PAPER[3.0][None, :]),
+                                    R=119.868 * np.eye(3))  # fmt: skip
+    paper_sf10 = simulation_function(sys12, ab, decay=10.0, K=np.kron(np.eye(3), KB_PAPER[10.0][None, :]),
+                                     R=2880.0 * np.eye(3))  # fmt: skip
     plan = straight_line([1, 2, 3], [5, 7, 8], 0.0, 20.0)
     plant = quadrotor.full_model()
     refs = {
@@ -97,7 +111,9 @@ def test_shipped_scenarios_reproduce_the_code_built_runs(paper, cache, quad_desi
         assert res.architecture == ref.architecture
         assert res.bound == ref.bound, name
         np.testing.assert_allclose(res.x[-1], ref.x[-1], rtol=0, atol=1e-9)
-        np.testing.assert_allclose(built.simulation_function.K, paper_sf3.K if name == "two_level" else paper_sf10.K)
+        sf = paper_sf3 if name == "two_level" else paper_sf10
+        np.testing.assert_allclose(built.simulation_function.K, sf.K)
+        np.testing.assert_array_equal(built.simulation_function.R, sf.R)
     assert paper["two_level"].build(cache).linearization is paper["three_level"].build(cache).linearization
 
 
