@@ -160,8 +160,35 @@ def test_a_run_is_stable_only_within_every_limit():
     assert _common.stability_verdict("ok", 0.1, 2 * 9.81 + 1e-9, 1.0, st, flight) == (False, "thrust")
     assert _common.stability_verdict("ok", 0.1, 10.0, 0.25 * flight + 1e-9, st, flight) == (False, "error")
     assert _common.stability_verdict("ok", math.nan, 10.0, 1.0, st, flight) == (False, "attitude")  # NaN is not within
-    with pytest.raises(ValueError, match="thrust_limit must be a positive number"):
+    # the limit broken by the largest factor names the failure (a run 10⁵ m off the plan fails on its error)
+    assert _common.stability_verdict("ok", 1.6, 10.0, 1e5, st, flight) == (False, "error")
+    assert _common.stability_verdict("ok", 3.0, 25.0, 1.0, st, flight) == (False, "attitude")  # 1.9x vs 1.27x
+    with pytest.raises(ValueError, match="thrust_limit must be a finite number > 0"):
         _common.StudySettings(thrust_limit=0.0)
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("lambdas", (), "must be a non-empty sequence"),
+        ("lambdas", "13", "must be a non-empty sequence"),
+        ("lambdas", None, "must be a non-empty sequence"),
+        ("lambdas", (-1.0, 3.0), r"lambdas entry must be a finite number > 0"),
+        ("lambdas", (float("nan"),), r"lambdas entry must be a finite number > 0"),
+        ("magnitudes", (-0.5, 0.1), "magnitudes, which must be >= 0"),
+        ("seeds", (0.5,), "seeds entry must be an integer >= 0"),
+        ("attitude_limit", True, "attitude_limit must be a finite number > 0"),
+        ("yaw_reference", float("nan"), "yaw_reference must be a finite number"),
+    ],
+)
+def test_settings_refuse_what_is_not_a_grid_or_a_limit(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        _common.StudySettings(**{field: value})
+
+
+def test_settings_sort_the_grids_and_accept_numpy_numbers():
+    st = _common.StudySettings(lambdas=(20, 5, 4, 5), magnitudes=(0.2, 0.0), thrust_limit=np.float32(20.0))
+    assert st.lambdas == (4.0, 5.0, 20.0) and st.magnitudes == (0.0, 0.2) and st.thrust_limit == 20.0
 
 
 def test_a_second_study_in_the_same_folder_writes_its_files_anew(scenarios, tmp_path):

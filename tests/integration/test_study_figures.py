@@ -148,7 +148,7 @@ def test_error_figure_draws_the_bound_the_envelope_and_V(runs, extras, errors):
         np.testing.assert_array_equal(log["bound7"].get_ydata(), [r.bound, r.bound])
         np.testing.assert_array_equal(lin["bound7_zoom"].get_ydata(), [r.bound, r.bound])
         assert log["bound7"].get_label().startswith("bound (7)")
-        assert log["envelope"].get_label() == "decaying bound"
+        assert log["envelope"].get_label() == "envelope e^(−λt)V0 + (1 − e^(−λt))γ"
         assert log["V"].get_label() == "V(z(t), ξ(t))"
         np.testing.assert_array_equal(log["envelope"].get_ydata(), np.maximum(env, LOG_FLOOR))
         np.testing.assert_array_equal(log["V"].get_ydata(), np.maximum(V, LOG_FLOOR))

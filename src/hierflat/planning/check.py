@@ -98,9 +98,12 @@ class PlanReport:
 
     def summary(self) -> str:
         """A few lines for humans."""
+        w = self.worst
+        margin = "no constraint" if w != w else (f"a margin of {-w:.4g}" if w <= 0 else f"violated by {w:.4g}")
         lines = [
             f"feasible: {self.feasible} (tolerance {self.tolerance:g}); worst constraint "
-            f"{self.worst_constraint or '-'} = {self.worst:.4g} at t = {self.worst_time:.4g}",
+            f"{self.worst_constraint or '-'}: g = {self.worst:.4g} at t = {self.worst_time:.4g} (g ≤ 0 where it is "
+            f"met: {margin})",
             f"min singularity margin {self.min_singular_margin:.4g} at "
             f"t = {self.min_singular_margin_time:.4g}; grid of {self.grid.size} points",
         ]

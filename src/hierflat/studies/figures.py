@@ -417,7 +417,8 @@ def error_bound_figure(
     if Vt is not None:
         curves.append(("V", "V(z(t), ξ(t))", Vt, {"color": "tab:green", "lw": 1.2, "ls": (0, (5, 1, 1, 1))}))
     if env is not None:
-        curves.append(("envelope", "decaying bound", env, {"color": "tab:red", "lw": 1.2, "ls": "--"}))
+        label = "envelope e^(−λt)V0 + (1 − e^(−λt))γ"
+        curves.append(("envelope", label, env, {"color": "tab:red", "lw": 1.2, "ls": "--"}))
 
     fig = _new_figure(_ERROR_SIZE)
     ax_log, ax_lin = fig.subplots(1, 2)

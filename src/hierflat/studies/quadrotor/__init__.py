@@ -126,12 +126,14 @@ def reproduce(
     prog.step("λ × noise stability map")
     map_section(doc, summary, s)
 
+    prog.step("beyond the paper: a yaw maneuver on the exact model")
+    yaw_doc = Document(doc.title)  # (section 9; the robustness claim of section 8 uses its runs)
+    yaw_section(yaw_doc, summary, s)
+
     prog.step("claims: the same λ gives the same bound; three-level is more robust")
     same_lambda_section(doc, summary, s)
     robustness_section(doc, summary, s)
-
-    prog.step("beyond the paper: a yaw maneuver on the exact model")
-    yaw_section(doc, summary, s)
+    doc.blocks += yaw_doc.blocks
 
     prog.step("beyond the paper: a planned trajectory within thrust and tilt limits")
     planning_section(doc, summary, s)

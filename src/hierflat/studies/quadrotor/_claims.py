@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -24,6 +25,7 @@ from ._common import (
     save_figures,
     stability_verdict,
     sweep_outcome,
+    violation,
 )
 from ._designs import designs_of
 
@@ -199,44 +201,78 @@ def lambda_section(doc: Document, summary: dict, s: Study) -> None:
     )  # fmt: skip
     doc.img(fig, "Largest λ afforded: max ‖y − η‖ per run; marks for the runs that break a limit")
     d2, d3 = data["two-level/nominal (zero yaw)"], data["three-level/nominal (zero yaw)"]
-    two_best, first = d2["largest_afforded"], d2["first_failure"]
-    text = f"**Two-level**: the largest λ afforded is {at_least(two_best, st.lambdas)}"
-    if first is not None:
-        o = d2["runs"][list(st.lambdas).index(first)]
-        text += (
-            f"; at λ = {first:g} the run breaks the {LIMIT_MARKS.get(o['why'], o['why'])} "
-            f"(tilt {o['max_tilt']:.3g} rad, thrust "
-            f"{o['max_thrust']:.3g} m/s²)"
-        )
-    text += (
-        " — "
-        + ("the paper's claim holds" if first is not None and first <= 5 else "the paper's claim does not hold")
-        + " with these limits. The cause is not the small-yaw simplification, which is exact at zero yaw: the "
-        "interface gains grow like λ⁴ (K_b of a chain scales with λ^(r−j+1)), and correcting the initial error "
-        "x_e(t0) − x(t0) that fast asks for large tilts and thrusts."
+    for d, kind in ((d2, "two"), (d3, "three")):
+        d["claim"] = lambda_claim(d, st, s.flight, kind)
+    c2, c3 = d2["claim"], d3["claim"]
+    doc.p(
+        f"**Two-level** (paper: cannot afford λ ≥ 5): the largest λ afforded is "
+        f"{at_least(d2['largest_afforded'], st.lambdas)}; the claim **{c2['verdict']}** — {c2['detail']}. "
+        f"With one limit at a time: {c2['per_limit_text']}. The cause is not the small-yaw simplification, which "
+        "is exact at zero yaw: the interface gains grow like λ⁴ (K_b of a chain scales with λ^(r−j+1)), and "
+        "correcting the initial error x_e(t0) − x(t0) that fast asks for large tilts and thrusts."
     )
-    f3 = d3["first_failure"]
-    text += f" **Three-level**: the largest λ afforded is {at_least(d3['largest_afforded'], st.lambdas)}"
-    if f3 is not None:
-        o = d3["runs"][list(st.lambdas).index(f3)]
-        text += (
-            f"; at λ = {f3:g} the run breaks the {LIMIT_MARKS.get(o['why'], o['why'])} "
-            f"(tilt {o['max_tilt']:.3g} rad, thrust "
-            f"{o['max_thrust']:.3g} m/s²)"
-        )
-    text += (
-        ". In this architecture λ shapes only the flat reference Σ1^d; the tracking loop (12) has gains "
-        "[40 70 50 12] that do not depend on λ, and its error dynamics do not either (section 3). λ reaches the "
-        "quadrotor through the feed-forward y_d⁽⁴⁾ = u_v of the tracking law: the reference, started at "
-        "ξ_d(t0) = T(x(t0)) with z̈_d = −8.8 m/s², is pulled onto the plan by gains that grow like λ⁴, and the "
-        "quadrotor is asked to follow it. The tilt stays small at every λ; the thrust it asks for grows with λ "
-        + (
-            "and breaks the thrust limit."
-            if f3 is not None and d3["runs"][list(st.lambdas).index(f3)]["why"] == "thrust"
-            else "(see the table)."
-        )
+    gains = " ".join(f"{g:g}" for g in s.three.tracking_gains)
+    doc.p(
+        f"**Three-level** (paper: can allow λ > 20): the largest λ afforded is "
+        f"{at_least(d3['largest_afforded'], st.lambdas)}; the claim **{c3['verdict']}** — {c3['detail']}. "
+        f"With one limit at a time: {c3['per_limit_text']}. In this architecture λ shapes only the flat reference "
+        f"Σ1^d; the tracking loop (12) has gains [{gains}] that do not depend on λ, and its error dynamics do not "
+        "either (section 3). λ reaches the quadrotor through the feed-forward y_d⁽⁴⁾ = u_v of the tracking law: "
+        "the reference starts at ξ_d(t0) = T(x(t0)), off the plan in its derivatives, and is pulled onto the plan "
+        "by gains that grow like λ⁴; the quadrotor is asked to follow it, with a thrust that grows with λ."
     )
-    doc.p(text)
+
+
+def _claim_ok(o: Mapping[str, Any], st: StudySettings, flight: float, lim: str | None) -> bool:
+    """Stable (``lim`` None) or status ok and within that one limit."""
+    if lim is None:
+        return bool(o["stable"])
+    return o["status"] == "ok" and limits_met(o, st, flight)[lim]
+
+
+def lambda_claim(d: Mapping[str, Any], st: StudySettings, flight: float, kind: str) -> dict:
+    """The verdict on the paper's λ claim from the runs: "cannot afford λ ≥ 5" (two-level: every λ ≥ 5 tried
+    fails) or "can allow λ > 20" (three-level: some λ > 20 tried is stable); "not decided by this grid" when
+    the grid holds no λ on that side.  Also the verdict under each limit alone, and the margin of the run
+    nearest the threshold."""
+    lams, runs = list(d["lambdas"]), d["runs"]
+    if kind == "two":
+        side = [i for i, lam in enumerate(lams) if lam >= 5]
+
+        def holds(lim):
+            return all(not _claim_ok(runs[i], st, flight, lim) for i in side)
+    else:
+        side = [i for i, lam in enumerate(lams) if lam > 20]
+
+        def holds(lim):
+            return any(_claim_ok(runs[i], st, flight, lim) for i in side)
+
+    if not side:
+        top = max(lams)
+        return {"verdict": "is not decided by this grid", "holds": None,
+                "detail": f"no λ {'≥ 5' if kind == 'two' else '> 20'} was tried (the grid stops at {top:g})",
+                "per_limit": {}, "per_limit_text": "—"}  # fmt: skip
+    ok = holds(None)
+    i0 = side[0]
+    o = runs[i0]
+    if kind == "two":
+        detail = (
+            f"at λ = {lams[i0]:g}, {violation(o, st, flight)}"
+            if ok
+            else "afforded at λ = " + ", ".join(f"{lams[i]:g}" for i in side if runs[i]["stable"])
+        )
+    else:
+        good = [lams[i] for i in side if runs[i]["stable"]]
+        detail = (
+            "afforded at λ = " + ", ".join(f"{v:g}" for v in good)
+            if ok
+            else f"every λ > 20 tried fails; at λ = {lams[i0]:g}, {violation(o, st, flight)}"
+        )
+    per = {lim: bool(holds(lim)) for lim in ("attitude", "thrust", "error")}
+    names = {"attitude": "tilt", "thrust": "thrust", "error": "error"}
+    per_text = ", ".join(f"{names[k]} limit alone: {'holds' if v else 'does not hold'}" for k, v in per.items())
+    return {"verdict": "holds" if ok else "does not hold", "holds": ok, "detail": detail, "per_limit": per,
+            "per_limit_text": per_text}  # fmt: skip
 
 
 #: The noise experiments: (name, noise kind, scenario changes, the paper's reading?).
@@ -279,15 +315,23 @@ def noise_section(doc: Document, summary: dict, s: Study) -> None:
                     ok.append(o["stable"])
             best = largest_passing(mags, ok)
             first = next((a for a, good in zip(mags, ok) if not good), None)
-            why = None
+            why = margin = None
             if first is not None:
                 o = outs[mags.index(first)]
-                why = next(r["why"] for r in o["runs"] if not r["stable"]) if seeds else o["why"]
-                why = LIMIT_MARKS.get(why, why)
+                bad = next(r for r in o["runs"] if not r["stable"]) if seeds else o
+                why = LIMIT_MARKS.get(bad["why"], bad["why"])
+                margin = violation(bad, st, s.flight)
             if papers:
-                verdict = "holds" if best is not None and best >= claim else "does not hold"
-                if first == 0.0:
-                    verdict += f": the noise-free run already breaks the {why}"
+                if best is not None and best >= claim:
+                    verdict = "holds"
+                elif first is None and max(mags) < claim:
+                    verdict = f"is not decided by this grid (it stops at {max(mags):g})"
+                else:
+                    verdict = "does not hold: " + (
+                        f"the noise-free run already fails ({margin})"
+                        if first == 0.0
+                        else f"at a = {first:g}, {margin}"
+                    )
             else:
                 verdict = "— (not the paper's noise)"
             data[f"{label}/{name}"] = {
@@ -302,6 +346,7 @@ def noise_section(doc: Document, summary: dict, s: Study) -> None:
                 "largest_stable": best,
                 "first_unstable": first,
                 "first_unstable_why": why,
+                "first_unstable_margin": margin,
                 "largest_is_grid_top": best == max(mags),
                 "paper_claim": claim,
                 "verdict": verdict,
@@ -417,75 +462,114 @@ def same_lambda_section(doc: Document, summary: dict, s: Study) -> None:
             pair[arch] = run_record(res, s.st, s.flight)
         o2, o3 = pair["two-level"], pair["three-level"]
         same_bound = bool(math.isclose(o2["bound"], o3["bound"], rel_tol=0.01))
-        both_ok = o2["status"] == o3["status"] == "ok"
-        final_similar = bool(both_ok and math.isclose(o2["final_output_error"], o3["final_output_error"], rel_tol=0.2))
-        max_similar = bool(both_ok and math.isclose(o2["max_output_error"], o3["max_output_error"], rel_tol=0.2))
-        similar = final_similar and max_similar
+        both = o2["stable"] and o3["stable"]
+        final_similar = bool(both and math.isclose(o2["final_output_error"], o3["final_output_error"], rel_tol=0.2))
+        max_similar = bool(both and math.isclose(o2["max_output_error"], o3["max_output_error"], rel_tol=0.2))
+        if not both:
+            bad = [a for a, o in pair.items() if not o["stable"]]
+            why = "; ".join(f"the {a} run is not stable ({violation(pair[a], s.st, s.flight)})" for a in bad)
+        else:
+            why = ", ".join(
+                f"{what} ‖y − η‖ {o2[k]:.4g} vs {o3[k]:.4g} ({'within' if ok else 'not within'} 20 %)"
+                for what, k, ok in (("final", "final_output_error", final_similar),
+                                    ("max", "max_output_error", max_similar))
+            )  # fmt: skip
         data[f"{lam:g}"] = {"two-level": o2, "three-level": o3, "same_bound": same_bound,
-                            "similar_performance": similar, "final_similar": final_similar, "max_similar": max_similar,
+                            "similar_performance": final_similar and max_similar, "final_similar": final_similar,
+                            "max_similar": max_similar, "both_stable": both, "performance_reason": why,
                             "gamma_two_level": o2["bound_gamma"], "gamma_three_level": o3["bound_gamma"]}  # fmt: skip
         for arch, o in pair.items():
-            rows.append([fmt(lam), arch, o["status"], fmt(o["bound_initial"]), fmt(o["bound_gamma"]),
-                         fmt(o["bound"]), fmt(o["max_output_error"]), fmt(o["final_output_error"])])  # fmt: skip
+            covers = "‖y − η‖" if arch == "two-level" else "‖y_d − η‖ (reference only)"
+            rows.append([fmt(lam), arch, o["status"], "yes" if o["stable"] else f"no ({violation(o, s.st, s.flight)})",
+                         fmt(o["bound_initial"]), fmt(o["bound_gamma"]), fmt(o["bound"]), covers,
+                         fmt(o["max_output_error"]), fmt(o["final_output_error"])])  # fmt: skip
     summary["same_lambda"] = data
+    x_e = np.asarray(s.two.x0, dtype=float)
     doc.h(1, "7. Claim: the same λ gives the same bound and similar performance")
     doc.p(
         'The paper: "If λ is chosen to be the same, we would obtain the same bound on the distance between the '
         "outputs … as well as similar system performance.\" Each architecture is flown with the paper's design of "
         "λ = 3 and of λ = 10 (its printed K_b and R). The **same bound** means bounds (7) within 1 %; **similar "
-        "performance** means status ok for both and max and final ‖y − η‖ within 20 %."
+        "performance** means both runs stable (section 4's definition) and their max and final ‖y − η‖ within "
+        "20 %."
     )
-    doc.table(["λ", "architecture", "status", "V(z0, ξ0)", "γ(‖v‖∞)", "bound (7)", "max ‖y−η‖", "final ‖y−η‖"], rows)
+    doc.table(["λ", "architecture", "status", "stable", "V(z0, ξ0)", "γ(‖v‖∞)", "bound (7)", "bound covers",
+               "max ‖y−η‖", "final ‖y−η‖"], rows)  # fmt: skip
     parts = []
     for lam, d in data.items():
         parts.append(
-            f"λ = {lam}: same bound {'yes' if d['same_bound'] else 'no'}, similar performance "
-            f"{'yes' if d['similar_performance'] else 'no'}"
+            f"λ = {lam}: same bound {'yes' if d['same_bound'] else 'no'}; similar performance "
+            f"{'yes' if d['similar_performance'] else 'no'} ({d['performance_reason']})"
         )
     doc.p(
         "; ".join(parts)
-        + ". The design (M, K, R, λ), hence γ, is the same for both architectures; the bounds differ only through "
-        "V(z0, ξ0), because Σ1 starts elsewhere: at T(x_e(t0)) in the two-level hierarchy (0.87 m off the plan, "
-        "with thrust 10) and at the paper's nominal ξ_d(t0) = T(x(t0)) in the three-level one. Started from the "
-        "same ξ0 the bounds would be equal by construction. The errors differ for the same reason, and because "
-        "the three-level ‖y − η‖ adds the tracking loop's transient."
+        + ". The design (M, K, R, λ), hence γ, is the same in both architectures, but the two bounds are not bounds "
+        "on the same quantity: the two-level bound covers ‖y − η‖ of the quadrotor, the three-level bound only "
+        "‖y_d − η‖ of the reference, which is why a three-level ‖y − η‖ may exceed it. They also differ through "
+        "V(z0, ξ0): Σ1 starts at T(x_e(t0)) in the two-level hierarchy (the quadrotor's actual start, "
+        f"{np.linalg.norm(x_e[:3] - np.asarray(s.two.plan['z0'], dtype=float)):.3g} m off the plan, thrust "
+        f"w1 = {x_e[12]:g}) and at ξ_d(t0) = T(x(t0)) in the three-level one; started from the same ξ0 they "
+        "would be equal by construction."
     )
 
 
 def robustness_section(doc: Document, summary: dict, s: Study) -> None:
-    """The claim that the three-level design is more robust, evaluated on the stability map (same λ, same bias)."""
+    """The claim that the three-level design is more robust: to measurement bias at the same λ (the stability
+    map), and to the small-yaw simplification (the yaw maneuver)."""
     m = summary["stability_map"]
     lambdas = list(m["two-level"]["lambdas"])
     rows, per = [], []
     for i, lam in enumerate(lambdas):
-        b2, b3 = m["two-level"]["largest_stable_bias"][i], m["three-level"]["largest_stable_bias"][i]
-        n2 = sum(m["two-level"]["stable"][i])
-        n3 = sum(m["three-level"]["stable"][i])
-        more = n3 > n2
-        per.append({"decay": lam, "two_level": b2, "three_level": b3, "stable_two_level": n2,
-                    "stable_three_level": n3, "three_level_more_robust": more})  # fmt: skip
-        rows.append([fmt(lam), at_least(b2, m["two-level"]["magnitudes"]),
-                     at_least(b3, m["three-level"]["magnitudes"]),
-                     f"{n2}/{len(m['two-level']['magnitudes'])}", f"{n3}/{len(m['three-level']['magnitudes'])}",
-                     "yes" if more else "no"])  # fmt: skip
-    holds = all(p["stable_three_level"] >= p["stable_two_level"] for p in per)
-    summary["robustness"] = {"per_lambda": per, "three_level_never_less_robust": holds,
-                             "three_level_more_robust_somewhere": any(p["three_level_more_robust"]
-                                                                      for p in per)}  # fmt: skip
+        s2, s3 = m["two-level"]["stable"][i], m["three-level"]["stable"][i]
+        both_nominal = bool(s2[0] and s3[0]) if m["two-level"]["magnitudes"][0] == 0 else False
+        n2, n3 = sum(s2), sum(s3)
+        per.append({"decay": lam, "both_afford_without_noise": both_nominal, "stable_two_level": n2,
+                    "stable_three_level": n3, "largest_two_level": m["two-level"]["largest_stable_bias"][i],
+                    "largest_three_level": m["three-level"]["largest_stable_bias"][i]})  # fmt: skip
+        rows.append([fmt(lam), "yes" if both_nominal else "no",
+                     at_least(per[-1]["largest_two_level"], m["two-level"]["magnitudes"]),
+                     at_least(per[-1]["largest_three_level"], m["three-level"]["magnitudes"]),
+                     f"{n2}/{len(s2)}", f"{n3}/{len(s3)}"])  # fmt: skip
+    fair = [p for p in per if p["both_afford_without_noise"]]
+    if not fair:
+        bias_verdict = "is not decided: no λ of the map is afforded by both designs without noise"
+        bias_holds = None
+    else:
+        bias_holds = all(p["stable_three_level"] >= p["stable_two_level"] for p in fair) and any(
+            p["stable_three_level"] > p["stable_two_level"] for p in fair
+        )
+        bias_verdict = "holds" if bias_holds else "does not hold"
+    yaw = summary["yaw_maneuver"]["runs"]
+    d2 = yaw["two-level, small-yaw design (paper)"]["late_max_output_error"] - yaw[
+        "two-level, exact design (full model)"]["late_max_output_error"]  # fmt: skip
+    d3 = yaw["three-level, small-yaw design (paper)"]["late_max_output_error"] - yaw[
+        "three-level, exact design (full model)"]["late_max_output_error"]  # fmt: skip
+    yaw_holds = bool(d3 < d2)
+    summary["robustness"] = {
+        "per_lambda": per, "bias_verdict": bias_verdict, "bias_more_robust": bias_holds,
+        "lambdas_compared": [p["decay"] for p in fair],
+        "simplification_cost_two_level": d2, "simplification_cost_three_level": d3,
+        "simplification_more_robust": yaw_holds,
+    }  # fmt: skip
     doc.h(1, "8. Claim: the three-level design is more robust")
     doc.p(
-        "The paper motivates the three-level design by robustness to the simplification of the model and reports "
-        "that it affords larger λ. **More robust** here means: stable under more of the constant biases tried at the "
-        "same λ (the stability map of section 6, same designs, same limits)."
+        "The paper builds the three-level design to be robust to the simplification of the model. Two readings are "
+        "evaluated. **(a) Measurement bias**: at each λ of the stability map (section 6) that both designs afford "
+        "without noise, the three-level design is stable under at least as many of the biases tried, and under "
+        "more at one λ at least. **(b) The small-yaw simplification**: during the yaw maneuver (section 9), the "
+        "simplification raises the late max ‖y − η‖ (second half of the flight, small-yaw design minus exact "
+        "design) less for the three-level design than for the two-level one."
     )
-    doc.table(["λ", "largest stable bias, two-level", "largest stable bias, three-level", "stable runs, two-level",
-               "stable runs, three-level", "three-level more robust"], rows)  # fmt: skip
+    doc.table(["λ", "both afford it without noise", "largest stable bias, two-level",
+               "largest stable bias, three-level", "stable runs, two-level", "stable runs, three-level"],
+              rows)  # fmt: skip
     doc.p(
-        (
-            "The three-level design is stable under at least as many biases at every λ tried"
-            if holds
-            else "The three-level design is not stable under at least as many biases at every λ tried"
+        f"(a) {bias_verdict}"
+        + (
+            f" (compared at λ = {', '.join(f'{p:g}' for p in summary['robustness']['lambdas_compared'])})"
+            if fair
+            else ""
         )
-        + " (in this architecture the biased measurements enter the tracking loop, whose gains do not depend on λ)."
-        + " Against the small-yaw simplification itself, see the yaw maneuver (section 9)."
+        + f". (b) {'holds' if yaw_holds else 'does not hold'}: the simplification adds {d2:.3g} m to the two-level "
+        f"late error and {d3:.3g} m to the three-level one."
     )

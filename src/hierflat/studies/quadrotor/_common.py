@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -64,6 +65,9 @@ class StudySettings:
         Seed of the sampled noise where one seed is used.
     seeds : tuple of int
         Seeds of the sampled noise in the noise-tolerance experiment (stable = stable for all).
+
+    The grids are stored sorted and without repeats; every value is checked (finite; λ > 0; magnitudes
+    ≥ 0; seeds integers ≥ 0; limits > 0), with a ``ValueError`` that names the field.
     yaw_reference : float
         Yaw set point of the maneuver beyond the paper (rad).
     """
@@ -81,13 +85,40 @@ class StudySettings:
     yaw_reference: float = 0.8
 
     def __post_init__(self):
+        def number(name: str, v, *, positive: bool = True, integer: bool = False) -> float:
+            ok = isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(float(v))
+            if ok and integer:
+                ok = float(v) == int(v) and int(v) >= 0
+            if ok and positive:
+                ok = float(v) > 0
+            if not ok:
+                what = "an integer >= 0" if integer else ("a finite number > 0" if positive else "a finite number")
+                raise ValueError(f"StudySettings.{name} must be {what}, got {v!r}")
+            return int(v) if integer else float(v)
+
+        def grid(name: str, *, positive: bool, integer: bool = False) -> tuple:
+            vals = getattr(self, name)
+            if isinstance(vals, (str, bytes)) or not isinstance(vals, Sequence) or len(vals) == 0:
+                raise ValueError(
+                    f"StudySettings.{name} must be a non-empty sequence of numbers (e.g. (1, 3, 5)), got {vals!r}"
+                )
+            out = []
+            for v in vals:
+                x = number(f"{name} entry", v, positive=positive, integer=integer)
+                if not positive and not integer and x < 0:
+                    raise ValueError(f"StudySettings.{name} holds magnitudes, which must be >= 0, got {v!r}")
+                out.append(x)
+            return tuple(sorted(set(out)))  # sorted and without repeats: "largest" and "first failure" need order
+
+        for name in ("lambdas", "map_lambdas"):
+            object.__setattr__(self, name, grid(name, positive=True))
+        for name in ("magnitudes", "map_magnitudes"):
+            object.__setattr__(self, name, grid(name, positive=False))
+        object.__setattr__(self, "seeds", grid("seeds", positive=False, integer=True))
         for name in ("attitude_limit", "thrust_limit", "error_fraction", "noise_rate"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and 0 < v < math.inf):
-                raise ValueError(f"StudySettings.{name} must be a positive number, got {v!r}")
-        for name in ("lambdas", "magnitudes", "map_lambdas", "map_magnitudes", "seeds"):
-            if len(getattr(self, name)) == 0:
-                raise ValueError(f"StudySettings.{name} must not be empty")
+            object.__setattr__(self, name, number(name, getattr(self, name)))
+        object.__setattr__(self, "seed", number("seed", self.seed, positive=False, integer=True))
+        object.__setattr__(self, "yaw_reference", number("yaw_reference", self.yaw_reference, positive=False))
 
     @classmethod
     def quick(cls) -> StudySettings:
@@ -142,17 +173,41 @@ class Progress:
 
 
 def stability_verdict(status: str, tilt: float, thrust: float, err: float, st: StudySettings, flight: float):
-    """Whether a run is stable (see :meth:`StudySettings.definition`), and why not: its status, ``attitude``,
-    ``thrust`` or ``error`` (the first limit it breaks), else ``ok``."""
+    """Whether a run is stable (see :meth:`StudySettings.definition`), and why not.
+
+    Returns ``(stable, why)``: ``why`` is the run's status when it is not ``ok``; else the limit the run breaks
+    by the largest factor (``attitude``, ``thrust`` or ``error``: value over limit, a NaN counting as broken
+    without bound), so that a run that ends 10⁵ m off the plan is marked for its error, not for its tilt;
+    else ``ok``.
+    """
     if status != "ok":
         return False, status
-    if not tilt <= st.attitude_limit:
-        return False, "attitude"
-    if not thrust <= st.thrust_limit:
-        return False, "thrust"
-    if not err <= st.error_limit(flight):
-        return False, "error"
-    return True, "ok"
+    ratios = {
+        "attitude": tilt / st.attitude_limit,
+        "thrust": thrust / st.thrust_limit,
+        "error": err / st.error_limit(flight),
+    }
+    broken = {k: (math.inf if r != r else r) for k, r in ratios.items() if not r <= 1.0}
+    if not broken:
+        return True, "ok"
+    return False, max(broken, key=broken.get)
+
+
+def violation(o: Mapping[str, Any], st: StudySettings, flight: float) -> str:
+    """Why a run is not stable, with its margin: the value against the limit it breaks (:func:`stability_verdict`)."""
+    why = o["why"]
+    if why == "ok":
+        return "stable"
+    if why not in ("attitude", "thrust", "error"):
+        return f"status {why}"
+    value, limit, what, unit = {
+        "attitude": (o["max_tilt"], st.attitude_limit, "tilt", "rad"),
+        "thrust": (o["max_thrust"], st.thrust_limit, "thrust", "m/s²"),
+        "error": (o["max_output_error"], st.error_limit(flight), "max ‖y − η‖", "m"),
+    }[why]
+    r = value / limit
+    by = f"{r:.3g}× the limit" if r >= 2 else f"{100 * (r - 1):+.1f} %"
+    return f"{what} {value:.4g} {unit} vs limit {limit:.4g} {unit} ({by})"
 
 
 def limits_met(o: Mapping[str, Any], st: StudySettings, flight: float) -> dict:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -81,6 +82,12 @@ def linearization_section(doc: Document, summary: dict, quick: bool) -> None:
         "xi_tf_paper": quadrotor.PAPER_XIF,
         "max_abs_diff_xi_t0": float(np.max(np.abs(xi0[:12] - quadrotor.PAPER_XI0))),
         "max_abs_diff_xi_tf": float(np.max(np.abs(xif[:12] - quadrotor.PAPER_XIF))),
+        "xi_t0_entries": 12,
+        "xi_tf_entries": 12,
+        "xi_t0_rounded": int(sum(digits.rounded[:12])),
+        "xi_tf_rounded": int(sum(digits.rounded[12:])),
+        "xi_t0_not_rounded": [names[i] for i in range(12) if not digits.rounded[i]],
+        "xi_tf_not_rounded": [names[i] for i in range(12, 24) if not digits.rounded[i]],
         "printed_digits": {
             "deciding": [names[i] for i in digits.deciding],
             "rounded_only": [names[i] for i in digits.rounded_only],
@@ -115,22 +122,34 @@ def linearization_section(doc: Document, summary: dict, quick: bool) -> None:
         )
     )
     rows = []
-    for name, ours, paper in zip(names, [*xi0[:12], *xif[:12]], [*quadrotor.PAPER_XI0, *quadrotor.PAPER_XIF]):
-        rows.append([name, fmt(paper), f"{ours:.4f}", f"{ours - paper:+.4f}"])
+    printed = errata.PAPER_XI0_TEXT + errata.PAPER_XIF_TEXT
+    for i, (name, ours, paper) in enumerate(
+        zip(names, [*xi0[:12], *xif[:12]], [*quadrotor.PAPER_XI0, *quadrotor.PAPER_XIF])
+    ):
+        rows.append([name, printed[i], f"{ours:.4f}", digits.at_printed_digits(i, "round"), f"{ours - paper:+.4f}",
+                     "yes" if digits.rounded[i] else "**no**"])  # fmt: skip
     for lab, ours, paper in (
         ("z(t0)", z0, [1, 2, 3]),
         ("z(tf)", zf, [5, 7, 8]),
         ("v (straight line, 20 s)", v, [0.2, 0.25, 0.25]),
     ):
         rows.append(
-            [lab, fmt(paper), fmt([round(float(a), 4) for a in ours]), fmt(float(np.max(np.abs(ours - paper))))]
-        )
+            [lab, fmt(paper), fmt([round(float(a), 4) for a in ours]), "—", fmt(float(np.max(np.abs(ours - paper)))),
+             "—"]
+        )  # fmt: skip
+    odd = part["xi_t0_not_rounded"] + part["xi_tf_not_rounded"]
     doc.p(
-        "ξ = T(x) at the paper's x(t0) and x(tf), computed from the model, against the printed values (largest "
-        f"differences {part['max_abs_diff_xi_t0']:.4f} and {part['max_abs_diff_xi_tf']:.4f}; the paper rounds to "
-        "the digits it prints, with one exception, see the errata):"
+        "ξ = T(x) at the paper's x(t0) and x(tf), computed from the model, against the printed text (largest "
+        f"differences {part['max_abs_diff_xi_t0']:.4f} and {part['max_abs_diff_xi_tf']:.4f}); the computed value "
+        "rounded to the printed number of decimals, and whether that gives the printed text. "
+        + (
+            f"Every entry but {', '.join(odd)} rounds to the printed digits (see the errata)."
+            if odd
+            else "Every entry rounds to the printed digits."
+        )
     )
-    doc.table(["quantity", "paper", "hierflat", "difference"], rows)
+    doc.table(["quantity", "paper (printed)", "hierflat", "hierflat, rounded as printed", "difference",
+               "rounds to the print"], rows)  # fmt: skip
 
 
 def chain_gain(sf) -> np.ndarray:
@@ -241,8 +260,9 @@ def simfunction_section(doc: Document, summary: dict, s: Study) -> None:
         "**The bound (7) of a run** is max{V(z(t0), ξ(t0)), γ(‖v‖∞)} with ξ(t0) the state Σ1 starts from in that "
         "run: T(x_e(t0)) in the two-level hierarchy, where Σ1 is the linearized quadrotor, and ξ_d(t0) = T(x(t0)) "
         "in the three-level hierarchy, where Σ1 is the flat reference system (the paper's nominal start). This is "
-        "the only bound this report calls (7); its decaying form e^(−λt)V(z0, ξ0) + (1 − e^(−λt))γ(‖v‖∞), which "
-        "the figures draw, follows from the same certificate. "
+        "the only bound this report calls (7). Its envelope e^(−λt)V(z0, ξ0) + (1 − e^(−λt))γ(‖v‖∞), which the "
+        "figures draw, follows from the same certificate; it goes from V(z0, ξ0) to γ (down, or up when "
+        "V(z0, ξ0) < γ) and never exceeds (7). "
         f"‖v‖∞ = {v_inf:.4f} (the straight line). In the three-level hierarchy (7) bounds ‖y_d − η‖, the "
         "reference against the plan, not the quadrotor: no certificate covers the tracking loop."
     )
@@ -330,15 +350,15 @@ def figures_section(doc: Document, summary: dict, s: Study) -> None:
     v = np.asarray(b2.plan.v(b2.t_span[0]), dtype=float)
     v_inf = float(np.linalg.norm(v))
     runs = {
-        "fig4_two_level": (designs["paper/3"], "Fig. 4 — two-level, the paper's design (λ = 3, R = 119.868)"),
-        "fig4_two_level_eq6": (designs["eq6/3"], "Fig. 4 — two-level, eq. (6) design (λ = 3, R = {R})"),
-        "fig5_three_level": (designs["paper/10"], "Fig. 5 — three-level, the paper's design (λ = 10, R = 2880)"),
-        "fig5_three_level_eq6": (designs["eq6/10"], "Fig. 5 — three-level, eq. (6) design (λ = 10, R = {R})"),
+        "fig4_two_level": (designs["paper/3"], "Fig. 4 — two-level, the paper's design (λ = {lam}, R = {R})"),
+        "fig4_two_level_eq6": (designs["eq6/3"], "Fig. 4 — two-level, eq. (6) design (λ = {lam}, R = {R})"),
+        "fig5_three_level": (designs["paper/10"], "Fig. 5 — three-level, the paper's design (λ = {lam}, R = {R})"),
+        "fig5_three_level_eq6": (designs["eq6/10"], "Fig. 5 — three-level, eq. (6) design (λ = {lam}, R = {R})"),
     }
     images, results = {}, {}
     for key, (sc, title) in runs.items():
         b = sc.build(s.cache)
-        title = title.format(R=fmt(float(b.simulation_function.R[0, 0]), 5))
+        title = title.format(lam=fmt(b.simulation_function.decay), R=fmt(float(b.simulation_function.R[0, 0]), 6))
         o, res, files = fly(b, s, key, title, v_inf)
         o["ramp_lag_formula"] = ramp_lag_formula(o["K_b"], o["R"], v)
         o["ramp_lag_library"] = float(np.linalg.norm(b.simulation_function.steady_output_error(v)))
@@ -369,41 +389,56 @@ def figures_section(doc: Document, summary: dict, s: Study) -> None:
     tr = summary["fig5_transient"]
     slow = min(law.intended_roots, key=lambda r: -r.real)
     doc.h(1, "3. Figs. 4 and 5: the two hierarchies on the full model")
+    two = s.two
+    t0, tf = two.t_span
+    yaw_gains = " ".join(f"{g:g}" for g in two.auxiliary["phi"]["gains"])
+    max_yaw = max(o4["max_abs_yaw"], o5["max_abs_yaw"])
     doc.p(
         "Every run starts from the paper's x_e(t0) on the full model (13), with the small-yaw design model, the "
-        "paper's K_b, the straight-line plan z(t) from (1, 2, 3) to (5, 7, 8) m over 20 s and the yaw PD loop "
-        "[k_φ2 k_φ1] = [2 1] to φ_d = 0 (yaw stays 0, so the small-yaw design is exact in these runs). **Figs. 4 "
-        "and 5 are flown with the paper's design** (its printed R); hierflat's eq. (6) design, the same K_b with "
-        "R from eq. (6), is flown beside it. The three-level reference starts at ξ_d(t0) = T(x(t0)) (the paper's "
-        "nominal start). For the two-level runs, (7) bounds ‖y − η‖; for the three-level runs it bounds "
-        "‖y_d − η‖ only, and ‖y − η‖ and the tracking error ‖y − y_d‖ have no bound."
+        f"paper's K_b, the straight-line plan z(t) from {fmt(list(two.plan['z0']))} to {fmt(list(two.plan['zf']))} m "
+        f"over {tf - t0:g} s and the yaw PD loop [k_φ2 k_φ1] = [{yaw_gains}] to φ_d = 0 (max |φ| = {max_yaw:.3g} "
+        "rad in the paper's runs"
+        + (", so the small-yaw design is exact in them" if max_yaw == 0 else "")
+        + "). **Figs. 4 and 5 are flown with the paper's design** (its printed R); hierflat's eq. (6) design, the "
+        "same K_b with R from eq. (6), is flown beside it. The three-level reference starts at ξ_d(t0) = T(x(t0)) "
+        "(the paper's nominal start). For the two-level runs, (7) bounds ‖y − η‖; for the three-level runs it "
+        "bounds ‖y_d − η‖ only, and ‖y − η‖ and the tracking error ‖y − y_d‖ have no bound."
     )
     doc.table(
         ["run", "R", "status", "bound (7)", "bound covers", "held", "max ‖y−η‖", "final ‖y−η‖", "max ‖y_d−η‖",
          "max ‖y−y_d‖"],
         summary["headline"],
     )  # fmt: skip
-    for files, title in images.values():
-        doc.img(files[0], f"{title}: positions (actual, plan η dashed, reference y_d dotted), attitude and inputs")
-        doc.img(files[1], f"{title}: output error, V(z(t), ξ(t)), the decaying bound and the bound (7)")
+    for key, (files, title) in images.items():
+        curves = "actual, plan η dashed" + (", reference y_d dotted" if key.startswith("fig5") else "")
+        doc.img(files[0], f"{title}: positions ({curves}), attitude and inputs")
+        doc.img(files[1], f"{title}: output error, V(z(t), ξ(t)), the envelope and the bound (7)")
+    lam4, lam5 = fmt(o4["decay"]), fmt(o5["decay"])
     doc.p(
         "**The final errors are ramp lags set by R.** Behind a straight line the error settles to "
         "|R + k₂|/|k₁|·‖v‖ per the chain's steady state (e₁ = v, e₂ = e₃ = 0, u = 0). With the paper's R this "
-        f"predicts {o4['ramp_lag_formula']:.4g} m at λ = 3 (the run ends at {o4['final_output_error']:.4g}) and "
-        f"{o5['ramp_lag_formula']:.4g} m at λ = 10 (the run: {o5['final_output_error']:.4g}); with eq. (6)'s R, "
+        f"predicts {o4['ramp_lag_formula']:.4g} m at λ = {lam4} (the run ends at {o4['final_output_error']:.4g}) and "
+        f"{o5['ramp_lag_formula']:.4g} m at λ = {lam5} (the run: {o5['final_output_error']:.4g}); with eq. (6)'s R, "
         f"{o4h['ramp_lag_formula']:.4g} and {o5h['ramp_lag_formula']:.4g} (the runs: {o4h['final_output_error']:.4g} "
         f"and {o5h['final_output_error']:.4g}). Eq. (6) minimises the worst-case γ, not this lag; R = −k₂ "
         "(zero_lag) removes it."
     )
+    k4, k3, k2, k1 = (f"{g:g}" for g in gains)
+    x_d0 = np.asarray(s.three.xi_d0["T_of"], dtype=float) if isinstance(s.three.xi_d0, Mapping) else None
+    x_e = np.asarray(b3.x0, dtype=float)
+    off = np.abs(x_e[:3] - x_d0[:3]) if x_d0 is not None else np.full(3, np.nan)
     doc.p(
-        f"**The 1.5 m transient of the three-level runs.** The reference starts at ξ_d(t0) = T(x(t0)), whose "
-        f"thrust w1 = 1 gives z̈_d(t0) = {tr['z_ddot_reference_start']:.3g} m/s², while the quadrotor starts at "
-        f"x_e(t0) with w1 = 10 (z̈ = {tr['z_ddot_plant_start']:.3g}) and 0.5 m off in each position. The "
-        "tracking loop (12) has to absorb this initial error e(t0) = T(x_e(t0)) − ξ_d(t0) through its own poles, "
-        f"the roots of s⁴ + 12s³ + 50s² + 70s + 40, the slowest at {slow.real:.3g} ± {abs(slow.imag):.3g}j: the "
-        "error dynamics e⁽⁴⁾ + 12e⁽³⁾ + 50ë + 70ė + 40e = 0 (exact at zero yaw) predict a peak ‖y − y_d‖ of "
-        f"{tr['predicted_max_tracking_error']:.4g} m at t = {tr['predicted_at']:.3g} s; the simulated run peaks at "
-        f"{tr['simulated_max_tracking_error']:.4g} m. λ does not enter this transient: it shapes the reference only."
+        f"**The {tr['simulated_max_tracking_error']:.2g} m transient of the three-level runs.** The reference starts "
+        "at ξ_d(t0) = T(x(t0))"
+        + (f", whose thrust w1 = {x_d0[12]:g}" if x_d0 is not None else "")
+        + f" gives z̈_d(t0) = {tr['z_ddot_reference_start']:.3g} m/s², while the quadrotor starts at x_e(t0) with "
+        f"w1 = {x_e[12]:g} (z̈ = {tr['z_ddot_plant_start']:.3g} m/s²) and {fmt([float(v) for v in off], 3)} m off in "
+        "position. The tracking loop (12) has to absorb this initial error e(t0) = T(x_e(t0)) − ξ_d(t0) through its "
+        f"own poles, the roots of s⁴ + {k1}s³ + {k2}s² + {k3}s + {k4}, the slowest at {slow.real:.3g} ± "
+        f"{abs(slow.imag):.3g}j: the error dynamics e⁽⁴⁾ + {k1}e⁽³⁾ + {k2}ë + {k3}ė + {k4}e = 0 (exact at zero yaw) "
+        f"predict a peak ‖y − y_d‖ of {tr['predicted_max_tracking_error']:.4g} m at t = {tr['predicted_at']:.3g} s; "
+        f"the simulated run peaks at {tr['simulated_max_tracking_error']:.4g} m. λ does not enter this transient: "
+        "it shapes the reference only."
     )
 
 

@@ -35,22 +35,22 @@ def paper_vs_hierflat_section(doc: Document, summary: dict) -> None:
     d = summary["simulation_functions"]["designs"]
     la, nt = summary["lambda_affordability"], summary["noise_tolerance"]
     sl, rb = summary["same_lambda"], summary["robustness"]
-    st = summary["settings"]
     row(
         "relative degrees",
         "[4, 4, 4, 2]",
         [("linearization", "relative_degrees")],
         "reproduced" if lin["relative_degrees"] == [4, 4, 4, 2] else "differs",
     )
-    for key, lab in (("xi_t0", "ξ(t0)"), ("xi_tf", "ξ(tf)")):
+    for key, lab in (("t0", "ξ(t0)"), ("tf", "ξ(tf)")):
+        n, odd = lin[f"xi_{key}_entries"], lin[f"xi_{key}_not_rounded"]
         row(
-            f"{lab} = T(x): largest |difference| from the printed values",
-            "12 printed values",
-            [("linearization", f"max_abs_diff_{key}")],
-            "reproduced to the printed digits (rounded; one typo, see errata)"
-            if key == "xi_t0"
-            else "reproduced to the printed digits (rounded)",
-        )
+            f"{lab} = T(x({key})): entries that round to the printed digits",
+            f"{n} printed values",
+            [("linearization", f"xi_{key}_rounded")],
+            ("reproduced: every entry rounds to the printed digits" if not odd
+             else "reproduced except " + ", ".join(odd) + " (a typo, see errata)"),
+            difference=f"largest {lin[f'max_abs_diff_xi_{key}']:.2g}",
+        )  # fmt: skip
     for key, lab, paper in (
         ("z_t0", "z(t0)", "[1, 2, 3]"),
         ("z_tf", "z(tf)", "[5, 7, 8]"),
@@ -85,21 +85,25 @@ def paper_vs_hierflat_section(doc: Document, summary: dict) -> None:
             difference=f"{e['R'] - p['R_paper']:+.6g}",
         )
     f4, f5 = summary["fig4_two_level"], summary["fig5_three_level"]
-    row(
-        "Fig. 4 (two-level, the paper's design): final ‖y − η‖ (m) and the ramp lag |R + k₂|/|k₁|·‖v‖",
-        "figure only",
-        [("fig4_two_level", "final_output_error"), ("fig4_two_level", "ramp_lag_formula")],
-        "reproduced: the flight follows the plan, bound (7) " + ("held" if f4["bound_held"] else "did NOT hold"),
-        difference=f"{f4['final_output_error'] - f4['ramp_lag_formula']:+.2g}",
-    )
-    row(
-        "Fig. 5 (three-level, the paper's design): final ‖y − η‖ (m) and the ramp lag of the reference",
-        "figure only",
-        [("fig5_three_level", "final_output_error"), ("fig5_three_level", "ramp_lag_formula")],
-        "reproduced: the flight follows the plan after a 1.5 m transient (section 3); bound (7) on the reference "
-        + ("held" if f5["bound_held"] else "did NOT hold"),
-        difference=f"{f5['final_output_error'] - f5['ramp_lag_formula']:+.2g}",
-    )
+    for k, fig, what in (
+        ("fig4_two_level", "Fig. 4 (two-level", "‖y − η‖"),
+        ("fig5_three_level", "Fig. 5 (three-level", "‖y_d − η‖ (reference)"),
+    ):
+        o = summary[k]
+        lag_ok = abs(o["final_output_error"] - o["ramp_lag_formula"]) <= 1e-3 * max(o["ramp_lag_formula"], 1e-12)
+        good = o["status"] == "ok" and o["stable"] and o["bound_held"] and o["error_below_envelope"] and lag_ok
+        fields = [(k, "final_output_error"), (k, "ramp_lag_formula")]
+        row(
+            f"{fig}, the paper's design): final ‖y − η‖ (m) and the predicted ramp lag |R + k₂|/|k₁|·‖v‖",
+            "figure only",
+            fields,
+            ("reproduced: " if good else "differs: ")
+            + f"status {o['status']}, {'stable' if o['stable'] else 'not stable'}, final error "
+            + ("equal to" if lag_ok else "not equal to")
+            + f" the predicted lag, {what} below the bound (7) "
+            + ("and its envelope throughout" if o["bound_held"] and o["error_below_envelope"] else "NOT throughout"),
+            difference=f"{o['final_output_error'] - o['ramp_lag_formula']:+.2g}",
+        )
     final_ok = f4["final_output_error"] > f5["final_output_error"]
     max_ok = f4["max_output_error"] > f5["max_output_error"]
     row(
@@ -108,20 +112,25 @@ def paper_vs_hierflat_section(doc: Document, summary: dict) -> None:
         [("fig4_two_level", "final_output_error"), ("fig5_three_level", "final_output_error")],
         "holds" if final_ok else "does not hold",
     )
+    tr = summary["fig5_transient"]
     row(
         "same claim — max ‖y − η‖ (Fig. 4 vs Fig. 5)",
         "Fig. 4 > Fig. 5",
         [("fig4_two_level", "max_output_error"), ("fig5_three_level", "max_output_error")],
         "holds"
         if max_ok
-        else "does not hold: the three-level transient (section 3) is larger than the two-level initial offset",
+        else "does not hold: the three-level tracking transient (peak ‖y − y_d‖ "
+        f"{tr['simulated_max_tracking_error']:.3g} m, section 3) exceeds the two-level initial offset",
     )
     for lam in ("3", "10"):
         row(
             f"claim: the same λ gives the same bound — bound (7) two- vs three-level, λ = {lam}",
             "equal",
             [("same_lambda", lam, "two-level", "bound"), ("same_lambda", lam, "three-level", "bound")],
-            "holds" if sl[lam]["same_bound"] else "does not hold: the same γ, but Σ1 starts elsewhere (section 7)",
+            "holds"
+            if sl[lam]["same_bound"]
+            else "does not hold: the same γ, but the bounds cover different quantities and Σ1 starts elsewhere "
+            "(section 7)",
         )
         row(
             f"claim: … and similar performance — final ‖y − η‖ two- vs three-level, λ = {lam}",
@@ -130,47 +139,37 @@ def paper_vs_hierflat_section(doc: Document, summary: dict) -> None:
                 ("same_lambda", lam, "two-level", "final_output_error"),
                 ("same_lambda", lam, "three-level", "final_output_error"),
             ],
-            "holds (max and final within 20 %)"
-            if sl[lam]["similar_performance"]
-            else "does not hold: final "
-            + ("within" if sl[lam]["final_similar"] else "not within")
-            + " 20 %, max "
-            + ("within" if sl[lam]["max_similar"] else "not within")
-            + " 20 % (the three-level transient, section 3)",
+            ("holds: " if sl[lam]["similar_performance"] else "does not hold: ") + sl[lam]["performance_reason"],
         )
-    top = max(st["lambdas"])
-    b2 = la["two-level/nominal (zero yaw)"]["largest_afforded"]
-    f2 = la["two-level/nominal (zero yaw)"]["first_failure"]
-    row(
-        "claim: two-level cannot afford λ ≥ 5 — largest λ afforded",
-        "< 5",
-        [("lambda_affordability", "two-level/nominal (zero yaw)", "largest_afforded")],
-        "holds (limits of section 4)" if f2 is not None and f2 <= 5 else "does not hold (limits of section 4)",
-    )
-    b3 = la["three-level/nominal (zero yaw)"]["largest_afforded"]
-    row(
-        "claim: three-level can allow λ > 20 — largest λ afforded",
-        "> 20",
-        [("lambda_affordability", "three-level/nominal (zero yaw)", "largest_afforded")],
-        ("holds, by construction (λ shapes only the reference)" if b3 is not None and b3 > 20 else "does not hold")
-        + (f"; ≥ {top:g} is the top of the grid" if b3 == top else ""),
-    )
-    for label, name in (("two-level", "constant bias"), ("three-level", "constant bias")):
-        e = nt[f"{label}/{name}"]
+    for key, claim, paper in (("two-level", "cannot afford λ ≥ 5", "< 5"), ("three-level", "can allow λ > 20", "> 20")):
+        c = la[f"{key}/nominal (zero yaw)"]["claim"]
+        row(
+            f"claim: {key} {claim} — largest λ afforded",
+            paper,
+            [("lambda_affordability", f"{key}/nominal (zero yaw)", "largest_afforded")],
+            f"{c['verdict']}: {c['detail']}; with one limit at a time: {c['per_limit_text']}",
+        )
+    for label in ("two-level", "three-level"):
+        e = nt[f"{label}/constant bias"]
         row(
             f"claim: {label} stable under constant noise up to {e['paper_claim']:g} (λ = {e['decay']:g}) — largest "
             "stable constant bias",
             fmt(e["paper_claim"]),
-            [("noise_tolerance", f"{label}/{name}", "largest_stable")],
+            [("noise_tolerance", f"{label}/constant bias", "largest_stable")],
             e["verdict"] + (" (top of the grid)" if e["largest_is_grid_top"] else ""),
         )
     row(
-        "claim: three-level more robust — at least as many stable biases at every λ of the map",
+        "claim: three-level more robust (a) to measurement bias at the same λ",
         "more robust",
-        [("robustness", "three_level_never_less_robust")],
-        "holds" if rb["three_level_never_less_robust"] else "does not hold (section 8)",
+        [("robustness", "bias_more_robust")],
+        rb["bias_verdict"] + " (section 8)",
     )
-    _ = b2  # (reported through the row's field)
+    row(
+        "claim: three-level more robust (b) to the small-yaw simplification — late error it adds, two- vs three-level",
+        "more robust",
+        [("robustness", "simplification_cost_two_level"), ("robustness", "simplification_cost_three_level")],
+        ("holds" if rb["simplification_more_robust"] else "does not hold") + " (sections 8, 9)",
+    )
     summary["paper_vs_hierflat"] = rows
     doc.h(1, "Paper vs hierflat")
     doc.p(
