@@ -98,6 +98,10 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "reproduce":
         from .studies.quadrotor import reproduce, update_readme
 
+        if args.readme:  # before the study runs, not after
+            from .studies.quadrotor import check_readme
+
+            check_readme(args.readme)
         executor = "dask" if args.scheduler and args.executor == "batch" else args.executor
         command = "hierflat " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["reproduce"] else None
         summary = reproduce(
@@ -183,6 +187,15 @@ def _explain(exc: BaseException) -> tuple[str, str, int] | None:
         )
     if yaml_error and isinstance(exc, yaml_error):
         return f"not valid YAML: {text}", "fix the syntax at the line shown", EXIT_INPUT
+    from .sweeps import SweepSchedulerError
+
+    if isinstance(exc, SweepSchedulerError):  # (a ConnectionError, but not about a file)
+        return (
+            text,
+            "start the scheduler and its workers (`dask scheduler`, then `dask worker ADDRESS`), check the address "
+            "and port, or drop --scheduler to run on this machine",
+            EXIT_FAILED,
+        )
     if isinstance(exc, OSError):
         return _os_error(exc)
     if isinstance(exc, RecursionError):
@@ -246,10 +259,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = _parser().parse_args(args_list)
         return _dispatch(args)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         if debug:
             raise
-        print("hierflat: interrupted", file=sys.stderr, flush=True)
+        notes = "".join(f"\n  {n}" for n in getattr(exc, "__notes__", ()))
+        print(f"hierflat: interrupted{notes}", file=sys.stderr, flush=True)
         return EXIT_INTERRUPTED
     except SystemExit:
         raise

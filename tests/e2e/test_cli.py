@@ -111,7 +111,7 @@ def test_every_number_of_the_paper_vs_hierflat_table_is_a_computed_field(quick_r
             v = s
             for k in path:
                 v = v[k]
-            assert not isinstance(v, str) or v in ("nan", "inf"), (row["quantity"], path, v)  # a number or a flag
+            assert v is None or isinstance(v, (int, float, bool, list)), (row["quantity"], path, v)  # computed, not text
             values.append(fmt(v, row["digits"]))
         assert row["hierflat"] == " vs ".join(values), row
         cells = [row["quantity"], row["paper"], row["hierflat"], row["difference"], row["verdict"]]

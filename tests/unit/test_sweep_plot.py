@@ -100,3 +100,15 @@ def test_marks_give_a_failure_the_same_marker_in_maps_side_by_side(sweep_file):
     assert a["attitude"] == b["attitude"]  # both first among the labels beyond the built-in ones
     assert c["attitude"] != b["attitude"]  # second in the given order: another marker
     plt.close(fig)
+
+
+def test_the_colour_scale_is_linear_below_a_decade_and_log_from_one(sweep_file):
+    from matplotlib.colors import LogNorm
+
+    fig = plot_sweep(sweep_file)  # the runs that finished span 0.25 to 2 m: less than a decade
+    norm = fig.axes[0].images[0].norm
+    assert not isinstance(norm, LogNorm) and (norm.vmin, norm.vmax) == (0.25, 2.0)
+    plt.close(fig)
+    fig = plot_sweep(sweep_file, vmin=0.1, vmax=10.0)
+    assert isinstance(fig.axes[0].images[0].norm, LogNorm)
+    plt.close(fig)

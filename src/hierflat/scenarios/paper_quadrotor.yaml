@@ -54,7 +54,7 @@ defaults:
   # No measurement noise in the nominal runs; see `noise` in hierflat.scenario
   # for the robustness sweeps of Section IV-B (constant, uniform, gaussian).
   noise: null
-  # Integration: hierflat's compiled Dormand-Prince 5(4) when possible
+  # Integration: hierflat's compiled engine (Tsitouras 5(4) by default) when possible
   # ("auto"), with the tolerances of hierflat.simulate.
   solver: {method: auto, rtol: 1.0e-8, atol: 1.0e-10, t_eval: null}
 

@@ -19,7 +19,7 @@ def fmt(x, digits: int = 4) -> str:
     """A number for a table: ``g`` format, ``—`` for None, lists bracketed."""
     if x is None:
         return "—"
-    if isinstance(x, bool):
+    if isinstance(x, bool) or type(x).__name__ == "bool_":  # (numpy's too)
         return "yes" if x else "no"
     if isinstance(x, (list, tuple)):
         return "[" + ", ".join(fmt(v, digits) for v in x) + "]"
@@ -30,7 +30,7 @@ def fmt(x, digits: int = 4) -> str:
     except (TypeError, ValueError):
         return str(x)
     if v != v:
-        return "nan"
+        return "—"  # (no number: as None, and as null in summary.json)
     return f"{v:.{digits}g}"
 
 

@@ -11,7 +11,7 @@ from .runs import _run_group
 from .workers import _run_task, _worker_init
 
 
-def _connect(address: str):
+def connect_scheduler(address: str):
     """A ``distributed.Client`` of the scheduler at ``address``; :class:`SweepSchedulerError` if unreachable."""
     try:
         import distributed
@@ -135,7 +135,7 @@ def _run_dask(tasks, scheduler, write, retries: int, counts: dict, stopped) -> N
             "executor='dask' needs dask's distributed scheduler: pip install 'dask[distributed]'"
         ) from None
     own = not isinstance(scheduler, distributed.Client)
-    client = _connect(scheduler) if own else scheduler
+    client = connect_scheduler(scheduler) if own else scheduler
     live: dict = {}
     try:
         attempts = [1] * len(tasks)

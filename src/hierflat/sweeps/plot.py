@@ -34,7 +34,8 @@ def plot_sweep(path, out_png=None, *, x: str = "decay", y: str = "noise_magnitud
 
     Left: a map over ``x`` × ``y`` (default λ × noise magnitude); each cell's
     colour is the worst ``color`` (default the maximum output error) over the
-    runs in it (seeds, ...), log scale; cells where a run failed are marked
+    runs in it (seeds, ...), on a log scale (linear when the values span less
+    than a decade); cells where a run failed are marked
     by the failure kind (diverged, singular, error).  Right: the distribution
     of the maximum error relative to bound (7) for the runs that finished
     (≤ 1: the bound held), with the count of each status.
@@ -170,8 +171,9 @@ def _map_cells(df, status, x: str, ys, color: str, xv: list, yv: list):
 
 
 def _draw_map(fig, ax0, df, status, style: _Style) -> None:
-    """The stability map over ``x`` × ``y``: worst ``color`` on a log scale, failed cells marked by kind."""
-    from matplotlib.colors import LogNorm
+    """The stability map over ``x`` × ``y``: worst ``color`` on a log scale (linear when the values span less
+    than a decade, where a log scale has no labelled ticks), failed cells marked by kind."""
+    from matplotlib.colors import LogNorm, Normalize
 
     x, y, color, labels = style.x, style.y, style.color, style.labels
     has_y = y in df.columns and df[y].nunique(dropna=False) > 1
@@ -185,7 +187,8 @@ def _draw_map(fig, ax0, df, status, style: _Style) -> None:
     if pos.size or (style.vmin is not None and style.vmax is not None):
         lo = style.vmin if style.vmin is not None else float(pos.min())
         hi = style.vmax if style.vmax is not None else float(pos.max())
-        norm = LogNorm(vmin=lo, vmax=max(hi, lo * 1.0001))
+        hi = max(hi, lo * 1.0001)
+        norm = LogNorm(vmin=lo, vmax=hi) if hi >= 10 * lo else Normalize(vmin=lo, vmax=hi)
     im = ax0.imshow(np.where(val > 0, val, np.nan), origin="lower", aspect="auto", cmap="viridis", norm=norm)
     if norm is not None:
         fig.colorbar(im, ax=ax0, label=labels.get(color, f"worst {color} (runs that finished)"))

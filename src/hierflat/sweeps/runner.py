@@ -12,7 +12,7 @@ from typing import Any
 
 from .base import _base_fingerprint, _resolve_base
 from .errors import SweepInfrastructureError, SweepInterrupted
-from .executors import _connect, _run_dask, _run_here, _run_processes
+from .executors import _run_dask, _run_here, _run_processes, connect_scheduler
 from .failures import _infra_row
 from .grid import MAX_RUNS, _check_max_runs, _plain, _split, expand_grid
 from .progress import _Progress
@@ -173,7 +173,7 @@ def sweep(
 
     own_client = None
     if scheduler is not None and isinstance(scheduler, (str, os.PathLike)):
-        own_client = scheduler = _connect(str(scheduler))  # an unreachable scheduler: the file untouched
+        own_client = scheduler = connect_scheduler(str(scheduler))  # an unreachable scheduler: the file untouched
     try:
         sheet = _Sheet(path)
         sheet.open()

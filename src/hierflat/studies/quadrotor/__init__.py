@@ -29,6 +29,7 @@ The scenarios come from the shipped scenario file ``paper_quadrotor.yaml``
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from dataclasses import asdict
@@ -42,10 +43,10 @@ from ._beyond import planning_section, yaw_section
 from ._claims import lambda_section, map_section, noise_section, robustness_section, same_lambda_section
 from ._common import Progress, Study, StudySettings, jsonable
 from ._designs import figures_section, inputs_section, linearization_section, simfunction_section
-from ._summary import paper_vs_hierflat_section, provenance_section, update_readme
+from ._summary import check_readme, paper_vs_hierflat_section, provenance_section, update_readme
 from .errata import errata_section
 
-__all__ = ["StudySettings", "reproduce", "update_readme"]
+__all__ = ["StudySettings", "check_readme", "reproduce", "update_readme"]
 
 
 # --------------------------------------------------------------------------- the study
@@ -85,8 +86,6 @@ def reproduce(
     import matplotlib
 
     matplotlib.use("Agg", force=False)
-    from ...scenario import load_scenarios
-
     t_start = time.perf_counter()
     if executor not in ("batch", "processes", "dask"):
         raise ValueError(f"executor must be 'batch', 'processes' or 'dask', got {executor!r}")
@@ -96,8 +95,34 @@ def reproduce(
             "or neither (on the command line: --scheduler tcp://HOST:PORT)"
         )
     st = settings or (StudySettings.quick() if quick else StudySettings())
+    if settings is not None and not isinstance(settings, StudySettings):
+        raise TypeError(f"settings must be a StudySettings, got {type(settings).__name__}")
+    client = None
+    if executor == "dask" and isinstance(scheduler, (str, os.PathLike)):
+        from ...sweeps.executors import connect_scheduler
+
+        client = scheduler = connect_scheduler(str(scheduler))  # unreachable: fails here, before anything is written
+    try:
+        return _reproduce(out_dir, quick, st, settings is not None, stream, executor, scheduler, command, t_start)
+    except KeyboardInterrupt as exc:
+        exc.add_note(
+            f"the study was interrupted: {out_dir} holds the figures and sweep files written so far, and no report "
+            "(report.md and summary.json are written last); run it again to write them all"
+        )
+        raise
+    finally:
+        if client is not None:
+            client.close()
+
+
+def _reproduce(out_dir, quick: bool, st: StudySettings, custom: bool, stream, executor, scheduler, command,
+               t_start: float) -> dict:  # fmt: skip
+    from ...scenario import load_scenarios
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    for name in ("report.md", "report.html", "summary.json"):  # an earlier run's: never left beside new figures
+        (out / name).unlink(missing_ok=True)
     prog = Progress(stream, 11)
     scen = load_scenarios("paper_quadrotor")
     two, three = scen["two_level"], scen["three_level"]
@@ -144,13 +169,19 @@ def reproduce(
     prog.step(f"writing the report to {out}/")
     seconds = time.perf_counter() - t_start
     summary["seconds"] = seconds
-    cmd = command or ("hierflat reproduce quadrotor" + (" --quick" if quick else ""))
+    cmd = command or (
+        "hierflat.studies.quadrotor.reproduce(settings=...)"
+        if custom
+        else "hierflat reproduce quadrotor" + (" --quick" if quick else "")
+    )
     summary["provenance"] = provenance(
         cmd,
         quick=bool(quick),
         seconds=round(seconds, 1),
         solver={k: two.solver[k] for k in ("method", "rtol", "atol")},
+        grids="custom settings" if custom else ("quick" if quick else "full"),
         sweep_executor=executor,
+        scheduler=None if scheduler is None else str(getattr(scheduler, "scheduler_address", None) or scheduler),
         integrator=summary["fig4_two_level"]["method"],
     )
     head = Document(doc.title)

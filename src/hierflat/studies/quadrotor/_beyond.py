@@ -49,7 +49,7 @@ def yaw_section(doc: Document, summary: dict, s: Study) -> None:
         )
     phis = [r.state("phi") for r in results.values()]
     t_ref = next(iter(results.values())).t
-    same_yaw = all(p.shape == phis[0].shape and float(np.max(np.abs(p - phis[0]))) < 1e-9 for p in phis)
+    same_yaw = all(p.shape == phis[0].shape and float(np.max(np.abs(p - phis[0]))) < 1e-6 for p in phis)  # (to the solver)
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.8), layout="constrained")
     for label, res in results.items():
         exact = "exact" in label
@@ -62,7 +62,14 @@ def yaw_section(doc: Document, summary: dict, s: Study) -> None:
     axes[0].axhline(b2, color="tab:red", lw=1.6, label=f"bound (7) = {b2:.3g} m (both designs)", gid="bound7")
     axes[0].set_title("two-level: ‖y − η‖ against the bound (7)", fontsize=9)
     axes[1].set_title("three-level: ‖y − y_d‖ (no bound covers it)", fontsize=9)
-    axes[2].plot(t_ref, phis[0], color="k")
+    if same_yaw:
+        axes[2].plot(t_ref, phis[0], color="k")
+    else:  # the designs steer the yaw differently: every run's yaw
+        for (label, res), c in zip(results.items(), ("tab:purple", "tab:green", "tab:purple", "tab:green")):
+            axes[2].plot(res.t, res.state("phi"), color=c, ls="--" if "small-yaw" in label else "-",
+                         lw=1.0 if label.startswith("two") else 2.0, alpha=0.9)  # fmt: skip
+        axes[2].text(0.98, 0.05, "thin: two-level, thick: three-level", transform=axes[2].transAxes, ha="right",
+                     fontsize=7)  # fmt: skip
     axes[2].set_title("yaw φ" + (" (the same in all four runs)" if same_yaw else ""), fontsize=9)
     for a, yl in zip(axes, ("‖y − η‖ (m)", "‖y − y_d‖ (m)", "φ (yaw) (rad)")):
         a.set_xlabel("t (s)")

@@ -89,7 +89,8 @@ def row_record(row: Mapping[str, str], st: StudySettings, flight: float) -> dict
 
 
 def sweep_figure(s: Study, panels: Sequence[tuple[str, str]], stem: str, suptitle: str, *, x: str, y: str,
-                  labels: Mapping[str, str], ncols: int = 2):  # fmt: skip
+                  labels: Mapping[str, str], ncols: int = 2, color: str = "max_error",
+                  panel_size: tuple[float, float] = (5.6, 3.2)):  # fmt: skip
     """Maps of sweep files drawn by :func:`~hierflat.sweeps.plot_sweep` (one panel per file, a common colour
     scale), saved as PNG/PDF/SVG; returns the PNG's name."""
     import matplotlib.pyplot as plt
@@ -101,15 +102,15 @@ def sweep_figure(s: Study, panels: Sequence[tuple[str, str]], stem: str, suptitl
     for file, _ in panels:  # the colour scale of the runs that count (stable), the same in every panel
         df = load_sweep(s.out / file)
         counts = df.apply(lambda row: outcome(row) == "ok", axis=1).to_numpy(dtype=bool)
-        col = df["max_error"].to_numpy(dtype=float)
+        col = df[color].to_numpy(dtype=float)
         vals.append(col[counts & np.isfinite(col) & (col > 0)])
     finite = np.concatenate(vals) if vals else np.zeros(0)
     scale = {"vmin": float(finite.min()), "vmax": float(finite.max())} if finite.size else {}
     nrows = int(math.ceil(len(panels) / ncols))
-    fig, axes = plt.subplots(nrows, ncols, figsize=(5.6 * ncols, 3.2 * nrows), squeeze=False)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(panel_size[0] * ncols, panel_size[1] * nrows), squeeze=False)
     for ax, (file, title) in zip(axes.ravel(), panels):
-        plot_sweep(s.out / file, x=x, y=y, color="max_error", ax=ax, annotate=True, outcome=outcome,
-                   labels={**labels, "max_error": "max ‖y − η‖ (m)"}, title=title, marks=MARKS, **scale)  # fmt: skip
+        plot_sweep(s.out / file, x=x, y=y, color=color, ax=ax, annotate=True, outcome=outcome,
+                   labels={"max_error": "max ‖y − η‖ (m)", **labels}, title=title, marks=MARKS, **scale)  # fmt: skip
     for ax in axes.ravel()[len(panels) :]:
         ax.set_visible(False)
     # one legend for the figure: the failure marks of every panel (the same marker means the same failure)
@@ -176,10 +177,11 @@ def lambda_section(doc: Document, summary: dict, s: Study) -> None:
         s,
         [(files[0], "two-level"), (files[1], "three-level")],
         "lambda_sweep",
-        "Largest λ afforded: max ‖y − η‖ (m) of each run; runs that break a limit are marked",
+        "Largest λ afforded: the peak thrust w1 (m/s²) of each stable run; runs that break a limit are marked",
         x="decay",
         y="x0_offset.phi",
-        labels={"decay": "λ", "x0_offset.phi": "initial yaw (rad)"},
+        labels={"decay": "λ", "x0_offset.phi": "initial yaw (rad)", "peak_w1": "peak thrust w1 (m/s²)"},
+        color="peak_w1",
     )
     summary["lambda_affordability"] = data
     doc.h(1, "4. Claim: the largest λ each architecture affords")
@@ -199,7 +201,7 @@ def lambda_section(doc: Document, summary: dict, s: Study) -> None:
          "error limit only", "failures"],
         rows,
     )  # fmt: skip
-    doc.img(fig, "Largest λ afforded: max ‖y − η‖ per run; marks for the runs that break a limit")
+    doc.img(fig, "Largest λ afforded: the peak thrust of each stable run; marks for the runs that break a limit")
     d2, d3 = data["two-level/nominal (zero yaw)"], data["three-level/nominal (zero yaw)"]
     for d, kind in ((d2, "two"), (d3, "three")):
         d["claim"] = lambda_claim(d, st, s.flight, kind)
@@ -363,6 +365,7 @@ def noise_section(doc: Document, summary: dict, s: Study) -> None:
         y="seed",
         labels={"noise_magnitude": "noise magnitude a", "seed": "seed"},
         ncols=3,
+        panel_size=(4.3, 2.7),
     )
     summary["noise_tolerance"] = data
     doc.h(1, "5. Claim: the largest measurement noise each architecture stays stable under")

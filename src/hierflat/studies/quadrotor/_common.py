@@ -138,7 +138,8 @@ class StudySettings:
     def definition(self, flight: float) -> str:
         """The definition of a stable run, as the report prints it."""
         return (
-            f"A run is **stable** (and a λ is **afforded**) when it reaches t = 20 s with status `ok` "
+            "A run is **stable** (and a λ is **afforded**) when it reaches the end of the flight (tf) with status "
+            f"`ok` "
             f"(no divergence: |x| < 1e6 and finite; no singularity of the input map: w1 > 0, cos ψ ≠ 0), keeps "
             f"|θ| and |ψ| below {self.attitude_limit:.4g} rad (tilt limit), asks for a thrust w1 of at most "
             f"{self.thrust_limit:.4g} m/s² (thrust-to-weight ratio {self.thrust_limit / 9.81:.3g}), and keeps "
@@ -277,7 +278,7 @@ def jsonable(obj):
         return jsonable(obj.tolist())
     if isinstance(obj, (np.floating, float)):
         v = float(obj)
-        return v if math.isfinite(v) else str(v)
+        return v if math.isfinite(v) else None  # JSON has no NaN: null (a run that did not give the number)
     if isinstance(obj, (np.integer,)):
         return int(obj)
     if isinstance(obj, (np.bool_,)):

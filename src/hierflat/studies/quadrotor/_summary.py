@@ -199,6 +199,18 @@ def provenance_section(doc: Document, summary: dict) -> None:
 _START, _END = "<!-- headline:start -->", "<!-- headline:end -->"
 
 
+def check_readme(readme: str | Path) -> str:
+    """The text of a README that has a headline block to update; ``ValueError`` saying what to add if not."""
+    readme = Path(readme)
+    text = readme.read_text(encoding="utf-8")
+    if _START not in text or _END not in text or text.index(_START) > text.index(_END):
+        raise ValueError(
+            f"{readme} has no headline block to update: add the lines {_START} and {_END} (in that order) where "
+            "the study's headline should go"
+        )
+    return text
+
+
 def update_readme(
     summary: dict, results_dir: str | Path, readme: str | Path = "README.md", figure_dir: str | Path = "docs/figures"
 ) -> None:
@@ -210,9 +222,7 @@ def update_readme(
     import os
 
     readme = Path(readme)
-    text = readme.read_text()
-    if _START not in text or _END not in text:
-        raise ValueError(f"{readme} has no {_START} ... {_END} block to update")
+    text = check_readme(readme)
     fig_dir = Path(figure_dir)
     fig_dir.mkdir(parents=True, exist_ok=True)
     rels = []

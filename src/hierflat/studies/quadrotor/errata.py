@@ -15,10 +15,12 @@ from decimal import ROUND_DOWN, ROUND_HALF_EVEN, Decimal
 import numpy as np
 
 from ...models import quadrotor
-from ..report import Document
+from ..report import Document, fmt
 from ._common import PAPER_MATRIX_TEXT, Study
 
 __all__ = [
+    "MatrixEntry",
+    "printed_input_map",
     "PrintedDigits",
     "printed_digits",
     "TrackingLawIndex",
@@ -247,6 +249,61 @@ def thrust_below_gravity(label: str, x: Sequence[float], xi_z_ddot: float, gravi
     return ThrustBelowGravity(label, float(x[12]), float(gravity), float(xi_z_ddot))
 
 
+@dataclass(frozen=True)
+class MatrixEntry:
+    """One entry of the printed input map against the derived one.
+
+    Attributes
+    ----------
+    row, col : int
+        Position (rows x, y, z; columns ẅ1, w2, w3).
+    printed, derived : str
+        The printed entry (read with s_th = sin θ, c_phi = cos φ, …) and the derived one.
+    equal : bool
+        Whether they are the same expression.
+    equal_renamed : bool
+        Whether they are the same once the printed φ is read as the roll ψ and L = 1 (the two naming slips).
+    """
+
+    row: int
+    col: int
+    printed: str
+    derived: str
+    equal: bool
+    equal_renamed: bool
+
+
+def printed_input_map(text: str, derived) -> tuple[MatrixEntry, ...]:
+    """Compare the printed input map with the derived one, entry by entry (sympy, simplified differences).
+
+    Parameters
+    ----------
+    text : str
+        The printed matrix, rows in brackets, products written with spaces (``w1 c_th``), ``s_th`` for sin θ and
+        ``c_phi`` for cos φ.
+    derived : sympy Matrix (3 × 3)
+        The derived decoupling matrix (rows x, y, z; columns ẅ1, w2, w3), in the model's symbols.
+    """
+    import sympy as sp
+    from sympy.parsing.sympy_parser import implicit_multiplication_application, parse_expr, standard_transformations
+
+    free = {str(x): x for x in derived.free_symbols}
+    theta, phi, psi = (free.get(n, sp.Symbol(n, real=True)) for n in ("theta", "phi", "psi"))
+    w1, L = free.get("w1", sp.Symbol("w1", real=True)), free.get("L", sp.Symbol("L", positive=True))
+    names = {"s_th": sp.sin(theta), "c_th": sp.cos(theta), "s_phi": sp.sin(phi), "c_phi": sp.cos(phi), "w1": w1}
+    rows = [r.strip(" []") for r in text.strip()[1:-1].split("],")]
+    out = []
+    for i, r in enumerate(rows):
+        for j, cell in enumerate(c.strip() for c in r.split(",")):
+            rules = standard_transformations + (implicit_multiplication_application,)
+            pe = parse_expr(cell, local_dict=names, transformations=rules)
+            de = sp.sympify(derived[i, j])
+            equal = sp.simplify(pe - de) == 0
+            renamed = sp.simplify(pe.subs(phi, psi) - de.subs(L, 1)) == 0
+            out.append(MatrixEntry(i, j, sp.sstr(pe), sp.sstr(de), bool(equal), bool(renamed)))
+    return tuple(out)
+
+
 def errata_section(doc: Document, summary: dict, s: Study) -> None:
     lin_part = summary["linearization"]
     names = [*(f"ξ(t0) {n}" for n in lin_part["xi_names"]), *(f"ξ(tf) {n}" for n in lin_part["xi_names"])]
@@ -286,11 +343,26 @@ def errata_section(doc: Document, summary: dict, s: Study) -> None:
     doc.code(PAPER_MATRIX_TEXT)
     doc.p("Derived from the small-yaw model by hierflat (rows x, y, z; columns w1_ddot, w2, w3):")
     doc.code("\n".join("[" + ", ".join(r) + "]" for r in lin_part["decoupling_matrix_xyz"]))
+    entries = printed_input_map(PAPER_MATRIX_TEXT, _derived_input_map())
+    data["input_map"]["entries"] = [
+        {"row": e.row, "col": e.col, "printed": e.printed, "derived": e.derived, "equal": e.equal,
+         "equal_renamed": e.equal_renamed}
+        for e in entries
+    ]  # fmt: skip
+    rows_xyz, cols = ("x", "y", "z"), ("ẅ1", "w2", "w3")
+    doc.table(
+        ["entry", "printed (φ as printed)", "derived", "equal", "equal with φ read as ψ and L = 1"],
+        [[f"{rows_xyz[e.row]}, {cols[e.col]}", e.printed, e.derived, fmt(e.equal), fmt(e.equal_renamed)]
+         for e in entries],
+    )  # fmt: skip
+    n_eq = sum(e.equal for e in entries)
+    n_ren = sum(e.equal_renamed for e in entries)
     doc.p(
-        "The printed matrix omits the arm length L, calls the roll angle φ (it is ψ in model (13); φ is yaw), and "
-        "its entries differ from the derivation (the x row has no cos ψ factor, the y row is that of −sin ψ, not "
-        "−sin θ). The paper also calls the prolonged input w' = [ẇ1, w2, w3, w4] while its state holds w1 and ẇ1, "
-        "so the new input is ẅ1. hierflat never uses the printed formula: T, a and b are derived symbolically."
+        f"{n_eq} of the 9 entries equal the derivation as printed and {n_ren} once the printed φ is read as the roll "
+        "angle ψ (model (13) calls roll ψ and yaw φ) and the arm length L is dropped; the other "
+        f"{9 - n_ren} differ in more than naming (see the table). The paper also calls the prolonged input "
+        "w' = [ẇ1, w2, w3, w4] while its state holds w1 and ẇ1, so the new input is ẅ1. hierflat never uses the "
+        "printed formula: T, a and b are derived symbolically."
     )
     doc.h(2, "ξ(t0) and ξ(tf) are rounded, and one entry is not")
     ro, to = data["printed_digits"]["rounded_only"], data["printed_digits"]["truncated_only"]
@@ -300,23 +372,23 @@ def errata_section(doc: Document, summary: dict, s: Study) -> None:
         + (f"{len(ro)} of them agree with rounding only ({', '.join(ro)})" if ro else "None agrees with rounding")
         + (f"; {len(to)} with truncation only ({', '.join(to)})" if to else "; none with truncation only")
         + (f"; {len(digits.neither)} with neither" if digits.neither else "")
-        + ". So the paper rounds."
+        + (". So the paper rounds." if len(ro) > len(to) else ". The printed digits do not show one rule.")
     )
-    for i in digits.truncated_only:
+    for i in (*digits.truncated_only, *digits.neither):
         doc.p(
             f"The exception, {names[i]}: computed {digits.computed[i]:.4f}, which rounds to "
-            f"{digits.at_printed_digits(i, 'round')}, printed {digits.printed[i]} — a typo (or the one truncated "
-            "entry)."
+            f"{digits.at_printed_digits(i, 'round')}, printed {digits.printed[i]}. Every other entry that tells the "
+            "two apart is rounded, so this one is a typo."
         )
     doc.h(2, "The tracking law u_2^F uses the x error")
     doc.p(
         "The paper prints u_2^F = y_d⁽⁴⁾ − k_21 e_1⁽³⁾ − k_22 ë_2 − k_23 ė_2 − k_24 e_2, with e_1 (the x error) in "
         "the third-derivative term. On the exactly linearized plant (y⁽⁴⁾ = u) that makes the y error obey "
         "e_2⁽⁴⁾ + k_22 ë_2 + k_23 ė_2 + k_24 e_2 = −k_21 e_1⁽³⁾: a cascade whose poles are those of the x chain and "
-        "the roots of s⁴ + 50s² + 70s + 40, which are "
+        f"the roots of {_poly(law.printed_poly)}, which are "
         + ", ".join(f"{r.real:.3g}{r.imag:+.3g}j" for r in law.printed_roots)
         + (" — unstable." if not law.printed_stable else ".")
-        + " With e_2⁽³⁾ (as in u_1^F and u_3^F) the polynomial is s⁴ + 12s³ + 50s² + 70s + 40 with roots "
+        + f" With e_2⁽³⁾ (as in u_1^F and u_3^F) the polynomial is {_poly(law.intended_poly)} with roots "
         + ", ".join(f"{r.real:.3g}{r.imag:+.3g}j" for r in law.intended_roots)
         + (" (stable)" if law.intended_stable else "")
         + ": the index is a typo, and hierflat uses e_2⁽³⁾."
@@ -346,3 +418,24 @@ def errata_section(doc: Document, summary: dict, s: Study) -> None:
         + ". A two-level design on the exact model needs no simplification (section 9 flies it); the three-level "
         "architecture is then a choice, not a necessity, for this vehicle."
     )
+
+
+def _poly(coefficients) -> str:
+    """``s⁴ + 12s³ + 50s² + 70s + 40`` from its coefficients (highest power first; zero terms left out)."""
+    sup = str.maketrans("0123456789", "⁰¹²³⁴⁵⁶⁷⁸⁹")
+    n = len(coefficients) - 1
+    terms = []
+    for k, c in enumerate(coefficients):
+        p = n - k
+        if c == 0:
+            continue
+        coef = "" if (c == 1 and p > 0) else f"{c:g}"
+        terms.append(coef + ("s" + (str(p).translate(sup) if p > 1 else "") if p > 0 else ""))
+    return " + ".join(terms).replace("+ -", "− ")
+
+
+def _derived_input_map():
+    """The decoupling matrix of the small-yaw model prolonged as in the paper (rows x, y, z; columns ẅ1, w2, w3)."""
+    from ...linearization import feedback_linearize
+
+    return feedback_linearize(quadrotor.simplified_model(), prolong={"w1": 2}).decoupling_matrix[:3, :3]
