@@ -111,7 +111,12 @@ def test_every_number_of_the_paper_vs_hierflat_table_is_a_computed_field(quick_r
             v = s
             for k in path:
                 v = v[k]
-            assert v is None or isinstance(v, (int, float, bool, list)), (row["quantity"], path, v)  # computed, not text
+            # a computed value (a number, a flag, a list of numbers, or null for a missing one), not text
+            assert v is None or isinstance(v, (int, float, bool, list)), (
+                row["quantity"],
+                path,
+                v,
+            )  # computed, not text
             values.append(fmt(v, row["digits"]))
         assert row["hierflat"] == " vs ".join(values), row
         cells = [row["quantity"], row["paper"], row["hierflat"], row["difference"], row["verdict"]]

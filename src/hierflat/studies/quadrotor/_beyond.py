@@ -49,7 +49,8 @@ def yaw_section(doc: Document, summary: dict, s: Study) -> None:
         )
     phis = [r.state("phi") for r in results.values()]
     t_ref = next(iter(results.values())).t
-    same_yaw = all(p.shape == phis[0].shape and float(np.max(np.abs(p - phis[0]))) < 1e-6 for p in phis)  # (to the solver)
+    # the same yaw in every run, to the solver's accuracy
+    same_yaw = all(p.shape == phis[0].shape and float(np.max(np.abs(p - phis[0]))) < 1e-6 for p in phis)
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.8), layout="constrained")
     for label, res in results.items():
         exact = "exact" in label
