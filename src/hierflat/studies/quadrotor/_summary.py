@@ -246,16 +246,20 @@ def update_readme(
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in summary["headline"]]
     la, nl = summary.get("lambda_affordability", {}), summary.get("noise_tolerance", {})
     if la and nl:
-        lam = summary["settings"]["lambdas"]
-        mags = summary["settings"]["magnitudes"]
+        st = summary["settings"]
+        lam, mags = st["lambdas"], st["magnitudes"]
+        c2, c3 = (la[f"{a}/nominal (zero yaw)"] for a in ("two-level", "three-level"))
+        n2, n3 = (nl[f"{a}/constant bias"] for a in ("two-level", "three-level"))
         lines += [
             "",
-            "Claims checked (limits and definitions in the report): largest λ afforded — two-level "
-            f"{at_least(la['two-level/nominal (zero yaw)']['largest_afforded'], lam)}, three-level "
-            f"{at_least(la['three-level/nominal (zero yaw)']['largest_afforded'], lam)} "
-            "(paper: two-level < 5, three-level > 20); largest constant bias — two-level (λ = 1) "
-            f"{at_least(nl['two-level/constant bias']['largest_stable'], mags)}, three-level (λ = 20) "
-            f"{at_least(nl['three-level/constant bias']['largest_stable'], mags)} (paper: 0.7 and 0.4).",
+            f"The paper's claims, run with a tilt limit of {st['attitude_limit']:.4g} rad, a thrust limit of "
+            f"{st['thrust_limit']:.4g} m/s² and ‖y − η‖ within {st['error_fraction']:g} of the flight (definitions "
+            f"and margins in the report): two-level cannot afford λ ≥ 5 — {c2['claim']['verdict']} (largest λ "
+            f"afforded {at_least(c2['largest_afforded'], lam)}); three-level can allow λ > 20 — "
+            f"{c3['claim']['verdict']} (largest {at_least(c3['largest_afforded'], lam)}); stable under a constant "
+            f"bias of 0.7 (two-level, λ = 1) — {n2['verdict'].split(':')[0]} (largest "
+            f"{at_least(n2['largest_stable'], mags)}); of 0.4 (three-level, λ = 20) — {n3['verdict'].split(':')[0]} "
+            f"(largest {at_least(n3['largest_stable'], mags)}).",
         ]
     lines += [
         "",
