@@ -16,7 +16,7 @@ from hierflat.studies.report import fmt
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("results")
     readme = out / "README.md"
-    readme.write_text("intro\n<!-- headline:start -->\nold\n<!-- headline:end -->\nrest\n")
+    readme.write_text("intro\n<!-- headline:start -->\nTHE-OLD-BLOCK\n<!-- headline:end -->\nrest\n")
     code = main(["reproduce", "quadrotor", "--quick", "--out", str(out), "--readme", str(readme)])
     return code, out, readme
 
@@ -186,7 +186,7 @@ def test_summary_json_has_every_field_and_the_theory_holds(quick_run):
 def test_readme_block_rendered_from_the_run(quick_run):
     _, out, readme = quick_run
     text = readme.read_text()
-    assert text.startswith("intro\n") and text.endswith("rest\n") and "old" not in text
+    assert text.startswith("intro\n") and text.endswith("rest\n") and "THE-OLD-BLOCK" not in text
     assert "fig4_two_level.png" in text and "two-level (Fig. 4)" in text
     assert "the paper's design" in text and "R = 119.868" in text  # the README names the design it shows
     for name in ("fig4_two_level.png", "fig4_two_level_error.png"):
