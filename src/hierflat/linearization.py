@@ -31,6 +31,7 @@ from .errors import CodegenMismatchError, ModelError, NotLinearizableError, Sing
 from .systems import ControlAffineSystem, LinearSystem
 
 __all__ = [
+    "InputTransform",
     "Linearization",
     "LinearizationCheck",
     "feedback_linearize",
@@ -310,6 +311,237 @@ def _search_prolongation(system, analysis, max_total, time_budget: float | None 
     return _SearchResult(None, tried, time.perf_counter() - start)
 
 
+# --------------------------------------------------------------------------- input transformations
+@dataclass(frozen=True)
+class InputTransform:
+    """A regular static feedback ``w = α(x) + β(x) w̃`` applied before prolongation.
+
+    The dynamic extension algorithm (Descusse and Moog 1985; Isidori, *Nonlinear Control Systems*, §5.4)
+    prolongs not the raw inputs but combinations of them: the car pulling a trailer must prolong the
+    trailer's speed ``v cos(θ0 − θ1)``, not the car's ``v``; the PVTOL with ε ≠ 0 the vertical acceleration
+    of its flat output.  :func:`feedback_linearize` finds such a transformation when prolonging raw inputs
+    fails, and the linearization is then one of the transformed system :meth:`apply` gives.
+
+    Attributes
+    ----------
+    inputs : tuple of sympy.Symbol
+        The model's inputs w.
+    new_inputs : tuple of sympy.Symbol
+        The new inputs w̃.
+    alpha : sympy.ImmutableMatrix
+        α(x), shape (m, 1).
+    beta : sympy.ImmutableMatrix
+        β(x), shape (m, m), invertible away from :attr:`singular_set`.
+    singular_set : tuple of sympy.Expr
+        Factors whose zeros make the transformation undefined (denominators of α, β) or β singular.
+    kind : str
+        How it was found: ``"scaling"`` (each input times the common factor of its column of the
+        decoupling matrix) or ``"partial linearization of <outputs>"``.
+    """
+
+    inputs: tuple[sp.Symbol, ...]
+    new_inputs: tuple[sp.Symbol, ...]
+    alpha: sp.ImmutableMatrix
+    beta: sp.ImmutableMatrix
+    singular_set: tuple[sp.Expr, ...]
+    kind: str
+    params: Mapping = field(default_factory=lambda: MappingProxyType({}))
+
+    def equations(self) -> tuple[tuple[sp.Symbol, sp.Expr], ...]:
+        """``(w_j, α_j(x) + Σ_k β_jk(x) w̃_k)`` for each model input."""
+        rhs = self.alpha + self.beta * sp.Matrix(self.new_inputs)
+        return tuple((w, sp.simplify(rhs[j])) for j, w in enumerate(self.inputs))
+
+    def describe(self) -> str:
+        """The transformation as text, one clause per model input it changes."""
+        eqs = [f"{w} = {e}" for w, e in self.equations() if e != w]
+        return "; ".join(eqs) + f" ({self.kind})"
+
+    def apply(self, system: ControlAffineSystem) -> ControlAffineSystem:
+        """``system`` with the new inputs: ``ẋ = f + gα + gβ w̃`` (same states, outputs and parameters).
+
+        ``system`` is the design model, or a plant with the same state and input names (the full model of a
+        design made on a simplified one): α and β are the controller's, so they keep the design's parameter
+        values, and their states are matched to ``system``'s by name.
+
+        Raises
+        ------
+        ModelError
+            If ``system``'s inputs are not this transformation's, or a state it uses is missing.
+        """
+        if tuple(system.input_names) != tuple(str(w) for w in self.inputs):
+            raise ModelError(
+                f"this input transformation maps the inputs {[str(w) for w in self.inputs]}; {system.name} has "
+                f"{list(system.input_names)}"
+            )
+        by_name = {str(x): x for x in system.states}
+        own = {str(k): (k, float(v)) for k, v in system.params.items()}
+        reps: dict = {}
+        for sym, value in self.params.items():  # the design's values, unless the plant has the same ones
+            mine = own.get(str(sym))
+            if mine is not None and mine[1] == float(value):
+                reps[sym] = mine[0]
+            else:
+                reps[sym] = sp.Float(float(value))
+        for sym in (self.alpha.free_symbols | self.beta.free_symbols) - set(self.params) - set(self.new_inputs):
+            if str(sym) not in by_name:
+                raise ModelError(
+                    f"the input transformation uses {sym}, which is not a state of {system.name} (states "
+                    f"{list(system.state_names)}); simulate a plant with the design model's state names"
+                )
+            reps[sym] = by_name[str(sym)]
+        alpha, beta = self.alpha.xreplace(reps), self.beta.xreplace(reps)
+        g = sp.Matrix(system.g)
+        f = sp.Matrix(system.f) + g * alpha
+        return ControlAffineSystem(
+            states=system.states,
+            inputs=self.new_inputs,
+            f=[sp.simplify(e) for e in f],
+            g=(g * beta).applyfunc(sp.simplify),
+            outputs=system.outputs,
+            params=dict(system.params),
+            name=f"{system.name} (inputs {', '.join(map(str, self.new_inputs))})",
+            output_names=system.output_names,
+        )
+
+
+def _denominator_factors(exprs, params) -> list[sp.Expr]:
+    out: list[sp.Expr] = []
+    for e in exprs:
+        den = sp.denom(sp.together(e))
+        if den.free_symbols - set(params):
+            _, facs = _singular_factors(den, params)
+            out += [f for f in facs if all(sp.simplify(f - o) != 0 for o in out)]
+    return out
+
+
+def _fresh_input(system: ControlAffineSystem, base: str, taken: set) -> sp.Symbol:
+    name = base
+    while name in taken:
+        name += "_"
+    taken.add(name)
+    return sp.Symbol(name, real=True)
+
+
+def _scaling_transform(system: ControlAffineSystem, an: _Analysis) -> InputTransform | None:
+    """Each input times the common factor of its column of the decoupling matrix (``v_t = cos(θ0 − θ1)·v``)."""
+    D = an.decoupling
+    taken = {str(s) for s in (*system.states, *system.inputs, *system.params)}
+    new, scale = [], []
+    for j, w in enumerate(system.inputs):
+        col = [D[i, j] for i in range(D.shape[0]) if D[i, j] != 0]
+        c = sp.Integer(1)
+        if col:
+            c = col[0]
+            for e in col[1:]:
+                c = sp.gcd(c, e)
+            c = sp.factor_terms(c)
+            if not (c.free_symbols - set(system.params)):
+                c = sp.Integer(1)  # a constant factor changes nothing
+        scale.append(c)
+        new.append(_fresh_input(system, f"{w}_t", taken) if c != 1 else w)
+    if all(c == 1 for c in scale):
+        return None
+    beta = sp.ImmutableMatrix(sp.diag(*[1 / c for c in scale]))
+    alpha = sp.ImmutableMatrix.zeros(system.m, 1)
+    sing = _denominator_factors(list(beta), system.params)
+    return InputTransform(tuple(system.inputs), tuple(new), alpha, beta, tuple(sing), "scaling",
+                          MappingProxyType(dict(system.params)))  # fmt: skip
+
+
+def _reference_point(system: ControlAffineSystem) -> dict:
+    """Where pivots are judged: the origin of the states (with the model's parameters)."""
+    return {**{s: 0.0 for s in system.states}, **dict(system.params)}
+
+
+def _pivot_transforms(system: ControlAffineSystem, an: _Analysis):
+    """Partial linearizations: for ρ independent rows R and ρ columns C of the decoupling matrix D, new inputs
+    ``ν_R = y_R^(r_R) = L_f^r h_R + D_R w``, solved for ``w_C``; ordered by |det D_RC| at the origin (largest
+    first), so that the transformation is defined where the system is usually flown."""
+    D = an.decoupling
+    rho = an.rank
+    m = system.m
+    at0 = _reference_point(system)
+    cands = []
+    for rows in itertools.combinations(range(D.shape[0]), rho):
+        for cols in itertools.combinations(range(m), rho):
+            sub = D.extract(list(rows), list(cols))
+            det = sp.simplify(sub.det())
+            if det == 0:
+                continue
+            try:
+                score = abs(complex(det.subs(at0)))
+            except (TypeError, ValueError):
+                score = 0.0
+            if not math.isfinite(score):
+                score = 0.0
+            cands.append((-score, rows, cols, sub))
+    cands.sort(key=lambda c: c[0])
+    taken = {str(s) for s in (*system.states, *system.inputs, *system.params)}
+    for _, rows, cols, sub in cands:
+        nu = [_fresh_input(system, f"nu_{system.output_names[i]}", set(taken)) for i in rows]
+        other = [j for j in range(m) if j not in cols]
+        w = sp.Matrix(system.inputs)
+        # ν = lfr_R + D_RC w_C + D_RC̄ w_C̄   ⇒   w_C = D_RC⁻¹ (ν − lfr_R − D_RC̄ w_C̄)
+        lfr = sp.Matrix([an.lfr[i] for i in rows])
+        rest = D.extract(list(rows), other) * sp.Matrix([w[j] for j in other]) if other else sp.zeros(rho, 1)
+        inv = sub.inv()
+        sol = inv * (sp.Matrix(nu) - lfr - rest)
+        new_inputs = list(system.inputs)
+        for k, j in enumerate(cols):
+            new_inputs[j] = nu[k]
+        alpha = sp.zeros(m, 1)
+        beta = sp.zeros(m, m)
+        for j in range(m):
+            expr = sol[list(cols).index(j)] if j in cols else w[j]
+            expr = sp.expand(expr)
+            for k, v in enumerate(new_inputs):
+                beta[j, k] = sp.simplify(sp.diff(expr, v))
+            alpha[j] = sp.simplify(expr - sum(beta[j, k] * v for k, v in enumerate(new_inputs)))
+        sing = _denominator_factors([*alpha, *beta], system.params)
+        kind = "partial linearization of " + ", ".join(system.output_names[i] for i in rows)
+        params = MappingProxyType(dict(system.params))
+        yield InputTransform(tuple(system.inputs), tuple(new_inputs), sp.ImmutableMatrix(alpha),
+                             sp.ImmutableMatrix(beta), tuple(sing), kind, params)  # fmt: skip
+
+
+def _candidate_transforms(system: ControlAffineSystem, an: _Analysis):
+    sc = _scaling_transform(system, an)
+    if sc is not None:
+        yield sc
+    yield from _pivot_transforms(system, an)
+
+
+@dataclass(frozen=True)
+class _TransformResult:
+    transform: InputTransform | None
+    spec: dict | None
+    tried: tuple[str, ...]
+
+
+def _search_with_transforms(system, an, max_total, time_budget: float = 60.0) -> _TransformResult:
+    """The dynamic extension algorithm's first step: a regular static feedback, then prolonged inputs."""
+    start = time.perf_counter()
+    tried = []
+    for tr in _candidate_transforms(system, an):
+        if time.perf_counter() - start > time_budget:
+            break
+        tried.append(tr.kind)
+        sys_t = tr.apply(system)
+        try:
+            an_t = _analyze(sys_t, _ZeroTester(sys_t))
+        except NotLinearizableError:
+            continue
+        if an_t.rank == sys_t.m and sum(an_t.relative_degrees) == sys_t.n:
+            return _TransformResult(tr, {}, tuple(tried))
+        res = _search_prolongation(
+            sys_t, an_t, max_total, time_budget=max(1.0, time_budget - (time.perf_counter() - start))
+        )
+        if res.spec is not None:
+            return _TransformResult(tr, res.spec, tuple(tried))
+    return _TransformResult(None, None, tuple(tried))
+
+
 # --------------------------------------------------------------------------- result
 def _xi_names(output_names: Sequence[str], rs: Sequence[int]) -> tuple[str, ...]:
     names = []
@@ -327,16 +559,26 @@ def _describe_singular_set(factors: Sequence[sp.Expr]) -> str:
 
 def _singular_factors(det: sp.Expr, params: Mapping) -> tuple[sp.Expr, tuple[sp.Expr, ...]]:
     """Simplified determinant and its state-dependent factors (the singular set)."""
+    # the zeros of the determinant are those of its numerator (a denominator's zeros make it undefined)
+    num, den = sp.fraction(sp.together(det))
     try:
-        coeff, facs = sp.factor_list(det)
+        coeff, facs = sp.factor_list(num)
+        if den != 1:
+            _, dfacs = sp.factor_list(den)
+            facs = list(facs) + [(f, -k) for f, k in dfacs]
     except (sp.PolynomialError, sp.CoercionFailed, NotImplementedError):
-        coeff, facs = sp.Integer(1), [(det, 1)]
+        coeff, facs = sp.Integer(1), [(num, 1)] + ([(den, -1)] if den != 1 else [])
     simple = coeff
     keep = []
     for fac, mult in facs:
         fs = sp.trigsimp(fac)
         simple *= fs**mult
-        if fs.free_symbols - set(params):
+        # a factor in the denominator (negative power) has no zeros of the determinant: where it vanishes the
+        # matrix itself is undefined, not singular (1/(I1 I2 + …) for an arm is nowhere zero)
+        never_zero = False
+        for form in (fs, sp.simplify(fs.rewrite(sp.cos))):  # (tan² + 1 is 1/cos²: never zero)
+            never_zero |= bool(form.is_positive or form.is_negative or (form.is_Pow and form.exp.is_negative))
+        if mult > 0 and not never_zero and fs.free_symbols - set(params):
             keep.append(fs)
     return simple, tuple(keep)
 
@@ -416,7 +658,8 @@ class Linearization:
     Attributes
     ----------
     system : ControlAffineSystem
-        The model as given.
+        The model linearized: the model as given, or, when the dynamic extension needed an input
+        transformation, the model with its inputs transformed (see ``input_transform``).
     extended_system : ControlAffineSystem
         The prolonged model (equal to ``system`` when nothing is prolonged).
         All state-dependent quantities below are functions of its states.
@@ -443,6 +686,12 @@ class Linearization:
         Names of the components of ξ (``x``, ``x'``, ``x''``, ...).
     singular_tol : float
         Threshold on |det b⁻¹| / Π‖rows‖ below which a state counts as singular.
+    input_transform : InputTransform or None
+        The regular static feedback ``w = α(x) + β(x) w̃`` applied before the prolongation (None: the
+        inputs are prolonged as they are).  A plant with the model's original inputs is transformed the
+        same way when it is simulated (:func:`hierflat.simulate` does it).
+    original_system : ControlAffineSystem or None
+        The model as given, when ``input_transform`` is set.
     """
 
     system: ControlAffineSystem
@@ -462,6 +711,8 @@ class Linearization:
     _T: CompiledFunction = field(repr=False)
     _input_kernel: CompiledFunction = field(repr=False)
     _input_exprs: tuple = field(repr=False, default=())
+    input_transform: InputTransform | None = None
+    original_system: ControlAffineSystem | None = None
     # generated closed-loop kernels per (plant, layout), filled by hierflat.engine;
     # a memo of deterministic code generation, it never changes results
     _engine_memo: dict = field(repr=False, default_factory=dict, compare=False)
@@ -667,16 +918,22 @@ class Linearization:
 
     def __repr__(self) -> str:
         pro = dict(self.prolongation) or "none (static)"
+        tr = "" if self.input_transform is None else f", input transformation: {self.input_transform.describe()}"
         return (
             f"Linearization({self.system.name!r}, relative_degrees={self.relative_degrees}, "
-            f"prolongation={pro}, singular set: {self.singular_condition})"
+            f"prolongation={pro}{tr}, singular set: {self.singular_condition})"
         )
 
 
-def _build(system, ext, spec_names, an: _Analysis, singular_tol: float) -> Linearization:
+def _build(system, ext, spec_names, an: _Analysis, singular_tol: float, transform: InputTransform | None = None,
+           original: ControlAffineSystem | None = None) -> Linearization:  # fmt: skip
     D = an.decoupling
     det_raw = D.det(method="berkowitz")
     det, factors = _singular_factors(det_raw, ext.params)
+    if transform is not None:  # where the transformation itself is undefined
+        factors = tuple(factors) + tuple(
+            f for f in transform.singular_set if all(sp.simplify(f - g) != 0 for g in factors)
+        )
     adj = D.adjugate()
     lfr = sp.ImmutableMatrix(an.lfr)
     T_expr = sp.ImmutableMatrix([e for chain in an.chains for e in chain])
@@ -704,6 +961,21 @@ def _build(system, ext, spec_names, an: _Analysis, singular_tol: float) -> Linea
         _T=T_fn,
         _input_kernel=kern,
         _input_exprs=input_exprs,
+        input_transform=transform,
+        original_system=original,
+    )
+
+
+def _single_input_error(system, an: _Analysis) -> NotLinearizableError:
+    """A single-input system is flat only if it is static feedback linearizable: prolonging its one input
+    cannot help, and the output's relative degree must equal the state dimension."""
+    return NotLinearizableError(
+        f"{system.name} has one input, and with output {system.output_names[0]} its relative degree is "
+        f"{an.relative_degrees[0]} < {system.n} states.  A single-input system is flat only if it is static "
+        f"feedback linearizable (an output of relative degree n exists, which needs the distributions "
+        f"span{{g, ad_f g, …, ad_f^(k) g}} to be involutive for k < n − 1); prolonging its input never helps. "
+        f"Choose an output of relative degree {system.n} if there is one; if there is none, the system is not "
+        f"flat and no output works (e.g. the cart-pole)."
     )
 
 
@@ -777,6 +1049,8 @@ def feedback_linearize(
     names = ", ".join(system.output_names)
 
     def zero_dynamics_error(sys_, an):
+        if sys_.m == 1:
+            return _single_input_error(sys_, an)
         return NotLinearizableError(
             f"{sys_.name}: with outputs ({names}) the relative degrees {an.relative_degrees} sum to "
             f"{sum(an.relative_degrees)} < {sys_.n} states while the decoupling matrix is invertible: "
@@ -794,12 +1068,21 @@ def feedback_linearize(
             raise zero_dynamics_error(system, an0)
         res = _search_prolongation(system, an0, max_prolongation)
         if res.spec is None:
+            tres = _search_with_transforms(system, an0, max_prolongation)
+            if tres.transform is not None:
+                sys_t = tres.transform.apply(system)
+                ext = prolong_system(sys_t, tres.spec)
+                an = _analyze(ext, _ZeroTester(ext))
+                return _build(sys_t, ext, dict(tres.spec), an, singular_tol, tres.transform, system)
             raise NotLinearizableError(
                 f"{system.name}: the decoupling matrix of outputs ({names}) has generic rank "
                 f"{an0.rank} < {system.m} ({_rank_deficiency_detail(system, an0)}), and none of the "
-                f"{res.tried} prolongations with at most {max_prolongation} integrators made it "
-                f"invertible with sum of relative degrees = state dimension.  Try other outputs, or a "
-                f"larger max_prolongation."
+                f"{res.tried} prolongations of its inputs with at most {max_prolongation} integrators made it "
+                f"invertible with sum of relative degrees = state dimension, nor any after the input "
+                f"transformations tried ({'; '.join(tres.tried) or 'none applies'}).  These outputs may not be "
+                f"flat: a flat output's derivatives must determine the state and the inputs (for a car pulling "
+                f"trailers, the last trailer's position; for a PVTOL with ε ≠ 0, (x − ε sin θ, y + ε cos θ)).  "
+                f"Try other outputs, or a larger max_prolongation."
             )
         prolong = res.spec
 

@@ -25,7 +25,7 @@ from .engine import DEFAULT_INTEGRATOR, SUPPORTED, check_integrator, split_at_pl
 from .errors import SingularityError
 from .noise import noise_schedule
 from .sim.compiled_backend import prepared, row_bytes, simulate_compiled, try_compiled
-from .sim.plant_loop import PlantLoop
+from .sim.plant_loop import PlantLoop, design_plant
 from .sim.protocol import check_controller
 from .sim.result import Result
 from .sim.run_inputs import (
@@ -188,6 +188,8 @@ def simulate(
             )
     chosen, integrator = integrator, DEFAULT_INTEGRATOR if integrator is None else integrator.lower()
     hierarchy = isinstance(controller, Hierarchy)
+    if hierarchy:  # a design found with an input transformation drives the plant through it
+        plant = design_plant(plant, controller.linearization)
     if chosen is not None and not hierarchy:
         raise ValueError(
             f"integrator={integrator!r} chooses the compiled engine's pair, which runs the two hierarchies; a "

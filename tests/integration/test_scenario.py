@@ -126,7 +126,14 @@ def test_solver_defaults_are_those_of_simulate(paper):
 
 
 def test_model_registry_names_resolve(paper):
-    assert set(MODELS) == {"quadrotor.full", "quadrotor.simplified", "unicycle", "pvtol", "flexible_joint"}
+    assert set(MODELS) == {
+        "quadrotor.full",
+        "quadrotor.simplified",
+        "unicycle",
+        "pvtol",
+        "flexible_joint",
+        "car_trailer",
+    }
     for name in MODELS:
         data = paper["two_level"].to_dict()
         data.update(model=name, design_model=None, model_params=None)

@@ -1,7 +1,16 @@
 """Ready-made models: the paper's quadrotor and systems from the literature, and the model registry."""
 
 from . import catalog, quadrotor
-from .catalog import SHIPPED_MODELS, flexible_joint, get_model, pvtol, register_model, registered_models, unicycle
+from .catalog import (
+    SHIPPED_MODELS,
+    car_trailer,
+    flexible_joint,
+    get_model,
+    pvtol,
+    register_model,
+    registered_models,
+    unicycle,
+)
 
 __all__ = [
     "quadrotor",
@@ -9,6 +18,7 @@ __all__ = [
     "flexible_joint",
     "unicycle",
     "pvtol",
+    "car_trailer",
     "SHIPPED_MODELS",
     "register_model",
     "registered_models",

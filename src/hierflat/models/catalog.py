@@ -8,7 +8,10 @@
 * :func:`pvtol` — the planar vertical take-off and landing aircraft of Hauser,
   Sastry and Meyer (1992).  With ε = 0 it is the planar quadrotor and needs the
   thrust prolonged twice; with ε ≠ 0 the outputs (x, y) leave unstable zero
-  dynamics and the model is *not* linearizable with them.
+  dynamics and the model is *not* linearizable with them, but its flat outputs
+  (``outputs="flat"``) are, after an input transformation.
+* :func:`car_trailer` — a car pulling one trailer (Rouchon et al. 1993); the
+  trailer's position is flat, after the trailer's speed replaces the car's.
 
 It also holds the **model registry**: the names a scenario file may use in
 ``model:`` and ``design_model:``.  These are the shipped models
@@ -36,6 +39,7 @@ __all__ = [
     "flexible_joint",
     "unicycle",
     "pvtol",
+    "car_trailer",
     "SHIPPED_MODELS",
     "ENTRY_POINT_GROUP",
     "register_model",
@@ -51,6 +55,7 @@ SHIPPED_MODELS: Mapping[str, str] = MappingProxyType(
         "unicycle": "hierflat.models.catalog:unicycle",
         "pvtol": "hierflat.models.catalog:pvtol",
         "flexible_joint": "hierflat.models.catalog:flexible_joint",
+        "car_trailer": "hierflat.models.catalog:car_trailer",
     }
 )
 
@@ -244,11 +249,26 @@ def unicycle() -> ControlAffineSystem:
     )
 
 
-def pvtol(epsilon: float = 0.0, gravity: float = 1.0) -> ControlAffineSystem:
-    """Planar VTOL aircraft (Hauser, Sastry & Meyer 1992), outputs (x, y).
+def pvtol(epsilon: float = 0.0, gravity: float = 1.0, outputs: str = "xy") -> ControlAffineSystem:
+    """Planar VTOL aircraft (Hauser, Sastry & Meyer 1992).
 
     ``ẍ = −u1 sin θ + ε u2 cos θ``, ``ÿ = u1 cos θ + ε u2 sin θ − g``, ``θ̈ = u2``.
+
+    Parameters
+    ----------
+    epsilon : float
+        Coupling of the rolling moment into the lateral force.
+    gravity : float
+        g (the model is normalised: hover takes u1 = g).
+    outputs : {"xy", "flat"}
+        ``"xy"``: the position (x, y), flat only for ε = 0 (with ε ≠ 0 it leaves unstable zero dynamics);
+        ``"flat"``: the flat outputs (x − ε sin θ, y + ε cos θ) (Martin, Devasia & Paden 1996), the centre
+        of oscillation, named ``x_c, y_c``, which :func:`~hierflat.linearization.feedback_linearize`
+        linearizes with ``prolong="auto"`` for every ε (an input transformation, then the new thrust input
+        prolonged twice).
     """
+    if outputs not in ("xy", "flat"):
+        raise ValueError(f"outputs must be 'xy' (the position) or 'flat' (x − ε sin θ, y + ε cos θ), got {outputs!r}")
     x, y, th, xd, yd, thd = sp.symbols("x y theta x_dot y_dot theta_dot", real=True)
     u1, u2 = sp.symbols("u1 u2", real=True)
     eps, g = sp.symbols("epsilon g", real=True)
@@ -261,12 +281,42 @@ def pvtol(epsilon: float = 0.0, gravity: float = 1.0) -> ControlAffineSystem:
         [sp.cos(th), eps * sp.sin(th)],
         [0, 1],
     ]
+    flat = outputs == "flat"
     return ControlAffineSystem(
         states=[x, y, th, xd, yd, thd],
         inputs=[u1, u2],
         f=f,
         g=G,
-        outputs=[x, y],
+        outputs=[x - eps * sp.sin(th), y + eps * sp.cos(th)] if flat else [x, y],
         params={eps: epsilon, g: gravity},
-        name=f"PVTOL (epsilon={epsilon:g})",
+        name=f"PVTOL (epsilon={epsilon:g}{', flat outputs' if flat else ''})",
+        output_names=("x_c", "y_c") if flat else None,
+    )
+
+
+def car_trailer(trailer_length: float = 1.0) -> ControlAffineSystem:
+    """A car pulling one trailer, hitched at the car's rear axle (Rouchon, Fliess, Lévine & Martin 1993).
+
+    States: the trailer's axle midpoint ``(x1, y1)``, the car's heading θ0 and the trailer's θ1; inputs the
+    car's speed ``v`` and turn rate ``ω``::
+
+        ẋ1 = v cos(θ0 − θ1) cos θ1,   ẏ1 = v cos(θ0 − θ1) sin θ1,   θ̇0 = ω,   θ̇1 = (v / d1) sin(θ0 − θ1).
+
+    The trailer's position ``(x1, y1)`` is a flat output.  Prolonging the car's speed does not linearize it;
+    the trailer's speed ``v cos(θ0 − θ1)`` does (an input transformation that
+    :func:`~hierflat.linearization.feedback_linearize` finds with ``prolong="auto"``), singular where the
+    trailer stands still or the hitch angle is ±90°.
+    """
+    x1, y1, t0, t1 = sp.symbols("x1 y1 theta0 theta1", real=True)
+    v, om = sp.symbols("v omega", real=True)
+    d1 = sp.Symbol("d1", positive=True)
+    hitch = sp.cos(t0 - t1)
+    return ControlAffineSystem(
+        states=[x1, y1, t0, t1],
+        inputs=[v, om],
+        f=[0, 0, 0, 0],
+        g=[[hitch * sp.cos(t1), 0], [hitch * sp.sin(t1), 0], [0, 1], [sp.sin(t0 - t1) / d1, 0]],
+        outputs=[x1, y1],
+        params={d1: trailer_length},
+        name="car with one trailer",
     )

@@ -33,6 +33,7 @@ from .kernels import (
     split_at_plan_end,
     unsupported_reason,
 )
+from .plant_loop import design_plant
 from .run_inputs import check_hierarchy_inputs, output_times, stop_message, stretch, v_sup
 
 __all__ = ["RunSpec", "BatchResult", "simulate_batch"]
@@ -293,6 +294,7 @@ def simulate_batch(
             check_hierarchy_inputs(r.controller, r.x0, t_span)  # (says where a controller of your own runs)
     first = runs[0].controller
     lin = first.linearization
+    plant = design_plant(plant, lin)  # (a design with an input transformation drives the plant through it)
     x0s, t0, tf = [], None, None
     skey = None
     keys: dict[int, tuple] = {}

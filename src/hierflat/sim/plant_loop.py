@@ -10,7 +10,30 @@ from ..errors import ModelError
 from ..linearization import prolong as prolong_system
 from ..systems import ControlAffineSystem
 
-__all__ = ["PlantLoop"]
+__all__ = ["PlantLoop", "design_plant"]
+
+
+def design_plant(plant: ControlAffineSystem, design) -> ControlAffineSystem:
+    """The plant as the design drives it: with the design's input transformation applied.
+
+    A linearization found with an input transformation ``w = α(x) + β(x) w̃`` (see
+    :class:`~hierflat.linearization.InputTransform`) commands the new inputs w̃; a plant written with the
+    model's own inputs w is transformed the same way (memoized on the design).  Any other plant is returned
+    as it is (the usual checks then explain a mismatch).
+    """
+    tr = getattr(design, "input_transform", None)
+    if tr is None or not isinstance(plant, ControlAffineSystem):
+        return plant
+    if tuple(plant.input_names) != tuple(str(w) for w in tr.inputs):
+        return plant
+    memo = getattr(design, "_engine_memo", None)
+    key = ("design_plant", plant.fingerprint)
+    if memo is not None and key in memo:
+        return memo[key]
+    out = tr.apply(plant)
+    if memo is not None:
+        memo[key] = out
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -32,6 +55,7 @@ class PlantLoop:
         """The plant prolonged as ``design`` (a Linearization) was; memoized on the design (immutable)."""
         if not isinstance(plant, ControlAffineSystem):
             raise TypeError(f"plant must be a ControlAffineSystem, got {type(plant).__name__}")
+        plant = design_plant(plant, design)
         memo = getattr(design, "_engine_memo", None)
         key = ("plant_loop", plant.fingerprint)
         if memo is not None and key in memo:

@@ -1,0 +1,107 @@
+"""The dynamic extension algorithm with input transformations: textbook flat systems whose raw inputs cannot be
+prolonged into a linearization (a car pulling a trailer, the PVTOL with ε ≠ 0), linearized from their textbook
+form by ``prolong="auto"`` and tracked by both hierarchies; the single-input rule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from hierflat.abstraction import abstract
+from hierflat.controllers import ThreeLevelController, TwoLevelController
+from hierflat.errors import NotLinearizableError
+from hierflat.linearization import _analyze, _search_prolongation, _ZeroTester, feedback_linearize
+from hierflat.models import car_trailer, flexible_joint, pvtol
+from hierflat.planning import straight_line
+from hierflat.simfunction import simulation_function
+from hierflat.simulation import simulate
+from hierflat.systems import ControlAffineSystem
+
+
+@pytest.fixture(scope="module")
+def trailer():
+    return feedback_linearize(car_trailer(), prolong="auto")
+
+
+@pytest.fixture(scope="module")
+def vtol():
+    return feedback_linearize(pvtol(0.1, outputs="flat"), prolong="auto")
+
+
+def fly_both(lin, plant, x0, z0, zf, gains):
+    """Both hierarchies on ``plant`` along a straight line in 20 s; returns the two results."""
+    sf = simulation_function(lin.linear_system, abstract(lin.linear_system), decay=1.0)
+    plan = straight_line(z0, zf, 0.0, 20.0)
+    return [
+        simulate(plant, ctl, x0, (0.0, 20.0))
+        for ctl in (TwoLevelController(lin, sf, plan), ThreeLevelController(lin, sf, plan, gains))
+    ]
+
+
+def test_prolonging_the_cars_speed_fails_and_the_trailers_speed_works(trailer):
+    sys_ = car_trailer()
+    raw = _search_prolongation(sys_, _analyze(sys_, _ZeroTester(sys_)), 8)
+    assert raw.spec is None  # no prolongation of v, ω alone linearizes it
+    tr = trailer.input_transform
+    assert tr is not None and tr.kind == "scaling"
+    (w, e), (w2, e2) = tr.equations()
+    th0, th1 = sp.symbols("theta0 theta1", real=True)
+    assert str(w) == "v" and sp.simplify(e * sp.cos(th0 - th1) - tr.new_inputs[0]) == 0  # v = v_t / cos(θ0 − θ1)
+    assert str(w2) == "omega" and e2 == w2
+    assert dict(trailer.prolongation) == {"v_t": 2} and trailer.relative_degrees == (3, 3)
+    assert trailer.original_system is not None and trailer.original_system.input_names == ("v", "omega")
+    assert "v = v_t/cos(theta0 - theta1)" in repr(trailer)
+    # exact: ξ̇ = Aξ + Bu under w = a(x) + b(x)u on random states, and the singular set is simplified
+    check = trailer.verify()
+    assert check.ok and check.max_residual < 1e-9
+    assert trailer.singular_condition == "v_t = 0 or cos(theta0 - theta1) = 0"
+
+
+def test_the_trailer_is_tracked_by_both_hierarchies_on_its_textbook_model(trailer):
+    x0 = np.array([0.2, -0.1, 0.3, 0.2, 0.5, 0.0])  # (x1, y1, θ0, θ1) and the compensator states v_t, v_t'
+    two, three = fly_both(trailer, car_trailer(), x0, [0.0, 0.0], [10.0, 5.0], [4.0, 6.0, 4.0])
+    for res in (two, three):
+        assert res.ok and res.method.startswith("compiled") and res.bound_held
+        assert res.input_names == ("v_t", "omega")
+        assert res.final_output_error < 1e-6  # the plan's lag vanishes with the default R for chains
+    assert three.tracking_error[-1] < 1e-6
+    # the inputs reaching the car: v = v_t / cos(θ0 − θ1), recovered from the run
+    th0, th1 = two.state("theta0")[-1], two.state("theta1")[-1]
+    assert np.isfinite(two.w[-1, 0] / np.cos(th0 - th1))
+
+
+def test_pvtol_with_epsilon_and_its_flat_outputs(vtol):
+    tr = vtol.input_transform
+    assert tr is not None and tr.kind.startswith("partial linearization")
+    assert dict(vtol.prolongation) == {tr.new_inputs[0].name: 2} and vtol.relative_degrees == (4, 4)
+    assert vtol.verify().max_residual < 1e-9
+    assert "cos(theta) = 0" in vtol.singular_condition  # where the transformation is undefined
+    x0 = np.array([0.1, -0.1, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0])  # 6 states, then ν and ν' (hover: ν = 0)
+    two, three = fly_both(vtol, pvtol(0.1, outputs="flat"), x0, [0.0, 0.0], [2.0, 1.0], [1.0, 4.0, 6.0, 4.0])
+    for res in (two, three):
+        assert res.ok and res.bound_held and res.final_output_error < 1e-4, res.summary()
+
+
+def test_the_transformation_keeps_the_designs_parameters_on_another_plant(trailer):
+    """A plant with another trailer length is transformed with the design's α, β (the controller's)."""
+    plant = car_trailer(trailer_length=1.3)
+    moved = trailer.input_transform.apply(plant)
+    d1 = next(p for p in plant.params if str(p) == "d1")
+    assert moved.params[d1] == 1.3
+    x = np.array([0.0, 0.0, 0.4, 0.1])
+    # the car's speed column of the transformed plant is the plant's own, divided by the design's cos(θ0 − θ1)
+    f_moved = moved.dynamics(x, np.array([1.0, 0.0]))
+    f_own = plant.dynamics(x, np.array([1.0 / np.cos(0.3), 0.0]))
+    np.testing.assert_allclose(f_moved, f_own, rtol=1e-12)
+
+
+def test_a_single_input_system_is_refused_with_the_single_input_rule():
+    fj = flexible_joint()
+    motor = ControlAffineSystem(states=fj.states, inputs=fj.inputs, f=fj.f, g=fj.g, outputs=[fj.states[2]],
+                                params=fj.params, name="flexible joint, motor angle out")  # fmt: skip
+    with pytest.raises(NotLinearizableError) as exc:
+        feedback_linearize(motor, prolong="auto")
+    msg = str(exc.value)
+    assert "one input" in msg and "flat only if it is static feedback linearizable" in msg
+    assert "relative degree 4" in msg and "prolonging its input never helps" in msg
