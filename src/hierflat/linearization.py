@@ -794,7 +794,7 @@ class Linearization:
             raise SingularityError(
                 f"{self.system.name}: the decoupling matrix is singular at this state{where}: "
                 f"det = {d:.3g}; it vanishes where {self.singular_condition}. Start away from that "
-                f"set (for a prolonged thrust, give the compensator state a nonzero value).",
+                f"set{self._compensator_hint()}.",
                 condition=self.singular_condition,
                 value=d,
             )
@@ -868,10 +868,18 @@ class Linearization:
             x = rng.uniform(-1.0, 1.0, self.n)
             if self.is_singular(x):
                 continue
+            # near the singular set the input map's entries grow like 1/det and the residual measures the
+            # rounding of their cancellation, not the linearization: such points are drawn again
+            if not np.linalg.cond(self.b(x)) < 1e6:
+                continue
             uu = rng.normal(size=self.m)
             xi = self.T(x)
             ref = self.linear_system.A @ xi + self.linear_system.B @ uu
             r = np.abs(fn(x, uu)) / (1.0 + np.abs(ref))
+            if float(np.max(r)) > 1e-10:
+                # a large expression loses digits to cancellation in double precision: the residual at this
+                # point is evaluated again with 30 digits (what the model gives, not what rounding gives)
+                r = np.abs(self._residual_30_digits(res, u, x, uu)) / (1.0 + np.abs(ref))
             worst = max(worst, float(np.max(r)))
             used += 1
         sym: bool | None = None
@@ -895,6 +903,13 @@ class Linearization:
             code_errors=code_errors,
         )
 
+    def _residual_30_digits(self, res, u, x, uu) -> np.ndarray:
+        ext = self.extended_system
+        reps = {k: sp.Float(float(v), 30) for k, v in ext.params.items()}
+        reps.update({s_: sp.Float(float(v), 30) for s_, v in zip(ext.states, x)})
+        reps.update({s_: sp.Float(float(v), 30) for s_, v in zip(u, uu)})
+        return np.array([float(sp.sympify(e).xreplace(reps).evalf(30)) for e in res], dtype=float)
+
     def _check_code(self, seed: int) -> tuple[tuple[CodeCheck, ...], tuple[str, ...]]:
         """Compare the kernels of T and of the input map with their expressions (fresh points from ``seed``)."""
         ext = self.extended_system
@@ -907,6 +922,20 @@ class Linearization:
             except CodegenMismatchError as exc:
                 errors.append(str(exc))
         return tuple(checks), tuple(errors)
+
+    def _compensator_hint(self) -> str:
+        """For a prolonged design: which start values the singular set may involve (the compensator states)."""
+        comp = [str(c) for c in self.compensator_states]
+        if not comp:
+            return ""
+        named = [c for c in comp if c in self.singular_condition]
+        if not named:
+            return ""
+        return (
+            f" (the singular set involves the compensator state{'s' if len(named) > 1 else ''} {', '.join(named)}: "
+            f"the prolonged input's value at the start, which x0 gives after the model's states; a nonzero value "
+            f"moves it off the set)"
+        )
 
     def is_singular(self, x) -> bool | np.ndarray:
         """Whether ``x`` lies on (numerically near) the singular set."""

@@ -8,8 +8,11 @@ import numpy as np
 
 __all__ = ["plot_result", "GREEK"]
 
-#: Display names for the quadrotor's angles, as the paper names them (Fig. 3).
+#: Display names for the quadrotor's angles, as the paper names them (Fig. 3); pass ``labels=GREEK`` for it.
 GREEK = {"phi": "φ (yaw)", "theta": "θ (pitch)", "psi": "ψ (roll)"}
+#: Greek letters for state names that spell one (any model: a car's heading ``theta`` is θ, not a pitch).
+_LETTERS = {"phi": "φ", "theta": "θ", "psi": "ψ", "omega": "ω", "alpha": "α", "beta": "β", "gamma": "γ",
+            "delta": "δ"}  # fmt: skip
 
 
 def plot_result(result, states: Sequence[str] | None = None, *, labels=None, ax=None, title=None):
@@ -25,7 +28,7 @@ def plot_result(result, states: Sequence[str] | None = None, *, labels=None, ax=
     for nm in names:
         if nm not in result.state_names:
             raise KeyError(f"no state {nm!r}; states: {list(result.state_names)}")
-    lab = dict(GREEK)
+    lab = {nm: _LETTERS.get(nm, nm) for nm in result.state_names}
     lab.update(labels or {})
     ncol = 3 if len(names) > 3 else len(names)
     nrow = int(np.ceil(len(names) / ncol))

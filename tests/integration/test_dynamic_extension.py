@@ -12,7 +12,7 @@ from hierflat.abstraction import abstract
 from hierflat.controllers import ThreeLevelController, TwoLevelController
 from hierflat.errors import NotLinearizableError
 from hierflat.linearization import _analyze, _search_prolongation, _ZeroTester, feedback_linearize
-from hierflat.models import car_trailer, flexible_joint, pvtol
+from hierflat.models import car_trailer, car_trailers, flexible_joint, pvtol
 from hierflat.planning import straight_line
 from hierflat.simfunction import simulation_function
 from hierflat.simulation import simulate
@@ -105,3 +105,12 @@ def test_a_single_input_system_is_refused_with_the_single_input_rule():
     msg = str(exc.value)
     assert "one input" in msg and "flat only if it is static feedback linearizable" in msg
     assert "relative degree 4" in msg and "prolonging its input never helps" in msg
+
+
+def test_two_trailers_scale_to_the_last_trailers_speed_and_prolong_it_three_times():
+    lin = feedback_linearize(car_trailers((1.0, 0.8)), prolong="auto")
+    tr = lin.input_transform
+    assert tr is not None and tr.kind == "scaling"
+    assert dict(lin.prolongation) == {tr.new_inputs[0].name: 3} and lin.relative_degrees == (4, 4)
+    assert lin.verify().ok
+    assert lin.singular_condition.count("cos(theta") == 2  # the two hitch angles at ±90°

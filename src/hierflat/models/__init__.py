@@ -4,6 +4,7 @@ from . import catalog, quadrotor
 from .catalog import (
     SHIPPED_MODELS,
     car_trailer,
+    car_trailers,
     flexible_joint,
     get_model,
     pvtol,
@@ -19,6 +20,7 @@ __all__ = [
     "unicycle",
     "pvtol",
     "car_trailer",
+    "car_trailers",
     "SHIPPED_MODELS",
     "register_model",
     "registered_models",

@@ -40,6 +40,7 @@ __all__ = [
     "unicycle",
     "pvtol",
     "car_trailer",
+    "car_trailers",
     "SHIPPED_MODELS",
     "ENTRY_POINT_GROUP",
     "register_model",
@@ -56,6 +57,7 @@ SHIPPED_MODELS: Mapping[str, str] = MappingProxyType(
         "pvtol": "hierflat.models.catalog:pvtol",
         "flexible_joint": "hierflat.models.catalog:flexible_joint",
         "car_trailer": "hierflat.models.catalog:car_trailer",
+        "car_trailers": "hierflat.models.catalog:car_trailers",
     }
 )
 
@@ -319,4 +321,46 @@ def car_trailer(trailer_length: float = 1.0) -> ControlAffineSystem:
         outputs=[x1, y1],
         params={d1: trailer_length},
         name="car with one trailer",
+    )
+
+
+def car_trailers(lengths=(1.0, 1.0)) -> ControlAffineSystem:
+    """A car pulling n trailers, each hitched at the axle of the one before (Rouchon et al. 1993).
+
+    States: the last trailer's axle midpoint ``(x_n, y_n)`` and the headings θ0 (the car), …, θn; inputs the
+    car's speed ``v`` and turn rate ``ω``.  With ``v_0 = v`` and ``v_i = v_{i−1} cos(θ_{i−1} − θ_i)`` (the
+    speed of trailer i)::
+
+        θ̇0 = ω,   θ̇_i = (v_{i−1} / d_i) sin(θ_{i−1} − θ_i),   ẋ_n = v_n cos θ_n,   ẏ_n = v_n sin θ_n.
+
+    The last trailer's position is a flat output; ``prolong="auto"`` linearizes it after scaling the speed to
+    the last trailer's, ``v_n``, and prolonging that n + 1 times.
+
+    Parameters
+    ----------
+    lengths : sequence of float
+        The hitch lengths d_1, …, d_n (m), n ≥ 1.
+    """
+    lengths = [float(d) for d in lengths]
+    if not lengths or not all(d > 0 for d in lengths):
+        raise ValueError(f"lengths must be one or more positive hitch lengths (m), got {lengths!r}")
+    n = len(lengths)
+    xn, yn = sp.symbols(f"x{n} y{n}", real=True)
+    th = sp.symbols(" ".join(f"theta{i}" for i in range(n + 1)), real=True)
+    d = sp.symbols(" ".join(f"d{i}" for i in range(1, n + 1)), positive=True)
+    d = d if isinstance(d, tuple) else (d,)
+    v, om = sp.symbols("v omega", real=True)
+    speed = [sp.Integer(1)]  # v_i / v
+    for i in range(1, n + 1):
+        speed.append(speed[-1] * sp.cos(th[i - 1] - th[i]))
+    g = [[speed[n] * sp.cos(th[n]), 0], [speed[n] * sp.sin(th[n]), 0], [0, 1]]
+    g += [[speed[i - 1] * sp.sin(th[i - 1] - th[i]) / d[i - 1], 0] for i in range(1, n + 1)]
+    return ControlAffineSystem(
+        states=[xn, yn, *th],
+        inputs=[v, om],
+        f=[0] * (n + 3),
+        g=g,
+        outputs=[xn, yn],
+        params=dict(zip(d, lengths)),
+        name=f"car with {n} trailer{'s' if n > 1 else ''}",
     )
