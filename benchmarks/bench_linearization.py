@@ -63,6 +63,30 @@ def main() -> None:
     print(f"  raw input kernel, one state  : {per_call(lambda: raw(x)) * 1e6:7.2f} us")
     print(f"  T(X), per state, batch 1000  : {per_call(lambda: lin.T(X), number=50) / 1000 * 1e6:7.3f} us")
     print(f"  a, b (X), per state, batch   : {per_call(lambda: lin.input_map(X), number=50) / 1000 * 1e6:7.3f} us")
+    gallery()
+
+
+def gallery() -> None:
+    """Every shipped model: prolong="auto" (with an input transformation where one is needed) and the symbolic
+    proof of ξ̇ = Aξ + Bu, timed (goal: under 10 s each)."""
+    from hierflat.linearization import feedback_linearize
+    from hierflat.models import SHIPPED_MODELS, get_model
+
+    print("\nshipped models: linearization (prolong='auto') and verify(symbolic=True), seconds")
+    for name in SHIPPED_MODELS:
+        t0 = time.perf_counter()
+        lin = feedback_linearize(get_model(name)(), prolong="auto")
+        t1 = time.perf_counter()
+        check = lin.verify(symbolic=True)
+        t2 = time.perf_counter()
+        how = dict(lin.prolongation) or "static"
+        if lin.input_transform is not None:
+            how = f"{how} after {lin.input_transform.kind}"
+        proof = (
+            "proved" if check.symbolic else f"not proved symbolically (holds numerically to {check.max_residual:.1e})"
+        )
+
+        print(f"  {name:22s} linearize {t1 - t0:5.2f}  verify {t2 - t1:5.2f}  {proof}; {how}")
 
 
 if __name__ == "__main__":

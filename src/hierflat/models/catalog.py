@@ -41,6 +41,10 @@ __all__ = [
     "pvtol",
     "car_trailer",
     "car_trailers",
+    "bicycle",
+    "maglev",
+    "planar_arm",
+    "hovercraft",
     "SHIPPED_MODELS",
     "ENTRY_POINT_GROUP",
     "register_model",
@@ -58,6 +62,10 @@ SHIPPED_MODELS: Mapping[str, str] = MappingProxyType(
         "flexible_joint": "hierflat.models.catalog:flexible_joint",
         "car_trailer": "hierflat.models.catalog:car_trailer",
         "car_trailers": "hierflat.models.catalog:car_trailers",
+        "bicycle": "hierflat.models.catalog:bicycle",
+        "maglev": "hierflat.models.catalog:maglev",
+        "planar_arm": "hierflat.models.catalog:planar_arm",
+        "hovercraft": "hierflat.models.catalog:hovercraft",
     }
 )
 
@@ -363,4 +371,110 @@ def car_trailers(lengths=(1.0, 1.0)) -> ControlAffineSystem:
         outputs=[xn, yn],
         params=dict(zip(d, lengths)),
         name=f"car with {n} trailer{'s' if n > 1 else ''}",
+    )
+
+
+def bicycle(wheelbase: float = 2.5) -> ControlAffineSystem:
+    """The kinematic bicycle about its rear axle, with the steering angle as a state (Rajamani 2012, §2.2).
+
+    ``ẋ = v cos θ, ẏ = v sin θ, θ̇ = (v / L) tan δ, δ̇ = ω``: inputs the speed ``v`` (m/s) and the steering rate
+    ``ω`` (rad/s); states the rear axle's position (m), the heading θ and the steering angle δ (rad).  The
+    rear axle's position ``(x, y)`` is a flat output; prolonging the speed twice linearizes it, singular
+    where the car stands still (the model itself is undefined at ``cos δ = 0``, the wheel at 90°).
+    """
+    x, y, th, de = sp.symbols("x y theta delta", real=True)
+    v, om = sp.symbols("v omega", real=True)
+    L = sp.Symbol("L", positive=True)
+    return ControlAffineSystem(
+        states=[x, y, th, de],
+        inputs=[v, om],
+        f=[0, 0, 0, 0],
+        g=[[sp.cos(th), 0], [sp.sin(th), 0], [sp.tan(de) / L, 0], [0, 1]],
+        outputs=[x, y],
+        params={L: wheelbase},
+        name="kinematic bicycle",
+    )
+
+
+def maglev(mass: float = 0.05, coil: float = 1e-4, resistance: float = 10.0, inductance: float = 0.5,
+           gravity: float = 9.81) -> ControlAffineSystem:  # fmt: skip
+    """A steel ball levitated under an electromagnet (Khalil, *Nonlinear Systems*, 3rd ed., Exercise 1.18).
+
+    States: the gap ``p`` below the magnet (m, p > 0), the ball's velocity ``p_dot`` (m/s) and the coil current
+    ``i`` (A); input the coil voltage ``u`` (V)::
+
+        ṗ = p_dot,   p̈ = g − (c / m) i² / p²,   i̇ = (u − R i) / L0.
+
+    The gap is a flat output of relative degree 3 (static feedback linearizable), singular where the current
+    vanishes (the magnet then exerts no force to steer with).
+    """
+    p, pd, i = sp.symbols("p p_dot i", real=True)
+    u = sp.Symbol("u", real=True)
+    m, c, R, L0, g = sp.symbols("m c R L0 g", positive=True)
+    return ControlAffineSystem(
+        states=[p, pd, i],
+        inputs=[u],
+        f=[pd, g - c / m * i**2 / p**2, -R * i / L0],
+        g=[[0], [0], [1 / L0]],
+        outputs=[p],
+        params={m: mass, c: coil, R: resistance, L0: inductance, g: gravity},
+        name="magnetic levitation",
+    )
+
+
+def planar_arm(m1: float = 1.0, m2: float = 1.0, l1: float = 1.0, l2: float = 1.0, gravity: float = 9.81
+               ) -> ControlAffineSystem:  # fmt: skip
+    """A two-link planar arm with point masses at the link ends (Spong, Hutchinson & Vidyasagar 2006, §7.4).
+
+    States the joint angles ``q1, q2`` (rad) and rates; inputs the joint torques ``tau1, tau2`` (N·m);
+    outputs the joint angles.  ``M(q) q̈ + C(q, q̇) q̇ + G(q) = τ`` with M invertible everywhere: static feedback
+    linearizable (computed torque), its singular set empty.
+    """
+    q1, q2, q1d, q2d = sp.symbols("q1 q2 q1_dot q2_dot", real=True)
+    t1, t2 = sp.symbols("tau1 tau2", real=True)
+    a1, a2, b1, b2, g = sp.symbols("m1 m2 l1 l2 g", positive=True)
+    c2 = sp.cos(q2)
+    M = sp.Matrix(
+        [
+            [(a1 + a2) * b1**2 + a2 * b2**2 + 2 * a2 * b1 * b2 * c2, a2 * b2**2 + a2 * b1 * b2 * c2],
+            [a2 * b2**2 + a2 * b1 * b2 * c2, a2 * b2**2],
+        ]
+    )
+    h = a2 * b1 * b2 * sp.sin(q2)
+    Cqd = sp.Matrix([-h * (2 * q1d * q2d + q2d**2), h * q1d**2])
+    G = sp.Matrix(
+        [
+            (a1 + a2) * g * b1 * sp.cos(q1) + a2 * g * b2 * sp.cos(q1 + q2),
+            a2 * g * b2 * sp.cos(q1 + q2),
+        ]
+    )
+    Minv = M.inv().applyfunc(sp.simplify)
+    acc = (-Minv * (Cqd + G)).applyfunc(sp.simplify)
+    return ControlAffineSystem(
+        states=[q1, q2, q1d, q2d],
+        inputs=[t1, t2],
+        f=[q1d, q2d, acc[0], acc[1]],
+        g=[[0, 0], [0, 0], [Minv[0, 0], Minv[0, 1]], [Minv[1, 0], Minv[1, 1]]],
+        outputs=[q1, q2],
+        params={a1: m1, a2: m2, b1: l1, b2: l2, g: gravity},
+        name="two-link planar arm",
+    )
+
+
+def hovercraft() -> ControlAffineSystem:
+    """A planar hovercraft with one thruster along its axis and a turning moment (Sira-Ramírez 2002).
+
+    ``ẍ = u1 cos θ, ÿ = u1 sin θ, θ̈ = u2`` (unit mass and inertia): the planar rigid body with a body-fixed
+    force through its centre.  The position ``(x, y)`` is a flat output; prolonging the thrust twice
+    linearizes it, singular where the thrust vanishes.
+    """
+    x, y, th, xd, yd, thd = sp.symbols("x y theta x_dot y_dot theta_dot", real=True)
+    u1, u2 = sp.symbols("u1 u2", real=True)
+    return ControlAffineSystem(
+        states=[x, y, th, xd, yd, thd],
+        inputs=[u1, u2],
+        f=[xd, yd, thd, 0, 0, 0],
+        g=[[0, 0], [0, 0], [0, 0], [sp.cos(th), 0], [sp.sin(th), 0], [0, 1]],
+        outputs=[x, y],
+        name="hovercraft",
     )
