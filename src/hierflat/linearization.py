@@ -260,7 +260,33 @@ def prolong(system: ControlAffineSystem, spec: Mapping) -> ControlAffineSystem:
         params=dict(system.params),
         name=f"{system.name} (prolonged {desc})",
         output_names=system.output_names,
+        units=_carried_units(system, (*system.states, *new_states, *inputs), ks),
     )
+
+
+def _per_second(unit: str) -> str:
+    """The unit of a time derivative: m → m/s → m/s² → m/s³ (other units get a "/s")."""
+    for tail, nxt in (("/s³", "/s⁴"), ("/s²", "/s³"), ("/s", "/s²")):
+        if unit.endswith(tail):
+            return unit[: -len(tail)] + nxt
+    return f"{unit}/s"
+
+
+def _carried_units(system: ControlAffineSystem, names, ks: Mapping) -> dict:
+    """The model's units, with those of the prolonged inputs given to their chain states (w1: m/s², w1_dot:
+    m/s²/s, …) and dropped for the inputs that are replaced."""
+    out = {k: v for k, v in system.units.items() if k not in {str(w) for w in ks}}
+    keep = {str(n) for n in names}
+    for w, k in ks.items():
+        u = system.units.get(str(w))
+        if u is None:
+            continue
+        for d in range(k):
+            nm = _derivative_name(str(w), d)
+            if nm in keep:
+                out[nm] = u
+            u = _per_second(u)
+    return {k: v for k, v in out.items() if k in keep or k in set(system.output_names)}
 
 
 prolong_system = prolong  # alias: feedback_linearize's argument shadows the name
@@ -402,6 +428,7 @@ class InputTransform:
             params=dict(system.params),
             name=f"{system.name} (inputs {', '.join(map(str, self.new_inputs))})",
             output_names=system.output_names,
+            units={k: v for k, v in system.units.items() if k not in {str(w) for w in self.inputs}},
         )
 
 

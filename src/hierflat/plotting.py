@@ -47,16 +47,23 @@ def plot_result(result, states: Sequence[str] | None = None, *, labels=None, ax=
             a.plot(result.t, result.eta[:, j], "--", lw=1.2, color="k", label=label)
             if result.y_d is not None:
                 a.plot(result.t, result.y_d[:, j], ":", lw=1.2, color="tab:red", label="reference y_d")
-        a.set_ylabel(lab.get(nm, nm))
+        unit = _unit_of(result, nm)
+        a.set_ylabel(lab.get(nm, nm) + (f" ({unit})" if unit else ""))
         a.grid(alpha=0.3)
         a.legend(fontsize=7, loc="best")
     for a in axes[len(names) :]:
         a.set_visible(False)
     for a in axes[max(0, len(names) - ncol) : len(names)]:
-        a.set_xlabel("t [s]")
+        a.set_xlabel("t (s)")
     if title is None:
         title = f"{result.architecture}: {result.status.value}"
         title += f", bound (7) = {result.bound:.3g}" if np.isfinite(result.bound) else " (no bound: not a hierarchy)"
     fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+def _unit_of(result, name: str) -> str | None:
+    """The model's unit of a state, when the result carries its model's units."""
+    units = getattr(result, "units", None) or {}
+    return units.get(name)

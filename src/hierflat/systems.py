@@ -207,6 +207,9 @@ class ControlAffineSystem:
         A name for messages and reports.
     output_names : sequence of str, optional
         Defaults to the output expression when it is a symbol, else ``y{i}``.
+    units : mapping of name to str, optional
+        Units of states, inputs and outputs by name (``{"x": "m", "theta": "rad", "v": "m/s"}``), for plots
+        and messages; they do not change what the model computes (nor its fingerprint).
 
     Examples
     --------
@@ -226,6 +229,7 @@ class ControlAffineSystem:
     params: Mapping[sp.Symbol, float] = field(default_factory=dict)
     name: str = "system"
     output_names: tuple[str, ...] | None = None
+    units: Mapping[str, str] | None = None
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -304,6 +308,18 @@ class ControlAffineSystem:
         set_(self, "params", FrozenMap(params))
         set_(self, "output_names", onames)
         set_(self, "name", _check_name(self.name, "name", in_code=True))
+        known = {str(x) for x in (*states, *inputs)} | set(onames)
+        units = {}
+        for k, v in dict(self.units or {}).items():
+            if str(k) not in known:
+                raise ModelError(
+                    f"units names {k!r}, which is not a state, input or output of {self.name}; the names are "
+                    f"{sorted(known)}"
+                )
+            if not isinstance(v, str) or not v.strip():
+                raise ModelError(f"units[{k!r}] = {v!r}: a unit is a non-empty text such as 'm', 'rad' or 'm/s'")
+            units[str(k)] = v.strip()
+        set_(self, "units", FrozenMap(units))
 
     # ----------------------------------------------------------------- construction
     @classmethod
@@ -403,6 +419,10 @@ class ControlAffineSystem:
     def rhs(self) -> sp.ImmutableMatrix:
         """The symbolic right-hand side ``f(x) + g(x) w``."""
         return sp.ImmutableMatrix(self.f + self.g * sp.Matrix(self.inputs))
+
+    def unit(self, name: str) -> str | None:
+        """The unit of a state, input or output by name, or None when the model does not give one."""
+        return self.units.get(str(name))
 
     @cached_property
     def fingerprint(self) -> str:

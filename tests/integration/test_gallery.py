@@ -35,3 +35,23 @@ def test_every_gallery_scenario_runs_both_hierarchies_to_its_plan(file):
         assert res.final_output_error < 1e-6, (file, name, res.final_output_error)
         if res.tracking_error is not None:
             assert res.tracking_error[-1] < 1e-6, (file, name)
+
+
+def test_units_of_a_model_reach_its_prolongation_results_and_plots():
+    from hierflat.errors import ModelError
+    from hierflat.models import bicycle
+
+    lin = feedback_linearize(bicycle(), prolong="auto")
+    ext = lin.extended_system
+    assert ext.unit("x") == "m" and ext.unit("v") == "m/s" and ext.unit("v_dot") == "m/s²"
+    assert ext.unit("v_ddot") is None  # the new input: no unit given
+    res = load_scenarios("bicycle")["two_level"].with_changes(solver={"method": "RK45"}).build().run()
+    assert res.units["theta"] == "rad" and res.units["v"] == "m/s"
+    fig = res.plot()
+    assert [a.get_ylabel() for a in fig.axes[:3]] == ["x (m)", "y (m)", "θ (rad)"]
+    assert fig.axes[-1].get_xlabel() == "t (s)"
+    with pytest.raises(ModelError, match="units names 'speed'"):
+        ControlAffineSystem = type(bicycle())
+        b = bicycle()
+        ControlAffineSystem(states=b.states, inputs=b.inputs, f=b.f, g=b.g, outputs=b.outputs, params=b.params,
+                            units={"speed": "m/s"})  # fmt: skip

@@ -133,6 +133,11 @@ def test_model_registry_names_resolve(paper):
         "pvtol",
         "flexible_joint",
         "car_trailer",
+        "car_trailers",
+        "bicycle",
+        "maglev",
+        "planar_arm",
+        "hovercraft",
     }
     for name in MODELS:
         data = paper["two_level"].to_dict()

@@ -256,6 +256,7 @@ def unicycle() -> ControlAffineSystem:
         g=[[sp.cos(th), 0], [sp.sin(th), 0], [0, 1]],
         outputs=[x, y],
         name="unicycle",
+        units={"x": "m", "y": "m", "theta": "rad", "v": "m/s", "omega": "rad/s"},
     )
 
 
@@ -329,6 +330,7 @@ def car_trailer(trailer_length: float = 1.0) -> ControlAffineSystem:
         outputs=[x1, y1],
         params={d1: trailer_length},
         name="car with one trailer",
+        units={"x1": "m", "y1": "m", "theta0": "rad", "theta1": "rad", "v": "m/s", "omega": "rad/s"},
     )
 
 
@@ -371,6 +373,7 @@ def car_trailers(lengths=(1.0, 1.0)) -> ControlAffineSystem:
         outputs=[xn, yn],
         params=dict(zip(d, lengths)),
         name=f"car with {n} trailer{'s' if n > 1 else ''}",
+        units={f"x{n}": "m", f"y{n}": "m", **{f"theta{i}": "rad" for i in range(n + 1)}, "v": "m/s", "omega": "rad/s"},
     )
 
 
@@ -393,6 +396,7 @@ def bicycle(wheelbase: float = 2.5) -> ControlAffineSystem:
         outputs=[x, y],
         params={L: wheelbase},
         name="kinematic bicycle",
+        units={"x": "m", "y": "m", "theta": "rad", "delta": "rad", "v": "m/s", "omega": "rad/s"},
     )
 
 
@@ -419,6 +423,7 @@ def maglev(mass: float = 0.05, coil: float = 1e-4, resistance: float = 10.0, ind
         outputs=[p],
         params={m: mass, c: coil, R: resistance, L0: inductance, g: gravity},
         name="magnetic levitation",
+        units={"p": "m", "p_dot": "m/s", "i": "A", "u": "V"},
     )
 
 
@@ -458,6 +463,7 @@ def planar_arm(m1: float = 1.0, m2: float = 1.0, l1: float = 1.0, l2: float = 1.
         outputs=[q1, q2],
         params={a1: m1, a2: m2, b1: l1, b2: l2, g: gravity},
         name="two-link planar arm",
+        units={"q1": "rad", "q2": "rad", "q1_dot": "rad/s", "q2_dot": "rad/s", "tau1": "N·m", "tau2": "N·m"},
     )
 
 
@@ -477,4 +483,5 @@ def hovercraft() -> ControlAffineSystem:
         g=[[0, 0], [0, 0], [0, 0], [sp.cos(th), 0], [sp.sin(th), 0], [0, 1]],
         outputs=[x, y],
         name="hovercraft",
+        units={"x": "m", "y": "m", "theta": "rad", "x_dot": "m/s", "y_dot": "m/s", "theta_dot": "rad/s"},
     )

@@ -225,4 +225,5 @@ def simulate_compiled(setup: RunSetup, prep: Prepared | None = None) -> Result:
         wall_time=time.perf_counter() - setup.wall0,
         rhs_evaluations=int(nfev),
         controller_states=C,
+        units=dict(loop.extended.units),
     )

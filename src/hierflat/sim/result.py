@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import numpy as np
 
@@ -94,6 +95,8 @@ class Result:
     controller_states : (N, n_c) ndarray
         The controller's states (controller protocol: ξ_d for the three-level
         hierarchy, none for the two-level one).
+    units : mapping of str to str
+        The model's units of states and inputs by name (those it gives; see ``ControlAffineSystem.units``).
     """
 
     t: np.ndarray
@@ -125,6 +128,7 @@ class Result:
     wall_time: float = field(compare=False, default=0.0)
     rhs_evaluations: int = field(compare=False, default=0)
     controller_states: np.ndarray | None = None
+    units: Mapping[str, str] = field(compare=False, default_factory=dict)
 
     def __post_init__(self):
         for k in (
@@ -143,6 +147,7 @@ class Result:
             "controller_states",
         ):
             object.__setattr__(self, k, read_only(getattr(self, k)))
+        object.__setattr__(self, "units", MappingProxyType(dict(self.units or {})))
 
     @property
     def ok(self) -> bool:

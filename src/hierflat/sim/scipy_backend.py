@@ -325,6 +325,7 @@ def assemble(setup: RunSetup, T, S, status, message, t_stop, method_name, nfev, 
     common = dict(
         t=T, x=X, y=Y, w=W, w_ext=w_ext, status=status, message=message, t_stop=float(t_stop),
         architecture=controller_name(controller), state_names=loop.extended.state_names,
+        units=dict(loop.extended.units),
         output_names=tuple(loop.plant.output_names), input_names=loop.plant.input_names,
         noise=noise.describe() if noise is not None else "none", method=method_name,
         wall_time=time.perf_counter() - setup.wall0, rhs_evaluations=int(nfev), controller_states=C,
