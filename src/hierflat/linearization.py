@@ -677,6 +677,20 @@ class LinearizationCheck:
         """The residual is below 1e-8, no symbolic proof failed, and no generated code disagrees with the model."""
         return self.max_residual < 1e-8 and self.symbolic is not False and not self.code_errors
 
+    def summary(self) -> str:
+        """One line for humans: proved, or how far it holds numerically (never "proved" without a proof)."""
+        num = f"holds numerically to {self.max_residual:.1e} at {self.points} random states"
+        if self.symbolic is True:
+            text = f"exact: proved symbolically; {num}"
+        elif self.symbolic is False:
+            rows = ", ".join(str(i) for i in self.unproved_rows)
+            text = f"not proved symbolically (rows {rows} of ξ: sympy could not show them zero); {num}"
+        else:
+            text = f"{num} (no symbolic proof attempted: verify(symbolic=True))"
+        if self.code_errors:
+            text += f"; the generated code DISAGREES with the model: {self.code_errors[0]}"
+        return text
+
 
 @dataclass(frozen=True, eq=False)
 class Linearization:
@@ -860,12 +874,16 @@ class Linearization:
         B = sp.Matrix(self.linear_system.B.astype(int))
         return sp.ImmutableMatrix(J * xdot - (A * self.T_expr + B * uvec)), u
 
-    def verify(self, *, symbolic: bool = False, points: int = 20, seed: int = 0) -> LinearizationCheck:
+    def verify(
+        self, *, symbolic: bool = False, points: int = 20, seed: int = 0, symbolic_budget: float = 60.0
+    ) -> LinearizationCheck:
         """Check that ξ = T(x) obeys ξ̇ = Aξ + Bu under w = a(x) + b(x) u.
 
         Numerically at ``points`` random regular states and inputs; with
         ``symbolic=True`` also proved identically with sympy (seconds for the
-        quadrotor).  The generated code is checked too, not only the
+        quadrotor), row by row for at most ``symbolic_budget`` seconds: rows it
+        did not reach or could not prove are reported as not proved
+        (:meth:`LinearizationCheck.summary` says so, with the numerical result).  The generated code is checked too, not only the
         expressions: the kernels of T and of the input map (a, b), and the
         residual's own kernel, are compared with a 30-digit evaluation of
         their sympy expressions at points drawn from ``seed``
@@ -915,11 +933,15 @@ class Linearization:
             # First for all parameter values; rows that need the given values
             # (e.g. epsilon = 0) are retried with those values as exact rationals.
             exact = {k: sp.Rational(repr(v)) for k, v in ext.params.items()}
-            bad = tuple(
-                i
-                for i, e in enumerate(res)
-                if not (_proves_zero(e) or (exact and _proves_zero(sp.sympify(e).xreplace(exact))))
-            )
+            t_proof = time.perf_counter()
+            unproved = []
+            for i, e in enumerate(res):
+                # past the budget a row is not proved (never called proved): sympy may take minutes on some rows
+                if time.perf_counter() - t_proof > symbolic_budget or not (
+                    _proves_zero(e) or (exact and _proves_zero(sp.sympify(e).xreplace(exact)))
+                ):
+                    unproved.append(i)
+            bad = tuple(unproved)
             sym = not bad
         return LinearizationCheck(
             max_residual=worst,

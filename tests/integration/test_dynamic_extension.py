@@ -114,3 +114,15 @@ def test_two_trailers_scale_to_the_last_trailers_speed_and_prolong_it_three_time
     assert dict(lin.prolongation) == {tr.new_inputs[0].name: 3} and lin.relative_degrees == (4, 4)
     assert lin.verify().ok
     assert lin.singular_condition.count("cos(theta") == 2  # the two hitch angles at ±90°
+
+
+def test_a_check_says_proved_only_with_a_proof():
+    lin = feedback_linearize(car_trailer(), prolong="auto")
+    proved = lin.verify(symbolic=True)
+    assert proved.summary().startswith("exact: proved symbolically")
+    numeric = lin.verify()
+    assert numeric.symbolic is None and "no symbolic proof attempted" in numeric.summary()
+    # no time for the proof: nothing is called proved, the numerical result is still given
+    rushed = lin.verify(symbolic=True, symbolic_budget=0.0)
+    assert rushed.symbolic is False and not rushed.ok
+    assert rushed.summary().startswith("not proved symbolically") and "holds numerically to" in rushed.summary()
