@@ -885,8 +885,8 @@ class Linearization:
         did not reach or could not prove are reported as not proved
         (:meth:`LinearizationCheck.summary` says so, with the numerical result).
         The generated code is checked too, not only the expressions: the
-        kernels of T and of the input map (a, b), and the residual's own kernel, are compared with a 30-digit evaluation of
-        their sympy expressions at points drawn from ``seed``
+        kernels of T and of the input map (a, b), and the residual's own
+        kernel, are compared with a 30-digit evaluation of their sympy expressions at points drawn from ``seed``
         (:attr:`LinearizationCheck.code_checks`).
 
         Examples
