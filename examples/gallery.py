@@ -19,8 +19,9 @@ for name in GALLERY:
         lin = built.linearization
         res = built.run()
         how = dict(lin.prolongation) or "static"
+        where = lin.singular_condition
+        sing = "singular nowhere" if where.startswith("nowhere") else f"singular where {where}"
         if lin.input_transform is not None:
             how = f"{how} after {lin.input_transform.describe()}"
         print(f"{name:12s} {label:20s} {res.status.value:8s} bound (7) {res.bound:8.4g} held {res.bound_held!s:5s} "
-              f"final ‖y − η‖ {res.final_output_error:9.2e}   linearized: {how}; singular where "
-              f"{lin.singular_condition}")  # fmt: skip
+              f"final ‖y − η‖ {res.final_output_error:9.2e}   linearized: {how}; {sing}")  # fmt: skip
