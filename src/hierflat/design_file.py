@@ -212,6 +212,12 @@ def _model_doc(sys: ControlAffineSystem) -> dict:
 
 
 def _linearization_doc(lin: Linearization) -> dict:
+    if getattr(lin, "input_transform", None) is not None:
+        raise NotImplementedError(
+            f"this design was linearized after an input transformation ({lin.input_transform.describe()}), which "
+            f"design files do not hold yet; keep it with pickle (the design objects pickle), or rebuild it with "
+            f"feedback_linearize(model, prolong='auto')"
+        )
     return {
         "prolongation": {str(k): int(v) for k, v in lin.prolongation.items()},
         "singular_tol": float(lin.singular_tol),

@@ -338,7 +338,7 @@ def _search_prolongation(system, analysis, max_total, time_budget: float | None 
 
 
 # --------------------------------------------------------------------------- input transformations
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class InputTransform:
     """A regular static feedback ``w = α(x) + β(x) w̃`` applied before prolongation.
 
@@ -371,7 +371,7 @@ class InputTransform:
     beta: sp.ImmutableMatrix
     singular_set: tuple[sp.Expr, ...]
     kind: str
-    params: Mapping = field(default_factory=lambda: MappingProxyType({}))
+    params: Mapping = field(default_factory=lambda: FrozenMap({}))
 
     def equations(self) -> tuple[tuple[sp.Symbol, sp.Expr], ...]:
         """``(w_j, α_j(x) + Σ_k β_jk(x) w̃_k)`` for each model input."""
@@ -458,13 +458,18 @@ def _scaling_transform(system: ControlAffineSystem, an: _Analysis) -> InputTrans
     for j, w in enumerate(system.inputs):
         col = [D[i, j] for i in range(D.shape[0]) if D[i, j] != 0]
         c = sp.Integer(1)
-        if col:
-            c = col[0]
-            for e in col[1:]:
+        # the common factor as the entries are written, else with the trigonometry expanded (cos(θ + φ) is
+        # written cos θ cos φ − sin θ sin φ in one entry and kept whole in another)
+        for form in (col, [sp.factor(sp.expand_trig(e)) for e in col]):
+            if not form:
+                break
+            c = form[0]
+            for e in form[1:]:
                 c = sp.gcd(c, e)
-            c = sp.factor_terms(c)
-            if not (c.free_symbols - set(system.params)):
-                c = sp.Integer(1)  # a constant factor changes nothing
+            c = sp.trigsimp(sp.factor_terms(c))
+            if c.free_symbols - set(system.params):
+                break
+            c = sp.Integer(1)  # a constant factor changes nothing
         scale.append(c)
         new.append(_fresh_input(system, f"{w}_t", taken) if c != 1 else w)
     if all(c == 1 for c in scale):
@@ -473,7 +478,7 @@ def _scaling_transform(system: ControlAffineSystem, an: _Analysis) -> InputTrans
     alpha = sp.ImmutableMatrix.zeros(system.m, 1)
     sing = _denominator_factors(list(beta), system.params)
     return InputTransform(tuple(system.inputs), tuple(new), alpha, beta, tuple(sing), "scaling",
-                          MappingProxyType(dict(system.params)))  # fmt: skip
+                          FrozenMap(dict(system.params)))  # fmt: skip
 
 
 def _reference_point(system: ControlAffineSystem) -> dict:
@@ -527,7 +532,7 @@ def _pivot_transforms(system: ControlAffineSystem, an: _Analysis):
             alpha[j] = sp.simplify(expr - sum(beta[j, k] * v for k, v in enumerate(new_inputs)))
         sing = _denominator_factors([*alpha, *beta], system.params)
         kind = "partial linearization of " + ", ".join(system.output_names[i] for i in rows)
-        params = MappingProxyType(dict(system.params))
+        params = FrozenMap(dict(system.params))
         yield InputTransform(tuple(system.inputs), tuple(new_inputs), sp.ImmutableMatrix(alpha),
                              sp.ImmutableMatrix(beta), tuple(sing), kind, params)  # fmt: skip
 
@@ -584,29 +589,47 @@ def _describe_singular_set(factors: Sequence[sp.Expr]) -> str:
     return " or ".join(f"{fac} = 0" for fac in factors)
 
 
-def _singular_factors(det: sp.Expr, params: Mapping) -> tuple[sp.Expr, tuple[sp.Expr, ...]]:
-    """Simplified determinant and its state-dependent factors (the singular set)."""
-    # the zeros of the determinant are those of its numerator (a denominator's zeros make it undefined)
-    num, den = sp.fraction(sp.together(det))
+def _factor_pairs(expr: sp.Expr) -> tuple[sp.Expr, list]:
+    """``(coefficient, [(factor, multiplicity), …])`` of a ratio: numerator factors positive, denominator negative."""
+    num, den = sp.fraction(sp.together(expr))
     try:
         coeff, facs = sp.factor_list(num)
+        facs = list(facs)
         if den != 1:
             _, dfacs = sp.factor_list(den)
-            facs = list(facs) + [(f, -k) for f, k in dfacs]
+            facs += [(f, -k) for f, k in dfacs]
     except (sp.PolynomialError, sp.CoercionFailed, NotImplementedError):
         coeff, facs = sp.Integer(1), [(num, 1)] + ([(den, -1)] if den != 1 else [])
+    return coeff, facs
+
+
+def _never_zero(fs: sp.Expr) -> bool:
+    for form in (fs, sp.simplify(fs.rewrite(sp.cos))):  # (tan² + 1 is 1/cos²: never zero)
+        if form.is_positive or form.is_negative or (form.is_Pow and form.exp.is_negative):
+            return True
+    return False
+
+
+def _singular_factors(det: sp.Expr, params: Mapping) -> tuple[sp.Expr, tuple[sp.Expr, ...]]:
+    """The determinant (factored as written: the input map is built from it) and its state-dependent factors
+    that can vanish (the singular set).
+
+    The set comes from the numerator only (a denominator's zeros make the matrix undefined, not singular:
+    1/(I1 I2 + …) for an arm is nowhere zero), of the determinant simplified first when it is small (its
+    terms may cancel, as a car's v_t_dot terms do), and without factors that cannot vanish (tan² + 1).
+    """
+    coeff, facs = _factor_pairs(det)
     simple = coeff
-    keep = []
+    for fac, mult in facs:
+        simple *= sp.trigsimp(fac) ** mult
+    if sp.count_ops(det) < 400:
+        _, facs = _factor_pairs(sp.simplify(det))
+    keep: list[sp.Expr] = []
     for fac, mult in facs:
         fs = sp.trigsimp(fac)
-        simple *= fs**mult
-        # a factor in the denominator (negative power) has no zeros of the determinant: where it vanishes the
-        # matrix itself is undefined, not singular (1/(I1 I2 + …) for an arm is nowhere zero)
-        never_zero = False
-        for form in (fs, sp.simplify(fs.rewrite(sp.cos))):  # (tan² + 1 is 1/cos²: never zero)
-            never_zero |= bool(form.is_positive or form.is_negative or (form.is_Pow and form.exp.is_negative))
-        if mult > 0 and not never_zero and fs.free_symbols - set(params):
-            keep.append(fs)
+        if mult > 0 and fs.free_symbols - set(params) and not _never_zero(fs):
+            if all(sp.simplify(fs - k) != 0 and sp.simplify(fs + k) != 0 for k in keep):
+                keep.append(fs)
     return simple, tuple(keep)
 
 
@@ -1123,6 +1146,16 @@ def feedback_linearize(
         raise ValueError(f"singular_tol must be a number in [0, 1), got {singular_tol!r}")
     if max_prolongation is None:
         max_prolongation = system.n
+    if (
+        isinstance(max_prolongation, bool)
+        or not isinstance(max_prolongation, (int, np.integer))
+        or max_prolongation < 0
+    ):
+        raise ValueError(
+            f"max_prolongation must be a whole number of integrators >= 0 (default: the state dimension "
+            f"{system.n}), got {max_prolongation!r}"
+        )
+    max_prolongation = int(max_prolongation)
     an0 = _analyze(system, _ZeroTester(system))
     names = ", ".join(system.output_names)
 

@@ -138,7 +138,9 @@ def simulate(
         Whether the compensator states (which live in the controller) are
         measured with noise too (default False).
     disturbance : array (m,) or callable t -> array, optional
-        Added to the plant's inputs.
+        Added to the plant's inputs.  For a design found with an input transformation
+        (``controller.linearization.input_transform``) these are the transformed inputs w̃, as are the
+        result's ``w`` and ``input_names``: the model's own inputs are ``w = α(x) + β(x) w̃``.
     divergence_limit : float
         A run whose state leaves ``|x| < divergence_limit`` (or becomes
         non-finite) stops with status ``diverged``; ``0 < divergence_limit <=

@@ -126,3 +126,39 @@ def test_a_check_says_proved_only_with_a_proof():
     rushed = lin.verify(symbolic=True, symbolic_budget=0.0)
     assert rushed.symbolic is False and not rushed.ok
     assert rushed.summary().startswith("not proved symbolically") and "holds numerically to" in rushed.summary()
+
+
+def test_a_transformed_design_pickles_and_a_design_file_refuses_it_openly(trailer, tmp_path):
+    import copy
+    import pickle
+
+    import hierflat as hf
+
+    back = pickle.loads(pickle.dumps(trailer))
+    assert back.input_transform.describe() == trailer.input_transform.describe()
+    assert copy.deepcopy(trailer).input_transform.kind == "scaling"
+    sf = simulation_function(trailer.linear_system, abstract(trailer.linear_system), decay=1.0)
+    ctl = TwoLevelController(trailer, sf, straight_line([0.0, 0.0], [1.0, 1.0], 0.0, 5.0))
+    with pytest.raises(NotImplementedError, match="input transformation .* design files do not hold yet"):
+        hf.save_design(ctl, tmp_path / "d.json")
+    assert not (tmp_path / "d.json").exists()
+
+
+def test_the_common_factor_is_found_whatever_the_trigonometry_looks_like():
+    """A front-wheel-drive car written with cos(θ + φ): the rear axle's speed v cos φ is the input to prolong."""
+    xf, yf, th, phi, v, om = sp.symbols("xf yf theta phi v omega", real=True)
+    L = sp.Symbol("L", positive=True)
+    car = ControlAffineSystem(states=[xf, yf, th, phi], inputs=[v, om], f=[0] * 4,
+                              g=[[sp.cos(th + phi), 0], [sp.sin(th + phi), 0], [sp.sin(phi) / L, 0], [0, 1]],
+                              outputs=[xf - L * sp.cos(th), yf - L * sp.sin(th)], params={L: 2.5},
+                              output_names=["xr", "yr"], name="front-drive car")  # fmt: skip
+    lin = feedback_linearize(car, prolong="auto")
+    assert lin.input_transform.kind == "scaling" and "v = v_t/cos(phi)" in lin.input_transform.describe()
+    assert lin.singular_condition == "v_t = 0 or cos(phi) = 0"
+    assert lin.verify().ok
+
+
+@pytest.mark.parametrize("bad", [-1, True, 1.5, "3"])
+def test_max_prolongation_must_be_a_whole_number(bad):
+    with pytest.raises(ValueError, match="max_prolongation must be a whole number of integrators"):
+        feedback_linearize(car_trailer(), prolong="auto", max_prolongation=bad)

@@ -82,6 +82,13 @@ class PlantLoop:
                 f"{list(dsys.state_names)}; the controller reads the plant's state in the design's order"
             )
         if plant.input_names != dsys.input_names:
+            tr = getattr(design, "input_transform", None)
+            if tr is not None:
+                raise ModelError(
+                    f"the plant's inputs {list(plant.input_names)} are not the design model's "
+                    f"{[str(w) for w in tr.inputs]} (the design drives them through the input transformation "
+                    f"{tr.describe()}); give the plant the design model's inputs"
+                )
             raise ModelError(
                 f"the plant's inputs {list(plant.input_names)} differ from the design model's {list(dsys.input_names)}"
             )
