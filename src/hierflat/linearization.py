@@ -1214,6 +1214,8 @@ def feedback_linearize(
             f"degrees {an0.relative_degrees}, and the decoupling matrix has generic rank {an0.rank} < "
             f"{system.m} ({_rank_deficiency_detail(system, an0)}).  {hint}"
         )
+    if system.m == 1 and sum(an0.relative_degrees) != system.n:
+        raise _single_input_error(system, an0)  # (prolonging the one input cannot help)
     ext = prolong_system(system, spec)
     an = _analyze(ext, _ZeroTester(ext))
     spec_names = {str(w): k for w, k in spec.items()}

@@ -105,6 +105,8 @@ def test_a_single_input_system_is_refused_with_the_single_input_rule():
     msg = str(exc.value)
     assert "one input" in msg and "flat only if it is static feedback linearizable" in msg
     assert "relative degree 4" in msg and "prolonging its input never helps" in msg
+    with pytest.raises(NotLinearizableError, match="prolonging its input never helps"):
+        feedback_linearize(motor, prolong={motor.input_names[0]: 1})  # the same rule for an explicit prolongation
 
 
 def test_two_trailers_scale_to_the_last_trailers_speed_and_prolong_it_three_times():
