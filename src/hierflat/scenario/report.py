@@ -28,6 +28,10 @@ def _record(sc: Scenario, built: BuiltScenario | None, res: Result | None, error
             "abstracted_outputs": [built.layout.names[i] for i in built.layout.abstracted],
             "relative_degrees": list(built.linearization.relative_degrees),
             "prolongation": dict(built.linearization.prolongation),
+            "input_transform": (
+                None if built.linearization.input_transform is None else built.linearization.input_transform.describe()
+            ),
+            "singular_set": built.linearization.singular_condition,
             "decay": sf.decay,
             "gamma_gain": sf.gamma_gain,
             "R_rule": sf.R_rule,
@@ -101,7 +105,14 @@ def _report(path: Path, label: str, records: list[dict], total: float) -> None:
         )
         if res["message"]:
             notes.append(f"- **{r['name']}**: {res['message']}")
-        poles = (r.get("design") or {}).get("tracking_poles")
+        design = r.get("design") or {}
+        if design.get("input_transform"):
+            notes.append(
+                f"- {r['name']}: linearized after the input transformation {design['input_transform']}, then "
+                f"prolonged {design.get('prolongation')}; the inputs reported are the new ones; singular where "
+                f"{design.get('singular_set')}"
+            )
+        poles = design.get("tracking_poles")
         if poles:
             per = "; ".join(f"{n}: {_show_pole_list(p)}" for n, p in poles.items())
             notes.append(f"- {r['name']}: tracking loops (eq. 12) place the poles {per}")
