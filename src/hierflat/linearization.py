@@ -838,6 +838,8 @@ class Linearization:
         """
         m = self.m
         mm = m * m
+        if self.input_transform is not None and self.input_transform.singular_set:
+            self._check_transform(x)
         vals = self._input_kernel(x)
         if vals.ndim == 1:  # fast path for one state: no errstate, no batched linalg
             det = float(vals[0])
@@ -994,6 +996,30 @@ class Linearization:
             except CodegenMismatchError as exc:
                 errors.append(str(exc))
         return tuple(checks), tuple(errors)
+
+    def _check_transform(self, x) -> None:
+        """``SingularityError`` where the input transformation itself is undefined (a factor of its singular set
+        vanishes: the model's inputs ``w = α(x) + β(x) w̃`` do not exist there)."""
+        key = ("transform_factors",)
+        kern = self._engine_memo.get(key)
+        factors = self.input_transform.singular_set
+        if kern is None:
+            ext = self.extended_system
+            kern = compile_exprs(
+                list(factors), [ext.states], name=f"{self.system.name}.transform", subs=dict(ext.params)
+            )
+            self._engine_memo[key] = kern
+        vals = np.asarray(kern(x), dtype=float)
+        bad = ~(np.abs(vals) > 1e-8)
+        if np.any(bad):
+            k = int(np.argwhere(np.atleast_2d(bad))[0][-1])
+            raise SingularityError(
+                f"{self.system.name}: the input transformation {self.input_transform.describe()} is undefined at "
+                f"this state: {factors[k]} = 0 (it is singular where {self.singular_condition}). Start away from "
+                "that set.",
+                condition=self.singular_condition,
+                value=float(np.atleast_1d(vals)[k] if np.ndim(vals) == 1 else np.atleast_2d(vals)[0, k]),
+            )
 
     def _compensator_hint(self) -> str:
         """For a prolonged design: which start values the singular set may involve (the compensator states)."""

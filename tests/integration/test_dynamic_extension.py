@@ -164,3 +164,15 @@ def test_the_common_factor_is_found_whatever_the_trigonometry_looks_like():
 def test_max_prolongation_must_be_a_whole_number(bad):
     with pytest.raises(ValueError, match="max_prolongation must be a whole number of integrators"):
         feedback_linearize(car_trailer(), prolong="auto", max_prolongation=bad)
+
+
+def test_where_the_transformation_is_undefined_is_singular(trailer):
+    from hierflat.errors import SingularityError
+
+    jackknife = np.array([0.0, 0.0, np.pi / 2, 0.0, 1.0, 0.0])  # hitch angle 90°: v = v_t / cos(θ0 − θ1) is undefined
+    assert trailer.is_singular(jackknife) and not trailer.is_singular(np.array([0.0, 0.0, 0.3, 0.2, 1.0, 0.0]))
+    with pytest.raises(SingularityError, match=r"the input transformation .* is undefined at this state: cos\(theta0"):
+        trailer.input_map(jackknife)
+    batch = np.array([[0.0, 0.0, 0.3, 0.2, 1.0, 0.0], jackknife])
+    with pytest.raises(SingularityError):
+        trailer.input_map(batch)
