@@ -373,6 +373,9 @@ class InputTransform:
     kind: str
     params: Mapping = field(default_factory=lambda: FrozenMap({}))
 
+    def _units(self, system: ControlAffineSystem) -> dict:
+        return _transform_units(self, system)
+
     def equations(self) -> tuple[tuple[sp.Symbol, sp.Expr], ...]:
         """``(w_j, α_j(x) + Σ_k β_jk(x) w̃_k)`` for each model input."""
         rhs = self.alpha + self.beta * sp.Matrix(self.new_inputs)
@@ -428,8 +431,19 @@ class InputTransform:
             params=dict(system.params),
             name=f"{system.name} (inputs {', '.join(map(str, self.new_inputs))})",
             output_names=system.output_names,
-            units={k: v for k, v in system.units.items() if k not in {str(w) for w in self.inputs}},
+            units=self._units(system),
         )
+
+
+def _transform_units(tr: InputTransform, system: ControlAffineSystem) -> dict:
+    """The model's units for the transformed system: a scaled input keeps its input's unit (v_t = v cos(…) is a
+    speed, like v); a new input of a partial linearization gets none (it is an output's derivative)."""
+    out = {k: v for k, v in system.units.items() if k not in {str(w) for w in tr.inputs}}
+    for w, wt in zip(tr.inputs, tr.new_inputs):
+        unit = system.units.get(str(w))
+        if unit is not None and (wt == w or tr.kind == "scaling"):
+            out[str(wt)] = unit
+    return out
 
 
 def _denominator_factors(exprs, params) -> list[sp.Expr]:

@@ -56,6 +56,8 @@ def test_prolonging_the_cars_speed_fails_and_the_trailers_speed_works(trailer):
     check = trailer.verify()
     assert check.ok and check.max_residual < 1e-9
     assert trailer.singular_condition == "v_t = 0 or cos(theta0 - theta1) = 0"
+    # the trailer's speed is a speed: its unit, and its derivative's, come from the car's
+    assert trailer.extended_system.unit("v_t") == "m/s" and trailer.extended_system.unit("v_t_dot") == "m/s²"
 
 
 def test_the_trailer_is_tracked_by_both_hierarchies_on_its_textbook_model(trailer):
