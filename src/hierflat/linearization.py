@@ -563,6 +563,7 @@ class _TransformResult:
     transform: InputTransform | None
     spec: dict | None
     tried: tuple[str, ...]
+    out_of_time: bool = False
 
 
 def _search_with_transforms(system, an, max_total, time_budget: float = 60.0) -> _TransformResult:
@@ -571,7 +572,7 @@ def _search_with_transforms(system, an, max_total, time_budget: float = 60.0) ->
     tried = []
     for tr in _candidate_transforms(system, an):
         if time.perf_counter() - start > time_budget:
-            break
+            return _TransformResult(None, None, tuple(tried), out_of_time=True)
         tried.append(tr.kind)
         sys_t = tr.apply(system)
         try:
@@ -1225,12 +1226,16 @@ def feedback_linearize(
                 ext = prolong_system(sys_t, tres.spec)
                 an = _analyze(ext, _ZeroTester(ext))
                 return _build(sys_t, ext, dict(tres.spec), an, singular_tol, tres.transform, system)
+            stopped = (
+                "; the search stopped at its time budget of 60 s before trying them all" if tres.out_of_time else ""
+            )
             raise NotLinearizableError(
                 f"{system.name}: the decoupling matrix of outputs ({names}) has generic rank "
                 f"{an0.rank} < {system.m} ({_rank_deficiency_detail(system, an0)}), and none of the "
                 f"{res.tried} prolongations of its inputs with at most {max_prolongation} integrators made it "
                 f"invertible with sum of relative degrees = state dimension, nor any after the input "
-                f"transformations tried ({'; '.join(tres.tried) or 'none applies'}).  These outputs may not be "
+                f"transformations tried ({'; '.join(tres.tried) or 'none applies'}{stopped}).  These outputs may "
+                f"not be "
                 f"flat: a flat output's derivatives must determine the state and the inputs (for a car pulling "
                 f"trailers, the last trailer's position; for a PVTOL with ε ≠ 0, (x − ε sin θ, y + ε cos θ)).  "
                 f"Try other outputs, or a larger max_prolongation."
