@@ -123,7 +123,6 @@ def _reproduce(out_dir, quick: bool, st: StudySettings, custom: bool, stream, ex
     out.mkdir(parents=True, exist_ok=True)
     for name in ("report.md", "report.html", "summary.json"):  # an earlier run's: never left beside new figures
         (out / name).unlink(missing_ok=True)
-    prog = Progress(stream, 11)
     scen = load_scenarios("paper_quadrotor")
     two, three = scen["two_level"], scen["three_level"]
     plan = two.plan
@@ -132,39 +131,29 @@ def _reproduce(out_dir, quick: bool, st: StudySettings, custom: bool, stream, ex
     summary: dict = {"settings": asdict(st), "quick": bool(quick), "flight_length": flight}
     doc = Document("hierflat: the quadrotor study of Section IV, reproduced")
 
-    prog.step("inputs, and linearizing the small-yaw and full models")
-    inputs_section(doc, summary, s)
-    linearization_section(doc, summary, quick)
-
-    prog.step("simulation functions: the paper's designs, eq. (6) and synthesized designs")
-    simfunction_section(doc, summary, s)
-
-    prog.step("Figs. 4 and 5: the paper's design and hierflat's eq. (6) design")
-    figures_section(doc, summary, s)
-
-    prog.step("claim: the largest λ each architecture affords")
-    lambda_section(doc, summary, s)
-
-    prog.step("claim: the largest measurement noise each architecture stays stable under")
-    noise_section(doc, summary, s)
-
-    prog.step("λ × noise stability map")
-    map_section(doc, summary, s)
-
-    prog.step("beyond the paper: a yaw maneuver on the exact model")
-    yaw_doc = Document(doc.title)  # (section 9; the robustness claim of section 8 uses its runs)
-    yaw_section(yaw_doc, summary, s)
-
-    prog.step("claims: the same λ gives the same bound; three-level is more robust")
-    same_lambda_section(doc, summary, s)
-    robustness_section(doc, summary, s)
-    doc.blocks += yaw_doc.blocks
-
-    prog.step("beyond the paper: a planned trajectory within thrust and tilt limits")
-    planning_section(doc, summary, s)
-
-    prog.step("errata")
-    errata_section(doc, summary, s)
+    yaw_doc = Document(doc.title)  # (section 9 runs before section 8, whose robustness claim uses its runs)
+    steps = (
+        ("inputs, and linearizing the small-yaw and full models",
+         lambda: (inputs_section(doc, summary, s), linearization_section(doc, summary, quick))),
+        ("simulation functions: the paper's designs, eq. (6) and synthesized designs",
+         lambda: simfunction_section(doc, summary, s)),
+        ("Figs. 4 and 5: the paper's design and hierflat's eq. (6) design", lambda: figures_section(doc, summary, s)),
+        ("claim: the largest λ each architecture affords", lambda: lambda_section(doc, summary, s)),
+        ("claim: the largest measurement noise each architecture stays stable under",
+         lambda: noise_section(doc, summary, s)),
+        ("λ × noise stability map", lambda: map_section(doc, summary, s)),
+        ("beyond the paper: a yaw maneuver on the exact model", lambda: yaw_section(yaw_doc, summary, s)),
+        ("claims: the same λ gives the same bound; three-level is more robust",
+         lambda: (same_lambda_section(doc, summary, s), robustness_section(doc, summary, s),
+                  doc.blocks.extend(yaw_doc.blocks))),
+        ("beyond the paper: a planned trajectory within thrust and tilt limits",
+         lambda: planning_section(doc, summary, s)),
+        ("errata", lambda: errata_section(doc, summary, s)),
+    )  # fmt: skip
+    prog = Progress(stream, len(steps) + 1)
+    for message, run in steps:
+        prog.step(message)
+        run()
 
     prog.step(f"writing the report to {out}/")
     seconds = time.perf_counter() - t_start

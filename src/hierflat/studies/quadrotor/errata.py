@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from decimal import ROUND_DOWN, ROUND_HALF_EVEN, Decimal
 
 import numpy as np
+import sympy as sp
 
 from ...models import quadrotor
 from ..report import Document, fmt
@@ -318,12 +319,7 @@ def errata_section(doc: Document, summary: dict, s: Study) -> None:
     check = lin_part["full_model_check"]
     data = {
         "input_map": {"printed": PAPER_MATRIX_TEXT, "derived": lin_part["decoupling_matrix_xyz"]},
-        "printed_digits": {
-            "deciding": [names[i] for i in digits.deciding],
-            "rounded_only": [names[i] for i in digits.rounded_only],
-            "truncated_only": [names[i] for i in digits.truncated_only],
-            "neither": [names[i] for i in digits.neither],
-        },
+        "printed_digits": lin_part["printed_digits"],  # (section 1 computed them from the same values)
         "tracking_law": {
             "intended_roots": law.intended_roots,
             "printed_roots": law.printed_roots,
@@ -343,7 +339,9 @@ def errata_section(doc: Document, summary: dict, s: Study) -> None:
     doc.code(PAPER_MATRIX_TEXT)
     doc.p("Derived from the small-yaw model by hierflat (rows x, y, z; columns w1_ddot, w2, w3):")
     doc.code("\n".join("[" + ", ".join(r) + "]" for r in lin_part["decoupling_matrix_xyz"]))
-    entries = printed_input_map(PAPER_MATRIX_TEXT, _derived_input_map())
+    # the matrix section 1 derived (its entries as text, read back: no second linearization)
+    derived = sp.Matrix([[sp.sympify(e) for e in row] for row in lin_part["decoupling_matrix_xyz"]])
+    entries = printed_input_map(PAPER_MATRIX_TEXT, derived)
     data["input_map"]["entries"] = [
         {"row": e.row, "col": e.col, "printed": e.printed, "derived": e.derived, "equal": e.equal,
          "equal_renamed": e.equal_renamed}
@@ -432,10 +430,3 @@ def _poly(coefficients) -> str:
         coef = "" if (c == 1 and p > 0) else f"{c:g}"
         terms.append(coef + ("s" + (str(p).translate(sup) if p > 1 else "") if p > 0 else ""))
     return " + ".join(terms).replace("+ -", "− ")
-
-
-def _derived_input_map():
-    """The decoupling matrix of the small-yaw model prolonged as in the paper (rows x, y, z; columns ẅ1, w2, w3)."""
-    from ...linearization import feedback_linearize
-
-    return feedback_linearize(quadrotor.simplified_model(), prolong={"w1": 2}).decoupling_matrix[:3, :3]
