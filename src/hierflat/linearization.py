@@ -598,6 +598,11 @@ def _xi_names(output_names: Sequence[str], rs: Sequence[int]) -> tuple[str, ...]
     return tuple(names)
 
 
+#: |f| at or below which a factor of an input transformation's singular set counts as zero (the transformed
+#: inputs do not exist there); shared by :meth:`Linearization.input_map` and the compiled simulators.
+TRANSFORM_TOL = 1e-8
+
+
 def _describe_singular_set(factors: Sequence[sp.Expr]) -> str:
     if not factors:
         return "nowhere (constant determinant)"
@@ -834,9 +839,31 @@ class Linearization:
         return _describe_singular_set(self.singular_set)
 
     @property
+    def guard_exprs(self) -> tuple[sp.Expr, ...]:
+        """``(g, f_1, …, f_k)``: the crossing guard and the input transformation's factors.
+
+        ``g`` is the product of the :attr:`singular_set` factors, each once: it changes sign where a
+        trajectory crosses the singular set, also where the determinant does not (``v_t²``, or the
+        ``1/cos²(θ)`` of a transformed design).  The simulators locate crossings on ``g``; the ``f_i``
+        (the input transformation's own factors, none for an untransformed design) are where the
+        transformed plant itself is undefined, tested at every evaluation.
+        """
+        guard = sp.Mul(*self.singular_set) if self.singular_set else self.decoupling_determinant
+        own = () if self.input_transform is None else tuple(self.input_transform.singular_set)
+        return (guard, *own)
+
+    @property
     def kernels(self) -> Mapping[str, CompiledFunction]:
-        """The raw compiled kernels (no checks): ``T`` and ``input`` ([det, D, adj D, adj D·L_f^r h])."""
-        return MappingProxyType({"T": self._T, "input": self._input_kernel})
+        """The raw compiled kernels (no checks): ``T``, ``input`` ([det, D, adj D, adj D·L_f^r h]) and
+        ``guard`` (:attr:`guard_exprs`)."""
+        kern = self._engine_memo.get(("guard_kernel",))
+        if kern is None:
+            ext = self.extended_system
+            kern = compile_exprs(
+                list(self.guard_exprs), [ext.states], name=f"{self.system.name}.guard", subs=dict(ext.params)
+            )
+            self._engine_memo[("guard_kernel",)] = kern
+        return MappingProxyType({"T": self._T, "input": self._input_kernel, "guard": kern})
 
     # ---------------------------------------------------------------- numerics
     def T(self, x) -> np.ndarray:
@@ -1000,10 +1027,16 @@ class Linearization:
         return np.array([float(sp.sympify(e).xreplace(reps).evalf(30)) for e in res], dtype=float)
 
     def _check_code(self, seed: int) -> tuple[tuple[CodeCheck, ...], tuple[str, ...]]:
-        """Compare the kernels of T and of the input map with their expressions (fresh points from ``seed``)."""
+        """Compare the kernels of T, of the input map and of the guard with their expressions (fresh points from
+        ``seed``)."""
         ext = self.extended_system
         checks, errors = [], []
-        for fn, exprs in ((self._T, self.T_expr), (self._input_kernel, list(self._input_exprs))):
+        kernels = (
+            (self._T, self.T_expr),
+            (self._input_kernel, list(self._input_exprs)),
+            (self.kernels["guard"], list(self.guard_exprs)),
+        )
+        for fn, exprs in kernels:
             if not len(exprs):
                 continue
             try:
@@ -1012,20 +1045,43 @@ class Linearization:
                 errors.append(str(exc))
         return tuple(checks), tuple(errors)
 
+    def model_inputs(self, x, w) -> np.ndarray:
+        """The model's own inputs ``w = α(x) + β(x) w̃`` for the inputs ``w̃`` the transformed design commands.
+
+        Parameters
+        ----------
+        x : array_like, shape (..., n0) or (..., n)
+            Model states (the extended state's compensator states after them are ignored).
+        w : array_like, shape (..., m)
+            The transformed inputs w̃ (:attr:`Result.w` of a run of this design).
+
+        Returns
+        -------
+        ndarray, shape (..., m)
+            The inputs of :attr:`original_system` (``w`` itself when the design has no input transformation).
+        """
+        w = np.asarray(w, dtype=float)
+        if self.input_transform is None:
+            return w.copy()
+        tr = self.input_transform
+        kern = self._engine_memo.get(("model_inputs",))
+        if kern is None:
+            states = self.original_system.states
+            rhs = tr.alpha + tr.beta * sp.Matrix(tr.new_inputs)
+            kern = compile_exprs(list(rhs), [states, tr.new_inputs], name=f"{self.system.name}.model_inputs",
+                                 subs={k: float(v) for k, v in tr.params.items()})  # fmt: skip
+            self._engine_memo[("model_inputs",)] = kern
+        n0 = self.original_system.n
+        x = np.asarray(x, dtype=float)[..., :n0]
+        with np.errstate(divide="ignore", invalid="ignore"):  # (NaN where the commands are undefined)
+            return np.asarray(kern(x, w), dtype=float)
+
     def _check_transform(self, x) -> None:
         """``SingularityError`` where the input transformation itself is undefined (a factor of its singular set
         vanishes: the model's inputs ``w = α(x) + β(x) w̃`` do not exist there)."""
-        key = ("transform_factors",)
-        kern = self._engine_memo.get(key)
         factors = self.input_transform.singular_set
-        if kern is None:
-            ext = self.extended_system
-            kern = compile_exprs(
-                list(factors), [ext.states], name=f"{self.system.name}.transform", subs=dict(ext.params)
-            )
-            self._engine_memo[key] = kern
-        vals = np.asarray(kern(x), dtype=float)
-        bad = ~(np.abs(vals) > 1e-8)
+        vals = np.asarray(self.kernels["guard"](x), dtype=float)[..., 1:]
+        bad = ~(np.abs(vals) > TRANSFORM_TOL)
         if np.any(bad):
             k = int(np.argwhere(np.atleast_2d(bad))[0][-1])
             raise SingularityError(

@@ -284,7 +284,7 @@ def test_linearization_verify_checks_the_generated_code():
     lin = feedback_linearize(flexible_joint())
     chk = lin.verify()
     assert chk.ok and chk.code_verified and not chk.code_errors
-    assert [c.function.rsplit(".", 1)[1] for c in chk.code_checks] == ["T", "input_map", "residual"]
+    assert [c.function.rsplit(".", 1)[1] for c in chk.code_checks] == ["T", "input_map", "guard", "residual"]
     assert all(c.checked and c.max_error <= CHECK_TOL for c in chk.code_checks)
     # generated code that differs from the model is found by verify (and makes it fail)
     T = lin.kernels["T"]

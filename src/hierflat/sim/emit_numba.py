@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..linearization import TRANSFORM_TOL
 from .description import FIGURES, LawDescription
 
 __all__ = ["LawLayout", "law_layout", "law_source"]
@@ -118,11 +119,14 @@ def _peak(value: str, slot: int, indent: str) -> list[str]:
     ]
 
 
-def law_source(desc: LawDescription, lay: LawLayout, *, n: int, m: int, src: np.ndarray, ends: np.ndarray) -> str:
+def law_source(
+    desc: LawDescription, lay: LawLayout, *, n: int, m: int, src: np.ndarray, ends: np.ndarray, n_transform: int = 0
+) -> str:
     """The numba source of ``_command``, ``_rhs`` and ``_observe`` for ``desc`` (see the module documentation).
 
     ``src[j]``: for each plant input, -1 (the command reaches it) or the index of the
     prolongation's first integrator state; ``ends[j]``: the last state of that chain.
+    ``n_transform``: the number of the input transformation's singular factors, after the guard.
     """
     em = _Emitter(desc, lay, n, m)
     law = [op for op in desc.ops if not op.observe]
@@ -144,6 +148,10 @@ def law_source(desc: LawDescription, lay: LawLayout, *, n: int, m: int, src: np.
         rows.append(f"_r{i}")
     L.append(f"    if not (det * det > B[P_STOL] * B[P_STOL] * {' * '.join(rows)}):")
     L.append("        return 1")
+    # where a factor of the input transformation vanishes the transformed plant is undefined
+    for k in range(n_transform):
+        L.append(f"    if not (abs(B[B_DV + GUARD + {1 + k}]) > {TRANSFORM_TOL!r}):")
+        L.append("        return 1")
     for op in law:
         L += em.op_lines(op)
     for i in range(m):  # w = adj D (u - L_f^r h) / det D, with the last m values adj D L_f^r h

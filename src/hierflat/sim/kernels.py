@@ -151,17 +151,17 @@ def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, 
 
 @njit(cache=True, error_model="numpy")
 def _det_at(B, s0):
-    # det D of the design's input map at the measured state B[s0:] + B[B_OFF:]
+    # the crossing guard (the singular set's factors, each once) at the measured state B[s0:] + B[B_OFF:]
     for i in range(N):
         B[B_XM + i] = B[s0 + i] + B[B_OFF + i]
     design_Tin(B, B_XM, P_DESIGN, B_DV)
-    return B[B_DV + N]
+    return B[B_DV + GUARD]
 
 
 @njit(cache=True, error_model="numpy")
 def _crossing(B, t, h, ns, g0, g1):
-    # the singular-set crossing inside the accepted step (t, t + h), where det D changed sign from g0
-    # (at t) to g1 (at t + h): Illinois (modified regula falsi) on det D along the dense output, to
+    # the singular-set crossing inside the accepted step (t, t + h), where the guard changed sign from g0
+    # (at t) to g1 (at t + h): Illinois (modified regula falsi) on the guard along the dense output, to
     # a bracket of a few ulps of t.  Returns th in [0, 1]: the end of the final bracket on the
     # side of g0, so the kept trajectory never passes the crossing.
     a = 0.0
@@ -248,7 +248,7 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
         t_rec = t_out[nout]
         nout += 1
     h = 0.0
-    det_prev = 0.0  # sign of det D along the accepted steps: a change means the singular set was crossed
+    det_prev = 0.0  # the guard along the accepted steps: a change of sign means the singular set was crossed
     status = 0
     for seg in range(nseg):
         tb = breaks[seg + 1]
@@ -260,7 +260,7 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
             status = 1
             break
         nfev += 1
-        det_seg = B[B_DV + N]
+        det_seg = B[B_DV + GUARD]
         if det_prev != 0.0 and det_seg * det_prev < 0.0:
             # the measured state jumped across the singular set at this noise sample instant
             if t_rec < t:
@@ -312,7 +312,7 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                     break
                 h *= 0.25
                 continue
-            det_new = B[B_DV + N]  # the last stage was evaluated at (t + h, ynew)
+            det_new = B[B_DV + GUARD]  # the last stage was evaluated at (t + h, ynew)
             _error(h, B, ns)
             en = _norm(B, B_ERR, B_Y, B_YN, rtol, atol, ns)
             if not (en == en):  # NaN: some stage or the new state is not finite
@@ -436,7 +436,8 @@ class _Layout:
     law: object  # the description's LawLayout
 
 
-def _layout(n, m, nc, mabs, pz, ny, law, stages: int = 7, n_plant: int = 0, n_design: int = 0) -> _Layout:
+def _layout(n, m, nc, mabs, pz, ny, law, stages: int = 7, n_plant: int = 0, n_design: int = 0,
+            n_guard: int = 1) -> _Layout:  # fmt: skip
     sizes = [("LAW", law.n_params), ("PLANT", n_plant), ("DESIGN", n_design), ("DIST", m), ("TC", 1), ("HW", 1),
              ("STOL", 1), ("TEND", 1), ("NC", 1)]  # fmt: skip
     prm, k = {}, 0
@@ -444,7 +445,7 @@ def _layout(n, m, nc, mabs, pz, ny, law, stages: int = 7, n_plant: int = 0, n_de
         prm[name] = k
         k += size
     prm["COEF"] = k
-    nvals = 1 + 2 * m * m + m
+    nvals = 1 + 2 * m * m + m + n_guard  # det, D, adj D, adj D L_f^r h, then the guard and transform factors
     ns = n + nc
     nstats = S_PEAKS + m + n
     regions = [
@@ -559,7 +560,8 @@ def _module_layout(lin, plant, desc, pz: int, tableau) -> _Layout:
     ext = lin.extended_system
     law = law_layout(desc, plant.p)
     n_pp, n_dp = len(model_parameters(plant)), len(model_parameters(ext))
-    return _layout(ext.n, ext.m, desc.n_states, law.mabs, pz, plant.p, law, tableau.stages, n_pp, n_dp)
+    n_guard = len(lin.guard_exprs)
+    return _layout(ext.n, ext.m, desc.n_states, law.mabs, pz, plant.p, law, tableau.stages, n_pp, n_dp, n_guard)
 
 
 @functools.cache
@@ -586,7 +588,7 @@ def _source_key(lin, plant, desc, pz: int, tableau) -> str:
         str(plant.name), plant.state_names, plant.input_names, plant.output_names, str(plant.rhs), str(plant.outputs),
         [str(s) for s in model_parameters(plant)],
         ext.state_names, ext.input_names, [str(s) for s in model_parameters(ext)],
-        str(list(lin.T_expr)), str(list(lin._input_exprs)),
+        str(list(lin.T_expr)), str(list(lin._input_exprs)), str(list(lin.guard_exprs)),
         desc.structure(), int(pz), tableau.name,
     ]  # fmt: skip
     return hashlib.sha256(repr(parts).encode()).hexdigest()
@@ -605,13 +607,15 @@ def _module_source(lin, plant, desc, pz: int, tableau=None) -> tuple[str, _Layou
     pp, dp = model_parameters(plant), model_parameters(ext)
     plant_src, _ = kernel_source(plant.rhs, [plant.states, plant.inputs, pp], name="plant_f")
     h_src, _ = kernel_source(list(plant.outputs), [plant.states, pp], name="plant_h")
-    tin_src, _ = kernel_source(list(lin.T_expr) + list(lin._input_exprs), [ext.states, dp], name="design_Tin")
+    tin = list(lin.T_expr) + list(lin._input_exprs) + list(lin.guard_exprs)
+    tin_src, _ = kernel_source(tin, [ext.states, dp], name="design_Tin")
     src, ends = _plant_feed(lin, plant)
     lay = _module_layout(lin, plant, desc, pz, tableau)
     law = lay.law
     consts = {
         "N": n,
         "M": m,
+        "GUARD": n + 1 + 2 * m * m + m,  # B[B_DV + GUARD]: the crossing guard (Linearization.guard_exprs)
         "MABS": lay.mabs,
         "PZ": pz,
         "NOBS": lay.nobs,
@@ -638,7 +642,7 @@ def _module_source(lin, plant, desc, pz: int, tableau=None) -> tuple[str, _Layou
         lines.append('@njit(cache=True, error_model="numpy")')
         lines.append(_buffer_kernel(ksrc))
     head, tail = _LOOP.split("# --- the law (generated) ---\n")
-    law_text = law_source(desc, law, n=n, m=m, src=src, ends=ends)
+    law_text = law_source(desc, law, n=n, m=m, src=src, ends=ends, n_transform=len(lin.guard_exprs) - 1)
     return _typed("\n".join(lines) + head + law_text + integrator_source(tableau) + tail), lay
 
 

@@ -286,7 +286,7 @@ def compiled_closed_loop_rhs(controller, plant, disturbance=None) -> Callable[[f
         ns = y.size
         buf[y_at : y_at + ns] = y
         if mod._rhs(float(t), buf, y_at, out_at):
-            raise ValueError(f"the closed loop is singular at t = {t!r} (det D = 0 at the measured state)")
+            raise ValueError(f"the closed loop is singular at t = {t!r} (the measured state is on the singular set)")
         return buf[out_at : out_at + ns].copy()
 
     return rhs

@@ -216,8 +216,8 @@ def stop_message(code: int, t: float, *, index: int, value: float, aux: float, n
         return msg
     if code == 4:
         return head + (
-            f"{what} (det D changed sign; the crossing is located to the integrator's tolerance and the "
-            f"trajectory ends there; singular where {condition})"
+            f"{what} (a factor of the singular set changed sign; the crossing is located to the integrator's "
+            f"tolerance and the trajectory ends there; singular where {condition})"
         )
     if code == 2:
         if index < 0:

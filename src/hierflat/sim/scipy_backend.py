@@ -114,10 +114,10 @@ def run_scipy(setup: RunSetup, method) -> Result:
     t_stop = t0
     limit = opts.divergence_limit
     if hierarchy:
-        det_kernel = controller.linearization.kernels["input"]
+        guard_kernel = controller.linearization.kernels["guard"]  # (the singular set's factors, each once)
 
         def det_at(y, off) -> float:
-            return float(det_kernel(y[: loop.n] + off)[0])
+            return float(guard_kernel(y[: loop.n] + off)[0])
     else:  # a controller of the user's own has no singular set that hierflat knows of
 
         def det_at(y, off) -> float:
@@ -265,7 +265,8 @@ def no_real_value(exc: BaseException) -> bool:
 
 
 def locate_crossing(g, a: float, b: float, ga: float, gb: float) -> float:
-    """Where ``g`` (det D along a step's dense output) changes sign in ``[a, b]`` (``ga``, ``gb`` of opposite signs).
+    """Where ``g`` (the crossing guard along a step's dense output) changes sign in ``[a, b]`` (``ga``, ``gb``
+    of opposite signs).
 
     Illinois (modified regula falsi) to a bracket of a few ulps of ``b``; returns the end of the
     final bracket on the side of ``ga``, so a trajectory kept up to it never passes the crossing.
