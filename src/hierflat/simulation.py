@@ -14,6 +14,7 @@ located to the integrator's tolerance and the kept trajectory ends there.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -190,8 +191,17 @@ def simulate(
             )
     chosen, integrator = integrator, DEFAULT_INTEGRATOR if integrator is None else integrator.lower()
     hierarchy = isinstance(controller, Hierarchy)
+    given = plant
     if hierarchy:  # a design found with an input transformation drives the plant through it
         plant = design_plant(plant, controller.linearization)
+    if plant is not given:
+        return _with_model_inputs(
+            simulate(plant, controller, x0, t_span, t_eval=t_eval, noise=noise,
+                     noise_on_compensator=noise_on_compensator, disturbance=disturbance, method=method,
+                     integrator=chosen, rtol=rtol, atol=atol, max_step=max_step,
+                     divergence_limit=divergence_limit, memory_limit=memory_limit),
+            controller.linearization, given,
+        )  # fmt: skip
     if chosen is not None and not hierarchy:
         raise ValueError(
             f"integrator={integrator!r} chooses the compiled engine's pair, which runs the two hierarchies; a "
@@ -266,6 +276,13 @@ def simulate(
         return run_scipy(setup, method)
     except ControllerRaised as exc:  # a bug or a wrong value in the user's controller: its own error
         raise exc.original from None
+
+
+def _with_model_inputs(result: Result, lin, plant) -> Result:
+    """``result`` of a transformed design with the model's own inputs ``w = α(x) + β(x) w̃`` (``plant``'s)."""
+    idx = [result.state_names.index(str(s)) for s in lin.original_system.states]
+    w = lin.model_inputs(result.x[:, idx], result.w)
+    return dataclasses.replace(result, model_inputs=w, model_input_names=tuple(plant.input_names))
 
 
 def _check_method(method) -> None:

@@ -68,9 +68,13 @@ def test_the_trailer_is_tracked_by_both_hierarchies_on_its_textbook_model(traile
         assert res.input_names == ("v_t", "omega")
         assert res.final_output_error < 1e-6  # the plan's lag vanishes with the default R for chains
     assert three.tracking_error[-1] < 1e-6
-    # the inputs reaching the car: v = v_t / cos(θ0 − θ1), recovered from the run
-    th0, th1 = two.state("theta0")[-1], two.state("theta1")[-1]
-    assert np.isfinite(two.w[-1, 0] / np.cos(th0 - th1))
+    # the inputs reaching the car, in the model's own terms: v = v_t / cos(θ0 − θ1) and ω
+    for res in (two, three):
+        assert res.model_input_names == ("v", "omega")
+        hitch = np.cos(res.state("theta0") - res.state("theta1"))
+        np.testing.assert_allclose(res.model_inputs[:, 0] * hitch, res.w[:, 0], rtol=1e-12, atol=1e-14)
+        np.testing.assert_array_equal(res.model_inputs[:, 1], res.w[:, 1])
+        assert "model_w_v" in res.to_pandas().columns
 
 
 def test_pvtol_with_epsilon_and_its_flat_outputs(vtol):
@@ -178,3 +182,45 @@ def test_where_the_transformation_is_undefined_is_singular(trailer):
     batch = np.array([[0.0, 0.0, 0.3, 0.2, 1.0, 0.0], jackknife])
     with pytest.raises(SingularityError):
         trailer.input_map(batch)
+
+
+def test_the_guard_changes_sign_where_the_determinant_does_not(trailer, vtol):
+    # the trailer's det D = v_t²(tan²(θ0 − θ1) + 1)/d1 keeps its sign across v_t = 0 and cos(θ0 − θ1) = 0
+    g = trailer.kernels["guard"]
+    for a, b in (([0, 0, 0.3, 0.2, 0.1, 0], [0, 0, 0.3, 0.2, -0.1, 0]), ([0, 0, 1.5, 0, 1, 0], [0, 0, 1.65, 0, 1, 0])):
+        a, b = np.array(a, float), np.array(b, float)
+        det_a, det_b = trailer.kernels["input"](a)[0], trailer.kernels["input"](b)[0]
+        assert det_a * det_b > 0 and g(a)[0] * g(b)[0] < 0
+    assert len(trailer.guard_exprs) == 2 and len(vtol.guard_exprs) == 2  # the guard, then cos of the transformation
+
+
+@pytest.mark.parametrize("method", ["compiled", "RK45"])
+def test_noise_across_the_transformations_singular_set_is_a_located_crossing(vtol, method):
+    # tilted to 1.53 rad with noise of 0.1 rad on the measured state: the measured θ crosses π/2, where the
+    # transformed PVTOL's u1 = (…)/cos θ is undefined; the run must say so (it used to end "integrator_failed")
+    from hierflat.noise import UniformNoise
+
+    sf = simulation_function(vtol.linear_system, abstract(vtol.linear_system), decay=1.0)
+    ctl = TwoLevelController(vtol, sf, straight_line([0, 0], [2, 1], 0.0, 10.0))
+    x0 = np.array([0.1, -0.1, 1.53, 0.0, 0.0, 0.0, 0.0, 0.0])
+    for seed in (1, 4):
+        r = simulate(pvtol(0.1, outputs="flat"), ctl, x0, (0.0, 10.0), noise=UniformNoise(0.1, rate=50.0, seed=seed),
+                     method=method)  # fmt: skip
+        assert r.status.value == "singular", r.message
+        assert "crossed the singular set" in r.message and "cos(theta) = 0" in r.message
+
+
+def test_a_crossing_of_an_even_factor_of_the_determinant_is_located():
+    # det D = x1²: the relative test |det D| / Π‖rows‖ = 1 never flags it and det D never changes sign, but
+    # w2 = u2 / x1² does not exist at x1 = 0; the plan drives x1 through 0
+    x1, x2, w1, w2 = sp.symbols("x1 x2 w1 w2", real=True)
+    sys_ = ControlAffineSystem(states=[x1, x2], inputs=[w1, w2], f=[0, 0], g=[[1, 0], [0, x1**2]], outputs=[x1, x2],
+                               name="even factor")  # fmt: skip
+    lin = feedback_linearize(sys_)
+    assert lin.singular_condition == "x1 = 0"
+    sf = simulation_function(lin.linear_system, abstract(lin.linear_system), decay=1.0)
+    ctl = TwoLevelController(lin, sf, straight_line([1.0, 0.0], [-1.0, 1.0], 0.0, 4.0))
+    for method in ("compiled", "RK45"):
+        r = simulate(sys_, ctl, np.array([1.0, 0.0]), (0.0, 4.0), method=method)
+        assert r.status.value == "singular" and "crossed the singular set" in r.message, (method, r.message)
+        assert abs(r.x[-1, 0]) < 1e-6 and 1.5 < r.t[-1] < 2.5, (method, r.x[-1], r.t[-1])

@@ -97,6 +97,13 @@ class Result:
         hierarchy, none for the two-level one).
     units : mapping of str to str
         The model's units of states and inputs by name (those it gives; see ``ControlAffineSystem.units``).
+    model_inputs : (N, m) ndarray or None
+        For a design with an input transformation ``w = α(x) + β(x) w̃`` (see
+        ``Linearization.input_transform``): the model's own inputs w at each output time, while :attr:`w`
+        holds the transformed inputs w̃ the design commands (the trailer's speed v_t; here the car's v).
+        None for a design without one (:attr:`w` is then the model's inputs).
+    model_input_names : tuple of str
+        The names of :attr:`model_inputs` (empty when it is None).
     """
 
     t: np.ndarray
@@ -129,6 +136,8 @@ class Result:
     rhs_evaluations: int = field(compare=False, default=0)
     controller_states: np.ndarray | None = None
     units: Mapping[str, str] = field(compare=False, default_factory=dict)
+    model_inputs: np.ndarray | None = None
+    model_input_names: tuple[str, ...] = ()
 
     def __post_init__(self):
         for k in (
@@ -145,6 +154,7 @@ class Result:
             "reference_error",
             "tracking_error",
             "controller_states",
+            "model_inputs",
         ):
             object.__setattr__(self, k, read_only(getattr(self, k)))
         object.__setattr__(self, "units", MappingProxyType(dict(self.units or {})))
@@ -242,6 +252,9 @@ class Result:
         if self.w_ext is not None and self.w_ext.shape[1] == len(self.input_names):
             for i, nm in enumerate(self.input_names):
                 cols[f"command_{nm}"] = self.w_ext[:, i]
+        if self.model_inputs is not None:
+            for i, nm in enumerate(self.model_input_names):
+                cols[f"model_w_{nm}"] = self.model_inputs[:, i]
         if self.controller_states is not None:
             for i in range(self.controller_states.shape[1]):
                 cols[f"controller_state_{i}"] = self.controller_states[:, i]
