@@ -243,6 +243,7 @@ def flexible_joint(
         outputs=[q1],
         params={I: inertia_link, J: inertia_motor, k: stiffness, mgl_: mgl},
         name="flexible joint",
+        units={"q1": "rad", "q1_dot": "rad/s", "q2": "rad", "q2_dot": "rad/s", "u": "N·m"},
     )
 
 

@@ -18,6 +18,8 @@ w1_dot`` appended, new input ``w1_ddot``)::
 
 from __future__ import annotations
 
+from types import MappingProxyType
+
 import numpy as np
 import sympy as sp
 
@@ -27,6 +29,7 @@ __all__ = [
     "full_model",
     "simplified_model",
     "STATE_NAMES",
+    "UNITS",
     "PAPER_X0",
     "PAPER_XF",
     "PAPER_XE0",
@@ -38,6 +41,15 @@ STATE_NAMES = (
     "x", "y", "z", "phi", "theta", "psi",
     "x_dot", "y_dot", "z_dot", "phi_dot", "theta_dot", "psi_dot",
 )  # fmt: skip
+
+#: Units of the states and inputs: SI, with L in m (w1 is the thrust per unit mass; θ̈ = L w2, ψ̈ = L w3).
+UNITS = MappingProxyType({
+    **{k: "m" for k in ("x", "y", "z")},
+    **{k: "rad" for k in ("phi", "theta", "psi")},
+    **{k: "m/s" for k in ("x_dot", "y_dot", "z_dot")},
+    **{k: "rad/s" for k in ("phi_dot", "theta_dot", "psi_dot")},
+    "w1": "m/s²", "w2": "rad/(m·s²)", "w3": "rad/(m·s²)", "w4": "rad/s²",
+})  # fmt: skip
 
 #: The paper's desired initial state x(t0), 14 components (12 states, then w1, w1_dot).
 PAPER_X0 = np.array([1, 2, 3, 0, 0.02, 0.1, 0.1, 0.1, 0.3, 0.1, 0.1, 0.1, 1, 0.1])
@@ -79,6 +91,7 @@ def _build(accel_xy, name: str, L_value: float, g_value: float) -> ControlAffine
         outputs=[x, y, z, phi],
         params={L: L_value, g: g_value},
         name=name,
+        units=dict(UNITS),
     )
 
 

@@ -27,6 +27,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from ..models.quadrotor import UNITS as _QUADROTOR_UNITS
+
 if TYPE_CHECKING:  # (matplotlib is imported inside the functions)
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
@@ -43,29 +45,9 @@ __all__ = [
     "axis_report",
 ]
 
-#: Units of the quadrotor's states and inputs (read-only).  ``w1`` is the thrust per unit
-#: mass; θ̈ = L·w2 and ψ̈ = L·w3 with the arm length L in m; φ̈ = w4.
-UNITS_QUADROTOR: Mapping[str, str] = types.MappingProxyType(
-    {
-        "x": "m",
-        "y": "m",
-        "z": "m",
-        "phi": "rad",
-        "theta": "rad",
-        "psi": "rad",
-        "x_dot": "m/s",
-        "y_dot": "m/s",
-        "z_dot": "m/s",
-        "phi_dot": "rad/s",
-        "theta_dot": "rad/s",
-        "psi_dot": "rad/s",
-        "w1": "m/s²",
-        "w2": "rad/(m·s²)",
-        "w3": "rad/(m·s²)",
-        "w4": "rad/s²",
-        "w1_dot": "m/s³",
-    }
-)
+#: Units of the quadrotor's states and inputs (read-only): the model's own
+#: (:data:`hierflat.models.quadrotor.UNITS`), with the prolonged thrust's derivative ``w1_dot``.
+UNITS_QUADROTOR: Mapping[str, str] = types.MappingProxyType({**_QUADROTOR_UNITS, "w1_dot": "m/s³"})
 
 #: Display names of the quadrotor's angles and inputs (read-only); other names are shown as they are.
 DISPLAY_QUADROTOR: Mapping[str, str] = types.MappingProxyType(
