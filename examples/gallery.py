@@ -10,7 +10,7 @@ Run:  python examples/gallery.py
 
 from hierflat.scenario import load_scenarios
 
-GALLERY = ("bicycle", "car_trailer", "planar_arm", "maglev", "hovercraft", "pvtol")
+GALLERY = ("bicycle", "car_trailer", "planar_arm", "maglev", "hovercraft", "pvtol", "unicycle", "flexible_joint")
 
 for name in GALLERY:
     scenarios = load_scenarios(name)

@@ -10,7 +10,7 @@ from hierflat.models import SHIPPED_MODELS, get_model
 from hierflat.scenario import load_scenarios
 
 #: The gallery's scenario files (one per system; the paper's quadrotor has its own study).
-GALLERY = ("bicycle", "car_trailer", "planar_arm", "maglev", "hovercraft", "pvtol")
+GALLERY = ("bicycle", "car_trailer", "planar_arm", "maglev", "hovercraft", "pvtol", "unicycle", "flexible_joint")
 
 
 @pytest.mark.parametrize("name", sorted(SHIPPED_MODELS))
