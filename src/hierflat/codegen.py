@@ -119,6 +119,14 @@ class _MathPrinter(_LiteralsMixin, PythonCodePrinter):
             # ``**``, which binds tighter than ``/`` (``3/p**2`` must not become
             # ``3/p*p``).
             return "(" + "*".join([b] * int(exp)) + ")"
+        if exp.is_Integer and int(exp) < 0:
+            # 1/(p**k), not p**-k: numba's integer power raises ZeroDivisionError at p = 0 whatever the
+            # error model, where a division gives inf (and the run reports the pole instead of crashing)
+            return (
+                f"(1.0/{self._print(sp.Pow(base, -exp, evaluate=False))})"
+                if int(exp) < -1
+                else (f"(1.0/{self.parenthesize(base, 100)})")
+            )
         return super()._print_Pow(expr, rational=rational)
 
     def _print_factorial(self, expr):

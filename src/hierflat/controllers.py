@@ -714,9 +714,12 @@ class ThreeLevelController(Hierarchy):
         lay = self.layout
         abstracted_names = [lay.names[i] for i in lay.abstracted]
         if (tracking_gains is None) == (tracking_poles is None):
+            degrees = [lay.degrees[i] for i in lay.abstracted]
             raise TypeError(
-                "ThreeLevelController needs tracking_gains=[c0, ..., c_{r-1}] (constant term first, e.g. the "
-                "paper's [40, 70, 50, 12]) or tracking_poles=[p1, ..., pr] (e.g. [-2, -2, -3, -3]); give exactly one"
+                f"ThreeLevelController needs tracking_gains=[c0, ..., c_(r-1)] (constant term first) or "
+                f"tracking_poles=[p1, ..., pr], with r the relative degree of each output (here {degrees} for "
+                f"{abstracted_names}; one list for all, or one list per output), e.g. tracking_poles="
+                f"{[[-2.0] * r for r in degrees] if len(set(degrees)) > 1 else [-2.0] * degrees[0]}; give exactly one"
             )
         label = "tracking_gains" if tracking_poles is None else "tracking_poles"
         spec = tracking_gains if tracking_poles is None else tracking_poles
@@ -744,9 +747,18 @@ class ThreeLevelController(Hierarchy):
                 check_gain_order(g, what=f"tracking gains for {nm}")
             if g.size != lay.degrees[i]:
                 word = "gains, constant term first" if tracking_poles is None else "poles"
+                degrees = [lay.degrees[j] for j in lay.abstracted]
+                per_output = (
+                    ""
+                    if len(set(degrees)) == 1
+                    else (
+                        f" (the outputs {abstracted_names} have relative degrees {degrees}: give one list per output, "
+                        f"e.g. {[[-2.0] * r for r in degrees]})"
+                    )
+                )
                 raise ValueError(
                     f"{label} for {nm} have {g.size} entries; its chain has relative degree "
-                    f"{lay.degrees[i]}: give {lay.degrees[i]} {word}"
+                    f"{lay.degrees[i]}: give {lay.degrees[i]} {word}{per_output}"
                 )
             gains.append(g)
         self.tracking_gains = tuple(gains)

@@ -603,10 +603,17 @@ def _xi_names(output_names: Sequence[str], rs: Sequence[int]) -> tuple[str, ...]
 TRANSFORM_TOL = 1e-8
 
 
-def _describe_singular_set(factors: Sequence[sp.Expr]) -> str:
-    if not factors:
+def _describe_singular_set(factors: Sequence[sp.Expr], det: sp.Expr | None = None, undefined=(), params=()) -> str:
+    where = " or ".join(f"{fac} = 0" for fac in (*factors, *undefined))
+    if factors and undefined:
+        return f"{where} (the model is undefined where {' or '.join(f'{u} = 0' for u in undefined)})"
+    if factors:
+        return where
+    if undefined:
+        return f"{where} (where the model is undefined; det D = {det} does not vanish)"
+    if det is None or not (sp.sympify(det).free_symbols - set(params)):
         return "nowhere (constant determinant)"
-    return " or ".join(f"{fac} = 0" for fac in factors)
+    return f"nowhere (det D = {det} does not vanish)"
 
 
 def _factor_pairs(expr: sp.Expr) -> tuple[sp.Expr, list]:
@@ -651,6 +658,22 @@ def _singular_factors(det: sp.Expr, params: Mapping) -> tuple[sp.Expr, tuple[sp.
             if all(sp.simplify(fs - k) != 0 and sp.simplify(fs + k) != 0 for k in keep):
                 keep.append(fs)
     return simple, tuple(keep)
+
+
+def _undefined_factors(det: sp.Expr, params: Mapping, known: Sequence[sp.Expr]) -> tuple[sp.Expr, ...]:
+    """The state-dependent factors of the determinant's denominator that can vanish (not in ``known``): where
+    the decoupling matrix, and the model, are undefined (the bicycle's cos δ of tan δ, a 1/p² force)."""
+    # tan as sin/cos, so that its poles show as a denominator; not simplified (simplify invents denominators:
+    # cos(a − b) becomes cos a cos b (1 + tan a tan b))
+    form = det.replace(sp.tan, lambda a: sp.sin(a) / sp.cos(a)).replace(sp.sec, lambda a: 1 / sp.cos(a))
+    _, facs = _factor_pairs(form)
+    keep: list[sp.Expr] = []
+    for fac, mult in facs:
+        fs = sp.trigsimp(fac)
+        if mult < 0 and fs.free_symbols - set(params) and not _never_zero(fs):
+            if all(sp.simplify(fs - k) != 0 and sp.simplify(fs + k) != 0 for k in (*known, *keep)):
+                keep.append(fs)
+    return tuple(keep)
 
 
 def _half_angle(e: sp.Expr) -> sp.Expr:
@@ -776,6 +799,10 @@ class Linearization:
         same way when it is simulated (:func:`hierflat.simulate` does it).
     original_system : ControlAffineSystem or None
         The model as given, when ``input_transform`` is set.
+    undefined_set : tuple of sympy.Expr
+        State-dependent factors of the determinant's denominator that can vanish: where the decoupling
+        matrix (and usually the model) is undefined, such as the bicycle's cos δ of tan δ.  The
+        simulators stop where a trajectory crosses it, as for the singular set.
     """
 
     system: ControlAffineSystem
@@ -797,6 +824,7 @@ class Linearization:
     _input_exprs: tuple = field(repr=False, default=())
     input_transform: InputTransform | None = None
     original_system: ControlAffineSystem | None = None
+    undefined_set: tuple[sp.Expr, ...] = ()
     # generated closed-loop kernels per (plant, layout), filled by hierflat.engine;
     # a memo of deterministic code generation, it never changes results
     _engine_memo: dict = field(repr=False, default_factory=dict, compare=False)
@@ -836,21 +864,35 @@ class Linearization:
     @property
     def singular_condition(self) -> str:
         """The singular set as text, e.g. ``"w1 = 0 or cos(psi) = 0"``."""
-        return _describe_singular_set(self.singular_set)
+        return _describe_singular_set(
+            self.singular_set, self.decoupling_determinant, self.undefined_set, self.extended_system.params
+        )
 
     @property
     def guard_exprs(self) -> tuple[sp.Expr, ...]:
-        """``(g, f_1, …, f_k)``: the crossing guard and the input transformation's factors.
+        """The factors of the :attr:`singular_set`, each followed on its own by the simulators (the guards).
 
-        ``g`` is the product of the :attr:`singular_set` factors, each once: it changes sign where a
-        trajectory crosses the singular set, also where the determinant does not (``v_t²``, or the
-        ``1/cos²(θ)`` of a transformed design).  The simulators locate crossings on ``g``; the ``f_i``
-        (the input transformation's own factors, none for an untransformed design) are where the
-        transformed plant itself is undefined, tested at every evaluation.
+        A trajectory crosses the singular set where one of them changes sign, also where the determinant
+        does not (``v_t²``, the ``1/cos²(θ)`` of a transformed design, or two factors that cross zero
+        together); the simulators locate the crossing on that factor.  The determinant itself when the set
+        is empty.  The input transformation's own factors (:attr:`transform_guards`) are also where the
+        transformed plant is undefined: a state where one of them is below ``TRANSFORM_TOL`` is refused.
         """
-        guard = sp.Mul(*self.singular_set) if self.singular_set else self.decoupling_determinant
-        own = () if self.input_transform is None else tuple(self.input_transform.singular_set)
-        return (guard, *own)
+        guards = (*self.singular_set, *self.undefined_set)
+        return guards if guards else (self.decoupling_determinant,)
+
+    @property
+    def transform_guards(self) -> tuple[int, ...]:
+        """Indices into :attr:`guard_exprs` of the input transformation's factors (none without one)."""
+        hit = self._engine_memo.get(("transform_guards",))
+        if hit is None:
+            own = () if self.input_transform is None else self.input_transform.singular_set
+            guards = self.guard_exprs
+            hit = tuple(
+                next(i for i, g in enumerate(guards) if sp.simplify(f - g) == 0 or sp.simplify(f + g) == 0) for f in own
+            )
+            self._engine_memo[("transform_guards",)] = hit
+        return hit
 
     @property
     def kernels(self) -> Mapping[str, CompiledFunction]:
@@ -882,7 +924,15 @@ class Linearization:
         mm = m * m
         if self.input_transform is not None and self.input_transform.singular_set:
             self._check_transform(x)
-        vals = self._input_kernel(x)
+        try:
+            vals = self._input_kernel(x)
+        except ZeroDivisionError:  # (the scalar kernel: a pole of the model, such as 1/p² at p = 0)
+            raise SingularityError(
+                f"{self.system.name}: the input map is undefined at this state (a division by zero; it is "
+                f"singular where {self.singular_condition}). Start away from that set.",
+                condition=self.singular_condition,
+                value=math.nan,
+            ) from None
         if vals.ndim == 1:  # fast path for one state: no errstate, no batched linalg
             det = float(vals[0])
             D = vals[1 : 1 + mm].reshape(m, m)
@@ -1079,8 +1129,8 @@ class Linearization:
     def _check_transform(self, x) -> None:
         """``SingularityError`` where the input transformation itself is undefined (a factor of its singular set
         vanishes: the model's inputs ``w = α(x) + β(x) w̃`` do not exist there)."""
-        factors = self.input_transform.singular_set
-        vals = np.asarray(self.kernels["guard"](x), dtype=float)[..., 1:]
+        factors = [self.guard_exprs[i] for i in self.transform_guards]
+        vals = np.asarray(self.kernels["guard"](x), dtype=float)[..., list(self.transform_guards)]
         bad = ~(np.abs(vals) > TRANSFORM_TOL)
         if np.any(bad):
             k = int(np.argwhere(np.atleast_2d(bad))[0][-1])
@@ -1132,6 +1182,7 @@ def _build(system, ext, spec_names, an: _Analysis, singular_tol: float, transfor
         factors = tuple(factors) + tuple(
             f for f in transform.singular_set if all(sp.simplify(f - g) != 0 for g in factors)
         )
+    undefined = _undefined_factors(det_raw, ext.params, factors)
     adj = D.adjugate()
     lfr = sp.ImmutableMatrix(an.lfr)
     T_expr = sp.ImmutableMatrix([e for chain in an.chains for e in chain])
@@ -1161,6 +1212,7 @@ def _build(system, ext, spec_names, an: _Analysis, singular_tol: float, transfor
         _input_exprs=input_exprs,
         input_transform=transform,
         original_system=original,
+        undefined_set=undefined,
     )
 
 

@@ -91,7 +91,7 @@ _MEANINGS = {
 #: The compiled integrator's status codes: code -> (Status, what happened).
 ENGINE_CODES: dict[int, tuple[Status, str]] = {
     0: (Status.OK, ""),
-    1: (Status.SINGULAR, "the decoupling matrix became singular"),
+    1: (Status.SINGULAR, "the input map became singular or undefined at the measured state"),
     2: (Status.DIVERGED, "the state diverged"),
     3: (Status.INTEGRATOR_FAILED, "the step size fell below machine precision"),
     4: (Status.SINGULAR, "the trajectory crossed the singular set"),

@@ -185,13 +185,33 @@ def test_where_the_transformation_is_undefined_is_singular(trailer):
 
 
 def test_the_guard_changes_sign_where_the_determinant_does_not(trailer, vtol):
-    # the trailer's det D = v_t²(tan²(θ0 − θ1) + 1)/d1 keeps its sign across v_t = 0 and cos(θ0 − θ1) = 0
+    # the trailer's det D = v_t²(tan²(θ0 − θ1) + 1)/d1 keeps its sign across v_t = 0 and cos(θ0 − θ1) = 0;
+    # its guards (the singular set's factors, each followed on its own) do not
     g = trailer.kernels["guard"]
-    for a, b in (([0, 0, 0.3, 0.2, 0.1, 0], [0, 0, 0.3, 0.2, -0.1, 0]), ([0, 0, 1.5, 0, 1, 0], [0, 0, 1.65, 0, 1, 0])):
+    assert [str(e) for e in trailer.guard_exprs] == ["v_t", "cos(theta0 - theta1)"]
+    for a, b, k in (
+        ([0, 0, 0.3, 0.2, 0.1, 0], [0, 0, 0.3, 0.2, -0.1, 0], 0),
+        ([0, 0, 1.5, 0, 1, 0], [0, 0, 1.65, 0, 1, 0], 1),
+    ):
         a, b = np.array(a, float), np.array(b, float)
         det_a, det_b = trailer.kernels["input"](a)[0], trailer.kernels["input"](b)[0]
-        assert det_a * det_b > 0 and g(a)[0] * g(b)[0] < 0
-    assert len(trailer.guard_exprs) == 2 and len(vtol.guard_exprs) == 2  # the guard, then cos of the transformation
+        assert det_a * det_b > 0 and np.flatnonzero(g(a) * g(b) < 0).tolist() == [k]
+    assert trailer.transform_guards == (1,) and vtol.transform_guards == (1,)  # cos(·) of the transformation
+
+
+@pytest.mark.parametrize("method", ["compiled", "RK45"])
+def test_two_factors_that_cross_zero_together_are_a_crossing(method):
+    # climbing at 4 m/s, the PVTOL with ε = 0.3 (flat outputs) rolls through 90° while g + ν changes sign:
+    # the product (g + ν)·cos θ keeps its sign, each factor does not (the compiled engine used to fly on, "ok")
+    pv = pvtol(0.3, outputs="flat")
+    lin = feedback_linearize(pv, prolong="auto")
+    ctl = TwoLevelController(
+        lin, simulation_function(lin.linear_system, decay=1.0), straight_line([0, 0], [5, 0], 0, 10)
+    )
+    r = simulate(pv, ctl, np.array([0, 0, 0, 0, 4.0, 0, 0, 0]), (0.0, 10.0), method=method)
+    # (located as a crossing, or met by a stage of the step that reaches it: the same place either way)
+    assert r.status.value == "singular" and "g + nu_y_c = 0 or cos(theta) = 0" in r.message, r.message
+    assert r.t_stop == pytest.approx(0.0929, abs=1e-3) and not r.bound_held
 
 
 @pytest.mark.parametrize("method", ["compiled", "RK45"])

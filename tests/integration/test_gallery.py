@@ -55,3 +55,43 @@ def test_units_of_a_model_reach_its_prolongation_results_and_plots():
         b = bicycle()
         ControlAffineSystem(states=b.states, inputs=b.inputs, f=b.f, g=b.g, outputs=b.outputs, params=b.params,
                             units={"speed": "m/s"})  # fmt: skip
+
+
+def test_where_the_model_is_undefined_is_reported_and_guarded():
+    import numpy as np
+    import sympy as sp
+
+    from hierflat.errors import SingularityError
+    from hierflat.systems import ControlAffineSystem
+
+    # the bicycle's tan δ: undefined where cos δ = 0, beside the singular set v = 0
+    bike = feedback_linearize(get_model("bicycle")(), prolong="auto")
+    assert bike.singular_condition == "v = 0 or cos(delta) = 0 (the model is undefined where cos(delta) = 0)"
+    assert [str(g) for g in bike.guard_exprs] == ["v", "cos(delta)"]
+    # a 1/p² force: det D = p⁻³ never vanishes, but the input map does not exist at p = 0
+    p, pd, th, u1, u2 = sp.symbols("p p_dot theta u1 u2", real=True)
+    radial = ControlAffineSystem(states=[p, pd, th], inputs=[u1, u2], f=[pd, -1 / p**2, 0],
+                                 g=[[0, 0], [1 / p**2, 0], [0, 1 / p]], outputs=[p, th], name="radial")  # fmt: skip
+    lin = feedback_linearize(radial)
+    assert lin.singular_condition.startswith("p = 0 (where the model is undefined")
+    with pytest.raises(SingularityError, match="the input map is undefined at this state"):
+        lin.input_map(np.array([0.0, 0.0, 0.0]))
+
+
+def test_commands_are_named_after_the_extended_inputs_and_poles_per_output_are_explained():
+    import numpy as np
+
+    from hierflat import ThreeLevelController, abstract, simulation_function
+    from hierflat.planning import straight_line
+
+    res = load_scenarios("unicycle")["two_level"].build().run()
+    assert res.command_names == ("v_dot", "omega")
+    assert {"command_v_dot", "command_omega"} <= set(res.to_pandas().columns)
+    # unequal relative degrees (the bicycle's x, y have 3, 3; a maglev-like chain 3): one list per output
+    lin = feedback_linearize(get_model("bicycle")(), prolong="auto")
+    sf = simulation_function(lin.linear_system, abstract(lin.linear_system), decay=1.0)
+    plan = straight_line([0, 0], [1, 1], 0, 5)
+    with pytest.raises(TypeError, match=r"relative degree of each output \(here \[3, 3\]"):
+        ThreeLevelController(lin, sf, plan)
+    with pytest.raises(ValueError, match="give 3 poles"):
+        ThreeLevelController(lin, sf, plan, tracking_poles=np.array([-2.0, -2.0]))

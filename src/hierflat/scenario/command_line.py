@@ -30,6 +30,8 @@ def scenario_error_fix(exc: ScenarioError) -> str:
     """The fix line for a ScenarioError: a field to correct, or (for a file refused whole) the cause above."""
     if getattr(exc, "path", ""):
         return f"correct the field {exc.path} in the scenario file"
+    if str(exc).startswith("no scenario ") and not str(exc).startswith("no scenario file"):
+        return "choose one of the scenarios the message lists (--scenario NAME), or leave --scenario out to run all"
     return "do what the message above says: the file must be a plain UTF-8 YAML mapping of data"
 
 

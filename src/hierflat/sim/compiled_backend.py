@@ -218,6 +218,7 @@ def simulate_compiled(setup: RunSetup, prep: Prepared | None = None) -> Result:
         output_names=tuple(plant.output_names),
         abstracted_outputs=tuple(lab.names[i] for i in lab.abstracted),
         input_names=plant.input_names,
+        command_names=tuple(loop.extended.input_names),
         noise=setup.noise.describe() if setup.noise is not None else "none",
         method=f"compiled ({INTEGRATOR_NAMES[setup.integrator]})",
         bound_initial=value,

@@ -120,13 +120,20 @@ def _peak(value: str, slot: int, indent: str) -> list[str]:
 
 
 def law_source(
-    desc: LawDescription, lay: LawLayout, *, n: int, m: int, src: np.ndarray, ends: np.ndarray, n_transform: int = 0
+    desc: LawDescription,
+    lay: LawLayout,
+    *,
+    n: int,
+    m: int,
+    src: np.ndarray,
+    ends: np.ndarray,
+    transform_guards: tuple[int, ...] = (),
 ) -> str:
     """The numba source of ``_command``, ``_rhs`` and ``_observe`` for ``desc`` (see the module documentation).
 
     ``src[j]``: for each plant input, -1 (the command reaches it) or the index of the
     prolongation's first integrator state; ``ends[j]``: the last state of that chain.
-    ``n_transform``: the number of the input transformation's singular factors, after the guard.
+    ``transform_guards``: the guards (``Linearization.guard_exprs``) that are the input transformation's factors.
     """
     em = _Emitter(desc, lay, n, m)
     law = [op for op in desc.ops if not op.observe]
@@ -149,8 +156,8 @@ def law_source(
     L.append(f"    if not (det * det > B[P_STOL] * B[P_STOL] * {' * '.join(rows)}):")
     L.append("        return 1")
     # where a factor of the input transformation vanishes the transformed plant is undefined
-    for k in range(n_transform):
-        L.append(f"    if not (abs(B[B_DV + GUARD + {1 + k}]) > {TRANSFORM_TOL!r}):")
+    for k in transform_guards:
+        L.append(f"    if not (abs(B[B_DV + GUARD + {int(k)}]) > {TRANSFORM_TOL!r}):")
         L.append("        return 1")
     for op in law:
         L += em.op_lines(op)

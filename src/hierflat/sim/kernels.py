@@ -150,18 +150,35 @@ def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, 
 
 
 @njit(cache=True, error_model="numpy")
-def _det_at(B, s0):
-    # the crossing guard (the singular set's factors, each once) at the measured state B[s0:] + B[B_OFF:]
+def _det_at(B, s0, k):
+    # guard k (a factor of the singular set) at the measured state B[s0:] + B[B_OFF:]
     for i in range(N):
         B[B_XM + i] = B[s0 + i] + B[B_OFF + i]
     design_Tin(B, B_XM, P_DESIGN, B_DV)
-    return B[B_DV + GUARD]
+    return B[B_DV + GUARD + k]
 
 
 @njit(cache=True, error_model="numpy")
-def _crossing(B, t, h, ns, g0, g1):
-    # the singular-set crossing inside the accepted step (t, t + h), where the guard changed sign from g0
-    # (at t) to g1 (at t + h): Illinois (modified regula falsi) on the guard along the dense output, to
+def _guard_changed(B):
+    # the first guard whose sign differs between the last accepted point (B[B_GP:]) and the newest
+    # evaluation (B[B_DV + GUARD:]), or -1.  Each factor of the singular set is followed on its own: two
+    # that cross zero together leave their product's sign unchanged.
+    for k in range(NG):
+        if B[B_GP + k] * B[B_DV + GUARD + k] < 0.0:
+            return k
+    return -1
+
+
+@njit(cache=True, error_model="numpy")
+def _keep_guard(B):
+    for k in range(NG):
+        B[B_GP + k] = B[B_DV + GUARD + k]
+
+
+@njit(cache=True, error_model="numpy")
+def _crossing(B, t, h, ns, g0, g1, k):
+    # the singular-set crossing inside the accepted step (t, t + h), where guard k changed sign from g0
+    # (at t) to g1 (at t + h): Illinois (modified regula falsi) on it along the dense output, to
     # a bracket of a few ulps of t.  Returns th in [0, 1]: the end of the final bracket on the
     # side of g0, so the kept trajectory never passes the crossing.
     a = 0.0
@@ -177,7 +194,7 @@ def _crossing(B, t, h, ns, g0, g1):
         if not (a < c < b):
             c = 0.5 * (a + b)
         _dense(B, t, h, c, ns, B_YT)
-        gc = _det_at(B, B_YT)
+        gc = _det_at(B, B_YT, k)
         if gc == 0.0:
             return c
         if (gc > 0.0) == (ga > 0.0):
@@ -248,7 +265,8 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
         t_rec = t_out[nout]
         nout += 1
     h = 0.0
-    det_prev = 0.0  # the guard along the accepted steps: a change of sign means the singular set was crossed
+    for k in range(NG):  # the guards at the last accepted point: a change of sign means the set was crossed
+        B[B_GP + k] = 0.0
     status = 0
     for seg in range(nseg):
         tb = breaks[seg + 1]
@@ -260,15 +278,14 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
             status = 1
             break
         nfev += 1
-        det_seg = B[B_DV + GUARD]
-        if det_prev != 0.0 and det_seg * det_prev < 0.0:
+        if _guard_changed(B) >= 0:
             # the measured state jumped across the singular set at this noise sample instant
             if t_rec < t:
                 oseg = _record(t, nout, oseg, nseg, breaks, offsets, B, B_Y, ns, store, Y, W, UV, TT, O, XI, True)
                 nout += 1
             status = 4
             break
-        det_prev = det_seg
+        _keep_guard(B)
         if h <= 0.0:  # initial step (Hairer & Wanner, II.4)
             d0 = _norm(B, B_Y, B_Y, B_Y, rtol, atol, ns)
             d1 = _norm(B, B_K, B_Y, B_Y, rtol, atol, ns)
@@ -312,7 +329,7 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                     break
                 h *= 0.25
                 continue
-            det_new = B[B_DV + GUARD]  # the last stage was evaluated at (t + h, ynew)
+            kg = _guard_changed(B)  # (the last stage was evaluated at (t + h, ynew))
             _error(h, B, ns)
             en = _norm(B, B_ERR, B_Y, B_YN, rtol, atol, ns)
             if not (en == en):  # NaN: some stage or the new state is not finite
@@ -336,9 +353,11 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                         bad = i
                         break
                 tend = tnew
-                cross = bad < 0 and det_new * det_prev < 0.0
+                cross = bad < 0 and kg >= 0
+                if not cross:  # (now: the outputs below evaluate the input map elsewhere, over B[B_DV:])
+                    _keep_guard(B)
                 if cross:  # locate the crossing on the dense output; the run ends there
-                    th = _crossing(B, t, h, ns, det_prev, det_new)
+                    th = _crossing(B, t, h, ns, B[B_GP + kg], B[B_DV + GUARD + kg], kg)
                     tend = t + th * h
                     if tend > tnew:
                         tend = tnew
@@ -370,7 +389,6 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                     B[B_ST + S_INFO] = bad
                     B[B_ST + S_INFO + 1] = B[B_YN + bad]
                     break
-                det_prev = det_new
                 fac = 0.9 * en**TAB_EXP if en > 0.0 else 10.0
                 h = h * min(10.0, max(0.2, fac))
                 if last:  # the step was cut to land on the segment end: keep the proposal
@@ -450,7 +468,7 @@ def _layout(n, m, nc, mabs, pz, ny, law, stages: int = 7, n_plant: int = 0, n_de
     nstats = S_PEAKS + m + n
     regions = [
         ("B_PAD", 16),  # keeps the hot start of a run's buffer off the cache lines of its neighbours
-        ("B_XM", n), ("B_DV", n + nvals), ("B_WP", m), ("B_HO", ny),
+        ("B_XM", n), ("B_DV", n + nvals), ("B_GP", n_guard), ("B_WP", m), ("B_HO", ny),
         ("W_Z", pz), ("W_ZD", pz), ("W_UV", mabs), ("W_WEXT", m), ("W_DC", nc), ("B_OBS", law.n_observe),
         ("B_OFF", n), ("B_OFFO", n), ("B_Y", ns), ("B_YN", ns), ("B_YT", ns),
         ("B_K", stages * ns),
@@ -515,8 +533,10 @@ _HELPER_SIGNATURES = {
     "_norm": f"float64({_A1}, int64, int64, int64, float64, float64, int64)",
     "_record": f"int64(float64, int64, int64, int64, {_A1}, {_A2}, {_A1}, int64, int64, boolean, "
     f"{_A2}, {_A2}, {_A2}, {_A1}, {_A2}, {_A2}, boolean)",
-    "_det_at": f"float64({_A1}, int64)",
-    "_crossing": f"float64({_A1}, float64, float64, int64, float64, float64)",
+    "_det_at": f"float64({_A1}, int64, int64)",
+    "_guard_changed": f"int64({_A1})",
+    "_keep_guard": f"void({_A1})",
+    "_crossing": f"float64({_A1}, float64, float64, int64, float64, float64, int64)",
     # (status, t reached, outputs written, right-hand-side evaluations)
     "_run": f"Tuple((int64, float64, int64, int64))(int64, {_A1}, {_A1}, int64, {_A2}, {_A1}, float64, float64, "
     f"float64, float64, {_A1}, {_A2}, {_A2}, {_A2}, {_A1}, {_A2}, {_A2}, boolean, {_A1}, {_A1})",
@@ -588,7 +608,7 @@ def _source_key(lin, plant, desc, pz: int, tableau) -> str:
         str(plant.name), plant.state_names, plant.input_names, plant.output_names, str(plant.rhs), str(plant.outputs),
         [str(s) for s in model_parameters(plant)],
         ext.state_names, ext.input_names, [str(s) for s in model_parameters(ext)],
-        str(list(lin.T_expr)), str(list(lin._input_exprs)), str(list(lin.guard_exprs)),
+        str(list(lin.T_expr)), str(list(lin._input_exprs)), str(list(lin.guard_exprs)), lin.transform_guards,
         desc.structure(), int(pz), tableau.name,
     ]  # fmt: skip
     return hashlib.sha256(repr(parts).encode()).hexdigest()
@@ -615,7 +635,8 @@ def _module_source(lin, plant, desc, pz: int, tableau=None) -> tuple[str, _Layou
     consts = {
         "N": n,
         "M": m,
-        "GUARD": n + 1 + 2 * m * m + m,  # B[B_DV + GUARD]: the crossing guard (Linearization.guard_exprs)
+        "GUARD": n + 1 + 2 * m * m + m,  # B[B_DV + GUARD + k]: guard k (Linearization.guard_exprs)
+        "NG": len(lin.guard_exprs),
         "MABS": lay.mabs,
         "PZ": pz,
         "NOBS": lay.nobs,
@@ -642,7 +663,7 @@ def _module_source(lin, plant, desc, pz: int, tableau=None) -> tuple[str, _Layou
         lines.append('@njit(cache=True, error_model="numpy")')
         lines.append(_buffer_kernel(ksrc))
     head, tail = _LOOP.split("# --- the law (generated) ---\n")
-    law_text = law_source(desc, law, n=n, m=m, src=src, ends=ends, n_transform=len(lin.guard_exprs) - 1)
+    law_text = law_source(desc, law, n=n, m=m, src=src, ends=ends, transform_guards=lin.transform_guards)
     return _typed("\n".join(lines) + head + law_text + integrator_source(tableau) + tail), lay
 
 

@@ -104,6 +104,9 @@ class Result:
         None for a design without one (:attr:`w` is then the model's inputs).
     model_input_names : tuple of str
         The names of :attr:`model_inputs` (empty when it is None).
+    command_names : tuple of str
+        The names of :attr:`w_ext`'s columns: the extended system's inputs (a prolonged input's highest
+        derivative, ``v_dot`` for a unicycle; the plant's input names where nothing is prolonged).
     """
 
     t: np.ndarray
@@ -138,6 +141,7 @@ class Result:
     units: Mapping[str, str] = field(compare=False, default_factory=dict)
     model_inputs: np.ndarray | None = None
     model_input_names: tuple[str, ...] = ()
+    command_names: tuple[str, ...] = ()
 
     def __post_init__(self):
         for k in (
@@ -249,8 +253,9 @@ class Result:
                 cols[f"eta_{nm}"] = self.eta[:, i]
         for i, nm in enumerate(self.input_names):
             cols[f"w_{nm}"] = self.w[:, i]
-        if self.w_ext is not None and self.w_ext.shape[1] == len(self.input_names):
-            for i, nm in enumerate(self.input_names):
+        names = self.command_names or self.input_names
+        if self.w_ext is not None and self.w_ext.shape[1] == len(names):
+            for i, nm in enumerate(names):
                 cols[f"command_{nm}"] = self.w_ext[:, i]
         if self.model_inputs is not None:
             for i, nm in enumerate(self.model_input_names):

@@ -87,8 +87,8 @@ def check_start_state(lin, x0, divergence_limit: float | None = None) -> np.ndar
         extra = ""
         if lin.compensator_states:
             extra = (
-                f" the design prolongs {dict(lin.prolongation)}, so x0 holds the {lin.system.n} plant states "
-                f"then the compensator states {list(lin.compensator_states)} (like the paper's 14-component x(t0))."
+                f" The design prolongs {dict(lin.prolongation)}, so x0 holds the {lin.system.n} plant states "
+                f"{list(lin.system.state_names)} then the compensator states {list(lin.compensator_states)}."
             )
         raise ValueError(f"x0 has {x0.size} components; expected {lin.n}.{extra}")
     if not np.all(np.isfinite(x0)):

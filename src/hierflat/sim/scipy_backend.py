@@ -114,14 +114,20 @@ def run_scipy(setup: RunSetup, method) -> Result:
     t_stop = t0
     limit = opts.divergence_limit
     if hierarchy:
-        guard_kernel = controller.linearization.kernels["guard"]  # (the singular set's factors, each once)
+        guard_kernel = controller.linearization.kernels["guard"]  # (the singular set's factors, each on its own)
 
-        def det_at(y, off) -> float:
-            return float(guard_kernel(y[: loop.n] + off)[0])
+        def guards_at(y, off) -> np.ndarray:
+            return np.atleast_1d(np.asarray(guard_kernel(y[: loop.n] + off), dtype=float))
     else:  # a controller of the user's own has no singular set that hierflat knows of
 
-        def det_at(y, off) -> float:
-            return 1.0
+        def guards_at(y, off) -> np.ndarray:
+            return np.ones(1)
+
+    def changed(before: np.ndarray, after: np.ndarray) -> int:
+        """The first guard whose sign differs between two points, or -1 (two factors that cross zero together
+        leave their product's sign unchanged: each is followed on its own)."""
+        hit = np.flatnonzero(before * after < 0.0)
+        return int(hit[0]) if hit.size else -1
 
     n_commands = loop.plant.m
 
@@ -131,7 +137,7 @@ def run_scipy(setup: RunSetup, method) -> Result:
 
     undefined = ""  # why the closed loop could not be evaluated (an arithmetic error in the model)
     outside = None  # an OutsideDomain: the model had no real value at a stage of a step
-    det_prev = 0.0
+    det_prev = np.zeros(1)
     s = state0
     ti = 0  # next output time index
     for seg in range(len(breaks) - 1):
@@ -141,8 +147,8 @@ def run_scipy(setup: RunSetup, method) -> Result:
         while ti < times.size and times[ti] <= ta + 1e-14 * max(1.0, abs(ta)) and (not out_t or times[ti] > out_t[-1]):
             keep(times[ti], s)
             ti += 1
-        det_seg = det_at(s, off)
-        if det_prev != 0.0 and det_seg * det_prev < 0.0:
+        det_seg = guards_at(s, off)
+        if det_prev.size == det_seg.size and changed(det_prev, det_seg) >= 0:
             # the measured state jumped across the singular set at this noise sample instant
             if not out_t or out_t[-1] < ta:
                 keep(ta, s)
@@ -197,14 +203,15 @@ def run_scipy(setup: RunSetup, method) -> Result:
                 break
             y = solver.y
             bad = np.flatnonzero(~(np.abs(y) < limit))
-            det_now = det_at(y, off) if bad.size == 0 else math.nan
-            cross = bad.size == 0 and det_prev * det_now < 0.0
+            det_now = guards_at(y, off) if bad.size == 0 else None
+            k = changed(det_prev, det_now) if det_now is not None and det_prev.size == det_now.size else -1
+            cross = k >= 0
             t_end = solver.t
             dense = None
             if cross:  # locate the crossing on the dense output; the run ends there
                 dense = solver.dense_output()
-                g = lambda tt, d=dense, o=off: det_at(d(tt), o)  # noqa: E731
-                t_end = locate_crossing(g, t_prev, solver.t, det_prev, det_now)
+                g = lambda tt, d=dense, o=off, k=k: guards_at(d(tt), o)[k]  # noqa: E731
+                t_end = locate_crossing(g, t_prev, solver.t, float(det_prev[k]), float(det_now[k]))
             while ti < times.size and (times[ti] < t_end or (not cross and times[ti] <= t_end)):
                 if times[ti] >= t_prev:
                     if dense is None:
@@ -328,6 +335,7 @@ def assemble(setup: RunSetup, T, S, status, message, t_stop, method_name, nfev, 
         architecture=controller_name(controller), state_names=loop.extended.state_names,
         units=dict(loop.extended.units),
         output_names=tuple(loop.plant.output_names), input_names=loop.plant.input_names,
+        command_names=tuple(loop.extended.input_names),
         noise=noise.describe() if noise is not None else "none", method=method_name,
         wall_time=time.perf_counter() - setup.wall0, rhs_evaluations=int(nfev), controller_states=C,
     )  # fmt: skip
