@@ -1,0 +1,566 @@
+"""Model mismatch as a disturbance: a certified bound for a plant that differs from the design model.
+
+A design (T, a, b of the design model D, the interface (4)) flies a plant P whose equations differ
+(another parameter value, a term the design neglected).  In the design's coordinates ξ = T(x), with the
+design's command ``w = a(x) + b(x) u``,
+
+    ξ̇ = J(x) (f_P + g_P w) = Aξ + Bu + δ(x, u),    δ = J (f_P − f_D) + J (g_P − g_D)(a(x) + b(x) u),
+
+(J = ∂T/∂x; the identity ``J (f_D + g_D w) = Aξ + Bu`` is the design's exact linearization), so δ is a
+disturbance of ξ̇ (E = I in :mod:`hierflat.robust.iss`) and it is affine in u:
+``δ = δ0(x) + δ1(x) u``.  Over a region X of the state space (a box the user gives),
+
+    ‖√M δ‖ ≤ w0 + Σ_j c_j |u_j|,    w0 ≥ sup_X ‖√M δ0‖,  c_j ≥ sup_X ‖√M δ1[:, j]‖,
+
+with w0 and c_j from :func:`hierflat.robust.enclosure.sup_norm` (interval arithmetic: sound).  Split the
+error as ``e = e_nom + ε``, where e_nom is the error of the design's own loop (no mismatch) from the same
+start, ``ė_nom = (A + BK) e_nom + (BR − PG) v``, and ``u_nom = Rv + Qz + K e_nom`` is the linearized input
+along it (the flat outputs' highest derivatives the design commands).  Then ε(t0) = 0 and
+
+    ε̇ = (A + BK + δ1(x) K) ε + δ0(x) + δ1(x) u_nom(t).
+
+The part ``δ1(x) K ε`` changes the closed loop itself (K is large where λ is: bounding it by a gain times V
+is hopeless).  The state-dependent functions in δ1 are enclosed in intervals over the region, so δ1(x)
+lies in the convex hull of finitely many vertex matrices Δ_i, and one matrix M is found (an LMI, cvxpy
+with Clarabel, K kept) with
+
+    M ≽ CᵀC,    (A + (B + Δ_i) K)ᵀ M + M (A + (B + Δ_i) K) ≼ −2μ M   for every vertex i,
+
+which then holds for every x in the region (the inequality is affine in Δ).  M is re-checked with numpy
+(the decay μ it proves at each vertex, through its Cholesky factor), never taken from the solver's
+status.  With ``V_ε = √(εᵀMε)``, while x(t) stays in X,
+
+    V̇_ε ≤ −μ V_ε + w0 + Σ_j c_j |u_nom,j(t)|     (w0, c_j computed with this M),
+
+so ``‖y − η‖ ≤ ‖C e_nom(t)‖ + c_out V_ε(t)`` with ``V_ε(t) ≤ ∫ e^{−μ(t−s)} a(s) ds`` and
+``a(s) = w0 + Σ_j c_j |u_nom,j(s)|``, evaluated on the grid with a held at its larger end on each interval
+(exact for a constant forcing); ``(w0 + Σ c_j r_j)/μ`` bounds it for all t.  The first term is the design's
+own error, which the nominal bound (7) bounds; it and u_nom are computed from the linear loop (integrated at
+rtol 1e-11 on the same 2001-point grid as ‖v‖∞ of the nominal bound), not enclosed: that part is
+numerical, like ‖v‖∞.  The bound is valid *while the state stays in X*: every check of a run reports
+whether it did.
+
+The numerical constants are rounded up (``√M`` and ``M^{-1/2}`` are computed in floating point: the gains
+are multiplied by 1 + 1e-9), so that the rounding of the weights cannot make the bound smaller than the
+exact one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import sympy as sp
+
+from .enclosure import SupBound, sup_norm
+from .iss import gain_of, iss_gains
+
+__all__ = ["Region", "MismatchBound", "RobustBound", "RobustCheck", "mismatch_bound"]
+
+_INFLATE = 1.0 + 1e-9
+
+
+def _readonly(a) -> np.ndarray:
+    arr = np.array(a, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True)
+class Region:
+    """A box of the (extended) state space: ``lower[i] ≤ x_i ≤ upper[i]`` for the named states.
+
+    States not named are unbounded; a bound that needs one of them says so.
+    """
+
+    names: tuple[str, ...]
+    lower: np.ndarray
+    upper: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "lower", _readonly(self.lower))
+        object.__setattr__(self, "upper", _readonly(self.upper))
+        if not (len(self.names) == self.lower.size == self.upper.size):
+            raise ValueError("a Region needs one lower and one upper end per named state")
+        bad = [n for n, a, b in zip(self.names, self.lower, self.upper) if not (a <= b)]
+        if bad:
+            raise ValueError(f"the region is empty for {bad}: give (lower, upper) with lower <= upper")
+
+    @classmethod
+    def box(cls, ranges: Mapping[str, tuple[float, float]]) -> Region:
+        """A region from ``{state name: (lower, upper)}``."""
+        names = tuple(ranges)
+        lo, hi = [], []
+        for n in names:
+            try:
+                a, b = ranges[n]
+                a, b = float(a), float(b)
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"the range of {n} must be a pair (lower, upper) of numbers, got {ranges[n]!r}"
+                ) from None
+            if not (math.isfinite(a) and math.isfinite(b)):
+                raise ValueError(f"the range of {n} must be finite, got ({a}, {b})")
+            lo.append(a)
+            hi.append(b)
+        return cls(names, np.array(lo), np.array(hi))
+
+    def _index(self, state_names: Sequence[str]) -> np.ndarray:
+        missing = [n for n in self.names if n not in state_names]
+        if missing:
+            raise ValueError(
+                f"the region names {missing}, which are not states of the run (states: {list(state_names)})"
+            )
+        return np.array([list(state_names).index(n) for n in self.names], dtype=int)
+
+    def exit(self, state_names: Sequence[str], t: np.ndarray, x: np.ndarray) -> tuple[float, str, float] | None:
+        """The first sample outside the region: ``(time, state name, value)``, or None if all are inside."""
+        idx = self._index(state_names)
+        X = np.asarray(x, dtype=float)[:, idx]
+        out = (X < self.lower) | (X > self.upper) | ~np.isfinite(X)
+        rows = np.flatnonzero(np.any(out, axis=1))
+        if not rows.size:
+            return None
+        r = int(rows[0])
+        j = int(np.flatnonzero(out[r])[0])
+        return float(np.asarray(t)[r]), self.names[j], float(X[r, j])
+
+    def describe(self) -> str:
+        return ", ".join(f"{a:g} <= {n} <= {b:g}" for n, a, b in zip(self.names, self.lower, self.upper))
+
+
+@dataclass(frozen=True)
+class RobustCheck:
+    """A run checked against its robust bound (:meth:`RobustBound.check`).
+
+    Attributes
+    ----------
+    held : bool
+        The run finished, stayed in the region, and its error stayed under the envelope at every output time.
+    region_held : bool
+        Whether every sample of the run lay in the region (the bound's assumption).
+    exit : tuple or None
+        ``(time, state, value)`` of the first sample outside the region.
+    max_ratio : float
+        max over the run of error / envelope (≤ 1 when the bound held).
+    max_error : float
+    bound : float
+        The supremum of the envelope.
+    """
+
+    held: bool
+    region_held: bool
+    exit: tuple | None
+    max_ratio: float
+    max_error: float
+    bound: float
+
+    def summary(self) -> str:
+        where = "stayed in the region" if self.region_held else (
+            f"left the region at t = {self.exit[0]:.4g} ({self.exit[1]} = {self.exit[2]:.4g}): the bound does not apply"
+        )  # fmt: skip
+        return (
+            f"robust bound {self.bound:.4g}, held: {self.held}; the run {where}; max error {self.max_error:.4g} = "
+            f"{100 * self.max_ratio:.3g}% of its envelope"
+        )
+
+
+@dataclass(frozen=True)
+class RobustBound:
+    """The certified bound of one run of a mismatched plant (:meth:`MismatchBound.bound`).
+
+    Attributes
+    ----------
+    rate : float
+        μ: the decay rate M proves over the region.
+    drive : float
+        ``w0 + Σ c_j r_j``: what the mismatch feeds into V_ε.
+    output_factor : float
+    t0 : float
+    nominal_peak : float
+        ``max_t ‖C e_nom(t)‖``: the design's own error from this start (no mismatch).
+    """
+
+    rate: float
+    drive: float
+    output_factor: float
+    t0: float
+    nominal_peak: float
+    mismatch: MismatchBound = field(repr=False)
+    _nominal: object = field(repr=False, default=None)  # t -> ‖C e_nom(t)‖
+    _grid: np.ndarray = field(repr=False, default=None)
+    _cap: np.ndarray = field(repr=False, default=None)  # on each grid interval: max of V_ε there
+
+    @property
+    def radius(self) -> float:
+        """``c_out · max_t V_ε(t)``: the mismatch's share of the bound."""
+        return self.output_factor * float(np.max(self._cap))
+
+    @property
+    def value(self) -> float:
+        """``max_t ‖C e_nom‖ + c_out max_t V_ε``: ‖y(t) − η(t)‖ never exceeds it while the state stays in the region."""
+        return self.nominal_peak + self.radius
+
+    def over_time(self, t) -> np.ndarray:
+        """``‖C e_nom(t)‖ + c_out V_ε(t)`` (V_ε bounded on each grid interval by its larger end's bound)."""
+        tt = np.asarray(t, dtype=float)
+        if np.any(tt < self.t0 - 1e-12) or np.any(tt > self._grid[-1] + 1e-9 * max(1.0, abs(self._grid[-1]))):
+            raise ValueError(f"the bound covers [{self.t0:g}, {self._grid[-1]:g}]; got times outside it")
+        k = np.clip(np.searchsorted(self._grid, tt, side="right") - 1, 0, self._cap.size - 1)
+        return self._nominal(tt) + self.output_factor * self._cap[k]
+
+    def check(self, result) -> RobustCheck:
+        """Whether ``result`` (a :class:`~hierflat.Result` of this run) stayed in the region and under the bound."""
+        exit_ = self.mismatch.region.exit(result.state_names, result.t, result.x)
+        env = self.over_time(result.t)
+        err = np.asarray(result.output_error, dtype=float)
+        ratio = float(np.max(err / env)) if err.size else math.nan
+        within = bool(err.size) and bool(np.all(err <= env * (1 + 1e-9) + 1e-12))
+        held = bool(result.ok) and exit_ is None and within
+        return RobustCheck(held, exit_ is None, exit_, ratio, float(np.max(err)) if err.size else math.nan,
+                           self.value)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class MismatchBound:
+    """A plant's mismatch with a design over a region, and the matrix that certifies it (:func:`mismatch_bound`).
+
+    Attributes
+    ----------
+    region : Region
+    M : (n, n) ndarray
+        The robust simulation function's matrix (``V = √(eᵀMe)``), valid for every x in the region.
+    rate : float
+        μ: the decay of V that M proves at every vertex (checked with numpy).
+    gamma_v : float
+        ``‖√M (BR − PG)‖``.
+    w0 : SupBound
+        ``sup ‖√M δ0‖`` over the region.
+    c : tuple of SupBound
+        ``sup ‖√M δ1[:, j]‖`` for each linearized input u_j.
+    output_factor : float
+        ``max(1, √(max ‖Ce‖²/eᵀMe))``.
+    vertices : tuple of ndarray
+        The vertex matrices Δ_i whose hull contains δ1(x) over the region (M proves μ at each).
+    variables : tuple of str
+        The states the mismatch depends on (each bounded by the region).
+    """
+
+    region: Region
+    M: np.ndarray
+    rate: float
+    gamma_v: float
+    w0: SupBound
+    c: tuple[SupBound, ...]
+    output_factor: float
+    vertices: tuple[np.ndarray, ...]
+    variables: tuple[str, ...]
+    controller: object = field(repr=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "M", _readonly(self.M))
+
+    def bound(self, x0, t_span: tuple[float, float]) -> RobustBound:
+        """The robust bound of a run from ``x0`` (the extended start state) over ``t_span``.
+
+        Raises
+        ------
+        ValueError
+            If the start is outside the region (which state, by how much).
+        """
+        ctl = self.controller
+        lin, sf = ctl.linearization, ctl.simulation_function
+        x0 = np.asarray(x0, dtype=float).ravel()
+        names = tuple(lin.extended_system.state_names)
+        if x0.size != len(names):
+            raise ValueError(
+                f"x0 has {x0.size} components; the design's extended state has {len(names)}: {list(names)}"
+            )
+        out = self.region.exit(names, np.zeros(1), x0[None, :])
+        if out is not None:
+            idx = self.region.names.index(out[1])
+            lo, hi = self.region.lower[idx], self.region.upper[idx]
+            by = lo - out[2] if out[2] < lo else out[2] - hi
+            raise ValueError(
+                f"the start is outside the region: {out[1]} = {out[2]:.6g} is {by:.3g} beyond [{lo:g}, {hi:g}]; "
+                "enlarge the region to contain the start"
+            )
+        t0, tf = float(t_span[0]), float(t_span[1])
+        e0 = ctl.bound_start(x0, None) - np.asarray(ctl.abstract_state(t0), dtype=float) @ sf.abstraction.P.T
+        nominal, grid, U = _nominal_loop(ctl, e0, t0, tf)
+        c = np.array([ci.upper for ci in self.c])
+        a = self.w0.upper + np.abs(U) @ c  # the forcing of V_ε at the grid points
+        if not np.all(np.isfinite(a)):
+            raise ValueError(
+                f"no robust bound: the mismatch is unbounded over the region (sup ‖√M δ0‖ = {self.w0.upper:.3g}, "
+                f"gains {c.tolist()}): shrink the region away from where the model is undefined"
+            )
+        a_int = np.maximum(a[:-1], a[1:])  # held at its larger end on each interval
+        mu = self.rate
+        decay = np.exp(-mu * np.diff(grid))
+        Vk = np.zeros(grid.size)
+        for k in range(grid.size - 1):  # exact for the held forcing: V' = -mu V + a_k
+            Vk[k + 1] = decay[k] * Vk[k] + (1.0 - decay[k]) * a_int[k] / mu
+        cap = np.maximum(Vk[:-1], a_int / mu)  # V_ε on [t_k, t_k+1] lies between V_k and a_k/mu
+        cap = np.minimum(cap, np.maximum(Vk[:-1], Vk[1:]) + (1.0 - decay) * a_int / mu) * _INFLATE
+        fine = np.linspace(t0, tf, 20001)
+        return RobustBound(mu, float(np.max(a)), self.output_factor, t0, float(np.max(nominal(fine))), self,
+                           nominal, grid, cap)  # fmt: skip
+
+
+def _by_name(expr, table: Mapping[str, sp.Symbol]):
+    e = sp.sympify(expr)
+    return e.xreplace({s: table[str(s)] for s in e.free_symbols if str(s) in table})
+
+
+def _vertex_matrices(d1: sp.Matrix, variables, lo, hi) -> list[np.ndarray]:
+    """Vertex matrices whose convex hull contains δ1(x) for every x in the box.
+
+    δ1 is written as ``Σ_k p_k(x) E_k``: entries that are the same function up to a constant factor share one
+    parameter p_k (the PVTOL's sin 2θ/u1 in two places), which keeps the hull close to the true set; each p_k
+    is enclosed in an interval by interval arithmetic, and the vertices are the 2^k combinations of ends.
+    """
+    import itertools
+
+    from .enclosure import enclose
+
+    groups: dict = {}
+    for i in range(d1.shape[0]):
+        for j in range(d1.shape[1]):
+            e = sp.sympify(d1[i, j])
+            if e == 0:
+                continue
+            coeff, rest = e.as_coeff_Mul()
+            groups.setdefault(rest, []).append((i, j, float(coeff)))
+    base = np.zeros(d1.shape)
+    if not groups:
+        return [base]
+    if len(groups) > 12:
+        raise NotImplementedError(
+            f"δ1 depends on the state through {len(groups)} distinct functions over the region: more than 12 give "
+            "too many vertices (2^k) for the robust LMI; bound a simpler mismatch"
+        )
+    funcs = list(groups)
+    enc = enclose(funcs, variables, lo, hi)
+    if not (np.all(np.isfinite(enc.lower)) and np.all(np.isfinite(enc.upper))):
+        raise ValueError(
+            "no robust bound: δ1 is unbounded over the region (the model is undefined inside it); shrink it"
+        )
+    out = []
+    for ends in itertools.product((0, 1), repeat=len(funcs)):
+        D = base.copy()
+        for f, e, lo_, hi_ in zip(funcs, ends, enc.lower, enc.upper):
+            for i, j, coeff in groups[f]:
+                D[i, j] += coeff * (hi_ if e else lo_)
+        out.append(D)
+    return out
+
+
+def _decay_at(M: np.ndarray, Acl: np.ndarray) -> float:
+    """The largest μ with AclᵀM + M Acl ≼ −2μM (a generalized eigenvalue problem through M's Cholesky factor)."""
+    L = np.linalg.cholesky(M)
+    S = Acl.T @ M + M @ Acl
+    Z = np.linalg.solve(L, np.linalg.solve(L, 0.5 * (S + S.T)).T)
+    return float(-np.linalg.eigvalsh(0.5 * (Z + Z.T)).max() / 2.0)
+
+
+def _robust_Ms(sf, vertices: list[np.ndarray], rate_hint: float) -> list[tuple[np.ndarray, float]]:
+    """Matrices M ≽ CᵀC with a decay μ at every vertex, for a few μ (γ_v kept small); each checked with numpy.
+
+    Returns ``[(M, μ proven), …]`` (a larger μ costs a larger M: the caller keeps the one whose bound is least).
+    """
+    import warnings
+
+    import cvxpy as cp
+
+    A, B, C = sf.system.A, sf.system.B, sf.system.C
+    K = sf.K
+    _, X = sf.closed_loop
+    n = A.shape[0]
+    ev, U = np.linalg.eigh(0.5 * (sf.M + sf.M.T))
+    S = (U * np.sqrt(ev)) @ U.T  # coordinates ẽ = S e, where the nominal M is the identity: M = S M̃ S
+    Si = (U / np.sqrt(ev)) @ U.T
+    tilde = [S @ (A + (B + D) @ K) @ Si for D in vertices]
+    Ct, Xt = C @ Si, S @ X
+    out = []
+    for frac in (1.0, 0.8, 0.6, 0.4, 0.25, 0.1):
+        mu = rate_hint * frac
+        Mt = cp.Variable((n, n), symmetric=True)
+        t = cp.Variable()
+        cons = [Mt - Ct.T @ Ct >> 0]
+        if Xt.size:
+            cons.append(t * np.eye(Xt.shape[1]) - Xt.T @ Mt @ Xt >> 0)
+        cons += [-(At.T @ Mt + Mt @ At + 2 * mu * Mt) >> 0 for At in tilde]
+        obj = cp.Minimize((t if Xt.size else 0) + cp.trace(Mt) / n * 1e-3)
+        with warnings.catch_warnings():  # (an inaccurate solution is checked below like any other)
+            warnings.simplefilter("ignore")
+            try:
+                cp.Problem(obj, cons).solve(solver=cp.CLARABEL)
+            except cp.error.SolverError:
+                continue
+        if Mt.value is None:
+            continue
+        M = S @ (0.5 * (Mt.value + Mt.value.T)) @ S
+        try:
+            proven = min(_decay_at(M, A + (B + D) @ K) for D in vertices) * (1.0 - 1e-8)
+        except np.linalg.LinAlgError:
+            continue
+        if proven > 0:
+            out.append((M, proven))
+    if not out:
+        raise ValueError(
+            f"no robust bound: no matrix M proves a decay for every x in the region ({len(vertices)} vertex "
+            f"matrices of the mismatch, decays tried down to {0.1 * rate_hint:.3g}); shrink the region, or "
+            "fly a design closer to the plant"
+        )
+    return out
+
+
+def mismatch_bound(controller, plant, region: Region | Mapping, *, max_boxes: int = 400) -> MismatchBound:
+    """Bound the mismatch between ``plant`` and the design of ``controller`` over ``region`` (module notes).
+
+    Parameters
+    ----------
+    controller : TwoLevelController
+        The design (all its outputs abstracted: no auxiliary loops).
+    plant : ControlAffineSystem
+        The plant flown, with the design model's state and input names.
+    region : Region or mapping
+        The box of the extended state (``{name: (lower, upper)}``) over which the mismatch is bounded.
+    max_boxes : int
+        Work limit of each enclosure.
+
+    Returns
+    -------
+    MismatchBound
+
+    Raises
+    ------
+    ValueError
+        If the mismatch depends on a state the region does not bound, is unbounded over it, or no M
+        certifies a decay over it.
+    NotImplementedError
+        For a three-level controller or one with auxiliary loops.
+    """
+    from ..controllers import ThreeLevelController
+    from ..sim.plant_loop import PlantLoop
+
+    if isinstance(controller, ThreeLevelController):
+        raise NotImplementedError(
+            "the mismatch bound covers the two-level hierarchy (the three-level one also needs the tracking loop's "
+            "gain); fly the design with TwoLevelController"
+        )
+    lin, sf = controller.linearization, controller.simulation_function
+    lay = controller.layout
+    if len(lay.abstracted) != len(lay.names):
+        aux = sorted(set(lay.names) - {lay.names[i] for i in lay.abstracted})
+        raise NotImplementedError(
+            f"the mismatch bound needs every output in the abstraction; {aux} have auxiliary loops"
+        )
+    if not isinstance(region, Region):
+        region = Region.box(region)
+    ext = lin.extended_system
+    pext = PlantLoop.build(plant, lin).extended
+    if tuple(pext.state_names) != tuple(ext.state_names):
+        raise ValueError(
+            f"the plant's extended states {list(pext.state_names)} are not the design's {list(ext.state_names)}"
+        )
+    table = {str(s): s for s in ext.states}
+    dvals = {k: sp.Float(float(v)) for k, v in ext.params.items()}
+    pvals = {k: sp.Float(float(v)) for k, v in pext.params.items()}
+    fD = sp.Matrix(ext.f).xreplace(dvals)
+    gD = sp.Matrix(ext.g).xreplace(dvals)
+    fP = sp.Matrix(pext.f).xreplace(pvals).applyfunc(lambda e: _by_name(e, table))
+    gP = sp.Matrix(pext.g).xreplace(pvals).applyfunc(lambda e: _by_name(e, table))
+    J = sp.Matrix(lin.T_expr).xreplace(dvals).jacobian(list(ext.states))
+    a = sp.Matrix(lin.a_expr).xreplace(dvals)
+    b = sp.Matrix(lin.b_expr).xreplace(dvals)
+    dF = (fP - fD).applyfunc(sp.simplify)
+    dG = (gP - gD).applyfunc(sp.simplify)
+    xi = list(controller._xi_abs)  # (every chain is abstracted: ξ in the simulation function's order)
+    d0 = (J * (dF + dG * a))[xi, :].applyfunc(sp.simplify)
+    d1 = (J * dG * b)[xi, :].applyfunc(sp.simplify)
+    used = set().union(*(sp.sympify(e).free_symbols for e in (*d0, *d1)))
+    variables = tuple(s for s in ext.states if s in used)
+    unbounded = [str(s) for s in variables if str(s) not in region.names]
+    if unbounded:
+        raise ValueError(f"the mismatch depends on {unbounded}, which the region does not bound; give their ranges")
+    idx = [region.names.index(str(s)) for s in variables]
+    lo, hi = region.lower[idx], region.upper[idx]
+    vertices = _vertex_matrices(d1, variables, lo, hi)
+    gains = iss_gains(sf, "state")
+    _, X = sf.closed_loop
+    C = sf.system.C
+    t0, tf = float(controller.plan.t0), float(controller.plan.tf)  # (the M kept: least bound from the plan's start)
+    _, _, U = _nominal_loop(controller, np.zeros(sf.system.n), t0, tf)
+    r = np.max(np.abs(U), axis=0)
+    best = None
+    for M, rate in _robust_Ms(sf, vertices, gains.decay):
+        ev, U = np.linalg.eigh(M)
+        W = ((U * np.sqrt(ev)) @ U.T) * _INFLATE  # √M, rounded up
+
+        def sup(exprs, W=W) -> SupBound:
+            if all(sp.sympify(e) == 0 for e in exprs):
+                return SupBound(0.0, 0.0, 0, "identically zero")
+            return sup_norm(list(exprs), variables, lo, hi, weight=W, max_boxes=max_boxes)
+
+        L = np.linalg.cholesky(M)
+        Y = np.linalg.solve(L, C.T)
+        ratio = float(np.max(np.linalg.eigvalsh(Y.T @ Y))) if C.size else 0.0
+        cand = MismatchBound(
+            region=region,
+            M=M,
+            rate=rate,
+            gamma_v=gain_of(M, X),
+            w0=sup(list(d0)),
+            c=tuple(sup(list(d1[:, j])) for j in range(d1.shape[1])),
+            output_factor=max(1.0, math.sqrt(ratio)),
+            vertices=tuple(_readonly(D) for D in vertices),
+            variables=tuple(str(s) for s in variables),
+            controller=controller,
+        )
+        drive = cand.w0.upper + sum(ci.upper * rj for ci, rj in zip(cand.c, r))
+        radius = cand.output_factor * drive / rate
+        if best is None or radius < best[0]:
+            best = (radius, cand)
+    return best[1]
+
+
+def _nominal_loop(controller, e0: np.ndarray, t0: float, tf: float):
+    """The design's own error from ``e0`` (no mismatch): ``(t ↦ ‖C e_nom(t)‖, grid, u_nom on the grid)``.
+
+    ``ė_nom = (A + BK) e_nom + (BR − PG) v(t)`` integrated at rtol 1e-11 (DOP853); u_nom = Rv + Qz + K e_nom
+    on the 2001-point grid the nominal bound's ‖v‖∞ uses.
+    """
+    from scipy.integrate import solve_ivp
+
+    from ..sim.run_inputs import plan_values
+
+    sf = controller.simulation_function
+    Acl, X = sf.closed_loop
+    C = sf.system.C
+
+    plan, ab = controller.plan, sf.abstraction
+    XGp = X @ np.linalg.pinv(ab.G)  # v = G⁺(ż − Fz), as plan_values computes it
+    F = np.asarray(ab.F)
+
+    def rhs(t, e):
+        z = np.asarray(plan.z(t), dtype=float)
+        return Acl @ e + XGp @ (np.asarray(plan.v(t), dtype=float) - F @ z)
+
+    sol = solve_ivp(rhs, (t0, tf), np.asarray(e0, dtype=float), method="DOP853", rtol=1e-11, atol=1e-13,
+                    dense_output=True)  # fmt: skip
+    if not sol.success:
+        raise ArithmeticError(f"the nominal error loop could not be integrated: {sol.message}")
+    grid = np.linspace(t0, tf, 2001)
+    Z, V = plan_values(controller, grid)
+    E = sol.sol(grid).T
+    u_nom = V @ sf.R.T + Z @ sf.abstraction.Q.T + E @ sf.K.T
+
+    def nominal(t):
+        tt = np.clip(np.asarray(t, dtype=float), t0, tf)
+        return np.linalg.norm(np.atleast_2d(sol.sol(tt.ravel()).T) @ C.T, axis=-1).reshape(tt.shape)
+
+    return nominal, grid, u_nom

@@ -1,0 +1,130 @@
+"""Model mismatch as a disturbance (hierflat.robust.mismatch): a PVTOL with ε = 0.05 flown by its ε = 0 design.
+
+Every run that stays in the region stays under its certified bound; a run that leaves it is reported so; bad
+regions and infeasible certificates get errors that say which state, by how much, and what to change.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import hierflat as hf
+from hierflat.robust import Region, mismatch_bound
+
+REGION = {"theta": (-0.7, 0.7), "theta_dot": (-2.5, 2.5), "u1": (0.8, 1.6), "u1_dot": (-1.5, 1.5)}
+
+
+@pytest.fixture(scope="module")
+def design():
+    lin = hf.feedback_linearize(hf.models.pvtol(0.0), prolong="auto")
+    sf = hf.simulation_function(lin.linear_system, hf.abstract(lin.linear_system), decay=1.0)
+    ctl = hf.TwoLevelController(lin, sf, hf.straight_line([0, 0], [2, 1], 0.0, 10.0))
+    return ctl, mismatch_bound(ctl, hf.models.pvtol(0.05), REGION)
+
+
+def test_the_certificate_is_checked_and_says_what_it_rests_on(design):
+    ctl, mb = design
+    assert mb.rate > 0 and len(mb.vertices) == 8  # cos²θ/u1, sin 2θ/u1, sin²θ/u1: three functions, 2³ vertices
+    assert set(mb.variables) == {"theta", "theta_dot", "u1", "u1_dot"}
+    # the decay M proves at every vertex, recomputed here from M alone
+    from hierflat.robust.mismatch import _decay_at
+
+    sf = ctl.simulation_function
+    # and M ≽ CᵀC (the output factor is 1)
+    assert np.linalg.eigvalsh(mb.M - sf.system.C.T @ sf.system.C).min() >= -1e-9 * np.abs(mb.M).max()
+    assert mb.output_factor == pytest.approx(1.0, abs=1e-6)
+    assert mb.w0.lower <= mb.w0.upper and all(c.lower <= c.upper for c in mb.c)
+    # the decay holds at every vertex and so at every point of their hull (random convex combinations here)
+    A, B, K = sf.system.A, sf.system.B, sf.K
+    assert min(_decay_at(mb.M, A + (B + D) @ K) for D in mb.vertices) >= mb.rate
+    rng = np.random.default_rng(3)
+    for w in rng.dirichlet(np.ones(len(mb.vertices)), size=20):
+        D = sum(wi * Di for wi, Di in zip(w, mb.vertices))
+        assert _decay_at(mb.M, A + (B + D) @ K) >= mb.rate * (1 - 1e-9)
+
+
+def test_every_run_that_stays_in_the_region_stays_under_its_bound(design):
+    ctl, mb = design
+    plant = hf.models.pvtol(0.05)
+    rng = np.random.default_rng(7)
+    held = ratios = 0
+    out = []
+    for _ in range(12):
+        x0 = np.array([*rng.uniform(-0.2, 0.2, 2), rng.uniform(-0.1, 0.1), *rng.uniform(-0.1, 0.1, 3),
+                       rng.uniform(0.9, 1.1), rng.uniform(-0.1, 0.1)])  # fmt: skip
+        rb = mb.bound(x0, (0.0, 10.0))
+        res = hf.simulate(plant, ctl, x0, (0.0, 10.0))
+        chk = rb.check(res)
+        if chk.region_held:
+            assert chk.held, chk.summary()  # the claim: under the bound whenever the region held
+            assert res.max_output_error <= rb.value
+            held += 1
+            out.append(chk.max_ratio)
+        else:
+            assert not chk.held and chk.exit is not None
+    assert held >= 10  # most of these starts stay in the region
+    ratios = np.median(out)
+    assert 0.05 < ratios <= 1.0  # not vacuous: the error reaches a good share of the envelope
+
+
+def test_a_run_that_leaves_the_region_is_not_covered(design):
+    ctl, mb = design
+    plant = hf.models.pvtol(0.05)
+    x0 = np.array([0.1, -0.1, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+    fast = hf.TwoLevelController(ctl.linearization, ctl.simulation_function, hf.straight_line([0, 0], [20, 10], 0, 10))
+    mb_fast = mismatch_bound(fast, plant, REGION)
+    res = hf.simulate(plant, fast, x0, (0.0, 10.0))
+    chk = mb_fast.bound(x0, (0.0, 10.0)).check(res)
+    assert not chk.region_held and not chk.held
+    assert "left the region" in chk.summary() and chk.exit[1] in REGION
+
+
+def test_a_start_outside_the_region_says_which_state_and_by_how_much(design):
+    _, mb = design
+    with pytest.raises(ValueError, match=r"the start is outside the region: theta = 0.9 is 0.2 beyond \[-0.7, 0.7\]"):
+        mb.bound(np.array([0, 0, 0.9, 0, 0, 0, 1.0, 0]), (0.0, 10.0))
+
+
+def test_a_region_that_does_not_bound_what_the_mismatch_uses_is_refused(design):
+    ctl, _ = design
+    with pytest.raises(ValueError, match=r"the mismatch depends on \['u1_dot'\], which the region does not bound"):
+        mismatch_bound(ctl, hf.models.pvtol(0.05), {k: v for k, v in REGION.items() if k != "u1_dot"})
+    with pytest.raises(ValueError, match="the region is empty for"):
+        Region.box({"theta": (0.3, -0.3)})
+
+
+def test_too_large_a_mismatch_has_no_certificate_and_says_so(design):
+    ctl, _ = design
+    wide = dict(REGION, u1=(0.1, 2.0), theta=(-1.2, 1.2))
+    with pytest.raises(ValueError, match="no robust bound: no matrix M proves a decay"):
+        mismatch_bound(ctl, hf.models.pvtol(0.6), wide)
+
+
+def test_the_same_plant_has_no_mismatch(design):
+    ctl, _ = design
+    mb = mismatch_bound(ctl, hf.models.pvtol(0.0), REGION)
+    assert mb.w0.upper == 0.0 and all(c.upper == 0.0 for c in mb.c) and mb.variables == ()
+    x0 = np.array([0.1, -0.1, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
+    rb = mb.bound(x0, (0.0, 10.0))
+    res = hf.simulate(hf.models.pvtol(0.0), ctl, x0, (0.0, 10.0))
+    # the bound is then the design's own error, which the run follows to the integrator's accuracy
+    assert rb.radius == 0.0
+    np.testing.assert_allclose(res.output_error, rb.over_time(res.t), rtol=1e-6, atol=1e-8)
+
+
+def test_a_gravity_mismatch_is_bounded_within_a_stated_factor(design):
+    # design g = 1, plant g = 1.2: a constant mismatch of the vertical acceleration (δ0 constant, δ1 = 0); the
+    # run's deviation from the design's own error reaches 46 % of the robust part of the bound (measured)
+    ctl, _ = design
+    plant = hf.models.pvtol(0.0, gravity=1.2)
+    mb = mismatch_bound(ctl, plant, REGION)
+    assert mb.variables == () and all(c.upper == 0.0 for c in mb.c) and len(mb.vertices) == 1
+    x0 = np.array([0.1, -0.1, 0.05, 0.0, 0.0, 0.0, 1.0, 0.0])
+    rb = mb.bound(x0, (0.0, 10.0))
+    res = hf.simulate(plant, ctl, x0, (0.0, 10.0))
+    chk = rb.check(res)
+    assert chk.held, chk.summary()
+    deviation = np.abs(res.output_error - rb._nominal(res.t)).max()
+    robust_part = (rb.over_time(res.t) - rb._nominal(res.t)).max()
+    assert 0.3 * robust_part <= deviation <= robust_part
