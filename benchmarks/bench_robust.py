@@ -1,0 +1,79 @@
+"""Benchmark: robust certified bounds for mismatched plants (hierflat.robust), 1,000 runs each.
+
+Two plants flown by the ε = 0, g = 1 design of the planar VTOL (two-level, λ = 1, 10 s straight line):
+
+* the PVTOL with ε = 0.05 (the rolling moment couples into the translation);
+* the PVTOL with g = 1.2 (a gravity mismatch).
+
+Each run starts at a random state near the plan's start.  For each run the certified bound of
+:func:`hierflat.robust.mismatch_bound` is computed and checked against the run: whether the run stayed in
+the region (the bound's assumption), whether it then stayed under the bound (it must, every time), the
+ratio of its largest error to the bound, and the ratio of its deviation from the design's own error to the
+robust part of the bound.  Printed, never asserted.
+
+Run:  python benchmarks/bench_robust.py [--runs N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+import hierflat as hf
+from hierflat.robust import mismatch_bound
+
+REGION = {"theta": (-0.7, 0.7), "theta_dot": (-2.5, 2.5), "u1": (0.8, 1.6), "u1_dot": (-1.5, 1.5)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--runs", type=int, default=1000)
+    args = ap.parse_args()
+    lin = hf.feedback_linearize(hf.models.pvtol(0.0), prolong="auto")
+    sf = hf.simulation_function(lin.linear_system, hf.abstract(lin.linear_system), decay=1.0)
+    ctl = hf.TwoLevelController(lin, sf, hf.straight_line([0, 0], [2, 1], 0.0, 10.0))
+    plants = (("epsilon = 0.05", hf.models.pvtol(0.05)), ("gravity = 1.2", hf.models.pvtol(0.0, gravity=1.2)))
+    for label, plant in plants:
+        t = time.perf_counter()
+        mb = mismatch_bound(ctl, plant, REGION)
+        build = time.perf_counter() - t
+        rng = np.random.default_rng(0)
+        inside = held = 0
+        ratios, shares, t_bound, t_run = [], [], 0.0, 0.0
+        for _ in range(args.runs):
+            x0 = np.array([*rng.uniform(-0.3, 0.3, 2), rng.uniform(-0.2, 0.2), *rng.uniform(-0.3, 0.3, 3),
+                           rng.uniform(0.85, 1.15), rng.uniform(-0.3, 0.3)])  # fmt: skip
+            t = time.perf_counter()
+            rb = mb.bound(x0, (0.0, 10.0))
+            t_bound += time.perf_counter() - t
+            t = time.perf_counter()
+            res = hf.simulate(plant, ctl, x0, (0.0, 10.0))
+            t_run += time.perf_counter() - t
+            chk = rb.check(res)
+            if chk.region_held:
+                inside += 1
+                held += chk.held
+                ratios.append(res.max_output_error / rb.value)
+                nominal = rb._nominal(res.t)
+                robust = float(np.max(rb.over_time(res.t) - nominal))
+                if robust > 0:
+                    shares.append(float(np.max(np.abs(res.output_error - nominal))) / robust)
+        print(f"PVTOL {label}, flown by the epsilon = 0, g = 1 design; region {REGION}")
+        print(f"  certificate: {build:.2f} s (decay {mb.rate:.3g}, {len(mb.vertices)} vertices, sup |sqrt(M) delta0| "
+              f"<= {mb.w0.upper:.4g}, sampled {mb.w0.lower:.4g})")  # fmt: skip
+        print(f"  per run: bound {1e3 * t_bound / args.runs:.1f} ms, simulate {1e3 * t_run / args.runs:.2f} ms")
+        print(
+            f"  runs that stayed in the region: {inside}/{args.runs} ({100 * inside / args.runs:.1f} %); "
+            f"of those under their bound: {held}/{inside}"
+        )
+        if ratios:
+            print(f"  median max error / bound: {np.median(ratios):.3g} (min {np.min(ratios):.3g}, "
+                  f"max {np.max(ratios):.3g})")  # fmt: skip
+        if shares:
+            print(f"  median deviation from the design's own error / robust part of the bound: {np.median(shares):.3g}")
+
+
+if __name__ == "__main__":
+    main()
