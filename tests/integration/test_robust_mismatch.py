@@ -128,3 +128,19 @@ def test_a_gravity_mismatch_is_bounded_within_a_stated_factor(design):
     deviation = np.abs(res.output_error - rb._nominal(res.t)).max()
     robust_part = (rb.over_time(res.t) - rb._nominal(res.t)).max()
     assert 0.3 * robust_part <= deviation <= robust_part
+
+
+def test_three_level_end_to_end_the_bound_is_on_the_true_plant(design):
+    # the three-level nominal bound (7) covers the flat reference system only: with g = 1.5 in the plant its
+    # "held" is true while the plant's own error exceeds it; the robust bound covers ‖y − η‖ on the plant
+    ctl, _ = design
+    three = hf.ThreeLevelController(ctl.linearization, ctl.simulation_function, ctl.plan, tracking_poles=[-2] * 4)
+    plant = hf.models.pvtol(0.0, gravity=1.5)
+    region = dict(REGION, u1=(0.8, 2.2))
+    mb = mismatch_bound(three, plant, region)
+    x0 = np.array([0.1, -0.1, 0.05, 0.0, 0.0, 0.0, 1.0, 0.0])
+    res = hf.simulate(plant, three, x0, (0.0, 10.0))
+    assert res.bound_held and res.max_output_error > res.bound  # the nominal claim says nothing of the plant
+    chk = mb.bound(x0, (0.0, 10.0)).check(res)
+    assert chk.held and chk.region_held, chk.summary()
+    assert chk.max_error >= 0.4 * chk.bound  # and it is not vacuous (measured: 0.75 of 1.72)

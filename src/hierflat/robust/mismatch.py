@@ -54,6 +54,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import sympy as sp
 
+from ..status import BOUND_RTOL
 from .enclosure import SupBound, sup_norm
 from .iss import gain_of, iss_gains
 
@@ -217,7 +218,9 @@ class RobustBound:
         env = self.over_time(result.t)
         err = np.asarray(result.output_error, dtype=float)
         ratio = float(np.max(err / env)) if err.size else math.nan
-        within = bool(err.size) and bool(np.all(err <= env * (1 + 1e-9) + 1e-12))
+        # (the run's own integration error: the slack of the nominal bound's check, BOUND_RTOL, and 1e-8 absolute)
+        slack = BOUND_RTOL * env + 1e-8 * max(1.0, float(np.max(env)) if env.size else 1.0)
+        within = bool(err.size) and bool(np.all(err <= env + slack))
         held = bool(result.ok) and exit_ is None and within
         return RobustCheck(held, exit_ is None, exit_, ratio, float(np.max(err)) if err.size else math.nan,
                            self.value)  # fmt: skip
@@ -288,8 +291,14 @@ class MismatchBound:
                 "enlarge the region to contain the start"
             )
         t0, tf = float(t_span[0]), float(t_span[1])
-        e0 = ctl.bound_start(x0, None) - np.asarray(ctl.abstract_state(t0), dtype=float) @ sf.abstraction.P.T
-        nominal, grid, U = _nominal_loop(ctl, e0, t0, tf)
+        Pz0 = np.asarray(ctl.abstract_state(t0), dtype=float) @ sf.abstraction.P.T
+        xi0 = lin.T(x0)[ctl._xi_abs]
+        if _tracking_gain(ctl) is None:  # two-level: the design's own error from ξ0 − Pz0
+            e_ref0, e_trk0 = xi0 - Pz0, None
+        else:  # three-level: the flat reference from ξ_d0 − Pz0, and the tracking error ξ0 − ξ_d0
+            xi_d0 = np.asarray(ctl.initial_state(x0), dtype=float)
+            e_ref0, e_trk0 = xi_d0 - Pz0, xi0 - xi_d0
+        nominal, grid, U = _nominal_loop(ctl, e_ref0, t0, tf, e_trk0)
         c = np.array([ci.upper for ci in self.c])
         a = self.w0.upper + np.abs(U) @ c  # the forcing of V_ε at the grid points
         if not np.all(np.isfinite(a)):
@@ -366,7 +375,8 @@ def _decay_at(M: np.ndarray, Acl: np.ndarray) -> float:
     return float(-np.linalg.eigvalsh(0.5 * (Z + Z.T)).max() / 2.0)
 
 
-def _robust_Ms(sf, vertices: list[np.ndarray], rate_hint: float) -> list[tuple[np.ndarray, float]]:
+def _robust_Ms(sf, vertices: list[np.ndarray], rate_hint: float, K: np.ndarray, M0: np.ndarray
+               ) -> list[tuple[np.ndarray, float]]:  # fmt: skip
     """Matrices M ≽ CᵀC with a decay μ at every vertex, for a few μ (γ_v kept small); each checked with numpy.
 
     Returns ``[(M, μ proven), …]`` (a larger μ costs a larger M: the caller keeps the one whose bound is least).
@@ -376,10 +386,9 @@ def _robust_Ms(sf, vertices: list[np.ndarray], rate_hint: float) -> list[tuple[n
     import cvxpy as cp
 
     A, B, C = sf.system.A, sf.system.B, sf.system.C
-    K = sf.K
     _, X = sf.closed_loop
     n = A.shape[0]
-    ev, U = np.linalg.eigh(0.5 * (sf.M + sf.M.T))
+    ev, U = np.linalg.eigh(0.5 * (M0 + M0.T))
     S = (U * np.sqrt(ev)) @ U.T  # coordinates ẽ = S e, where the nominal M is the identity: M = S M̃ S
     Si = (U / np.sqrt(ev)) @ U.T
     tilde = [S @ (A + (B + D) @ K) @ Si for D in vertices]
@@ -423,8 +432,11 @@ def mismatch_bound(controller, plant, region: Region | Mapping, *, max_boxes: in
 
     Parameters
     ----------
-    controller : TwoLevelController
-        The design (all its outputs abstracted: no auxiliary loops).
+    controller : TwoLevelController or ThreeLevelController
+        The design (all its outputs abstracted: no auxiliary loops).  For the three-level hierarchy the
+        loop that the mismatch perturbs is the tracking loop (12), ``u = u_v + K_t (ξ − ξ_d)``: the bound
+        is ``‖y − η‖ ≤ ‖C(ξ_d − Pz) + C e_trk‖ + c_out V_ε`` on the true plant, not only on the flat
+        reference system.
     plant : ControlAffineSystem
         The plant flown, with the design model's state and input names.
     region : Region or mapping
@@ -442,16 +454,13 @@ def mismatch_bound(controller, plant, region: Region | Mapping, *, max_boxes: in
         If the mismatch depends on a state the region does not bound, is unbounded over it, or no M
         certifies a decay over it.
     NotImplementedError
-        For a three-level controller or one with auxiliary loops.
+        For a controller with auxiliary loops.
     """
-    from ..controllers import ThreeLevelController
+    from ..controllers import ThreeLevelController, TwoLevelController
     from ..sim.plant_loop import PlantLoop
 
-    if isinstance(controller, ThreeLevelController):
-        raise NotImplementedError(
-            "the mismatch bound covers the two-level hierarchy (the three-level one also needs the tracking loop's "
-            "gain); fly the design with TwoLevelController"
-        )
+    if not isinstance(controller, (TwoLevelController, ThreeLevelController)):
+        raise TypeError(f"mismatch_bound takes a hierarchy (two- or three-level), got {type(controller).__name__}")
     lin, sf = controller.linearization, controller.simulation_function
     lay = controller.layout
     if len(lay.abstracted) != len(lay.names):
@@ -490,14 +499,27 @@ def mismatch_bound(controller, plant, region: Region | Mapping, *, max_boxes: in
     idx = [region.names.index(str(s)) for s in variables]
     lo, hi = region.lower[idx], region.upper[idx]
     vertices = _vertex_matrices(d1, variables, lo, hi)
-    gains = iss_gains(sf, "state")
     _, X = sf.closed_loop
     C = sf.system.C
+    Kt = _tracking_gain(controller)
+    if Kt is None:  # two-level: the interface's K closes the loop on ξ; scaled by Lemma 1's M
+        K_loop, M0, rate_hint = sf.K, sf.M, iss_gains(sf, "state").decay
+    else:  # three-level: the tracking loop (12) closes it on ξ − ξ_d; scaled by its Lyapunov matrix
+        from scipy.linalg import solve_continuous_lyapunov
+
+        At = sf.system.A + sf.system.B @ Kt
+        K_loop = Kt
+        abscissa = -float(np.max(np.linalg.eigvals(At).real))
+        # scaled by a Lyapunov matrix of the loop shifted by half its abscissa (repeated poles make the plain
+        # one prove little); the decays tried start at 90 % of the abscissa
+        M0 = solve_continuous_lyapunov((At + 0.5 * abscissa * np.eye(At.shape[0])).T, -np.eye(At.shape[0]))
+        rate_hint = 0.9 * abscissa
     t0, tf = float(controller.plan.t0), float(controller.plan.tf)  # (the M kept: least bound from the plan's start)
-    _, _, U = _nominal_loop(controller, np.zeros(sf.system.n), t0, tf)
+    zero = np.zeros(sf.system.n)
+    _, _, U = _nominal_loop(controller, zero, t0, tf, None if Kt is None else zero)
     r = np.max(np.abs(U), axis=0)
     best = None
-    for M, rate in _robust_Ms(sf, vertices, gains.decay):
+    for M, rate in _robust_Ms(sf, vertices, rate_hint, K_loop, M0):
         ev, U = np.linalg.eigh(M)
         W = ((U * np.sqrt(ev)) @ U.T) * _INFLATE  # √M, rounded up
 
@@ -528,11 +550,28 @@ def mismatch_bound(controller, plant, region: Region | Mapping, *, max_boxes: in
     return best[1]
 
 
-def _nominal_loop(controller, e0: np.ndarray, t0: float, tf: float):
-    """The design's own error from ``e0`` (no mismatch): ``(t ↦ ‖C e_nom(t)‖, grid, u_nom on the grid)``.
+def _tracking_gain(controller) -> np.ndarray | None:
+    """K_t of the three-level tracking loop (12), ``u = u_v + K_t (ξ − ξ_d)``, on the abstracted chains; None for
+    the two-level hierarchy."""
+    gains = getattr(controller, "tracking_gains", None)
+    if gains is None:
+        return None
+    m, n = len(gains), sum(g.size for g in gains)
+    Kt = np.zeros((m, n))
+    k = 0
+    for j, g in enumerate(gains):
+        Kt[j, k : k + g.size] = -np.asarray(g, dtype=float)
+        k += g.size
+    return Kt
 
-    ``ė_nom = (A + BK) e_nom + (BR − PG) v(t)`` integrated at rtol 1e-11 (DOP853); u_nom = Rv + Qz + K e_nom
-    on the 2001-point grid the nominal bound's ‖v‖∞ uses.
+
+def _nominal_loop(controller, e0: np.ndarray, t0: float, tf: float, e_trk0: np.ndarray | None = None):
+    """The design's own errors (no mismatch): ``(t ↦ ‖C (e_ref + e_trk)(t)‖, grid, u_nom on the grid)``.
+
+    ``ė_ref = (A + BK) e_ref + (BR − PG) v(t)`` from ``e0`` (the two-level error, or the three-level flat
+    reference's), and for the three-level hierarchy the tracking error ``ė_trk = (A + BK_t) e_trk`` from
+    ``e_trk0``, integrated together at rtol 1e-11 (DOP853); ``u_nom = Rv + Qz + K e_ref (+ K_t e_trk)`` on
+    the 2001-point grid the nominal bound's ‖v‖∞ uses.
     """
     from scipy.integrate import solve_ivp
 
@@ -546,21 +585,30 @@ def _nominal_loop(controller, e0: np.ndarray, t0: float, tf: float):
     XGp = X @ np.linalg.pinv(ab.G)  # v = G⁺(ż − Fz), as plan_values computes it
     F = np.asarray(ab.F)
 
+    n = Acl.shape[0]
+    Kt = _tracking_gain(controller) if e_trk0 is not None else None
+    At = None if Kt is None else sf.system.A + sf.system.B @ Kt
+
     def rhs(t, e):
         z = np.asarray(plan.z(t), dtype=float)
-        return Acl @ e + XGp @ (np.asarray(plan.v(t), dtype=float) - F @ z)
+        d = Acl @ e[:n] + XGp @ (np.asarray(plan.v(t), dtype=float) - F @ z)
+        return d if At is None else np.concatenate([d, At @ e[n:]])
 
-    sol = solve_ivp(rhs, (t0, tf), np.asarray(e0, dtype=float), method="DOP853", rtol=1e-11, atol=1e-13,
-                    dense_output=True)  # fmt: skip
+    start = np.asarray(e0, dtype=float) if At is None else np.concatenate([e0, e_trk0])
+    sol = solve_ivp(rhs, (t0, tf), start, method="DOP853", rtol=1e-11, atol=1e-13, dense_output=True)
     if not sol.success:
         raise ArithmeticError(f"the nominal error loop could not be integrated: {sol.message}")
     grid = np.linspace(t0, tf, 2001)
     Z, V = plan_values(controller, grid)
     E = sol.sol(grid).T
-    u_nom = V @ sf.R.T + Z @ sf.abstraction.Q.T + E @ sf.K.T
+    u_nom = V @ sf.R.T + Z @ sf.abstraction.Q.T + E[:, :n] @ sf.K.T
+    if Kt is not None:
+        u_nom = u_nom + E[:, n:] @ Kt.T
 
     def nominal(t):
         tt = np.clip(np.asarray(t, dtype=float), t0, tf)
-        return np.linalg.norm(np.atleast_2d(sol.sol(tt.ravel()).T) @ C.T, axis=-1).reshape(tt.shape)
+        Et = np.atleast_2d(sol.sol(tt.ravel()).T)
+        err = Et[:, :n] if At is None else Et[:, :n] + Et[:, n:]  # y − η = C(ξ_d − Pz) + C(ξ − ξ_d)
+        return np.linalg.norm(err @ C.T, axis=-1).reshape(tt.shape)
 
     return nominal, grid, u_nom
