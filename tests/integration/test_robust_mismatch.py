@@ -144,3 +144,48 @@ def test_three_level_end_to_end_the_bound_is_on_the_true_plant(design):
     chk = mb.bound(x0, (0.0, 10.0)).check(res)
     assert chk.held and chk.region_held, chk.summary()
     assert chk.max_error >= 0.4 * chk.bound  # and it is not vacuous (measured: 0.75 of 1.72)
+
+
+FULL = dict(REGION, x=(-1, 3), y=(-1, 2), x_dot=(-1, 1), y_dot=(-1, 1))  # (noise on every state: all bounded)
+
+
+@pytest.mark.parametrize("kind", ["bias", "sampled"])
+def test_measurement_noise_is_bounded_through_the_same_route(design, kind):
+    from hierflat.noise import ConstantBias, UniformNoise
+
+    ctl, _ = design
+    plant = hf.models.pvtol(0.0)
+    mb = mismatch_bound(ctl, plant, FULL, noise=1e-3)
+    x0 = np.array([0.1, -0.1, 0.05, 0.0, 0.0, 0.0, 1.0, 0.0])
+    rb = mb.bound(x0, (0.0, 10.0))
+    noise = ConstantBias(1e-3) if kind == "bias" else UniformNoise(1e-3, rate=100.0, seed=1)
+    res = hf.simulate(plant, ctl, x0, (0.0, 10.0), noise=noise)
+    chk = rb.check(res)
+    assert chk.held, chk.summary()
+    deviation = np.abs(res.output_error - rb._nominal(res.t)).max()
+    assert deviation <= rb.radius
+    if kind == "bias":  # a constant bias is close to the worst case: 7.5 % of the noise's part (measured)
+        assert deviation >= 0.03 * rb.radius
+
+
+def test_the_largest_certified_noise(design):
+    from hierflat.robust import largest_noise
+
+    ctl, _ = design
+    plant = hf.models.pvtol(0.0)
+    eps = largest_noise(ctl, plant, FULL, rtol=0.1)
+    assert 1e-3 < eps < 1e-2  # (measured 4.4e-3 for this region)
+    mismatch_bound(ctl, plant, FULL, noise=eps)
+    with pytest.raises(ValueError, match="lowers the decay M proves below 0"):
+        mismatch_bound(ctl, plant, FULL, noise=2 * eps)
+
+
+def test_bad_noise_bounds_are_refused(design):
+    ctl, _ = design
+    plant = hf.models.pvtol(0.0)
+    with pytest.raises(ValueError, match="noise bounds must be finite and >= 0"):
+        mismatch_bound(ctl, plant, FULL, noise=-1e-3)
+    with pytest.raises(ValueError, match="noise names 'u1', which is not a measured state"):
+        mismatch_bound(ctl, plant, FULL, noise={"u1": 1e-3})  # (a compensator state: the controller's own)
+    with pytest.raises(ValueError, match=r"the noise bound depends on \[.*'theta'"):
+        mismatch_bound(ctl, plant, {k: v for k, v in FULL.items() if k != "theta"}, noise=1e-3)

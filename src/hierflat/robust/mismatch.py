@@ -58,7 +58,7 @@ from ..status import BOUND_RTOL
 from .enclosure import SupBound, sup_norm
 from .iss import gain_of, iss_gains
 
-__all__ = ["Region", "MismatchBound", "RobustBound", "RobustCheck", "mismatch_bound"]
+__all__ = ["Region", "MismatchBound", "NoiseTerms", "RobustBound", "RobustCheck", "mismatch_bound", "largest_noise"]
 
 _INFLATE = 1.0 + 1e-9
 
@@ -227,6 +227,92 @@ class RobustBound:
 
 
 @dataclass(frozen=True)
+class NoiseTerms:
+    """Entrywise bounds of what measurement noise ``|n| ≤ ε`` adds to the mismatch (:func:`mismatch_bound`).
+
+    With the measured state ``x + n`` the design commands ``w = a(x+n) + b(x+n) u_m`` and computes
+    ``u_m = u_nom + K ε + K ΔT`` with ``ΔT = T(x+n) − T(x)``.  By the mean-value theorem, with ∂a/∂x, ∂b/∂x and
+    ∂T/∂x enclosed over the region widened by ε (interval arithmetic), ``|ΔT| ≤ NT``, and the changes of δ0 and
+    δ1 are ``|J g_P (a(x+n) − a(x))| ≤ N0`` and ``|J g_P (b(x+n) − b(x))| ≤ N1`` entrywise.  Then
+    ``ε̇ = (A + BK + (δ1 + δ1n) K) ε + … + (δ1 + δ1n) u_nom + (B + δ1 + δ1n) K ΔT``: δ1n K lowers the decay by
+    ``‖|√M| N1 |K M^{-1/2}|‖`` and the rest adds to the forcing (``‖√M X‖ ≤ ‖|√M| N‖`` for ``|X| ≤ N``).
+    """
+
+    eps: np.ndarray  # per extended state (0 for the compensator states, which the controller knows)
+    N0: np.ndarray
+    N1: np.ndarray
+    NT: np.ndarray
+    D1: np.ndarray  # |δ1| over the region (the mismatch's own)
+    B: np.ndarray
+    K: np.ndarray
+
+    def rate_loss(self, M: np.ndarray) -> float:
+        ev, U = np.linalg.eigh(M)
+        S = np.abs((U * np.sqrt(ev)) @ U.T)
+        Si = (U / np.sqrt(ev)) @ U.T
+        return float(np.linalg.norm(S @ self.N1 @ np.abs(self.K @ Si), 2)) * _INFLATE
+
+    def forcing(self, M: np.ndarray, U_abs: np.ndarray) -> np.ndarray:
+        """The noise's forcing of V_ε at the grid points (``U_abs``: |u_nom| there)."""
+        ev, U = np.linalg.eigh(M)
+        S = np.abs((U * np.sqrt(ev)) @ U.T) * _INFLATE
+        const = np.linalg.norm(S @ self.N0) + np.linalg.norm(
+            S @ (np.abs(self.B) + self.D1 + self.N1) @ np.abs(self.K) @ self.NT
+        )
+        return const + np.linalg.norm(U_abs @ (S @ self.N1).T, axis=1)
+
+
+def _noise_terms(lin, controller, J, gP, region: Region, eps: np.ndarray, xi, d1, K_loop) -> NoiseTerms:
+    """The entrywise bounds of :class:`NoiseTerms` (interval arithmetic over the region, widened by ε)."""
+    from .enclosure import enclose
+
+    ext = lin.extended_system
+    states = list(ext.states)
+    dvals = {k: sp.Float(float(v)) for k, v in ext.params.items()}
+    a = sp.Matrix(lin.a_expr).xreplace(dvals)
+    b = sp.Matrix(lin.b_expr).xreplace(dvals)
+    n = len(states)
+    m = a.shape[0]
+
+    def absmax(exprs, widen: bool) -> np.ndarray:
+        exprs = [sp.sympify(e) for e in exprs]
+        used = set().union(*(e.free_symbols for e in exprs)) if exprs else set()
+        syms = [s for s in states if s in used]
+        if not syms:
+            return np.array([abs(float(e)) for e in exprs])
+        missing = [str(s) for s in syms if str(s) not in region.names]
+        if missing:
+            raise ValueError(
+                f"the noise bound depends on {missing}, which the region does not bound; give their ranges"
+            )
+        idx = [region.names.index(str(s)) for s in syms]
+        w = np.array([eps[states.index(s)] for s in syms]) if widen else 0.0
+        enc = enclose(exprs, syms, region.lower[idx] - w, region.upper[idx] + w)
+        out = np.maximum(np.abs(enc.lower), np.abs(enc.upper))
+        if not np.all(np.isfinite(out)):
+            raise ValueError(
+                "no robust bound: the noise's effect is unbounded over the region (widened by the noise); "
+                "shrink the region away from where the model is undefined"
+            )
+        return out
+
+    Ga = absmax(list((J * gP)[xi, :]), False).reshape(len(xi), m)
+    DA = absmax(list(a.jacobian(states)), True).reshape(m, n)
+    DB = absmax([b[i, j].diff(s) for i in range(m) for j in range(m) for s in states], True).reshape(m, m, n)
+    DT = absmax(list(J[xi, :]), True).reshape(len(xi), n)
+    D1 = absmax(list(d1), False).reshape(d1.shape)
+    return NoiseTerms(
+        eps=_readonly(eps),
+        N0=_readonly(Ga @ (DA @ eps)),
+        N1=_readonly(Ga @ (DB @ eps)),
+        NT=_readonly(DT @ eps),
+        D1=_readonly(D1),
+        B=_readonly(controller.simulation_function.system.B),
+        K=_readonly(K_loop),
+    )
+
+
+@dataclass(frozen=True)
 class MismatchBound:
     """A plant's mismatch with a design over a region, and the matrix that certifies it (:func:`mismatch_bound`).
 
@@ -261,6 +347,7 @@ class MismatchBound:
     vertices: tuple[np.ndarray, ...]
     variables: tuple[str, ...]
     controller: object = field(repr=False)
+    noise: NoiseTerms | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "M", _readonly(self.M))
@@ -301,6 +388,8 @@ class MismatchBound:
         nominal, grid, U = _nominal_loop(ctl, e_ref0, t0, tf, e_trk0)
         c = np.array([ci.upper for ci in self.c])
         a = self.w0.upper + np.abs(U) @ c  # the forcing of V_ε at the grid points
+        if self.noise is not None:
+            a = a + self.noise.forcing(self.M, np.abs(U))
         if not np.all(np.isfinite(a)):
             raise ValueError(
                 f"no robust bound: the mismatch is unbounded over the region (sup ‖√M δ0‖ = {self.w0.upper:.3g}, "
@@ -427,7 +516,10 @@ def _robust_Ms(sf, vertices: list[np.ndarray], rate_hint: float, K: np.ndarray, 
     return out
 
 
-def mismatch_bound(controller, plant, region: Region | Mapping, *, max_boxes: int = 400) -> MismatchBound:
+def mismatch_bound(
+    controller, plant, region: Region | Mapping, *, noise: float | Mapping[str, float] | None = None,
+    max_boxes: int = 400,
+) -> MismatchBound:  # fmt: skip
     """Bound the mismatch between ``plant`` and the design of ``controller`` over ``region`` (module notes).
 
     Parameters
@@ -441,6 +533,10 @@ def mismatch_bound(controller, plant, region: Region | Mapping, *, max_boxes: in
         The plant flown, with the design model's state and input names.
     region : Region or mapping
         The box of the extended state (``{name: (lower, upper)}``) over which the mismatch is bounded.
+    noise : float or mapping, optional
+        A bound on the measurement noise, ``|n_i| ≤ ε_i`` on the model's states (a number for all of them, or
+        ``{state: ε}``; the compensator states are the controller's own and exact): the design then computes
+        its command from ``x + n`` (see :class:`NoiseTerms`).  Two-level hierarchy only.
     max_boxes : int
         Work limit of each enclosure.
 
@@ -514,12 +610,32 @@ def mismatch_bound(controller, plant, region: Region | Mapping, *, max_boxes: in
         # one prove little); the decays tried start at 90 % of the abscissa
         M0 = solve_continuous_lyapunov((At + 0.5 * abscissa * np.eye(At.shape[0])).T, -np.eye(At.shape[0]))
         rate_hint = 0.9 * abscissa
+    terms = None
+    if noise is not None:
+        if Kt is not None:
+            raise NotImplementedError("the noise bound covers the two-level hierarchy; fly TwoLevelController")
+        eps = np.zeros(len(ext.states))
+        plant_states = list(lin.system.state_names)
+        if isinstance(noise, Mapping):
+            for name, value in noise.items():
+                if name not in plant_states:
+                    raise ValueError(f"noise names {name!r}, which is not a measured state of {plant_states}")
+                eps[plant_states.index(name)] = float(value)
+        else:
+            eps[: len(plant_states)] = float(noise)
+        if not (np.all(eps >= 0) and np.all(np.isfinite(eps))):
+            raise ValueError(f"noise bounds must be finite and >= 0, got {noise!r}")
+        terms = _noise_terms(lin, controller, J, gP, region, eps, xi, d1, K_loop)
     t0, tf = float(controller.plan.t0), float(controller.plan.tf)  # (the M kept: least bound from the plan's start)
     zero = np.zeros(sf.system.n)
-    _, _, U = _nominal_loop(controller, zero, t0, tf, None if Kt is None else zero)
-    r = np.max(np.abs(U), axis=0)
+    _, _, U_sel = _nominal_loop(controller, zero, t0, tf, None if Kt is None else zero)
+    r = np.max(np.abs(U_sel), axis=0)
     best = None
     for M, rate in _robust_Ms(sf, vertices, rate_hint, K_loop, M0):
+        if terms is not None:
+            rate = rate - terms.rate_loss(M)
+            if not rate > 0:
+                continue
         ev, U = np.linalg.eigh(M)
         W = ((U * np.sqrt(ev)) @ U.T) * _INFLATE  # √M, rounded up
 
@@ -542,11 +658,19 @@ def mismatch_bound(controller, plant, region: Region | Mapping, *, max_boxes: in
             vertices=tuple(_readonly(D) for D in vertices),
             variables=tuple(str(s) for s in variables),
             controller=controller,
+            noise=terms,
         )
         drive = cand.w0.upper + sum(ci.upper * rj for ci, rj in zip(cand.c, r))
+        if terms is not None:
+            drive += float(np.max(terms.forcing(M, np.abs(U_sel))))
         radius = cand.output_factor * drive / rate
         if best is None or radius < best[0]:
             best = (radius, cand)
+    if best is None:
+        raise ValueError(
+            f"no robust bound: the noise {noise!r} lowers the decay M proves below 0 over the region; a smaller noise, "
+            "a smaller region, or a design with a larger λ"
+        )
     return best[1]
 
 
@@ -612,3 +736,39 @@ def _nominal_loop(controller, e0: np.ndarray, t0: float, tf: float, e_trk0: np.n
         return np.linalg.norm(err @ C.T, axis=-1).reshape(tt.shape)
 
     return nominal, grid, u_nom
+
+
+def largest_noise(
+    controller, plant, region: Region | Mapping, *, x0=None, t_span: tuple[float, float] | None = None,
+    allowed: float | None = None, rtol: float = 0.05, max_boxes: int = 400,
+) -> float:  # fmt: skip
+    """The largest noise bound ε (the same on every measured state) for which the design stays certified.
+
+    Certified: :func:`mismatch_bound` proves a decay over the region with noise ε, and, when ``allowed``
+    is given, the bound of the run from ``x0`` over ``t_span`` stays within ``allowed``.  Found by bisection
+    (on a log scale, to the relative tolerance ``rtol``); 0 when even a tiny noise is not certified.
+    """
+    if allowed is not None and (x0 is None or t_span is None):
+        raise ValueError("largest_noise(allowed=...) needs the run it bounds: give x0 and t_span")
+
+    def ok(eps: float) -> bool:
+        try:
+            mb = mismatch_bound(controller, plant, region, noise=eps, max_boxes=max_boxes)
+            return allowed is None or mb.bound(x0, t_span).value <= allowed
+        except ValueError:
+            return False
+
+    lo, hi = 0.0, 1e-6
+    if not ok(hi):
+        return 0.0
+    while ok(hi):  # grow until it fails
+        lo, hi = hi, hi * 10.0
+        if hi > 1e6:
+            return math.inf
+    while hi - lo > rtol * lo:
+        mid = math.sqrt(lo * hi)
+        if ok(mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo
