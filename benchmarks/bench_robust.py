@@ -1,9 +1,10 @@
 """Benchmark: robust certified bounds for mismatched plants (hierflat.robust), 1,000 runs each.
 
-Two plants flown by the ε = 0, g = 1 design of the planar VTOL (two-level, λ = 1, 10 s straight line):
+Three cases flown by the ε = 0, g = 1 design of the planar VTOL (two-level, λ = 1, 10 s straight line):
 
 * the PVTOL with ε = 0.05 (the rolling moment couples into the translation);
-* the PVTOL with g = 1.2 (a gravity mismatch).
+* the PVTOL with g = 1.2 (a gravity mismatch);
+* the PVTOL itself with a constant bias |n_i| ≤ 1e-3 on every measured state (random per run).
 
 Each run starts at a random state near the plan's start.  For each run the certified bound of
 :func:`hierflat.robust.mismatch_bound` is computed and checked against the run: whether the run stayed in
@@ -22,6 +23,7 @@ import time
 import numpy as np
 
 import hierflat as hf
+from hierflat.noise import ConstantBias
 from hierflat.robust import mismatch_bound
 
 REGION = {"theta": (-0.7, 0.7), "theta_dot": (-2.5, 2.5), "u1": (0.8, 1.6), "u1_dot": (-1.5, 1.5)}
@@ -34,10 +36,15 @@ def main() -> None:
     lin = hf.feedback_linearize(hf.models.pvtol(0.0), prolong="auto")
     sf = hf.simulation_function(lin.linear_system, hf.abstract(lin.linear_system), decay=1.0)
     ctl = hf.TwoLevelController(lin, sf, hf.straight_line([0, 0], [2, 1], 0.0, 10.0))
-    plants = (("epsilon = 0.05", hf.models.pvtol(0.05)), ("gravity = 1.2", hf.models.pvtol(0.0, gravity=1.2)))
-    for label, plant in plants:
+    full = dict(REGION, x=(-1.0, 3.0), y=(-1.0, 2.0), x_dot=(-1.0, 1.0), y_dot=(-1.0, 1.0))
+    cases = (
+        ("epsilon = 0.05", hf.models.pvtol(0.05), REGION, None),
+        ("gravity = 1.2", hf.models.pvtol(0.0, gravity=1.2), REGION, None),
+        ("epsilon = 0 with constant biases |n_i| <= 1e-3", hf.models.pvtol(0.0), full, 1e-3),
+    )
+    for label, plant, region, eps in cases:
         t = time.perf_counter()
-        mb = mismatch_bound(ctl, plant, REGION)
+        mb = mismatch_bound(ctl, plant, region, noise=eps)
         build = time.perf_counter() - t
         rng = np.random.default_rng(0)
         inside = held = 0
@@ -49,7 +56,8 @@ def main() -> None:
             rb = mb.bound(x0, (0.0, 10.0))
             t_bound += time.perf_counter() - t
             t = time.perf_counter()
-            res = hf.simulate(plant, ctl, x0, (0.0, 10.0))
+            bias = None if eps is None else ConstantBias(rng.uniform(-eps, eps, 6))
+            res = hf.simulate(plant, ctl, x0, (0.0, 10.0), noise=bias)
             t_run += time.perf_counter() - t
             chk = rb.check(res)
             if chk.region_held:
@@ -60,7 +68,7 @@ def main() -> None:
                 robust = float(np.max(rb.over_time(res.t) - nominal))
                 if robust > 0:
                     shares.append(float(np.max(np.abs(res.output_error - nominal))) / robust)
-        print(f"PVTOL {label}, flown by the epsilon = 0, g = 1 design; region {REGION}")
+        print(f"PVTOL {label}, flown by the epsilon = 0, g = 1 design; region {region}")
         print(f"  certificate: {build:.2f} s (decay {mb.rate:.3g}, {len(mb.vertices)} vertices, sup |sqrt(M) delta0| "
               f"<= {mb.w0.upper:.4g}, sampled {mb.w0.lower:.4g})")  # fmt: skip
         print(f"  per run: bound {1e3 * t_bound / args.runs:.1f} ms, simulate {1e3 * t_run / args.runs:.2f} ms")
