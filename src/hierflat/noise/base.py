@@ -124,6 +124,11 @@ class NoiseModel(ABC):
         count = self.segments(t0, tf)
         return 8.0 * (count + 1) + 8.0 * count * n
 
+    def bound(self, n: int) -> np.ndarray | None:
+        """``sup |offset_i|`` for each of ``n`` measured states, or None when the model has no bound (Gaussian):
+        what a robust bound (:func:`hierflat.robust.mismatch_bound`, ``noise=``) takes."""
+        return None
+
     def describe(self) -> str:
         """One line for reports (``Result.noise``)."""
         fields = ", ".join(f"{k}={v}" for k, v in self.to_data().items() if k != "kind")

@@ -34,6 +34,9 @@ class ConstantBias(NoiseModel):
     def __post_init__(self):
         _check_amplitude(self.value, "ConstantBias.value", nonneg=False)
 
+    def bound(self, n: int) -> np.ndarray:
+        return np.abs(_magnitude(self.value, n, "ConstantBias.value"))
+
     def describe(self) -> str:
         return f"constant bias {np.round(np.asarray(self.value, dtype=float), 6).tolist()} on every measured state"
 

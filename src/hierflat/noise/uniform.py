@@ -35,6 +35,9 @@ class UniformNoise(SampledNoise):
         _check_amplitude(self.magnitude, "UniformNoise.magnitude", nonneg=True)
         _check_sampling("UniformNoise", self.rate, self.seed)
 
+    def bound(self, n: int) -> np.ndarray:
+        return np.asarray(_magnitude(self.magnitude, n, "UniformNoise.magnitude"), dtype=float)
+
     def describe(self) -> str:
         return f"uniform noise of magnitude {self.magnitude} sampled and held at {self.rate:g} Hz (seed {self.seed})"
 

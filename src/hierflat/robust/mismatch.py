@@ -533,10 +533,11 @@ def mismatch_bound(
         The plant flown, with the design model's state and input names.
     region : Region or mapping
         The box of the extended state (``{name: (lower, upper)}``) over which the mismatch is bounded.
-    noise : float or mapping, optional
-        A bound on the measurement noise, ``|n_i| ≤ ε_i`` on the model's states (a number for all of them, or
-        ``{state: ε}``; the compensator states are the controller's own and exact): the design then computes
-        its command from ``x + n`` (see :class:`NoiseTerms`).  Two-level hierarchy only.
+    noise : float, sequence or mapping, optional
+        A bound on the measurement noise, ``|n_i| ≤ ε_i`` on the model's states (a number for all of them, one
+        per state, or ``{state: ε}``; a noise model's ``bound(n)`` gives it; the compensator states are the
+        controller's own and exact): the design then computes its command from ``x + n`` (see
+        :class:`NoiseTerms`).  Two-level hierarchy only.
     max_boxes : int
         Work limit of each enclosure.
 
@@ -621,8 +622,13 @@ def mismatch_bound(
                 if name not in plant_states:
                     raise ValueError(f"noise names {name!r}, which is not a measured state of {plant_states}")
                 eps[plant_states.index(name)] = float(value)
-        else:
+        elif np.ndim(noise) == 0:
             eps[: len(plant_states)] = float(noise)
+        else:
+            vec = np.asarray(noise, dtype=float).ravel()
+            if vec.size != len(plant_states):
+                raise ValueError(f"noise has {vec.size} bounds; give one per measured state {plant_states}")
+            eps[: len(plant_states)] = vec
         if not (np.all(eps >= 0) and np.all(np.isfinite(eps))):
             raise ValueError(f"noise bounds must be finite and >= 0, got {noise!r}")
         terms = _noise_terms(lin, controller, J, gP, region, eps, xi, d1, K_loop)

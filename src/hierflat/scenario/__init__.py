@@ -77,6 +77,11 @@ noise, noise_on_compensator, disturbance
     ``{kind: gaussian, std, rate, seed}``, the kind of a model registered with
     :func:`hierflat.noise.register_noise` with its parameters, or null; a
     constant input disturbance.
+robust
+    ``{region: {state: [lower, upper], ...}, noise_bound: number}``: also compute the run's certified bound
+    on the true plant (:func:`hierflat.robust.mismatch_bound`: a plant that differs from ``design_model``,
+    and the noise's own bound, or ``noise_bound``), valid while the state stays in the region; the JSON
+    record and the report say whether it held and whether the run stayed in the region.
 solver
     ``{method, rtol, atol, t_eval, max_step, divergence_limit}`` of
     :func:`~hierflat.simulation.simulate`.

@@ -57,6 +57,7 @@ SCENARIO_FIELDS = (
     "noise",
     "noise_on_compensator",
     "disturbance",
+    "robust",
     "solver",
 )
 _FIELDS = SCENARIO_FIELDS  # the former private name
@@ -408,3 +409,35 @@ def to_scenario_data(value):
 
 
 _as_data = to_scenario_data  # the former private name
+
+
+def _v_robust(at: _At, v):
+    """``robust: {region: {state: [lower, upper], ...}, noise_bound: number}`` (see :mod:`hierflat.robust`)."""
+    if v is None:
+        return None
+    form = "a mapping {region: {state: [lower, upper], ...}, noise_bound: number (optional)}"
+    m = _mapping(at, v, form)
+    _check_keys(at, m, ("region", "noise_bound"))
+    if "region" not in m:
+        raise (at / "region").error(
+            "missing required field; expected the box the robust bound holds in, a mapping state -> [lower, upper], "
+            "e.g. region: {theta: [-0.5, 0.5], theta_dot: [-2, 2]}"
+        )
+    reg = _mapping(at / "region", m["region"], "a mapping state -> [lower, upper]")
+    if not reg:
+        raise (at / "region").error("the region is empty; give at least the states the mismatch depends on")
+    out = {}
+    for name, pair in reg.items():
+        a = at / "region" / name
+        if not isinstance(pair, (list, tuple)) or len(pair) != 2:
+            raise a.expected("a pair [lower, upper] with lower <= upper", pair)
+        lo, hi = (_number(a / i, x) for i, x in enumerate(pair))
+        if not lo <= hi:
+            raise a.expected("a pair [lower, upper] with lower <= upper", pair)
+        out[str(name)] = (lo, hi)
+    nb = m.get("noise_bound")
+    if nb is not None:
+        nb = _number(at / "noise_bound", nb)
+        if not nb >= 0:
+            raise (at / "noise_bound").expected("a number >= 0 (the bound on |n_i| of every measured state)", nb)
+    return MappingProxyType({"region": MappingProxyType(out), "noise_bound": nb})

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from ..controllers import ThreeLevelController
 from ..simulation import Result
@@ -18,6 +21,45 @@ def _num(x) -> float | None:
         return None
     x = float(x)
     return x if math.isfinite(x) else None
+
+
+def robust_record(sc: Scenario, built: BuiltScenario, res: Result) -> dict:
+    """The robust bound of a scenario's run (its ``robust`` field; see :mod:`hierflat.robust`), as data.
+
+    The noise bound is the field's ``noise_bound``, else the scenario's noise model's own bound (a constant
+    bias or uniform noise; a Gaussian has none).  Anything that stops the bound (a start outside the region,
+    no certificate) is recorded as its ``error``, with the run's other results kept.
+    """
+    from ..robust import mismatch_bound
+
+    spec = sc.robust
+    try:
+        if sc.disturbance is not None:
+            raise ValueError("the robust bound does not cover a disturbance of the plant's inputs yet; remove one")
+        eps = spec["noise_bound"]
+        noise = built.simulate_kwargs.get("noise")
+        if eps is None and noise is not None:
+            eps = noise.bound(built.plant.n)
+            if eps is None:
+                raise ValueError(f"the noise ({noise.describe()}) has no bound: give robust.noise_bound")
+        t0 = time.perf_counter()
+        mb = mismatch_bound(built.controller, built.plant, dict(spec["region"]), noise=eps)
+        rb = mb.bound(built.x0, built.t_span)
+        chk = rb.check(res)
+        return {
+            "bound": _num(rb.value),
+            "held": chk.held,
+            "region_held": chk.region_held,
+            "exit": None if chk.exit is None else {"t": chk.exit[0], "state": chk.exit[1], "value": chk.exit[2]},
+            "max_error_share_of_envelope": _num(chk.max_ratio),
+            "decay": _num(mb.rate),
+            "noise_bound": None if eps is None else [float(e) for e in np.atleast_1d(eps)],
+            "summary": chk.summary(),
+            "seconds": time.perf_counter() - t0,
+            "error": None,
+        }
+    except (ValueError, NotImplementedError, ArithmeticError) as exc:
+        return {"bound": None, "held": False, "error": str(exc)}
 
 
 def _record(sc: Scenario, built: BuiltScenario | None, res: Result | None, error: str | None, timing: dict) -> dict:
@@ -64,6 +106,8 @@ def _record(sc: Scenario, built: BuiltScenario | None, res: Result | None, error
             "wall_time": res.wall_time,
             "rhs_evaluations": res.rhs_evaluations,
         }
+        if sc.robust is not None and built is not None:
+            rec["robust"] = robust_record(sc, built, res)
     else:
         rec["result"] = {"status": "error", "message": error}
     rec["timing"] = timing
@@ -116,6 +160,12 @@ def _report(path: Path, label: str, records: list[dict], total: float) -> None:
         if poles:
             per = "; ".join(f"{n}: {_show_pole_list(p)}" for n, p in poles.items())
             notes.append(f"- {r['name']}: tracking loops (eq. 12) place the poles {per}")
+        rob = r.get("robust")
+        if rob is not None:
+            if rob.get("error"):
+                notes.append(f"- {r['name']}: no robust bound: {rob['error']}")
+            else:
+                notes.append(f"- {r['name']}: {rob['summary']} (hierflat.robust; decay {rob['decay']:.3g})")
         if sc.get("description"):
             notes.append(f"- {r['name']}: {sc['description']}")
     lines += [

@@ -108,6 +108,10 @@ def run_file(
                 line += f", max ||y - eta|| = {res.max_output_error:.4g}"
                 if res.tracking_error is not None:
                     line += f", max ||y - y_d|| = {res.max_tracking_error:.4g}"
+                rob = rec.get("robust")
+                if rob is not None:
+                    line += (f", robust bound {rob['bound']:.4g} {'held' if rob['held'] else 'NOT held'}"
+                             if not rob.get("error") else ", no robust bound (see the report)")  # fmt: skip
                 line += f" (build {timing['build_s']:.2f} s, run {res.wall_time * 1e3:.1f} ms)"
             print(f"[{i}/{len(chosen)}] {name}: {line}", file=stream, flush=True)
     _report(out / "report.md", label, records, time.perf_counter() - t_all)

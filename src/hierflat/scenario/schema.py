@@ -24,6 +24,7 @@ from .fields import (
     _v_plan,
     _v_prolong,
     _v_R,
+    _v_robust,
     _v_solver,
     _v_t_span,
     _v_tracking,
@@ -77,6 +78,7 @@ class Scenario:
     noise: Mapping[str, Any] | None = None
     noise_on_compensator: bool = False
     disturbance: tuple[float, ...] | None = None
+    robust: Mapping[str, Any] | None = None
     solver: Mapping[str, Any] = field(default_factory=lambda: _SOLVER_DEFAULTS)
     source: str = field(default="<dict>", compare=False)
     #: Whether ``model: "package.module:function"`` was allowed (an opt-in of the caller, never of the file).
@@ -289,5 +291,6 @@ def _validate(name, data, at: _At, inherited: frozenset, source: str, *, allow_i
     kw["disturbance"] = (
         None if d is None else _vector(at / "disturbance", d, form="a list of numbers (one per plant input)")
     )
+    kw["robust"] = _v_robust(at / "robust", m.get("robust"))
     kw["solver"] = _v_solver(at / "solver", m.get("solver"))
     return Scenario(**kw)

@@ -14,7 +14,7 @@ import numpy as np
 from .base import _base_fingerprint
 
 _RUN_LEVEL = ("noise", "noise_kind", "noise_magnitude", "noise_rate", "seed", "x0", "x0_perturbation", "x0_seed")
-_NOT_IN_GRID = ("name", "description", "noise_on_compensator", "solver", "model", "design_model")
+_NOT_IN_GRID = ("name", "description", "noise_on_compensator", "solver", "model", "design_model", "robust")
 
 
 #: Runs a sweep may have at most unless ``max_runs=`` (``--max-runs``) says otherwise: a larger grid is

@@ -1,0 +1,48 @@
+"""Robust bounds from scenario files: the ``robust`` field (hierflat.robust through hierflat.scenario)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hierflat.scenario import ScenarioError, load_scenarios, run_file
+
+
+def test_the_shipped_robust_scenarios_are_certified_on_their_plants(tmp_path):
+    run_file("pvtol_robust", tmp_path, stream=None)
+    for name in ("mismatch", "bias", "three_level_gravity"):
+        rec = json.loads((tmp_path / f"{name}.json").read_text())
+        rob = rec["robust"]
+        assert rob["error"] is None and rob["held"] and rob["region_held"], (name, rob)
+        assert rec["result"]["max_output_error"] <= rob["bound"]
+    assert json.loads((tmp_path / "bias.json").read_text())["robust"]["noise_bound"] == [0.001] * 6
+    report = (tmp_path / "report.md").read_text()
+    assert report.count("robust bound") == 3 and "the run stayed in the region" in report
+
+
+def _one(tmp_path, **changes):
+    sc = load_scenarios("pvtol_robust")["mismatch"].with_changes(**changes)
+    run_file({"scenarios": {"s": sc.to_dict()}}, tmp_path, stream=None)
+    return json.loads((tmp_path / "s.json").read_text())["robust"]
+
+
+def test_what_stops_a_robust_bound_is_recorded_with_the_run(tmp_path):
+    rob = _one(tmp_path, noise={"kind": "gaussian", "std": 0.001})
+    assert not rob["held"] and "has no bound: give robust.noise_bound" in rob["error"]
+    rob = _one(tmp_path, x0=[0.1, -0.1, 0.9, 0.0, 0.0, 0.0, 1.0, 0.0])
+    assert not rob["held"] and "the start is outside the region: theta = 0.9" in rob["error"]
+
+
+@pytest.mark.parametrize(
+    "robust, match",
+    [
+        ({"noise_bound": 0.1}, r"robust\.region: missing required field"),
+        ({"region": {"theta": [0.5, -0.5]}}, r"robust\.region\.theta: expected a pair \[lower, upper\]"),
+        ({"region": {"theta": [-0.5, 0.5]}, "noise_bound": -1}, r"robust\.noise_bound: expected a number >= 0"),
+        ({"region": {"theta": [-0.5, 0.5]}, "margin": 1}, r"robust\.margin: unknown field"),
+    ],
+)
+def test_a_bad_robust_field_is_refused_at_its_path(robust, match):
+    with pytest.raises(ScenarioError, match=match):
+        load_scenarios("pvtol_robust")["mismatch"].with_changes(robust=robust)
