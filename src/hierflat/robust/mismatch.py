@@ -141,7 +141,8 @@ class RobustCheck:
     held : bool
         The run finished, stayed in the region, and its error stayed under the envelope at every output time.
     region_held : bool
-        Whether every sample of the run lay in the region (the bound's assumption).
+        Whether every sample of the run lay in the region (the bound's assumption), at the run's output
+        times: a dense output grid (``t_eval``) checks it more closely between them.
     exit : tuple or None
         ``(time, state, value)`` of the first sample outside the region.
     max_ratio : float
