@@ -95,3 +95,18 @@ def test_commands_are_named_after_the_extended_inputs_and_poles_per_output_are_e
         ThreeLevelController(lin, sf, plan)
     with pytest.raises(ValueError, match="give 3 poles"):
         ThreeLevelController(lin, sf, plan, tracking_poles=np.array([-2.0, -2.0]))
+
+
+def test_a_run_that_fails_near_the_singular_set_says_so():
+    # a hovercraft told to stop (a held plan) drives its thrust u1 to 0, where it cannot steer: the run ends
+    # with the integrator failing, and the message names the factor of the singular set it approached
+    import hierflat as hf
+
+    h = hf.models.hovercraft()
+    lin = feedback_linearize(h, prolong="auto")
+    ctl = hf.TwoLevelController(lin, hf.simulation_function(lin.linear_system, decay=1.0),
+                                hf.planning.straight_line([0, 0], [10, 5], 0, 10, hold=True))  # fmt: skip
+    for method in ("compiled", "RK45"):
+        res = hf.simulate(h, ctl, [0.2, -0.1, 0.4, 0.3, 0.1, 0, 0.5, 0], (0, 30), method=method)
+        assert not res.ok and "but the last state was near the singular set (u1 had fallen to" in res.message, (
+            method, res.message)  # fmt: skip

@@ -25,7 +25,7 @@ from .plant_loop import PlantLoop
 from .protocol import controller_name
 from .result import Result
 from .run_inputs import check_hierarchy_inputs, output_times, plan_start, stretch, time_span, times_key
-from .setup import RunSetup, run_stop_message, start_check
+from .setup import RunSetup, near_singular_note, run_stop_message, start_check
 
 __all__ = ["Prepared", "prepared", "simulate_compiled", "try_compiled", "row_bytes"]
 
@@ -175,6 +175,8 @@ def simulate_compiled(setup: RunSetup, prep: Prepared | None = None) -> Result:
     loop, lay = setup.loop, kern.sizes
     n, p, mabs = loop.n, plant.p, lay.mabs
     X, C = S[:, :n], S[:, n:]
+    if code and T.size:
+        message += near_singular_note(setup, code, y0, S[-1])
     # the plant's inputs: the prolongation's integrator states where it has them, else the commands
     Wp = W.copy()
     for j, k in enumerate(loop.input_source):

@@ -13,7 +13,7 @@ from ..status import ENGINE_CODES, MAX_STEPS, SolverOptions, bound_held
 from .protocol import controller_name
 from .result import Result
 from .run_inputs import plan_start, plan_values
-from .setup import RunSetup, run_stop_message
+from .setup import RunSetup, near_singular_note, run_stop_message
 
 __all__ = ["run_scipy", "locate_crossing", "ControllerRaised", "user_call"]
 
@@ -240,6 +240,8 @@ def run_scipy(setup: RunSetup, method) -> Result:
     S = np.array(out_s).reshape(len(out_t), -1)
     method_name = method if isinstance(method, str) else method.__name__
     message = run_stop_message(setup, code, t_stop, *info)
+    if code and len(out_s):
+        message += near_singular_note(setup, code, state0, S[-1])
     if undefined:
         message = (
             f"diverged at t = {t_stop:.6g}: the closed loop could not be evaluated ({undefined}); the state "

@@ -15,7 +15,7 @@ from ..systems import ControlAffineSystem
 from .plant_loop import PlantLoop
 from .run_inputs import stop_message
 
-__all__ = ["RunSetup", "run_stop_message", "start_check", "refuse_singular_start"]
+__all__ = ["RunSetup", "run_stop_message", "start_check", "refuse_singular_start", "near_singular_note"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,4 +76,31 @@ def run_stop_message(setup: RunSetup, code: int, t: float, index: int = -1, valu
         opts=SolverOptions(setup.rtol, setup.atol, setup.max_step, setup.divergence_limit),
         condition=setup.controller.linearization.singular_condition if setup.hierarchy else "",
         t0=setup.t0,
+    )
+
+
+def near_singular_note(setup: RunSetup, code: int, x_start: np.ndarray, x_last: np.ndarray) -> str:
+    """For a run that diverged or whose integrator failed: a note when its last state lies near the singular set.
+
+    Near it the commands grow without bound (w = adj D (u − L_f^r h) / det D), which is then the likely cause,
+    not the integrator.  "Near": a factor of the singular set (``Linearization.guard_exprs``) at the last state
+    has fallen below 5 % of its value at the start.  Empty otherwise.
+    """
+    if not setup.hierarchy or code not in (2, 3, 5):
+        return ""
+    lin = setup.controller.linearization
+    n = lin.n
+    try:
+        g0 = np.atleast_1d(np.asarray(lin.kernels["guard"](np.asarray(x_start, dtype=float)[:n]), dtype=float))
+        g1 = np.atleast_1d(np.asarray(lin.kernels["guard"](np.asarray(x_last, dtype=float)[:n]), dtype=float))
+    except (ArithmeticError, ValueError):
+        return ""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.abs(g1) / np.abs(g0)
+    k = int(np.nanargmin(ratio)) if np.any(np.isfinite(ratio)) else -1
+    if k < 0 or not ratio[k] < 0.05:
+        return ""
+    return (
+        f"; but the last state was near the singular set ({lin.guard_exprs[k]} had fallen to {g1[k]:.3g} from "
+        f"{g0[k]:.3g} at the start), where the commands grow without bound: that is the likely cause"
     )
