@@ -189,3 +189,59 @@ def test_bad_noise_bounds_are_refused(design):
         mismatch_bound(ctl, plant, FULL, noise={"u1": 1e-3})  # (a compensator state: the controller's own)
     with pytest.raises(ValueError, match=r"the noise bound depends on \[.*'theta'"):
         mismatch_bound(ctl, plant, {k: v for k, v in FULL.items() if k != "theta"}, noise=1e-3)
+
+
+def test_a_plant_with_other_outputs_adds_their_gap(design):
+    # the same dynamics, measured by a sensor 5 cm off the centre: y = (x + 0.05 sin θ, y); the bound covers the
+    # design's C T(x) − η, and the output gap sup ‖h_P − h_D‖ over the region is added to it
+    import sympy as sp
+
+    from hierflat.systems import ControlAffineSystem
+
+    ctl, _ = design
+    base = hf.models.pvtol(0.0)
+    x, y, th = base.states[:3]
+    plant = ControlAffineSystem(states=base.states, inputs=base.inputs, f=base.f, g=base.g,
+                                outputs=[x + sp.Rational(1, 20) * sp.sin(th), y], params=dict(base.params),
+                                name="pvtol, sensor off the centre", output_names=base.output_names)  # fmt: skip
+    mb = mismatch_bound(ctl, plant, REGION)
+    assert mb.output_gap is not None and mb.output_gap.upper >= 0.05 * np.sin(0.7)
+    x0 = np.array([0.1, -0.1, 0.05, 0.0, 0.0, 0.0, 1.0, 0.0])
+    chk = mb.bound(x0, (0.0, 10.0)).check(hf.simulate(plant, ctl, x0, (0.0, 10.0)))
+    assert chk.held, chk.summary()
+
+
+def test_a_check_refuses_a_run_it_was_not_computed_for(design):
+    from hierflat.noise import ConstantBias
+
+    ctl, mb = design
+    plant = hf.models.pvtol(0.05)
+    x0 = np.array([0.1, -0.1, 0.05, 0.0, 0.0, 0.0, 1.0, 0.0])
+    rb = mb.bound(x0, (0.0, 10.0))
+    with pytest.raises(ValueError, match="computed for another run"):
+        rb.check(hf.simulate(plant, ctl, x0 + 0.01, (0.0, 10.0)))
+    with pytest.raises(ValueError, match="assumes no measurement noise, and the run had constant bias"):
+        rb.check(hf.simulate(plant, ctl, x0, (0.0, 10.0), noise=ConstantBias(1e-3)))
+    with pytest.raises(ValueError, match=r"too coarse to check .* simulate with t_eval=\d+ or more"):
+        rb.check(hf.simulate(plant, ctl, x0, (0.0, 10.0), t_eval=3))
+
+
+def test_bad_arguments_of_the_bound_say_what_to_change(design):
+    from hierflat.noise import ConstantBias, GaussianNoise
+
+    ctl, mb = design
+    x0 = np.array([0.1, -0.1, 0.05, 0.0, 0.0, 0.0, 1.0, 0.0])
+    with pytest.raises(ValueError, match="t_span must be"):
+        mb.bound(x0, (10.0, 0.0))
+    with pytest.raises(ValueError, match="leaves the plan's interval"):
+        mb.bound(x0, (0.0, 20.0))
+    with pytest.raises(ValueError, match="x0 must be finite; theta = nan"):
+        mb.bound(np.where(np.arange(8) == 2, np.nan, x0), (0.0, 10.0))
+    with pytest.raises(ValueError, match=r"the region names 'thetta' \(did you mean 'theta'\?\)"):
+        mismatch_bound(ctl, hf.models.pvtol(0.05), dict(REGION, thetta=(0, 1)))
+    with pytest.raises(TypeError, match="region must be a Region or a mapping"):
+        mismatch_bound(ctl, hf.models.pvtol(0.05), [(-1, 1)] * 8)
+    # a noise model gives its own bound (a Gaussian has none)
+    assert mismatch_bound(ctl, hf.models.pvtol(0.0), FULL, noise=ConstantBias(1e-3)).noise is not None
+    with pytest.raises(ValueError, match="has no bound"):
+        mismatch_bound(ctl, hf.models.pvtol(0.0), FULL, noise=GaussianNoise(1e-3))

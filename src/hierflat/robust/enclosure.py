@@ -31,7 +31,7 @@ from mpmath import iv
 __all__ = ["Enclosure", "SupBound", "enclose", "sup_norm"]
 
 _ALLOWED = (
-    sp.Add, sp.Mul, sp.Pow, sp.Symbol, sp.Number, sp.NumberSymbol, sp.sin, sp.cos, sp.tan, sp.sec, sp.csc,
+    sp.Add, sp.Mul, sp.Pow, sp.Symbol, sp.Number, type(sp.pi), type(sp.E), sp.sin, sp.cos, sp.tan, sp.sec, sp.csc,
     sp.cot, sp.exp, sp.log, sp.Abs, sp.atan, sp.asin, sp.acos, sp.atan2, sp.sinh, sp.cosh, sp.tanh,
 )  # fmt: skip
 
@@ -54,6 +54,7 @@ _NAMESPACE = {
     "sqrt": iv.sqrt,
     "pi": iv.pi,
     "e": iv.e,
+    "E": iv.e,
     "atan": lambda x: iv.atan2(x, iv.mpf(1)),
     "atan2": iv.atan2,
     "asin": _asin,
@@ -232,6 +233,10 @@ def sup_norm(
     SupBound
     """
     exprs = list(exprs)
+    if not exprs:
+        raise ValueError("sup_norm needs at least one expression")
+    if not (isinstance(max_boxes, int) and max_boxes >= 1):
+        raise ValueError(f"max_boxes must be a whole number >= 1, got {max_boxes!r}")
     f_iv, f_np = _compile(exprs, symbols, params)
     lo, hi = _check_box(lower, upper, len(symbols))
     W = np.eye(len(exprs)) if weight is None else np.asarray(weight, dtype=float)

@@ -164,8 +164,8 @@ class RobustCheck:
             f"left the region at t = {self.exit[0]:.4g} ({self.exit[1]} = {self.exit[2]:.4g}): the bound does not apply"
         )  # fmt: skip
         return (
-            f"robust bound {self.bound:.4g}, held: {self.held}; the run {where}; max error {self.max_error:.4g} = "
-            f"{100 * self.max_ratio:.3g}% of its envelope"
+            f"robust bound {self.bound:.4g}, held: {self.held}; the run {where}; max error {self.max_error:.4g}, at "
+            f"most {100 * self.max_ratio:.3g}% of the envelope at any output time"
         )
 
 
@@ -194,6 +194,9 @@ class RobustBound:
     _nominal: object = field(repr=False, default=None)  # t -> ‖C e_nom(t)‖
     _grid: np.ndarray = field(repr=False, default=None)
     _cap: np.ndarray = field(repr=False, default=None)  # on each grid interval: max of V_ε there
+    x0: np.ndarray = field(repr=False, default=None)
+    output_gap: float = 0.0  # sup over the region of ‖h_P − C T_D‖: the plant's outputs are not the design's
+    max_step: float = math.inf  # the coarsest output grid that checks the region between samples
 
     @property
     def radius(self) -> float:
@@ -202,8 +205,9 @@ class RobustBound:
 
     @property
     def value(self) -> float:
-        """``max_t ‖C e_nom‖ + c_out max_t V_ε``: ‖y(t) − η(t)‖ never exceeds it while the state stays in the region."""
-        return self.nominal_peak + self.radius
+        """``max_t ‖C e_nom‖ + c_out max_t V_ε (+ the output gap)``: ‖y(t) − η(t)‖ never exceeds it while the state
+        stays in the region."""
+        return self.nominal_peak + self.radius + self.output_gap
 
     def over_time(self, t) -> np.ndarray:
         """``‖C e_nom(t)‖ + c_out V_ε(t)`` (V_ε bounded on each grid interval by its larger end's bound)."""
@@ -211,14 +215,45 @@ class RobustBound:
         if np.any(tt < self.t0 - 1e-12) or np.any(tt > self._grid[-1] + 1e-9 * max(1.0, abs(self._grid[-1]))):
             raise ValueError(f"the bound covers [{self.t0:g}, {self._grid[-1]:g}]; got times outside it")
         k = np.clip(np.searchsorted(self._grid, tt, side="right") - 1, 0, self._cap.size - 1)
-        return self._nominal(tt) + self.output_factor * self._cap[k]
+        return self._nominal(tt) + self.output_factor * self._cap[k] + self.output_gap
 
     def check(self, result) -> RobustCheck:
-        """Whether ``result`` (a :class:`~hierflat.Result` of this run) stayed in the region and under the bound."""
-        exit_ = self.mismatch.region.exit(result.state_names, result.t, result.x)
+        """Whether ``result`` (a :class:`~hierflat.Result` of this run) stayed in the region and under the bound.
+
+        Raises
+        ------
+        ValueError
+            If ``result`` is not a run this bound was computed for (another start or start time, noise when the
+            bound assumed none), or its output grid is too coarse to check the region between samples (the
+            message gives the ``t_eval`` to simulate with).  A plant or noise magnitude other than the
+            bound's cannot be told from a Result: that is the caller's to keep.
+        """
+        if result.x.shape[0] and self.x0 is not None:
+            if not np.allclose(result.x[0], self.x0, rtol=1e-12, atol=1e-12) or abs(result.t[0] - self.t0) > 1e-12:
+                raise ValueError(
+                    "this bound was computed for another run (its start is x0 at t0 = "
+                    f"{self.t0:g}); compute the bound of this run with MismatchBound.bound(x0, t_span)"
+                )
+        if self.mismatch.noise is None and getattr(result, "noise", "none") != "none":
+            raise ValueError(
+                f"this bound assumes no measurement noise, and the run had {result.noise}: compute it with "
+                "mismatch_bound(..., noise=<the noise's bound>)"
+            )
+        steps = np.diff(np.asarray(result.t, dtype=float))
+        if steps.size and float(np.max(steps)) > self.max_step * (1 + 1e-9):
+            n = int(math.ceil((result.t[-1] - result.t[0]) / self.max_step)) + 1
+            raise ValueError(
+                f"the run's output times are up to {float(np.max(steps)):.3g} apart, too coarse to check that the "
+                f"state stayed in the region between them (the loop's fastest time scale asks for "
+                f"{self.max_step:.3g}): simulate with t_eval={n} or more"
+            )
+        global_ = not self.mismatch.variables and self.mismatch.noise is None  # (a constant mismatch: no region)
+        exit_ = None if global_ else self.mismatch.region.exit(result.state_names, result.t, result.x)
         env = self.over_time(result.t)
         err = np.asarray(result.output_error, dtype=float)
-        ratio = float(np.max(err / env)) if err.size else math.nan
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(env > 0, err / env, np.where(err > 0, np.inf, 0.0))
+        ratio = float(np.max(r)) if err.size else math.nan
         # (the run's own integration error: the slack of the nominal bound's check, BOUND_RTOL, and 1e-8 absolute)
         slack = BOUND_RTOL * env + 1e-8 * max(1.0, float(np.max(env)) if env.size else 1.0)
         within = bool(err.size) and bool(np.all(err <= env + slack))
@@ -349,6 +384,7 @@ class MismatchBound:
     variables: tuple[str, ...]
     controller: object = field(repr=False)
     noise: NoiseTerms | None = None
+    output_gap: SupBound | None = None  # sup ‖h_P − h_D‖ over the region when the plant's outputs differ
 
     def __post_init__(self):
         object.__setattr__(self, "M", _readonly(self.M))
@@ -369,6 +405,20 @@ class MismatchBound:
             raise ValueError(
                 f"x0 has {x0.size} components; the design's extended state has {len(names)}: {list(names)}"
             )
+        if not np.all(np.isfinite(x0)):
+            bad = names[int(np.flatnonzero(~np.isfinite(x0))[0])]
+            raise ValueError(f"x0 must be finite; {bad} = {x0[names.index(bad)]}")
+        try:
+            t0, tf = (float(v) for v in t_span)
+        except (TypeError, ValueError):
+            raise ValueError(f"t_span must be a pair (t0, tf) of numbers, got {t_span!r}") from None
+        if not (math.isfinite(t0) and math.isfinite(tf) and tf > t0):
+            raise ValueError(f"t_span must be (t0, tf) with tf > t0, got {t_span!r}")
+        p0, p1 = float(ctl.plan.t0), float(ctl.plan.tf)
+        if t0 < p0 or (tf > p1 and not getattr(ctl.plan, "hold", False)):
+            raise ValueError(
+                f"t_span {t_span!r} leaves the plan's interval [{p0:g}, {p1:g}] (a plan with hold=True extends it)"
+            )
         out = self.region.exit(names, np.zeros(1), x0[None, :])
         if out is not None:
             idx = self.region.names.index(out[1])
@@ -378,7 +428,6 @@ class MismatchBound:
                 f"the start is outside the region: {out[1]} = {out[2]:.6g} is {by:.3g} beyond [{lo:g}, {hi:g}]; "
                 "enlarge the region to contain the start"
             )
-        t0, tf = float(t_span[0]), float(t_span[1])
         Pz0 = np.asarray(ctl.abstract_state(t0), dtype=float) @ sf.abstraction.P.T
         xi0 = lin.T(x0)[ctl._xi_abs]
         if _tracking_gain(ctl) is None:  # two-level: the design's own error from ξ0 − Pz0
@@ -404,9 +453,10 @@ class MismatchBound:
             Vk[k + 1] = decay[k] * Vk[k] + (1.0 - decay[k]) * a_int[k] / mu
         cap = np.maximum(Vk[:-1], a_int / mu)  # V_ε on [t_k, t_k+1] lies between V_k and a_k/mu
         cap = np.minimum(cap, np.maximum(Vk[:-1], Vk[1:]) + (1.0 - decay) * a_int / mu) * _INFLATE
-        fine = np.linspace(t0, tf, 20001)
+        fine = np.linspace(t0, tf, 10 * grid.size - 9)
+        gap = 0.0 if self.output_gap is None else self.output_gap.upper
         return RobustBound(mu, float(np.max(a)), self.output_factor, t0, float(np.max(nominal(fine))), self,
-                           nominal, grid, cap)  # fmt: skip
+                           nominal, grid, cap, _readonly(x0), gap, _check_step(ctl, grid))  # fmt: skip
 
 
 def _by_name(expr, table: Mapping[str, sp.Symbol]):
@@ -567,8 +617,26 @@ def mismatch_bound(
             f"the mismatch bound needs every output in the abstraction; {aux} have auxiliary loops"
         )
     if not isinstance(region, Region):
+        if not isinstance(region, Mapping):
+            raise TypeError(
+                f"region must be a Region or a mapping {{state: (lower, upper)}}, got {type(region).__name__}"
+            )
         region = Region.box(region)
+    if not (isinstance(max_boxes, int) and max_boxes >= 1):
+        raise ValueError(f"max_boxes must be a whole number >= 1, got {max_boxes!r}")
     ext = lin.extended_system
+    unknown = [n for n in region.names if n not in ext.state_names]
+    if unknown:
+        import difflib
+
+        hints = [f"{n!r} (did you mean {difflib.get_close_matches(n, ext.state_names, n=1)[0]!r}?)"
+                 if difflib.get_close_matches(n, ext.state_names, n=1) else repr(n) for n in unknown]  # fmt: skip
+        raise ValueError(f"the region names {', '.join(hints)}, not states of the design: {list(ext.state_names)}")
+    if noise is not None and hasattr(noise, "bound") and callable(noise.bound):  # a noise model: its own bound
+        own = noise.bound(lin.system.n)
+        if own is None:
+            raise ValueError(f"the noise ({noise.describe()}) has no bound; give noise as a number or one per state")
+        noise = own
     pext = PlantLoop.build(plant, lin).extended
     if tuple(pext.state_names) != tuple(ext.state_names):
         raise ValueError(
@@ -597,6 +665,7 @@ def mismatch_bound(
     idx = [region.names.index(str(s)) for s in variables]
     lo, hi = region.lower[idx], region.upper[idx]
     vertices = _vertex_matrices(d1, variables, lo, hi)
+    gap = _output_gap(lin, pext, controller, region, table, dvals, pvals, max_boxes)
     _, X = sf.closed_loop
     C = sf.system.C
     Kt = _tracking_gain(controller)
@@ -666,6 +735,7 @@ def mismatch_bound(
             variables=tuple(str(s) for s in variables),
             controller=controller,
             noise=terms,
+            output_gap=gap,
         )
         drive = cand.w0.upper + sum(ci.upper * rj for ci, rj in zip(cand.c, r))
         if terms is not None:
@@ -681,6 +751,29 @@ def mismatch_bound(
     return best[1]
 
 
+def _fastest_rate(controller) -> float:
+    """The largest |eigenvalue| of the loops the bound follows (A + BK, and A + BK_t for three-level)."""
+    sf = controller.simulation_function
+    rates = [np.abs(np.linalg.eigvals(sf.closed_loop[0])).max()]
+    Kt = _tracking_gain(controller)
+    if Kt is not None:
+        rates.append(np.abs(np.linalg.eigvals(sf.system.A + sf.system.B @ Kt)).max())
+    return float(max(rates))
+
+
+def _time_grid(controller, t0: float, tf: float) -> np.ndarray:
+    """The grid u_nom and the forcing are evaluated on: 2001 points, or finer so that a step is at most a 20th of
+    the loop's fastest time scale (a coarse grid would hold the forcing over transients it does not see)."""
+    step = 1.0 / (20.0 * max(_fastest_rate(controller), 1e-12))
+    n = int(min(max(2001, math.ceil((tf - t0) / step) + 1), 2_000_001))
+    return np.linspace(t0, tf, n)
+
+
+def _check_step(controller, grid: np.ndarray) -> float:
+    """The coarsest output grid a run's check accepts: two steps per fastest time scale of the loop."""
+    return 1.0 / (2.0 * max(_fastest_rate(controller), 1e-12))
+
+
 def _tracking_gain(controller) -> np.ndarray | None:
     """K_t of the three-level tracking loop (12), ``u = u_v + K_t (ξ − ξ_d)``, on the abstracted chains; None for
     the two-level hierarchy."""
@@ -694,6 +787,29 @@ def _tracking_gain(controller) -> np.ndarray | None:
         Kt[j, k : k + g.size] = -np.asarray(g, dtype=float)
         k += g.size
     return Kt
+
+
+def _output_gap(lin, pext, controller, region: Region, table, dvals, pvals, max_boxes: int) -> SupBound | None:
+    """``sup_X ‖h_P − h_D‖`` on the abstracted outputs when the plant's output map is not the design's (a sensor
+    off the centre, other flat outputs): the bound covers the design's C T(x) − η, and this is the rest."""
+    hD = sp.Matrix(lin.extended_system.outputs).xreplace(dvals)
+    hP = sp.Matrix(pext.outputs).xreplace(pvals).applyfunc(lambda e: _by_name(e, table))
+    rows = list(controller.layout.abstracted)
+    diff = [sp.simplify(hP[i] - hD[i]) for i in rows]
+    if all(d == 0 for d in diff):
+        return None
+    states = list(lin.extended_system.states)
+    used = [s for s in states if s in set().union(*(d.free_symbols for d in diff))]
+    missing = [str(s) for s in used if str(s) not in region.names]
+    if missing:
+        raise ValueError(
+            f"the plant's outputs differ from the design's and depend on {missing}, which the region does not bound"
+        )
+    if not used:
+        v = float(np.linalg.norm([float(d) for d in diff])) * _INFLATE
+        return SupBound(v, v, 0, "constant")
+    idx = [region.names.index(str(s)) for s in used]
+    return sup_norm(diff, used, region.lower[idx], region.upper[idx], max_boxes=max_boxes)
 
 
 def _nominal_loop(controller, e0: np.ndarray, t0: float, tf: float, e_trk0: np.ndarray | None = None):
@@ -729,7 +845,7 @@ def _nominal_loop(controller, e0: np.ndarray, t0: float, tf: float, e_trk0: np.n
     sol = solve_ivp(rhs, (t0, tf), start, method="DOP853", rtol=1e-11, atol=1e-13, dense_output=True)
     if not sol.success:
         raise ArithmeticError(f"the nominal error loop could not be integrated: {sol.message}")
-    grid = np.linspace(t0, tf, 2001)
+    grid = _time_grid(controller, t0, tf)
     Z, V = plan_values(controller, grid)
     E = sol.sol(grid).T
     u_nom = V @ sf.R.T + Z @ sf.abstraction.Q.T + E[:, :n] @ sf.K.T
