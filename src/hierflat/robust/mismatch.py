@@ -869,7 +869,9 @@ def largest_noise(
 
     Certified: :func:`mismatch_bound` proves a decay over the region with noise ε, and, when ``allowed``
     is given, the bound of the run from ``x0`` over ``t_span`` stays within ``allowed``.  Found by bisection
-    (on a log scale, to the relative tolerance ``rtol``); 0 when even a tiny noise is not certified.
+    (on a log scale, to the relative tolerance ``rtol``); 0 when even a tiny noise is not certified, and inf
+    when every noise is (a plant whose a, b and T are affine: the noise then moves the bound but never breaks
+    the certificate; give ``allowed`` to cap the bound as well).
     """
     if allowed is not None and (x0 is None or t_span is None):
         raise ValueError("largest_noise(allowed=...) needs the run it bounds: give x0 and t_span")
