@@ -12,6 +12,13 @@ import pytest
 import hierflat as hf
 from hierflat.robust import Region, mismatch_bound
 
+
+def simulate(*args, **kw):
+    """The runs of these tests on scipy's RK45: the bounds are under test here, not the engine (each new plant
+    structure would cost a compile)."""
+    return hf.simulate(*args, method="RK45", **kw)
+
+
 REGION = {"theta": (-0.7, 0.7), "theta_dot": (-2.5, 2.5), "u1": (0.8, 1.6), "u1_dot": (-1.5, 1.5)}
 
 
@@ -54,7 +61,7 @@ def test_every_run_that_stays_in_the_region_stays_under_its_bound(design):
         x0 = np.array([*rng.uniform(-0.2, 0.2, 2), rng.uniform(-0.1, 0.1), *rng.uniform(-0.1, 0.1, 3),
                        rng.uniform(0.9, 1.1), rng.uniform(-0.1, 0.1)])  # fmt: skip
         rb = mb.bound(x0, (0.0, 10.0))
-        res = hf.simulate(plant, ctl, x0, (0.0, 10.0))
+        res = simulate(plant, ctl, x0, (0.0, 10.0))
         chk = rb.check(res)
         if chk.region_held:
             assert chk.held, chk.summary()  # the claim: under the bound whenever the region held
@@ -74,7 +81,7 @@ def test_a_run_that_leaves_the_region_is_not_covered(design):
     x0 = np.array([0.1, -0.1, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
     fast = hf.TwoLevelController(ctl.linearization, ctl.simulation_function, hf.straight_line([0, 0], [20, 10], 0, 10))
     mb_fast = mismatch_bound(fast, plant, REGION)
-    res = hf.simulate(plant, fast, x0, (0.0, 10.0))
+    res = simulate(plant, fast, x0, (0.0, 10.0))
     chk = mb_fast.bound(x0, (0.0, 10.0)).check(res)
     assert not chk.region_held and not chk.held
     assert "left the region" in chk.summary() and chk.exit[1] in REGION
@@ -107,7 +114,7 @@ def test_the_same_plant_has_no_mismatch(design):
     assert mb.w0.upper == 0.0 and all(c.upper == 0.0 for c in mb.c) and mb.variables == ()
     x0 = np.array([0.1, -0.1, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0])
     rb = mb.bound(x0, (0.0, 10.0))
-    res = hf.simulate(hf.models.pvtol(0.0), ctl, x0, (0.0, 10.0))
+    res = simulate(hf.models.pvtol(0.0), ctl, x0, (0.0, 10.0))
     # the bound is then the design's own error, which the run follows to the integrator's accuracy
     assert rb.radius == 0.0
     np.testing.assert_allclose(res.output_error, rb.over_time(res.t), rtol=1e-6, atol=1e-8)
@@ -122,7 +129,7 @@ def test_a_gravity_mismatch_is_bounded_within_a_stated_factor(design):
     assert mb.variables == () and all(c.upper == 0.0 for c in mb.c) and len(mb.vertices) == 1
     x0 = np.array([0.1, -0.1, 0.05, 0.0, 0.0, 0.0, 1.0, 0.0])
     rb = mb.bound(x0, (0.0, 10.0))
-    res = hf.simulate(plant, ctl, x0, (0.0, 10.0))
+    res = simulate(plant, ctl, x0, (0.0, 10.0))
     chk = rb.check(res)
     assert chk.held, chk.summary()
     deviation = np.abs(res.output_error - rb._nominal(res.t)).max()
@@ -139,7 +146,7 @@ def test_three_level_end_to_end_the_bound_is_on_the_true_plant(design):
     region = dict(REGION, u1=(0.8, 2.2))
     mb = mismatch_bound(three, plant, region)
     x0 = np.array([0.1, -0.1, 0.05, 0.0, 0.0, 0.0, 1.0, 0.0])
-    res = hf.simulate(plant, three, x0, (0.0, 10.0))
+    res = simulate(plant, three, x0, (0.0, 10.0))
     assert res.bound_held and res.max_output_error > res.bound  # the nominal claim says nothing of the plant
     chk = mb.bound(x0, (0.0, 10.0)).check(res)
     assert chk.held and chk.region_held, chk.summary()
@@ -159,7 +166,7 @@ def test_measurement_noise_is_bounded_through_the_same_route(design, kind):
     x0 = np.array([0.1, -0.1, 0.05, 0.0, 0.0, 0.0, 1.0, 0.0])
     rb = mb.bound(x0, (0.0, 10.0))
     noise = ConstantBias(1e-3) if kind == "bias" else UniformNoise(1e-3, rate=100.0, seed=1)
-    res = hf.simulate(plant, ctl, x0, (0.0, 10.0), noise=noise)
+    res = simulate(plant, ctl, x0, (0.0, 10.0), noise=noise)
     chk = rb.check(res)
     assert chk.held, chk.summary()
     deviation = np.abs(res.output_error - rb._nominal(res.t)).max()
@@ -207,7 +214,7 @@ def test_a_plant_with_other_outputs_adds_their_gap(design):
     mb = mismatch_bound(ctl, plant, REGION)
     assert mb.output_gap is not None and mb.output_gap.upper >= 0.05 * np.sin(0.7)
     x0 = np.array([0.1, -0.1, 0.05, 0.0, 0.0, 0.0, 1.0, 0.0])
-    chk = mb.bound(x0, (0.0, 10.0)).check(hf.simulate(plant, ctl, x0, (0.0, 10.0)))
+    chk = mb.bound(x0, (0.0, 10.0)).check(simulate(plant, ctl, x0, (0.0, 10.0)))
     assert chk.held, chk.summary()
 
 
@@ -219,11 +226,11 @@ def test_a_check_refuses_a_run_it_was_not_computed_for(design):
     x0 = np.array([0.1, -0.1, 0.05, 0.0, 0.0, 0.0, 1.0, 0.0])
     rb = mb.bound(x0, (0.0, 10.0))
     with pytest.raises(ValueError, match="computed for another run"):
-        rb.check(hf.simulate(plant, ctl, x0 + 0.01, (0.0, 10.0)))
+        rb.check(simulate(plant, ctl, x0 + 0.01, (0.0, 10.0)))
     with pytest.raises(ValueError, match="assumes no measurement noise, and the run had constant bias"):
-        rb.check(hf.simulate(plant, ctl, x0, (0.0, 10.0), noise=ConstantBias(1e-3)))
+        rb.check(simulate(plant, ctl, x0, (0.0, 10.0), noise=ConstantBias(1e-3)))
     with pytest.raises(ValueError, match=r"too coarse to check .* simulate with t_eval=\d+ or more"):
-        rb.check(hf.simulate(plant, ctl, x0, (0.0, 10.0), t_eval=3))
+        rb.check(simulate(plant, ctl, x0, (0.0, 10.0), t_eval=3))
 
 
 def test_bad_arguments_of_the_bound_say_what_to_change(design):
