@@ -54,6 +54,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import sympy as sp
 
+from ..sim.run_inputs import time_span
 from ..status import BOUND_RTOL
 from .enclosure import SupBound, sup_norm
 from .iss import gain_of, iss_gains
@@ -408,12 +409,7 @@ class MismatchBound:
         if not np.all(np.isfinite(x0)):
             bad = names[int(np.flatnonzero(~np.isfinite(x0))[0])]
             raise ValueError(f"x0 must be finite; {bad} = {x0[names.index(bad)]}")
-        try:
-            t0, tf = (float(v) for v in t_span)
-        except (TypeError, ValueError):
-            raise ValueError(f"t_span must be a pair (t0, tf) of numbers, got {t_span!r}") from None
-        if not (math.isfinite(t0) and math.isfinite(tf) and tf > t0):
-            raise ValueError(f"t_span must be (t0, tf) with tf > t0, got {t_span!r}")
+        t0, tf = time_span(t_span)
         p0, p1 = float(ctl.plan.t0), float(ctl.plan.tf)
         if t0 < p0 or (tf > p1 and not getattr(ctl.plan, "hold", False)):
             raise ValueError(
@@ -456,7 +452,7 @@ class MismatchBound:
         fine = np.linspace(t0, tf, 10 * grid.size - 9)
         gap = 0.0 if self.output_gap is None else self.output_gap.upper
         return RobustBound(mu, float(np.max(a)), self.output_factor, t0, float(np.max(nominal(fine))), self,
-                           nominal, grid, cap, _readonly(x0), gap, _check_step(ctl, grid))  # fmt: skip
+                           nominal, grid, cap, _readonly(x0), gap, _check_step(ctl))  # fmt: skip
 
 
 def _by_name(expr, table: Mapping[str, sp.Symbol]):
@@ -769,7 +765,7 @@ def _time_grid(controller, t0: float, tf: float) -> np.ndarray:
     return np.linspace(t0, tf, n)
 
 
-def _check_step(controller, grid: np.ndarray) -> float:
+def _check_step(controller) -> float:
     """The coarsest output grid a run's check accepts: two steps per fastest time scale of the loop."""
     return 1.0 / (2.0 * max(_fastest_rate(controller), 1e-12))
 
