@@ -252,3 +252,73 @@ def test_bad_arguments_of_the_bound_say_what_to_change(design):
     assert mismatch_bound(ctl, hf.models.pvtol(0.0), FULL, noise=ConstantBias(1e-3)).noise is not None
     with pytest.raises(ValueError, match="has no bound"):
         mismatch_bound(ctl, hf.models.pvtol(0.0), FULL, noise=GaussianNoise(1e-3))
+
+
+def _coupled(eps: float):
+    """Two double integrators; the plant couples them where the design does not: y1'' = w1 + ε sin(y2) and
+    y2'' = (1 + ε cos y1) w2 (a mismatch that the auxiliary chain y2 feeds and receives)."""
+    import sympy as sp
+
+    y1, y2, v1, v2 = sp.symbols("y1 y2 v1 v2", real=True)
+    w1, w2 = sp.symbols("w1 w2", real=True)
+    e = sp.Symbol("epsilon", real=True)
+    return hf.ControlAffineSystem(
+        states=(y1, y2, v1, v2), inputs=(w1, w2), f=[v1, v2, e * sp.sin(y2), 0],
+        g=[[0, 0], [0, 0], [1, 0], [0, 1 + e * sp.cos(y1)]], outputs=[y1, y2], params={e: eps}, name="coupled",
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("reference", ["constant", "moving"])
+def test_auxiliary_loops_are_part_of_the_bound(reference):
+    """y2 is left to an auxiliary loop (as the quadrotor's yaw): its error drives the mismatch of y1, and the
+    mismatch of its own input gain perturbs it; every run in the region stays under the bound."""
+    from hierflat.controllers import ChainLayout, TrackingLoop
+
+    lin = hf.feedback_linearize(_coupled(0.0))
+
+    layout = ChainLayout.of(lin, ["y1"], 2)
+    sys1 = layout.brunovsky()
+    sf = hf.simulation_function(sys1, hf.abstract(sys1), decay=1.0)
+    ref = 0.3 if reference == "constant" else (lambda t: np.array([0.3 * np.sin(t), 0.3 * np.cos(t), -0.3 * np.sin(t)]))
+    plan = hf.straight_line([0.0], [1.0], 0.0, 8.0)
+    ctl = hf.TwoLevelController(lin, sf, plan, outputs=["y1"], auxiliary={"y2": TrackingLoop([2.0, 2.0], ref)})
+    plant = _coupled(0.2)
+    region = {"y1": (-1.0, 2.0), "y2": (-1.0, 1.0)}
+    mb = mismatch_bound(ctl, plant, region)
+    assert mb.M.shape == (4, 4) and len(mb.c) == 2  # both chains, both inputs
+    assert mb.c[1].upper > 0  # the auxiliary input's gain mismatch is counted
+    rng = np.random.default_rng(5)
+    for _ in range(6):
+        x0 = np.array([*rng.uniform(-0.3, 0.3, 2), *rng.uniform(-0.3, 0.3, 2)])
+        rb = mb.bound(x0, (0.0, 8.0))
+        res = simulate(plant, ctl, x0, (0.0, 8.0), t_eval=int(8 / rb.max_step) + 2)
+        chk = rb.check(res)
+        assert chk.region_held and chk.held, chk.summary()
+        # not vacuous: the coupling moves y1 away from the design's own error, and the bound covers the move
+        assert float(np.max(np.abs(res.output_error - rb._nominal(res.t)))) > 1e-3
+
+
+@pytest.mark.parametrize("reference", ["constant", "moving"])
+def test_the_nominal_loop_follows_the_auxiliary_chains_as_the_controller_does(reference):
+    """With no mismatch, the linear loop the bound integrates is the run itself: its error and its inputs on
+    every chain (the auxiliary loop's from its own start error and reference) are the controller's."""
+    from hierflat.controllers import ChainLayout, TrackingLoop
+    from hierflat.robust.mismatch import _loop_of, _nominal_loop
+
+    lin = hf.feedback_linearize(_coupled(0.0))
+    sys1 = ChainLayout.of(lin, ["y1"], 2).brunovsky()
+    sf = hf.simulation_function(sys1, hf.abstract(sys1), decay=1.0)
+    ref = 0.3 if reference == "constant" else (lambda t: np.array([0.3 * np.sin(t), 0.3 * np.cos(t), -0.3 * np.sin(t)]))
+    ctl = hf.TwoLevelController(lin, sf, hf.straight_line([0.0], [1.0], 0.0, 8.0), outputs=["y1"],
+                                auxiliary={"y2": TrackingLoop([2.0, 2.0], ref)})  # fmt: skip
+    x0 = np.array([0.2, -0.25, 0.1, 0.15])
+    res = hf.simulate(_coupled(0.0), ctl, x0, (0.0, 8.0), method="DOP853", rtol=1e-10, atol=1e-12, t_eval=801)
+    loop = _loop_of(ctl)
+    assert loop.xi.tolist() == [0, 1, 2, 3] and loop.inputs.tolist() == [0, 1]  # ξ = (y1, ẏ1, y2, ẏ2)
+    xi0 = lin.T(x0)
+    e_aux0 = xi0[2:] - TrackingLoop([2.0, 2.0], ref).reference_derivatives(0.0)[:2]
+    e0 = xi0[:2] - sf.abstraction.P @ ctl.abstract_state(0.0)
+    nominal, grid, U = _nominal_loop(ctl, e0, 0.0, 8.0, None, e_aux0)
+    assert np.allclose(nominal(res.t), res.output_error, atol=1e-7)
+    w = np.column_stack([np.interp(grid, res.t, res.w[:, j]) for j in range(2)])
+    assert np.max(np.abs(U - w)) < 1e-3 * max(1.0, np.max(np.abs(w)))

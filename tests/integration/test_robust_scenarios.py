@@ -21,6 +21,17 @@ def test_the_shipped_robust_scenarios_are_certified_on_their_plants(tmp_path):
     assert report.count("robust bound") == 3 and "the run stayed in the region" in report
 
 
+def test_the_quadrotor_small_yaw_design_is_certified_on_the_full_model(tmp_path):
+    """The paper's pair (full plant, small-yaw design), its yaw PD loop inside the certified loop."""
+    run_file("quadrotor_robust", tmp_path, stream=None)
+    rob = {n: json.loads((tmp_path / f"{n}.json").read_text())["robust"] for n in ("paper_start", "yaw_offset", "bias")}
+    for name, r in rob.items():
+        assert r["error"] is None and r["held"] and r["region_held"], (name, r)
+        assert 0 < r["decay"] <= 0.5  # the yaw PD (poles -0.5 ± 1.32j) is the slowest chain of the loop
+    assert rob["bias"]["noise_bound"] == [1e-4] * 12 and rob["bias"]["bound"] > rob["paper_start"]["bound"]
+    assert rob["bias"]["decay"] < rob["paper_start"]["decay"]  # the noise costs decay (N1 K)
+
+
 def _one(tmp_path, **changes):
     sc = load_scenarios("pvtol_robust")["mismatch"].with_changes(**changes)
     run_file({"scenarios": {"s": sc.to_dict()}}, tmp_path, stream=None)

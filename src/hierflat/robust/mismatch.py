@@ -299,12 +299,13 @@ class NoiseTerms:
         return const + np.linalg.norm(U_abs @ (S @ self.N1).T, axis=1)
 
 
-def _noise_terms(lin, controller, J, gP, region: Region, eps: np.ndarray, xi, d1, K_loop) -> NoiseTerms:
+def _noise_terms(lin, loop: _Loop, J, gP, region: Region, eps: np.ndarray, d1) -> NoiseTerms:
     """The entrywise bounds of :class:`NoiseTerms` (interval arithmetic over the region, widened by ε)."""
     from .enclosure import enclose
 
     ext = lin.extended_system
     states = list(ext.states)
+    xi = list(loop.xi)
     dvals = {k: sp.Float(float(v)) for k, v in ext.params.items()}
     a = sp.Matrix(lin.a_expr).xreplace(dvals)
     b = sp.Matrix(lin.b_expr).xreplace(dvals)
@@ -344,8 +345,8 @@ def _noise_terms(lin, controller, J, gP, region: Region, eps: np.ndarray, xi, d1
         N1=_readonly(Ga @ (DB @ eps)),
         NT=_readonly(DT @ eps),
         D1=_readonly(D1),
-        B=_readonly(controller.simulation_function.system.B),
-        K=_readonly(K_loop),
+        B=_readonly(loop.B),
+        K=_readonly(loop.K),
     )
 
 
@@ -425,13 +426,19 @@ class MismatchBound:
                 "enlarge the region to contain the start"
             )
         Pz0 = np.asarray(ctl.abstract_state(t0), dtype=float) @ sf.abstraction.P.T
-        xi0 = lin.T(x0)[ctl._xi_abs]
-        if _tracking_gain(ctl) is None:  # two-level: the design's own error from ξ0 − Pz0
+        loop = _loop_of(ctl)
+        xi_all = lin.T(x0)
+        xi0 = xi_all[ctl._xi_abs]
+        if loop.Kt is None:  # two-level: the design's own error from ξ0 − Pz0
             e_ref0, e_trk0 = xi0 - Pz0, None
         else:  # three-level: the flat reference from ξ_d0 − Pz0, and the tracking error ξ0 − ξ_d0
             xi_d0 = np.asarray(ctl.initial_state(x0), dtype=float)
             e_ref0, e_trk0 = xi_d0 - Pz0, xi0 - xi_d0
-        nominal, grid, U = _nominal_loop(ctl, e_ref0, t0, tf, e_trk0)
+        # the auxiliary chains' own errors ξ_x0 − (y_d, …, y_d^(r−1))(t0)
+        e_aux0 = np.concatenate(
+            [xi_all[loop.xi[k : k + r]] - aux.reference_derivatives(t0)[:r] for k, r, aux in loop.aux] or [np.zeros(0)]
+        )
+        nominal, grid, U = _nominal_loop(ctl, e_ref0, t0, tf, e_trk0, e_aux0)
         c = np.array([ci.upper for ci in self.c])
         a = self.w0.upper + np.abs(U) @ c  # the forcing of V_ε at the grid points
         if self.noise is not None:
@@ -503,6 +510,16 @@ def _vertex_matrices(d1: sp.Matrix, variables, lo, hi) -> list[np.ndarray]:
     return out
 
 
+def _shifted_lyapunov(Acl: np.ndarray) -> tuple[np.ndarray, float]:
+    """A Lyapunov matrix of ``Acl`` shifted by half its abscissa (repeated poles make the plain one prove little),
+    and 90 % of the abscissa: the first decay tried."""
+    from scipy.linalg import solve_continuous_lyapunov
+
+    n = Acl.shape[0]
+    abscissa = -float(np.max(np.linalg.eigvals(Acl).real))
+    return solve_continuous_lyapunov((Acl + 0.5 * abscissa * np.eye(n)).T, -np.eye(n)), 0.9 * abscissa
+
+
 def _decay_at(M: np.ndarray, Acl: np.ndarray) -> float:
     """The largest μ with AclᵀM + M Acl ≼ −2μM (a generalized eigenvalue problem through M's Cholesky factor)."""
     L = np.linalg.cholesky(M)
@@ -511,7 +528,7 @@ def _decay_at(M: np.ndarray, Acl: np.ndarray) -> float:
     return float(-np.linalg.eigvalsh(0.5 * (Z + Z.T)).max() / 2.0)
 
 
-def _robust_Ms(sf, vertices: list[np.ndarray], rate_hint: float, K: np.ndarray, M0: np.ndarray
+def _robust_Ms(loop: _Loop, vertices: list[np.ndarray], rate_hint: float, M0: np.ndarray
                ) -> list[tuple[np.ndarray, float]]:  # fmt: skip
     """Matrices M ≽ CᵀC with a decay μ at every vertex, for a few μ (γ_v kept small); each checked with numpy.
 
@@ -521,8 +538,7 @@ def _robust_Ms(sf, vertices: list[np.ndarray], rate_hint: float, K: np.ndarray, 
 
     import cvxpy as cp
 
-    A, B, C = sf.system.A, sf.system.B, sf.system.C
-    _, X = sf.closed_loop
+    A, B, C, X, K = loop.A, loop.B, loop.C, loop.X, loop.K
     n = A.shape[0]
     ev, U = np.linalg.eigh(0.5 * (M0 + M0.T))
     S = (U * np.sqrt(ev)) @ U.T  # coordinates ẽ = S e, where the nominal M is the identity: M = S M̃ S
@@ -572,7 +588,9 @@ def mismatch_bound(
     Parameters
     ----------
     controller : TwoLevelController or ThreeLevelController
-        The design (all its outputs abstracted: no auxiliary loops).  For the three-level hierarchy the
+        The design.  Its auxiliary loops (outputs left out of the abstraction, the quadrotor's yaw) are part of
+        the loop the bound follows: the mismatch and the noise may drive them, and their errors feed back
+        through δ1 like the abstracted chains' (:class:`_Loop`).  For the three-level hierarchy the
         loop that the mismatch perturbs is the tracking loop (12), ``u = u_v + K_t (ξ − ξ_d)``: the bound
         is ``‖y − η‖ ≤ ‖C(ξ_d − Pz) + C e_trk‖ + c_out V_ε`` on the true plant, not only on the flat
         reference system.
@@ -598,7 +616,7 @@ def mismatch_bound(
         If the mismatch depends on a state the region does not bound, is unbounded over it, or no M
         certifies a decay over it.
     NotImplementedError
-        For a controller with auxiliary loops.
+        For noise with the three-level hierarchy.
     """
     from ..controllers import ThreeLevelController, TwoLevelController
     from ..sim.plant_loop import PlantLoop
@@ -606,12 +624,7 @@ def mismatch_bound(
     if not isinstance(controller, (TwoLevelController, ThreeLevelController)):
         raise TypeError(f"mismatch_bound takes a hierarchy (two- or three-level), got {type(controller).__name__}")
     lin, sf = controller.linearization, controller.simulation_function
-    lay = controller.layout
-    if len(lay.abstracted) != len(lay.names):
-        aux = sorted(set(lay.names) - {lay.names[i] for i in lay.abstracted})
-        raise NotImplementedError(
-            f"the mismatch bound needs every output in the abstraction; {aux} have auxiliary loops"
-        )
+    loop = _loop_of(controller)
     if not isinstance(region, Region):
         if not isinstance(region, Mapping):
             raise TypeError(
@@ -650,9 +663,9 @@ def mismatch_bound(
     b = sp.Matrix(lin.b_expr).xreplace(dvals)
     dF = (fP - fD).applyfunc(sp.simplify)
     dG = (gP - gD).applyfunc(sp.simplify)
-    xi = list(controller._xi_abs)  # (every chain is abstracted: ξ in the simulation function's order)
+    xi = list(loop.xi)  # (the abstracted chains in the simulation function's order, then the auxiliary ones)
     d0 = (J * (dF + dG * a))[xi, :].applyfunc(sp.simplify)
-    d1 = (J * dG * b)[xi, :].applyfunc(sp.simplify)
+    d1 = (J * dG * b)[xi, list(loop.inputs)].applyfunc(sp.simplify)
     used = set().union(*(sp.sympify(e).free_symbols for e in (*d0, *d1)))
     variables = tuple(s for s in ext.states if s in used)
     unbounded = [str(s) for s in variables if str(s) not in region.names]
@@ -662,21 +675,17 @@ def mismatch_bound(
     lo, hi = region.lower[idx], region.upper[idx]
     vertices = _vertex_matrices(d1, variables, lo, hi)
     gap = _output_gap(lin, pext, controller, region, table, dvals, pvals, max_boxes)
-    _, X = sf.closed_loop
-    C = sf.system.C
-    Kt = _tracking_gain(controller)
+    C = loop.C
+    Kt = loop.Kt
     if Kt is None:  # two-level: the interface's K closes the loop on ξ; scaled by Lemma 1's M
-        K_loop, M0, rate_hint = sf.K, sf.M, iss_gains(sf, "state").decay
+        M0, rate_hint = sf.M, iss_gains(sf, "state").decay
     else:  # three-level: the tracking loop (12) closes it on ξ − ξ_d; scaled by its Lyapunov matrix
-        from scipy.linalg import solve_continuous_lyapunov
+        M0, rate_hint = _shifted_lyapunov(sf.system.A + sf.system.B @ Kt)
+    if loop.aux:  # the auxiliary loops (the quadrotor's yaw PD): their own closed loop, scaled the same way
+        from scipy.linalg import block_diag
 
-        At = sf.system.A + sf.system.B @ Kt
-        K_loop = Kt
-        abscissa = -float(np.max(np.linalg.eigvals(At).real))
-        # scaled by a Lyapunov matrix of the loop shifted by half its abscissa (repeated poles make the plain
-        # one prove little); the decays tried start at 90 % of the abscissa
-        M0 = solve_continuous_lyapunov((At + 0.5 * abscissa * np.eye(At.shape[0])).T, -np.eye(At.shape[0]))
-        rate_hint = 0.9 * abscissa
+        Mx, hint_x = _shifted_lyapunov(loop.aux_matrix())
+        M0, rate_hint = block_diag(M0, Mx), min(rate_hint, hint_x)
     terms = None
     if noise is not None:
         if Kt is not None:
@@ -697,13 +706,13 @@ def mismatch_bound(
             eps[: len(plant_states)] = vec
         if not (np.all(eps >= 0) and np.all(np.isfinite(eps))):
             raise ValueError(f"noise bounds must be finite and >= 0, got {noise!r}")
-        terms = _noise_terms(lin, controller, J, gP, region, eps, xi, d1, K_loop)
+        terms = _noise_terms(lin, loop, J, gP, region, eps, d1)
     t0, tf = float(controller.plan.t0), float(controller.plan.tf)  # (the M kept: least bound from the plan's start)
-    zero = np.zeros(sf.system.n)
+    zero = np.zeros(loop.n_abs)
     _, _, U_sel = _nominal_loop(controller, zero, t0, tf, None if Kt is None else zero)
     r = np.max(np.abs(U_sel), axis=0)
     best = None
-    for M, rate in _robust_Ms(sf, vertices, rate_hint, K_loop, M0):
+    for M, rate in _robust_Ms(loop, vertices, rate_hint, M0):
         if terms is not None:
             rate = rate - terms.rate_loss(M)
             if not rate > 0:
@@ -723,7 +732,7 @@ def mismatch_bound(
             region=region,
             M=M,
             rate=rate,
-            gamma_v=gain_of(M, X),
+            gamma_v=gain_of(M, loop.X),
             w0=sup(list(d0)),
             c=tuple(sup(list(d1[:, j])) for j in range(d1.shape[1])),
             output_factor=max(1.0, math.sqrt(ratio)),
@@ -747,13 +756,74 @@ def mismatch_bound(
     return best[1]
 
 
-def _fastest_rate(controller) -> float:
-    """The largest |eigenvalue| of the loops the bound follows (A + BK, and A + BK_t for three-level)."""
-    sf = controller.simulation_function
-    rates = [np.abs(np.linalg.eigvals(sf.closed_loop[0])).max()]
+@dataclass(frozen=True)
+class _Loop:
+    """The linear loop the bound follows, on every chain of ξ: the abstracted ones (in the simulation function's
+    order), then the auxiliary loops' (the quadrotor's yaw), each with its own tracking law.
+
+    ``A, B`` are the Brunovsky matrices of all chains, ``C`` reads the abstracted outputs only (the bound covers
+    ‖y − η‖ there), ``X = [BR − PG; 0]`` feeds the plan's input, and ``K`` is the gain a state error ε sees:
+    blockdiag(K, K_x) for the two-level interface, blockdiag(K_t, K_x) for the three-level tracking loop (12),
+    with ``K_x = −[c_0 … c_(r−1)]`` of each auxiliary loop.
+    """
+
+    xi: np.ndarray  # indices into ξ = T(x): abstracted chains first, then the auxiliary chains
+    inputs: np.ndarray  # indices into u, in the same order
+    n_abs: int
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    X: np.ndarray
+    K: np.ndarray
+    Kt: np.ndarray | None  # the tracking gain on the abstracted chains (three-level), else None
+    aux: tuple  # (offset in the loop's ξ, r, TrackingLoop) for each auxiliary chain
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    def aux_matrix(self) -> np.ndarray:
+        """``A_x + B_x K_x`` of the auxiliary chains (their own closed loop), in the loop's coordinates."""
+        s = slice(self.n_abs, self.n)
+        return (self.A + self.B @ self.K)[s, s]
+
+
+def _loop_of(controller) -> _Loop:
+    """The :class:`_Loop` of a two- or three-level controller."""
+    from scipy.linalg import block_diag
+
+    sf, lay = controller.simulation_function, controller.layout
+    aux_idx = [i for i in range(len(lay.names)) if i in controller.auxiliary]
+    xi = np.concatenate([np.asarray(controller._xi_abs, dtype=int), lay.xi_index(aux_idx).astype(int)])
+    inputs = np.array(list(lay.abstracted) + aux_idx, dtype=int)
     Kt = _tracking_gain(controller)
-    if Kt is not None:
-        rates.append(np.abs(np.linalg.eigvals(sf.system.A + sf.system.B @ Kt)).max())
+    blocks_A, blocks_B, blocks_K, aux = [sf.system.A], [sf.system.B], [sf.K if Kt is None else Kt], []
+    k = sf.system.n
+    for i in aux_idx:
+        r, loop = lay.degrees[i], controller.auxiliary[i]
+        Ai = np.diag(np.ones(r - 1), 1)
+        Bi = np.zeros((r, 1))
+        Bi[-1, 0] = 1.0
+        blocks_A.append(Ai)
+        blocks_B.append(Bi)
+        blocks_K.append(-np.asarray(loop.gains, dtype=float)[None, :])
+        aux.append((k, r, loop))
+        k += r
+    A, B, K = block_diag(*blocks_A), block_diag(*blocks_B), block_diag(*blocks_K)
+    n_abs = sf.system.n
+    C = np.zeros((sf.system.C.shape[0], A.shape[0]))
+    C[:, :n_abs] = sf.system.C
+    X = np.zeros((A.shape[0], sf.closed_loop[1].shape[1]))
+    X[:n_abs] = sf.closed_loop[1]
+    return _Loop(xi, inputs, n_abs, A, B, C, X, K, Kt, tuple(aux))
+
+
+def _fastest_rate(controller) -> float:
+    """The largest |eigenvalue| of the loops the bound follows (A + BK; A + BK_t for three-level; the auxiliary
+    loops)."""
+    loop = _loop_of(controller)
+    rates = [np.abs(np.linalg.eigvals(controller.simulation_function.closed_loop[0])).max()]
+    rates.append(np.abs(np.linalg.eigvals(loop.A + loop.B @ loop.K)).max())
     return float(max(rates))
 
 
@@ -808,19 +878,23 @@ def _output_gap(lin, pext, controller, region: Region, table, dvals, pvals, max_
     return sup_norm(diff, used, region.lower[idx], region.upper[idx], max_boxes=max_boxes)
 
 
-def _nominal_loop(controller, e0: np.ndarray, t0: float, tf: float, e_trk0: np.ndarray | None = None):
+def _nominal_loop(controller, e0: np.ndarray, t0: float, tf: float, e_trk0: np.ndarray | None = None,
+                  e_aux0: np.ndarray | None = None):  # fmt: skip
     """The design's own errors (no mismatch): ``(t ↦ ‖C (e_ref + e_trk)(t)‖, grid, u_nom on the grid)``.
 
     ``ė_ref = (A + BK) e_ref + (BR − PG) v(t)`` from ``e0`` (the two-level error, or the three-level flat
-    reference's), and for the three-level hierarchy the tracking error ``ė_trk = (A + BK_t) e_trk`` from
-    ``e_trk0``, integrated together at rtol 1e-11 (DOP853); ``u_nom = Rv + Qz + K e_ref (+ K_t e_trk)`` on
-    the 2001-point grid the nominal bound's ‖v‖∞ uses.
+    reference's), for the three-level hierarchy the tracking error ``ė_trk = (A + BK_t) e_trk`` from
+    ``e_trk0``, and the auxiliary chains' errors ``ė_x = (A_x + B_x K_x) e_x`` from ``e_aux0`` (zero if not
+    given), integrated together at rtol 1e-11 (DOP853); ``u_nom`` on the grid (:func:`_time_grid`), in the
+    order of :class:`_Loop`: ``Rv + Qz + K e_ref (+ K_t e_trk)`` on the abstracted chains, ``y_d^(r) + K_x e_x``
+    on the auxiliary ones.
     """
     from scipy.integrate import solve_ivp
 
     from ..sim.run_inputs import plan_values
 
     sf = controller.simulation_function
+    loop = _loop_of(controller)
     Acl, X = sf.closed_loop
     C = sf.system.C
 
@@ -828,30 +902,38 @@ def _nominal_loop(controller, e0: np.ndarray, t0: float, tf: float, e_trk0: np.n
     XGp = X @ np.linalg.pinv(ab.G)  # v = G⁺(ż − Fz), as plan_values computes it
     F = np.asarray(ab.F)
 
-    n = Acl.shape[0]
-    Kt = _tracking_gain(controller) if e_trk0 is not None else None
+    n, nx = Acl.shape[0], loop.n - loop.n_abs
+    Kt = loop.Kt if e_trk0 is not None else None
     At = None if Kt is None else sf.system.A + sf.system.B @ Kt
+    Ax = loop.aux_matrix()
 
     def rhs(t, e):
         z = np.asarray(plan.z(t), dtype=float)
         d = Acl @ e[:n] + XGp @ (np.asarray(plan.v(t), dtype=float) - F @ z)
-        return d if At is None else np.concatenate([d, At @ e[n:]])
+        parts = [d] if At is None else [d, At @ e[n : 2 * n]]
+        return np.concatenate([*parts, Ax @ e[e.size - nx :]])
 
-    start = np.asarray(e0, dtype=float) if At is None else np.concatenate([e0, e_trk0])
+    ex0 = np.zeros(nx) if e_aux0 is None else np.asarray(e_aux0, dtype=float)
+    start = np.concatenate([np.asarray(e0, dtype=float), *(() if At is None else (e_trk0,)), ex0])
     sol = solve_ivp(rhs, (t0, tf), start, method="DOP853", rtol=1e-11, atol=1e-13, dense_output=True)
     if not sol.success:
         raise ArithmeticError(f"the nominal error loop could not be integrated: {sol.message}")
     grid = _time_grid(controller, t0, tf)
     Z, V = plan_values(controller, grid)
     E = sol.sol(grid).T
-    u_nom = V @ sf.R.T + Z @ sf.abstraction.Q.T + E[:, :n] @ sf.K.T
+    u_abs = V @ sf.R.T + Z @ sf.abstraction.Q.T + E[:, :n] @ sf.K.T
     if Kt is not None:
-        u_nom = u_nom + E[:, n:] @ Kt.T
+        u_abs = u_abs + E[:, n : 2 * n] @ Kt.T
+    Ex = E[:, E.shape[1] - nx :]
+    u_aux = Ex @ loop.K[sf.K.shape[0] :, loop.n_abs :].T
+    for j, (_, r, aux) in enumerate(loop.aux):  # u_x = y_d^(r) − c·(ξ_x − y_d): + y_d^(r)
+        u_aux[:, j] += np.array([aux.reference_derivatives(float(t))[r] for t in grid])
+    u_nom = np.hstack([u_abs, u_aux])
 
     def nominal(t):
         tt = np.clip(np.asarray(t, dtype=float), t0, tf)
         Et = np.atleast_2d(sol.sol(tt.ravel()).T)
-        err = Et[:, :n] if At is None else Et[:, :n] + Et[:, n:]  # y − η = C(ξ_d − Pz) + C(ξ − ξ_d)
+        err = Et[:, :n] if At is None else Et[:, :n] + Et[:, n : 2 * n]  # y − η = C(ξ_d − Pz) + C(ξ − ξ_d)
         return np.linalg.norm(err @ C.T, axis=-1).reshape(tt.shape)
 
     return nominal, grid, u_nom
