@@ -183,8 +183,13 @@ def test_the_largest_certified_noise(design):
     eps = largest_noise(ctl, plant, FULL, rtol=0.1)
     assert 1e-3 < eps < 1e-2  # (measured 4.4e-3 for this region)
     mismatch_bound(ctl, plant, FULL, noise=eps)
-    with pytest.raises(ValueError, match="lowers the decay M proves below 0"):
+    with pytest.raises(ValueError, match="lowers the decay M proves over the region by") as err:
         mismatch_bound(ctl, plant, FULL, noise=2 * eps)
+    # by how much: the factor it names scales 2 eps back to about the largest certified noise
+    import re
+
+    factor = float(re.search(r"about ([0-9.e+-]+) times this noise", str(err.value)).group(1))
+    assert 0.3 < factor < 1.0 and factor * 2 * eps == pytest.approx(eps, rel=0.35)
 
 
 def test_bad_noise_bounds_are_refused(design):

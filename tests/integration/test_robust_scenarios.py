@@ -57,3 +57,21 @@ def test_what_stops_a_robust_bound_is_recorded_with_the_run(tmp_path):
 def test_a_bad_robust_field_is_refused_at_its_path(robust, match):
     with pytest.raises(ScenarioError, match=match):
         load_scenarios("pvtol_robust")["mismatch"].with_changes(robust=robust)
+
+
+def test_a_sweep_of_a_robust_scenario_has_a_column_per_bound_and_its_assumption(tmp_path):
+    from hierflat.sweeps import load_sweep, sweep
+
+    sc = load_scenarios("pvtol_robust")["bias"]
+    grid = {"noise_magnitude": [0.001, 0.05], "x0_offset.theta": [0.0, 0.7]}
+    sweep(sc, grid, out=tmp_path / "s.csv", progress=False)
+    df = load_sweep(tmp_path / "s.csv").set_index(["noise_magnitude", "x0_offset.theta"])
+    assert {"robust_bound", "robust_held", "robust_region_held", "robust_error"} <= set(df.columns)
+    ok = df.loc[(0.001, 0.0)]
+    assert ok["robust_held"] and ok["robust_region_held"] and ok["max_error"] <= ok["robust_bound"]
+    outside = df.loc[(0.001, 0.7)]  # a start outside the region: no bound, and the row says which state
+    assert not outside["robust_held"] and "theta = 0.75 is 0.05 beyond [-0.7, 0.7]" in outside["robust_error"]
+    loud = df.loc[(0.05, 0.0)]  # a noise too large to certify: by how much
+    assert not loud["robust_held"] and "(|n_i| <= 0.05) lowers the decay" in loud["robust_error"]
+    assert "times this noise would be certified" in loud["robust_error"]
+    assert (df["status"] == "ok").all()  # the runs themselves ran: the bound's failures are its own columns

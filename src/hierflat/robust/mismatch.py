@@ -387,6 +387,8 @@ class MismatchBound:
     controller: object = field(repr=False)
     noise: NoiseTerms | None = None
     output_gap: SupBound | None = None  # sup ‖h_P − h_D‖ over the region when the plant's outputs differ
+    # the plan's forced part of the nominal loop per (t0, tf) (:func:`_forced_part`): the same for every start
+    _forced: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self):
         object.__setattr__(self, "M", _readonly(self.M))
@@ -438,7 +440,10 @@ class MismatchBound:
         e_aux0 = np.concatenate(
             [xi_all[loop.xi[k : k + r]] - aux.reference_derivatives(t0)[:r] for k, r, aux in loop.aux] or [np.zeros(0)]
         )
-        nominal, grid, U = _nominal_loop(ctl, e_ref0, t0, tf, e_trk0, e_aux0)
+        key = (t0, tf)
+        if key not in self._forced:
+            self._forced[key] = _forced_part(ctl, t0, tf)
+        nominal, grid, U = _nominal_loop(ctl, e_ref0, t0, tf, e_trk0, e_aux0, self._forced[key])
         c = np.array([ci.upper for ci in self.c])
         a = self.w0.upper + np.abs(U) @ c  # the forcing of V_ε at the grid points
         if self.noise is not None:
@@ -709,14 +714,17 @@ def mismatch_bound(
         terms = _noise_terms(lin, loop, J, gP, region, eps, d1)
     t0, tf = float(controller.plan.t0), float(controller.plan.tf)  # (the M kept: least bound from the plan's start)
     zero = np.zeros(loop.n_abs)
-    _, _, U_sel = _nominal_loop(controller, zero, t0, tf, None if Kt is None else zero)
+    forced = _forced_part(controller, t0, tf)
+    _, _, U_sel = _nominal_loop(controller, zero, t0, tf, None if Kt is None else zero, forced=forced)
     r = np.max(np.abs(U_sel), axis=0)
-    best = None
+    best, short = None, []
     for M, rate in _robust_Ms(loop, vertices, rate_hint, M0):
         if terms is not None:
-            rate = rate - terms.rate_loss(M)
-            if not rate > 0:
+            loss = terms.rate_loss(M)
+            if not rate > loss:
+                short.append((rate, loss))
                 continue
+            rate = rate - loss
         ev, U = np.linalg.eigh(M)
         W = ((U * np.sqrt(ev)) @ U.T) * _INFLATE  # √M, rounded up
 
@@ -749,10 +757,16 @@ def mismatch_bound(
         if best is None or radius < best[0]:
             best = (radius, cand)
     if best is None:
+        # the loss is (nearly) linear in ε: the best matrix's proven decay over its loss scales the noise down
+        mu, loss = max(short, key=lambda p: p[0] / p[1])
         raise ValueError(
-            f"no robust bound: the noise {noise!r} lowers the decay M proves below 0 over the region; a smaller noise, "
-            "a smaller region, or a design with a larger λ"
+            f"no robust bound: the noise (|n_i| <= {_eps_text(terms.eps)}) lowers the decay M proves over the region "
+            f"by {loss:.3g}, more than "
+            f"the {mu:.3g} it proves without noise (by {loss - mu:.3g}, for the best of {len(short)} matrices); the "
+            f"loss grows with the noise, so about {mu / loss:.2g} times this noise would be certified "
+            "(largest_noise finds it): a smaller noise, a smaller region, or a design with a larger λ"
         )
+    best[1]._forced[(t0, tf)] = forced
     return best[1]
 
 
@@ -818,6 +832,14 @@ def _loop_of(controller) -> _Loop:
     return _Loop(xi, inputs, n_abs, A, B, C, X, K, Kt, tuple(aux))
 
 
+def _eps_text(eps: np.ndarray) -> str:
+    """The noise bounds of the measured states, briefly: one number when they are all the same."""
+    vals = np.unique(eps[eps > 0])
+    if vals.size <= 1:
+        return f"{vals[0]:g}" if vals.size else "0"
+    return ", ".join(f"{v:g}" for v in eps)
+
+
 def _fastest_rate(controller) -> float:
     """The largest |eigenvalue| of the loops the bound follows (A + BK; A + BK_t for three-level; the auxiliary
     loops)."""
@@ -878,16 +900,13 @@ def _output_gap(lin, pext, controller, region: Region, table, dvals, pvals, max_
     return sup_norm(diff, used, region.lower[idx], region.upper[idx], max_boxes=max_boxes)
 
 
-def _nominal_loop(controller, e0: np.ndarray, t0: float, tf: float, e_trk0: np.ndarray | None = None,
-                  e_aux0: np.ndarray | None = None):  # fmt: skip
-    """The design's own errors (no mismatch): ``(t ↦ ‖C (e_ref + e_trk)(t)‖, grid, u_nom on the grid)``.
+def _forced_part(controller, t0: float, tf: float):
+    """The part of the design's own loop that the plan drives, from zero: ``(solution, grid, u on the grid)``.
 
-    ``ė_ref = (A + BK) e_ref + (BR − PG) v(t)`` from ``e0`` (the two-level error, or the three-level flat
-    reference's), for the three-level hierarchy the tracking error ``ė_trk = (A + BK_t) e_trk`` from
-    ``e_trk0``, and the auxiliary chains' errors ``ė_x = (A_x + B_x K_x) e_x`` from ``e_aux0`` (zero if not
-    given), integrated together at rtol 1e-11 (DOP853); ``u_nom`` on the grid (:func:`_time_grid`), in the
-    order of :class:`_Loop`: ``Rv + Qz + K e_ref (+ K_t e_trk)`` on the abstracted chains, ``y_d^(r) + K_x e_x``
-    on the auxiliary ones.
+    ``ė_p = (A + BK) e_p + (BR − PG) v(t)``, ``e_p(t0) = 0``, integrated at rtol 1e-11 (DOP853), and the
+    inputs it gives on the grid (:func:`_time_grid`): ``Rv + Qz + K e_p`` on the abstracted chains,
+    ``y_d^(r)`` on the auxiliary ones.  It does not depend on the start, so a bound computes it once for all
+    the runs it bounds.
     """
     from scipy.integrate import solve_ivp
 
@@ -896,44 +915,75 @@ def _nominal_loop(controller, e0: np.ndarray, t0: float, tf: float, e_trk0: np.n
     sf = controller.simulation_function
     loop = _loop_of(controller)
     Acl, X = sf.closed_loop
-    C = sf.system.C
-
     plan, ab = controller.plan, sf.abstraction
     XGp = X @ np.linalg.pinv(ab.G)  # v = G⁺(ż − Fz), as plan_values computes it
     F = np.asarray(ab.F)
 
-    n, nx = Acl.shape[0], loop.n - loop.n_abs
-    Kt = loop.Kt if e_trk0 is not None else None
-    At = None if Kt is None else sf.system.A + sf.system.B @ Kt
-    Ax = loop.aux_matrix()
-
     def rhs(t, e):
         z = np.asarray(plan.z(t), dtype=float)
-        d = Acl @ e[:n] + XGp @ (np.asarray(plan.v(t), dtype=float) - F @ z)
-        parts = [d] if At is None else [d, At @ e[n : 2 * n]]
-        return np.concatenate([*parts, Ax @ e[e.size - nx :]])
+        return Acl @ e + XGp @ (np.asarray(plan.v(t), dtype=float) - F @ z)
 
-    ex0 = np.zeros(nx) if e_aux0 is None else np.asarray(e_aux0, dtype=float)
-    start = np.concatenate([np.asarray(e0, dtype=float), *(() if At is None else (e_trk0,)), ex0])
-    sol = solve_ivp(rhs, (t0, tf), start, method="DOP853", rtol=1e-11, atol=1e-13, dense_output=True)
+    sol = solve_ivp(rhs, (t0, tf), np.zeros(Acl.shape[0]), method="DOP853", rtol=1e-11, atol=1e-13,
+                    dense_output=True)  # fmt: skip
     if not sol.success:
         raise ArithmeticError(f"the nominal error loop could not be integrated: {sol.message}")
     grid = _time_grid(controller, t0, tf)
     Z, V = plan_values(controller, grid)
+    u_abs = V @ sf.R.T + Z @ ab.Q.T + sol.sol(grid).T @ sf.K.T
+    u_aux = np.zeros((grid.size, len(loop.aux)))
+    for j, (_, r, aux) in enumerate(loop.aux):  # u_x = y_d^(r) − c·(ξ_x − y_d): its y_d^(r)
+        if callable(aux.reference):
+            u_aux[:, j] = [aux.reference_derivatives(float(t))[r] for t in grid]
+    return sol, grid, np.hstack([u_abs, u_aux])
+
+
+def _nominal_loop(controller, e0: np.ndarray, t0: float, tf: float, e_trk0: np.ndarray | None = None,
+                  e_aux0: np.ndarray | None = None, forced=None):  # fmt: skip
+    """The design's own errors (no mismatch): ``(t ↦ ‖C (e_ref + e_trk)(t)‖, grid, u_nom on the grid)``.
+
+    ``ė_ref = (A + BK) e_ref + (BR − PG) v(t)`` from ``e0`` (the two-level error, or the three-level flat
+    reference's), for the three-level hierarchy the tracking error ``ė_trk = (A + BK_t) e_trk`` from
+    ``e_trk0``, and the auxiliary chains' errors ``ė_x = (A_x + B_x K_x) e_x`` from ``e_aux0`` (zero if not
+    given); ``u_nom`` on the grid (:func:`_time_grid`), in the order of :class:`_Loop`:
+    ``Rv + Qz + K e_ref (+ K_t e_trk)`` on the abstracted chains, ``y_d^(r) + K_x e_x`` on the auxiliary ones.
+    By superposition, e_ref is the plan's forced part (:func:`_forced_part`, given as ``forced`` when it is
+    already known) plus the free response from ``e0``; the free responses of all blocks are integrated
+    together at rtol 1e-11 (DOP853).
+    """
+    from scipy.integrate import solve_ivp
+    from scipy.linalg import block_diag
+
+    sf = controller.simulation_function
+    loop = _loop_of(controller)
+    Acl = sf.closed_loop[0]
+    C = sf.system.C
+    sol_p, grid, u_p = _forced_part(controller, t0, tf) if forced is None else forced
+
+    n, nx = Acl.shape[0], loop.n - loop.n_abs
+    Kt = loop.Kt if e_trk0 is not None else None
+    blocks = [Acl] + ([] if Kt is None else [sf.system.A + sf.system.B @ Kt]) + ([loop.aux_matrix()] if nx else [])
+    Afree = block_diag(*blocks)
+    ex0 = np.zeros(nx) if e_aux0 is None else np.asarray(e_aux0, dtype=float)
+    start = np.concatenate([np.asarray(e0, dtype=float), *(() if Kt is None else (e_trk0,)), ex0])
+    sol = solve_ivp(lambda t, e: Afree @ e, (t0, tf), start, method="DOP853", rtol=1e-11, atol=1e-13,
+                    dense_output=True)  # fmt: skip
+    if not sol.success:
+        raise ArithmeticError(f"the nominal error loop could not be integrated: {sol.message}")
     E = sol.sol(grid).T
-    u_abs = V @ sf.R.T + Z @ sf.abstraction.Q.T + E[:, :n] @ sf.K.T
-    if Kt is not None:
-        u_abs = u_abs + E[:, n : 2 * n] @ Kt.T
-    Ex = E[:, E.shape[1] - nx :]
-    u_aux = Ex @ loop.K[sf.K.shape[0] :, loop.n_abs :].T
-    for j, (_, r, aux) in enumerate(loop.aux):  # u_x = y_d^(r) − c·(ξ_x − y_d): + y_d^(r)
-        u_aux[:, j] += np.array([aux.reference_derivatives(float(t))[r] for t in grid])
-    u_nom = np.hstack([u_abs, u_aux])
+    Kfree = block_diag(*([sf.K] + ([] if Kt is None else [Kt]) + ([loop.K[sf.K.shape[0] :, n:]] if nx else [])))
+    u_free = E @ Kfree.T
+    if Kt is not None:  # the abstracted chains' inputs get K e_ref + K_t e_trk
+        u_free = np.hstack([u_free[:, : sf.K.shape[0]] + u_free[:, sf.K.shape[0] : 2 * sf.K.shape[0]],
+                            u_free[:, 2 * sf.K.shape[0] :]])  # fmt: skip
+    u_nom = u_p + u_free
 
     def nominal(t):
         tt = np.clip(np.asarray(t, dtype=float), t0, tf)
-        Et = np.atleast_2d(sol.sol(tt.ravel()).T)
-        err = Et[:, :n] if At is None else Et[:, :n] + Et[:, n : 2 * n]  # y − η = C(ξ_d − Pz) + C(ξ − ξ_d)
+        flat = tt.ravel()
+        Et = np.atleast_2d(sol.sol(flat).T)
+        err = Et[:, :n] + np.atleast_2d(sol_p.sol(flat).T)
+        if Kt is not None:  # y − η = C(ξ_d − Pz) + C(ξ − ξ_d)
+            err = err + Et[:, n : 2 * n]
         return np.linalg.norm(err @ C.T, axis=-1).reshape(tt.shape)
 
     return nominal, grid, u_nom

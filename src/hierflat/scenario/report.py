@@ -23,28 +23,43 @@ def _num(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
-def robust_record(sc: Scenario, built: BuiltScenario, res: Result) -> dict:
+def robust_record(sc: Scenario, built: BuiltScenario, res: Result, *, x0=None, noise=False,
+                  certificates: dict | None = None) -> dict:  # fmt: skip
     """The robust bound of a scenario's run (its ``robust`` field; see :mod:`hierflat.robust`), as data.
 
-    The noise bound is the field's ``noise_bound``, else the scenario's noise model's own bound (a constant
+    The noise bound is the field's ``noise_bound``, else the run's noise model's own bound (a constant
     bias or uniform noise; a Gaussian has none).  Anything that stops the bound (a start outside the region,
     no certificate) is recorded as its ``error``, with the run's other results kept.
+
+    ``x0`` and ``noise`` are the run's when they are not the scenario's (a sweep's runs); ``certificates``, a
+    dict kept across the runs of one design, holds each noise bound's certificate (the part that costs
+    seconds), so that a run only adds its own bound.
     """
     from ..robust import mismatch_bound
 
     spec = sc.robust
+    x0 = built.x0 if x0 is None else x0
+    noise = built.simulate_kwargs.get("noise") if noise is False else noise
+    t0 = time.perf_counter()
     try:
         if sc.disturbance is not None:
             raise ValueError("the robust bound does not cover a disturbance of the plant's inputs yet; remove one")
         eps = spec["noise_bound"]
-        noise = built.simulate_kwargs.get("noise")
         if eps is None and noise is not None:
             eps = noise.bound(built.plant.n)
             if eps is None:
                 raise ValueError(f"the noise ({noise.describe()}) has no bound: give robust.noise_bound")
-        t0 = time.perf_counter()
-        mb = mismatch_bound(built.controller, built.plant, dict(spec["region"]), noise=eps)
-        rb = mb.bound(built.x0, built.t_span)
+        key = None if eps is None else tuple(float(e) for e in np.atleast_1d(eps))
+        store = {} if certificates is None else certificates
+        if key not in store:
+            try:
+                store[key] = mismatch_bound(built.controller, built.plant, dict(spec["region"]), noise=eps)
+            except (ValueError, NotImplementedError, ArithmeticError) as exc:
+                store[key] = exc
+        mb = store[key]
+        if isinstance(mb, Exception):
+            raise mb
+        rb = mb.bound(x0, built.t_span)
         chk = rb.check(res)
         return {
             "bound": _num(rb.value),
@@ -59,7 +74,7 @@ def robust_record(sc: Scenario, built: BuiltScenario, res: Result) -> dict:
             "error": None,
         }
     except (ValueError, NotImplementedError, ArithmeticError) as exc:
-        return {"bound": None, "held": False, "error": str(exc)}
+        return {"bound": None, "held": False, "region_held": None, "error": str(exc)}
 
 
 def _record(sc: Scenario, built: BuiltScenario | None, res: Result | None, error: str | None, timing: dict) -> dict:

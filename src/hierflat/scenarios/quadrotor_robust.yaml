@@ -24,8 +24,8 @@ defaults:
   t_span: [0.0, 20.0]
   plan: {kind: straight_line, z0: [1, 2, 3], zf: [5, 7, 8]}
   robust:
-    region: {phi: [-0.012, 0.012], phi_dot: [-0.02, 0.02], theta: [-0.8, 0.4], psi: [-0.3, 0.7],
-             theta_dot: [-7, 6], psi_dot: [-5, 7], w1: [7, 13], w1_dot: [-40, 30]}
+    region: {phi: [-0.012, 0.012], phi_dot: [-0.02, 0.02], theta: [-0.9, 0.5], psi: [-0.4, 0.8],
+             theta_dot: [-10, 8], psi_dot: [-6, 9], w1: [6, 14], w1_dot: [-50, 40]}
 scenarios:
   paper_start:
     description: "the paper's x_e(t0): zero yaw, which the yaw loop holds, so the neglected terms stay zero"

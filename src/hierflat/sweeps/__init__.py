@@ -86,7 +86,13 @@ error stayed below the bound: ‖y − η‖ two-level, ‖y_d − η‖ three-l
 ``rhs_evaluations`` and ``wall_time`` (seconds; for runs integrated together,
 the batch's time shared in proportion to their right-hand-side evaluations).
 Errors and peaks are evaluated at the scenario's output times (``solver.t_eval``;
-default 100 per unit time).
+default 100 per unit time).  A scenario with a ``robust`` field (a certified
+bound on the true plant, :mod:`hierflat.robust`) adds ``robust_bound``,
+``robust_held`` (the run finished, stayed in the region and under its bound),
+``robust_region_held`` (the bound's assumption) and ``robust_error`` (what
+stopped the bound: a start outside the region, a noise too large to certify);
+its runs are integrated one at a time, and each noise bound's certificate is
+computed once per design.
 
 Failures that are not results
 -----------------------------

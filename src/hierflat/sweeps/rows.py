@@ -143,15 +143,19 @@ def _result_columns(params: Sequence[str]) -> list[str]:
     return [c for c in _RESULT_COLUMNS if c not in params]
 
 
-def _columns(params: list[str], input_names, state_names) -> list[str]:
-    cols = ["run_key", "scenario", *params, *_result_columns(params)]
+#: The columns of a sweep whose scenario has a ``robust`` field (its runs' certified bounds on the true plant).
+ROBUST_COLUMNS = ("robust_bound", "robust_held", "robust_region_held", "robust_error")
+
+
+def _columns(params: list[str], input_names, state_names, robust: bool = False) -> list[str]:
+    cols = ["run_key", "scenario", *params, *_result_columns(params), *(ROBUST_COLUMNS if robust else ())]
     cols += [f"peak_{nm}" for nm in input_names]
     cols += [f"peak_abs_{nm}" for nm in state_names]
     cols += ["rhs_evaluations", "wall_time"]
     return cols
 
 
-def _cells(row: dict, scen_name: str, params: list[str], n_in: int, n_st: int) -> list[str]:
+def _cells(row: dict, scen_name: str, params: list[str], n_in: int, n_st: int, robust: bool = False) -> list[str]:
     p = row["params"]
     out = [row["run_key"], scen_name, *[_fmt_param(p.get(k)) for k in params]]
     failed = "architecture" not in row  # the run failed before it could run
@@ -164,6 +168,9 @@ def _cells(row: dict, scen_name: str, params: list[str], n_in: int, n_st: int) -
             final_tracking_error=_fmt(row["final_tracking_error"]), t_stop=_fmt(row["t_stop"]),
         )  # fmt: skip
     out += [vals.get(c, "") for c in _result_columns(params)]
+    if robust:  # (blank for a run that failed before its bound, or whose bound stopped: robust_error says why)
+        cells = {c: _fmt(row[c]) for c in ROBUST_COLUMNS if c in row and row[c] is not None}
+        out += [cells.get(c, "").replace("\r", " ").replace("\n", " ") for c in ROBUST_COLUMNS]
     out += [""] * (n_in + n_st) if failed else [_fmt(v) for v in (*row["peak_inputs"], *row["peak_states"])]
     out += ["" if failed else _fmt(row["rhs_evaluations"]), _fmt(row["wall_time"])]
     return out

@@ -107,6 +107,8 @@ def _run_group(scenario, design: Mapping, runs: Sequence[tuple[str, dict]], cach
         rows, prepared = _prepare(built, runs, plant_only=controller is not None)
         if controller is not None:
             rows += _run_user(built, controller, prepared)
+        elif sc.robust is not None:  # each run's robust bound is checked on its trajectory: one at a time
+            rows += _run_each(built, prepared, robust=True)
         else:
             done = _run_compiled(built, prepared, threads)
             rows += _run_each(built, prepared) if done is None else done
@@ -179,11 +181,19 @@ def _run_compiled(built, prepared: Sequence[tuple], threads: int | None) -> list
     ]
 
 
-def _run_each(built, prepared: Sequence[tuple]) -> list[dict]:
-    """The rows of the runs done one at a time with the scenario's method (a singular start is ``singular``)."""
+def _run_each(built, prepared: Sequence[tuple], robust: bool = False) -> list[dict]:
+    """The rows of the runs done one at a time with the scenario's method (a singular start is ``singular``).
+
+    ``robust``: each row also gets the run's robust bound (the scenario's ``robust`` field, see
+    :func:`hierflat.scenario.report.robust_record`): ``robust_bound``, ``robust_held`` (the run finished, stayed
+    in the region and under the bound), ``robust_region_held`` and ``robust_error`` (what stopped the bound).
+    The certificate of each noise bound is computed once for the design's runs.
+    """
     from ..errors import SingularityError
+    from ..scenario.report import robust_record
 
     n_plant = built.plant.n
+    certificates: dict = {}
     rows: list[dict] = []
     for k, p, x0, nz in prepared:
         t1 = time.perf_counter()
@@ -196,5 +206,11 @@ def _run_each(built, prepared: Sequence[tuple]) -> list[dict]:
             _raise_if_infrastructure(exc)
             rows.append(_error_row(k, p, exc, time.perf_counter() - t1))
             continue
-        rows.append(_result_row(k, p, r, n_plant=n_plant, wall=time.perf_counter() - t1))
+        row = _result_row(k, p, r, n_plant=n_plant, wall=time.perf_counter() - t1)
+        if robust:
+            rec = robust_record(built.scenario, built, r, x0=x0, noise=nz, certificates=certificates)
+            row.update(robust_bound=rec["bound"], robust_held=rec["held"], robust_region_held=rec["region_held"],
+                       robust_error=rec["error"] or "")  # fmt: skip
+            row["wall_time"] = time.perf_counter() - t1
+        rows.append(row)
     return rows
