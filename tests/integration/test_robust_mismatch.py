@@ -175,6 +175,26 @@ def test_measurement_noise_is_bounded_through_the_same_route(design, kind):
         assert deviation >= 0.03 * rb.radius
 
 
+def test_measurement_noise_in_the_three_level_hierarchy(design):
+    """The noise enters through the tracking loop (12): u = u_v(ξ_d) + K_t (T(x+n) − ξ_d); ξ_d is exact."""
+    from hierflat.noise import ConstantBias
+
+    ctl, _ = design
+    three = hf.ThreeLevelController(ctl.linearization, ctl.simulation_function, ctl.plan, tracking_poles=[-2] * 4)
+    plant = hf.models.pvtol(0.0)
+    mb = mismatch_bound(three, plant, FULL, noise=1e-3)
+    assert mb.noise is not None and 0 < mb.rate < 2 and mb.noise_headroom > 1
+    x0 = np.array([0.1, -0.1, 0.05, 0.0, 0.0, 0.0, 1.0, 0.0])
+    rb = mb.bound(x0, (0.0, 10.0))
+    worst = 0.0
+    for sign in np.array([[1, 1, 1, 1, 1, 1], [1, -1, 1, -1, 1, -1], [-1, 1, 1, -1, -1, 1]]):
+        res = simulate(plant, three, x0, (0.0, 10.0), noise=ConstantBias(1e-3 * sign))
+        chk = rb.check(res)
+        assert chk.held and chk.region_held, chk.summary()
+        worst = max(worst, float(np.abs(res.output_error - rb._nominal(res.t)).max()))
+    assert 0.01 * rb.radius <= worst <= rb.radius  # covered, and the noise's part is not vacuous
+
+
 def test_the_largest_certified_noise(design):
     from hierflat.robust import largest_noise
 

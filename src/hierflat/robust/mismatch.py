@@ -59,9 +59,28 @@ from ..status import BOUND_RTOL
 from .enclosure import SupBound, sup_norm
 from .iss import gain_of, iss_gains
 
-__all__ = ["Region", "MismatchBound", "NoiseTerms", "RobustBound", "RobustCheck", "mismatch_bound", "largest_noise"]
+__all__ = ["Region", "MismatchBound", "NoiseTerms", "RobustBound", "RobustCheck", "UncertifiedNoise", "mismatch_bound",
+           "largest_noise"]  # fmt: skip
 
 _INFLATE = 1.0 + 1e-9
+
+
+class UncertifiedNoise(ValueError):
+    """The measurement noise is too large for any robust certificate over the region.
+
+    Attributes
+    ----------
+    factor : float
+        About how many times the noise would be certified (< 1): the decay M proves without noise over the
+        loss this noise costs it, for the best M tried.
+    """
+
+    def __init__(self, factor: float, message: str):
+        super().__init__(message)
+        self.factor = float(factor)
+
+    def __reduce__(self):
+        return (type(self), (self.factor, str(self)))
 
 
 def _readonly(a) -> np.ndarray:
@@ -108,6 +127,42 @@ class Region:
             lo.append(a)
             hi.append(b)
         return cls(names, np.array(lo), np.array(hi))
+
+    @classmethod
+    def around(cls, result, widen: float = 0.25, states: Sequence[str] | None = None) -> Region:
+        """The box a run's states swept, widened: a region derived from a run (a noise-free one, say).
+
+        Each state's range ``[min, max]`` over the run is widened on both sides by ``widen`` times the larger
+        of its span and 1 % of its size (``max(1, |x|max)``), so that a state the run holds still (the
+        quadrotor's yaw) gets a margin too.  The bound computed over it still holds only while a run stays
+        in it, and each check says whether it did.
+
+        Parameters
+        ----------
+        result : Result
+            A finished run (its extended states, at its output times).
+        widen : float
+            The margin, as a share of each state's span (> 0).
+        states : sequence of str, optional
+            The states to bound (default: all of the run's).
+        """
+        if not (isinstance(widen, (int, float)) and math.isfinite(widen) and widen > 0):
+            raise ValueError(f"widen must be a number > 0 (a share of each state's span), got {widen!r}")
+        names = list(result.state_names)
+        x = np.asarray(result.x, dtype=float)
+        if not x.shape[0] or not np.all(np.isfinite(x)):
+            raise ValueError(
+                f"a region is derived from a finished run with finite states; this one ended {result.status.value}"
+            )
+        pick = names if states is None else list(states)
+        missing = [n for n in pick if n not in names]
+        if missing:
+            raise ValueError(f"{missing} are not states of the run: {names}")
+        idx = [names.index(n) for n in pick]
+        lo, hi = x[:, idx].min(axis=0), x[:, idx].max(axis=0)
+        size = np.maximum(1.0, np.maximum(np.abs(lo), np.abs(hi)))
+        pad = widen * np.maximum(hi - lo, 0.01 * size)
+        return cls(tuple(pick), lo - pad, hi + pad)
 
     def _index(self, state_names: Sequence[str]) -> np.ndarray:
         missing = [n for n in self.names if n not in state_names]
@@ -387,6 +442,10 @@ class MismatchBound:
     controller: object = field(repr=False)
     noise: NoiseTerms | None = None
     output_gap: SupBound | None = None  # sup ‖h_P − h_D‖ over the region when the plant's outputs differ
+    #: With noise: about how many times this noise the certificate would tolerate (the decay M proves without
+    #: noise over the loss the noise costs it, for the best M; the loss is linear in ε but for the widening
+    #: of the region by ε, so this is an upper estimate).  inf when the noise costs no decay.
+    noise_headroom: float | None = None
     # the plan's forced part of the nominal loop per (t0, tf) (:func:`_forced_part`): the same for every start
     _forced: dict = field(default_factory=dict, repr=False, compare=False)
 
@@ -607,7 +666,8 @@ def mismatch_bound(
         A bound on the measurement noise, ``|n_i| ≤ ε_i`` on the model's states (a number for all of them, one
         per state, or ``{state: ε}``; a noise model's ``bound(n)`` gives it; the compensator states are the
         controller's own and exact): the design then computes its command from ``x + n`` (see
-        :class:`NoiseTerms`).  Two-level hierarchy only.
+        :class:`NoiseTerms`).  In the three-level hierarchy the noise enters through the tracking loop:
+        ``u = u_v(ξ_d) + K_t (T(x+n) − ξ_d) = u_nom + K_t ε + K_t ΔT`` (ξ_d is the controller's own, exact).
     max_boxes : int
         Work limit of each enclosure.
 
@@ -620,16 +680,27 @@ def mismatch_bound(
     ValueError
         If the mismatch depends on a state the region does not bound, is unbounded over it, or no M
         certifies a decay over it.
-    NotImplementedError
-        For noise with the three-level hierarchy.
+    UncertifiedNoise
+        (a ValueError) If the noise lowers the decay below 0 for every M: it says by how much, and about how
+        many times the noise would be certified.
     """
+    region = _checked_region(controller, region, max_boxes)
+    lin = controller.linearization
+    if noise is not None and hasattr(noise, "bound") and callable(noise.bound):  # a noise model: its own bound
+        own = noise.bound(lin.system.n)
+        if own is None:
+            raise ValueError(f"the noise ({noise.describe()}) has no bound; give noise as a number or one per state")
+        noise = own
+    return _certify(_prepare(controller, plant, region, max_boxes), noise)
+
+
+def _checked_region(controller, region, max_boxes) -> Region:
+    """The arguments of :func:`mismatch_bound` checked; the region as a :class:`Region`."""
     from ..controllers import ThreeLevelController, TwoLevelController
-    from ..sim.plant_loop import PlantLoop
 
     if not isinstance(controller, (TwoLevelController, ThreeLevelController)):
         raise TypeError(f"mismatch_bound takes a hierarchy (two- or three-level), got {type(controller).__name__}")
-    lin, sf = controller.linearization, controller.simulation_function
-    loop = _loop_of(controller)
+    lin = controller.linearization
     if not isinstance(region, Region):
         if not isinstance(region, Mapping):
             raise TypeError(
@@ -646,11 +717,62 @@ def mismatch_bound(
         hints = [f"{n!r} (did you mean {difflib.get_close_matches(n, ext.state_names, n=1)[0]!r}?)"
                  if difflib.get_close_matches(n, ext.state_names, n=1) else repr(n) for n in unknown]  # fmt: skip
         raise ValueError(f"the region names {', '.join(hints)}, not states of the design: {list(ext.state_names)}")
-    if noise is not None and hasattr(noise, "bound") and callable(noise.bound):  # a noise model: its own bound
-        own = noise.bound(lin.system.n)
-        if own is None:
-            raise ValueError(f"the noise ({noise.describe()}) has no bound; give noise as a number or one per state")
-        noise = own
+    return region
+
+
+@dataclass(frozen=True, eq=False)
+class _Setup:
+    """What a certificate needs that does not depend on the noise (:func:`_prepare`): the mismatch in the
+    design's coordinates, its vertices, the nominal loop's forced part, and the candidate matrices M with
+    their sup bounds (computed once, on first use), so that :func:`largest_noise` pays for them once."""
+
+    controller: object
+    region: Region
+    loop: _Loop
+    J: sp.Matrix
+    gP: sp.Matrix
+    d0: sp.Matrix
+    d1: sp.Matrix
+    variables: tuple
+    lo: np.ndarray
+    hi: np.ndarray
+    vertices: list
+    gap: SupBound | None
+    rate_hint: float
+    M0: np.ndarray
+    forced: tuple
+    U_sel: np.ndarray
+    max_boxes: int
+    _candidates: list = field(default_factory=list)
+
+    def candidates(self) -> list[tuple[np.ndarray, float, SupBound, tuple, float]]:
+        """``[(M, μ proven without noise, w0, c, output factor), …]`` (the robust LMI's matrices)."""
+        if not self._candidates:
+            C = self.loop.C
+            for M, rate in _robust_Ms(self.loop, self.vertices, self.rate_hint, self.M0):
+                ev, U = np.linalg.eigh(M)
+                W = ((U * np.sqrt(ev)) @ U.T) * _INFLATE  # √M, rounded up
+
+                def sup(exprs, W=W) -> SupBound:
+                    if all(sp.sympify(e) == 0 for e in exprs):
+                        return SupBound(0.0, 0.0, 0, "identically zero")
+                    return sup_norm(list(exprs), self.variables, self.lo, self.hi, weight=W, max_boxes=self.max_boxes)
+
+                L = np.linalg.cholesky(M)
+                Y = np.linalg.solve(L, C.T)
+                ratio = float(np.max(np.linalg.eigvalsh(Y.T @ Y))) if C.size else 0.0
+                c = tuple(sup(list(self.d1[:, j])) for j in range(self.d1.shape[1]))
+                self._candidates.append((M, rate, sup(list(self.d0)), c, max(1.0, math.sqrt(ratio))))
+        return self._candidates
+
+
+def _prepare(controller, plant, region: Region, max_boxes: int) -> _Setup:
+    """The noise-independent part of :func:`mismatch_bound` (its arguments already checked)."""
+    from ..sim.plant_loop import PlantLoop
+
+    lin, sf = controller.linearization, controller.simulation_function
+    loop = _loop_of(controller)
+    ext = lin.extended_system
     pext = PlantLoop.build(plant, lin).extended
     if tuple(pext.state_names) != tuple(ext.state_names):
         raise ValueError(
@@ -680,7 +802,6 @@ def mismatch_bound(
     lo, hi = region.lower[idx], region.upper[idx]
     vertices = _vertex_matrices(d1, variables, lo, hi)
     gap = _output_gap(lin, pext, controller, region, table, dvals, pvals, max_boxes)
-    C = loop.C
     Kt = loop.Kt
     if Kt is None:  # two-level: the interface's K closes the loop on ξ; scaled by Lemma 1's M
         M0, rate_hint = sf.M, iss_gains(sf, "state").decay
@@ -691,10 +812,21 @@ def mismatch_bound(
 
         Mx, hint_x = _shifted_lyapunov(loop.aux_matrix())
         M0, rate_hint = block_diag(M0, Mx), min(rate_hint, hint_x)
+    t0, tf = float(controller.plan.t0), float(controller.plan.tf)  # (the M kept: least bound from the plan's start)
+    zero = np.zeros(loop.n_abs)
+    forced = _forced_part(controller, t0, tf)
+    _, _, U_sel = _nominal_loop(controller, zero, t0, tf, None if loop.Kt is None else zero, forced=forced)
+    return _Setup(controller, region, loop, J, gP, d0, d1, variables, lo, hi, vertices, gap, rate_hint, M0, forced,
+                  U_sel, max_boxes)  # fmt: skip
+
+
+def _certify(setup: _Setup, noise) -> MismatchBound:
+    """The certificate with a noise bound (None, a number, one per measured state or a mapping)."""
+    controller, loop, region = setup.controller, setup.loop, setup.region
+    lin = controller.linearization
+    ext = lin.extended_system
     terms = None
     if noise is not None:
-        if Kt is not None:
-            raise NotImplementedError("the noise bound covers the two-level hierarchy; fly TwoLevelController")
         eps = np.zeros(len(ext.states))
         plant_states = list(lin.system.state_names)
         if isinstance(noise, Mapping):
@@ -711,44 +843,31 @@ def mismatch_bound(
             eps[: len(plant_states)] = vec
         if not (np.all(eps >= 0) and np.all(np.isfinite(eps))):
             raise ValueError(f"noise bounds must be finite and >= 0, got {noise!r}")
-        terms = _noise_terms(lin, loop, J, gP, region, eps, d1)
-    t0, tf = float(controller.plan.t0), float(controller.plan.tf)  # (the M kept: least bound from the plan's start)
-    zero = np.zeros(loop.n_abs)
-    forced = _forced_part(controller, t0, tf)
-    _, _, U_sel = _nominal_loop(controller, zero, t0, tf, None if Kt is None else zero, forced=forced)
+        terms = _noise_terms(lin, loop, setup.J, setup.gP, region, eps, setup.d1)
+    U_sel = setup.U_sel
     r = np.max(np.abs(U_sel), axis=0)
-    best, short = None, []
-    for M, rate in _robust_Ms(loop, vertices, rate_hint, M0):
+    best, short, headroom = None, [], 0.0
+    for M, rate, w0, c, output_factor in setup.candidates():
         if terms is not None:
             loss = terms.rate_loss(M)
+            headroom = max(headroom, rate / loss if loss > 0 else math.inf)
             if not rate > loss:
                 short.append((rate, loss))
                 continue
             rate = rate - loss
-        ev, U = np.linalg.eigh(M)
-        W = ((U * np.sqrt(ev)) @ U.T) * _INFLATE  # √M, rounded up
-
-        def sup(exprs, W=W) -> SupBound:
-            if all(sp.sympify(e) == 0 for e in exprs):
-                return SupBound(0.0, 0.0, 0, "identically zero")
-            return sup_norm(list(exprs), variables, lo, hi, weight=W, max_boxes=max_boxes)
-
-        L = np.linalg.cholesky(M)
-        Y = np.linalg.solve(L, C.T)
-        ratio = float(np.max(np.linalg.eigvalsh(Y.T @ Y))) if C.size else 0.0
         cand = MismatchBound(
             region=region,
             M=M,
             rate=rate,
             gamma_v=gain_of(M, loop.X),
-            w0=sup(list(d0)),
-            c=tuple(sup(list(d1[:, j])) for j in range(d1.shape[1])),
-            output_factor=max(1.0, math.sqrt(ratio)),
-            vertices=tuple(_readonly(D) for D in vertices),
-            variables=tuple(str(s) for s in variables),
+            w0=w0,
+            c=c,
+            output_factor=output_factor,
+            vertices=tuple(_readonly(D) for D in setup.vertices),
+            variables=tuple(str(s) for s in setup.variables),
             controller=controller,
             noise=terms,
-            output_gap=gap,
+            output_gap=setup.gap,
         )
         drive = cand.w0.upper + sum(ci.upper * rj for ci, rj in zip(cand.c, r))
         if terms is not None:
@@ -759,14 +878,17 @@ def mismatch_bound(
     if best is None:
         # the loss is (nearly) linear in ε: the best matrix's proven decay over its loss scales the noise down
         mu, loss = max(short, key=lambda p: p[0] / p[1])
-        raise ValueError(
+        raise UncertifiedNoise(
+            mu / loss,
             f"no robust bound: the noise (|n_i| <= {_eps_text(terms.eps)}) lowers the decay M proves over the region "
             f"by {loss:.3g}, more than "
             f"the {mu:.3g} it proves without noise (by {loss - mu:.3g}, for the best of {len(short)} matrices); the "
             f"loss grows with the noise, so about {mu / loss:.2g} times this noise would be certified "
-            "(largest_noise finds it): a smaller noise, a smaller region, or a design with a larger λ"
+            "(largest_noise finds it): a smaller noise, a smaller region, or a design with a larger λ",
         )
-    best[1]._forced[(t0, tf)] = forced
+    best[1]._forced[(float(controller.plan.t0), float(controller.plan.tf))] = setup.forced
+    if terms is not None:
+        object.__setattr__(best[1], "noise_headroom", headroom)
     return best[1]
 
 
@@ -996,32 +1118,60 @@ def largest_noise(
     """The largest noise bound ε (the same on every measured state) for which the design stays certified.
 
     Certified: :func:`mismatch_bound` proves a decay over the region with noise ε, and, when ``allowed``
-    is given, the bound of the run from ``x0`` over ``t_span`` stays within ``allowed``.  Found by bisection
-    (on a log scale, to the relative tolerance ``rtol``); 0 when even a tiny noise is not certified, and inf
-    when every noise is (a plant whose a, b and T are affine: the noise then moves the bound but never breaks
-    the certificate; give ``allowed`` to cap the bound as well).
+    is given, the bound of the run from ``x0`` over ``t_span`` stays within ``allowed``.  The decay the noise
+    costs is nearly linear in ε, so each certificate's :attr:`~MismatchBound.noise_headroom` (or an
+    :class:`UncertifiedNoise`'s ``factor``) predicts the boundary; the next try aims there, and a bisection
+    closes the bracket to the relative tolerance ``rtol`` (a few certificates instead of a dozen).  0 when
+    even a tiny noise (1e-9) is not certified, and inf when every noise is (a plant whose a, b and T are
+    affine: the noise then moves the bound but never breaks the certificate; give ``allowed`` to cap the
+    bound as well).
     """
     if allowed is not None and (x0 is None or t_span is None):
         raise ValueError("largest_noise(allowed=...) needs the run it bounds: give x0 and t_span")
+    if not (isinstance(rtol, (int, float)) and 0 < rtol < 1):
+        raise ValueError(f"rtol must be a number in (0, 1), got {rtol!r}")
 
-    def ok(eps: float) -> bool:
+    setup = _prepare(controller, plant, _checked_region(controller, region, max_boxes), max_boxes)
+
+    def attempt(eps: float) -> tuple[bool, float | None]:
+        """(certified, the predicted factor to the boundary)."""
         try:
-            mb = mismatch_bound(controller, plant, region, noise=eps, max_boxes=max_boxes)
-            return allowed is None or mb.bound(x0, t_span).value <= allowed
+            mb = _certify(setup, eps)
+        except UncertifiedNoise as exc:
+            return False, exc.factor
         except ValueError:
-            return False
+            return False, None
+        if allowed is not None and mb.bound(x0, t_span).value > allowed:
+            return False, None
+        return True, mb.noise_headroom
 
-    lo, hi = 0.0, 1e-6
-    if not ok(hi):
+    lo, hi = 1e-9, math.inf
+    ok, factor = attempt(lo)
+    if not ok:
         return 0.0
-    while ok(hi):  # grow until it fails
-        lo, hi = hi, hi * 10.0
-        if hi > 1e6:
+
+    def predicted(eps: float, ok: bool, factor: float | None) -> float | None:
+        # aim just past the predicted boundary from a certified ε, just inside it from an uncertified one, so
+        # that the next try closes the bracket from the other side
+        if factor is None or not math.isfinite(factor) or factor <= 0:
+            return None
+        return eps * factor * (1.0 + 0.5 * rtol if ok else 1.0 - 0.5 * rtol)
+
+    guess = predicted(lo, True, factor)
+    for _ in range(60):
+        if math.isfinite(hi) and hi - lo <= rtol * lo:
+            break
+        if not math.isfinite(hi) and lo > 1e6:
             return math.inf
-    while hi - lo > rtol * lo:
-        mid = math.sqrt(lo * hi)
-        if ok(mid):
-            lo = mid
+        if math.isfinite(hi):  # inside the bracket, at least 15 % of it from either end (it shrinks every try)
+            guess = math.sqrt(lo * hi) if guess is None else guess
+            guess = min(max(guess, lo + 0.15 * (hi - lo)), hi - 0.15 * (hi - lo))
+        elif guess is None or not guess > lo:
+            guess = lo * 10.0
+        ok, factor = attempt(guess)
+        if ok:
+            lo = guess
         else:
-            hi = mid
+            hi = guess
+        guess = predicted(guess, ok, factor)
     return lo
