@@ -138,6 +138,7 @@ def test_summary_json_has_every_field_and_the_theory_holds(quick_run):
         "headline",
         "lambda_affordability",
         "noise_tolerance",
+        "noise_certified",
         "stability_map",
         "same_lambda",
         "robustness",

@@ -129,6 +129,21 @@ def test_noise_records_are_the_runs(ran, scenarios):
             assert entry["verdict"].startswith("holds") == (best is not None and best >= entry["paper_claim"])
 
 
+def test_the_certified_noise_stands_next_to_the_simulated_one(ran):
+    """hierflat.robust's largest certified noise bound for each noise design, on the full model: a guarantee,
+    checked on a biased run at half of it, and (honestly) far below the simulated tolerance."""
+    summary, report, _ = ran
+    for label in ("two-level", "three-level"):
+        c = summary["noise_certified"][label]
+        assert c["why"] is None and 0 < c["largest_certified"] < 0.1, (label, c)
+        assert c["held_at_half"] and c["region_held_at_half"], (label, c)  # a biased run of half that size
+        assert c["max_error_at_half"] <= c["bound_at_half"]
+        entry = summary["noise_tolerance"][f"{label}/constant bias"]
+        assert entry["largest_certified"] == c["largest_certified"]
+        assert summary["noise_tolerance"][f"{label}/constant bias, compensator too"]["largest_certified"] is None
+    assert "**Certified, not only simulated.**" in report and "| largest certified |" in report
+
+
 def test_map_values_are_the_runs_and_the_sweep_files_hold_them(ran, scenarios):
     summary, _, s = ran
     two, three = scenarios

@@ -10,7 +10,16 @@
 
 from .enclosure import SupBound, sup_norm
 from .iss import ISSGains, gain_of, iss_gains
-from .mismatch import MismatchBound, NoiseTerms, Region, RobustBound, RobustCheck, largest_noise, mismatch_bound
+from .mismatch import (
+    MismatchBound,
+    NoiseTerms,
+    Region,
+    RobustBound,
+    RobustCheck,
+    UncertifiedNoise,
+    largest_noise,
+    mismatch_bound,
+)
 
 __all__ = [
     "ISSGains",
@@ -25,4 +34,5 @@ __all__ = [
     "mismatch_bound",
     "NoiseTerms",
     "largest_noise",
+    "UncertifiedNoise",
 ]

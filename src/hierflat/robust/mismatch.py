@@ -129,12 +129,13 @@ class Region:
         return cls(names, np.array(lo), np.array(hi))
 
     @classmethod
-    def around(cls, result, widen: float = 0.25, states: Sequence[str] | None = None) -> Region:
+    def around(cls, result, widen: float = 0.25, states: Sequence[str] | None = None, pad: float = 0.0) -> Region:
         """The box a run's states swept, widened: a region derived from a run (a noise-free one, say).
 
         Each state's range ``[min, max]`` over the run is widened on both sides by ``widen`` times the larger
         of its span and 1 % of its size (``max(1, |x|max)``), so that a state the run holds still (the
-        quadrotor's yaw) gets a margin too.  The bound computed over it still holds only while a run stays
+        quadrotor's yaw) gets a margin too, and by ``pad`` more (an absolute margin: what a measurement bias
+        of that size moves a regulated state by).  The bound computed over it still holds only while a run stays
         in it, and each check says whether it did.
 
         Parameters
@@ -145,9 +146,13 @@ class Region:
             The margin, as a share of each state's span (> 0).
         states : sequence of str, optional
             The states to bound (default: all of the run's).
+        pad : float
+            An absolute margin added on both sides of every state (>= 0).
         """
         if not (isinstance(widen, (int, float)) and math.isfinite(widen) and widen > 0):
             raise ValueError(f"widen must be a number > 0 (a share of each state's span), got {widen!r}")
+        if not (isinstance(pad, (int, float)) and math.isfinite(pad) and pad >= 0):
+            raise ValueError(f"pad must be a number >= 0 (an absolute margin), got {pad!r}")
         names = list(result.state_names)
         x = np.asarray(result.x, dtype=float)
         if not x.shape[0] or not np.all(np.isfinite(x)):
@@ -161,8 +166,8 @@ class Region:
         idx = [names.index(n) for n in pick]
         lo, hi = x[:, idx].min(axis=0), x[:, idx].max(axis=0)
         size = np.maximum(1.0, np.maximum(np.abs(lo), np.abs(hi)))
-        pad = widen * np.maximum(hi - lo, 0.01 * size)
-        return cls(tuple(pick), lo - pad, hi + pad)
+        margin = widen * np.maximum(hi - lo, 0.01 * size) + pad
+        return cls(tuple(pick), lo - margin, hi + margin)
 
     def _index(self, state_names: Sequence[str]) -> np.ndarray:
         missing = [n for n in self.names if n not in state_names]
@@ -446,11 +451,32 @@ class MismatchBound:
     #: noise over the loss the noise costs it, for the best M; the loss is linear in ε but for the widening
     #: of the region by ε, so this is an upper estimate).  inf when the noise costs no decay.
     noise_headroom: float | None = None
+    _setup: object = field(default=None, repr=False, compare=False)  # (:func:`_prepare`: for other noise bounds)
     # the plan's forced part of the nominal loop per (t0, tf) (:func:`_forced_part`): the same for every start
     _forced: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self):
         object.__setattr__(self, "M", _readonly(self.M))
+
+    def with_noise(self, noise) -> MismatchBound:
+        """The same plant, design and region with another measurement-noise bound (see :func:`mismatch_bound`):
+        only the noise's part is computed again (the mismatch, the matrices M and their sup bounds are kept).
+
+        Raises
+        ------
+        UncertifiedNoise
+            If no M keeps a decay with this noise (it says by how much).
+        """
+        return _certify(self._setup, _noise_bound_of(noise, self.controller.linearization))
+
+    def largest_noise(self, *, x0=None, t_span: tuple[float, float] | None = None, allowed: float | None = None,
+                      rtol: float = 0.05) -> float:  # fmt: skip
+        """:func:`largest_noise` for this plant, design and region, reusing this certificate's noise-free part."""
+        if allowed is not None and (x0 is None or t_span is None):
+            raise ValueError("largest_noise(allowed=...) needs the run it bounds: give x0 and t_span")
+        if not (isinstance(rtol, (int, float)) and 0 < rtol < 1):
+            raise ValueError(f"rtol must be a number in (0, 1), got {rtol!r}")
+        return _largest_noise(self._setup, x0, t_span, allowed, rtol)
 
     def bound(self, x0, t_span: tuple[float, float]) -> RobustBound:
         """The robust bound of a run from ``x0`` (the extended start state) over ``t_span``.
@@ -685,13 +711,18 @@ def mismatch_bound(
         many times the noise would be certified.
     """
     region = _checked_region(controller, region, max_boxes)
-    lin = controller.linearization
-    if noise is not None and hasattr(noise, "bound") and callable(noise.bound):  # a noise model: its own bound
+    noise = _noise_bound_of(noise, controller.linearization)
+    return _certify(_prepare(controller, plant, region, max_boxes), noise)
+
+
+def _noise_bound_of(noise, lin):
+    """A noise model's own bound (a constant bias's value, a uniform noise's magnitude), or ``noise`` itself."""
+    if noise is not None and hasattr(noise, "bound") and callable(noise.bound):
         own = noise.bound(lin.system.n)
         if own is None:
             raise ValueError(f"the noise ({noise.describe()}) has no bound; give noise as a number or one per state")
-        noise = own
-    return _certify(_prepare(controller, plant, region, max_boxes), noise)
+        return own
+    return noise
 
 
 def _checked_region(controller, region, max_boxes) -> Region:
@@ -889,6 +920,7 @@ def _certify(setup: _Setup, noise) -> MismatchBound:
     best[1]._forced[(float(controller.plan.t0), float(controller.plan.tf))] = setup.forced
     if terms is not None:
         object.__setattr__(best[1], "noise_headroom", headroom)
+    object.__setattr__(best[1], "_setup", setup)
     return best[1]
 
 
@@ -1132,6 +1164,11 @@ def largest_noise(
         raise ValueError(f"rtol must be a number in (0, 1), got {rtol!r}")
 
     setup = _prepare(controller, plant, _checked_region(controller, region, max_boxes), max_boxes)
+    return _largest_noise(setup, x0, t_span, allowed, rtol)
+
+
+def _largest_noise(setup: _Setup, x0, t_span, allowed: float | None, rtol: float) -> float:
+    """The search of :func:`largest_noise` on a prepared certificate."""
 
     def attempt(eps: float) -> tuple[bool, float | None]:
         """(certified, the predicted factor to the boundary)."""

@@ -285,14 +285,60 @@ NOISE_MODELS = (
 )
 
 
+#: The region a certified noise bound holds over: the box the noise-free run's states sweep, widened by this share
+#: of each state's span and by CERTIFIED_PAD (absolute: what a bias moves the regulated yaw by).
+CERTIFIED_WIDEN = 0.25
+CERTIFIED_PAD = 0.01
+
+
+def certified_noise(sc, s: Study) -> dict:
+    """The largest measurement noise :mod:`hierflat.robust` certifies for the design of ``sc`` on its plant.
+
+    The plant is the study's (the full model, the yaw loop inside the certified loop), the region the box
+    the noise-free run sweeps widened by :data:`CERTIFIED_WIDEN`; the certificate covers every noise with
+    ``|n_i| ≤ ε`` on the 12 measured states (a constant bias or a sampled one; not the compensator states,
+    which are the controller's own).  At half the certified ε, a constant bias of that size is flown and
+    checked against its bound.
+    """
+    import time
+
+    from ...noise import ConstantBias
+    from ...robust import Region, mismatch_bound
+
+    t0 = time.perf_counter()
+    built = sc.build(s.cache)
+    res = built.run()
+    if not res.ok:
+        return {"largest_certified": None, "why": f"the noise-free run ended {res.status.value}"}
+    region = Region.around(res, widen=CERTIFIED_WIDEN, pad=CERTIFIED_PAD)
+    try:
+        mb = mismatch_bound(built.controller, built.plant, region)
+    except ValueError as exc:
+        return {"largest_certified": None, "why": str(exc)}
+    eps = mb.largest_noise(rtol=0.1)
+    rec = {"largest_certified": eps, "region": region.describe(), "widen": CERTIFIED_WIDEN, "pad": CERTIFIED_PAD,
+           "why": None}  # fmt: skip
+    if 0 < eps < math.inf:
+        half = mb.with_noise(0.5 * eps)
+        rb = half.bound(built.x0, built.t_span)
+        n = int(math.ceil((built.t_span[1] - built.t_span[0]) / rb.max_step)) + 1
+        chk = rb.check(built.run(noise=ConstantBias(0.5 * eps), t_eval=max(n, 2001)))
+        rec.update(half=0.5 * eps, bound_at_half=rb.value, decay_at_half=half.rate, held_at_half=chk.held,
+                   region_held_at_half=chk.region_held, max_error_at_half=chk.max_error)  # fmt: skip
+    rec["seconds"] = time.perf_counter() - t0
+    return rec
+
+
 def noise_section(doc: Document, summary: dict, s: Study) -> None:
     st = s.st
     mags = [float(a) for a in st.magnitudes]
     data, rows, panels = {}, [], []
+    certified = {}
     for label, base in (("two-level", s.two), ("three-level", s.three)):
         lam = PAPER_CLAIMS[label]["noise_lambda"]
         claim = PAPER_CLAIMS[label]["noise_claim"]
         sc0 = base.with_changes(decay=lam, K="synthesize", R="min_gamma")
+        certified[label] = cert = certified_noise(sc0, s)
         for name, kind, extra, papers in NOISE_MODELS:
             grid: dict = {"noise_kind": [kind], "noise_magnitude": mags}
             seeds = list(st.seeds) if kind == "uniform" else []
@@ -354,8 +400,11 @@ def noise_section(doc: Document, summary: dict, s: Study) -> None:
                 "verdict": verdict,
                 "sweep_file": file,
             }  # fmt: skip
+            data[f"{label}/{name}"]["largest_certified"] = None if extra else cert["largest_certified"]
             rows.append([label, fmt(lam), name, "yes" if papers else "no", at_least(best, mags),
-                         "—" if first is None else f"{first:g} ({why})", fmt(claim), verdict])  # fmt: skip
+                         "—" if first is None else f"{first:g} ({why})",
+                         "— (not covered)" if extra else fmt(cert["largest_certified"]), fmt(claim),
+                         verdict])  # fmt: skip
     fig = sweep_figure(
         s,
         panels,
@@ -368,6 +417,7 @@ def noise_section(doc: Document, summary: dict, s: Study) -> None:
         panel_size=(4.3, 2.7),
     )
     summary["noise_tolerance"] = data
+    summary["noise_certified"] = certified
     doc.h(1, "5. Claim: the largest measurement noise each architecture stays stable under")
     doc.p(
         'The paper: "We performed simulations to study the sensitivity of the controllers with respect to constant '
@@ -394,8 +444,38 @@ def noise_section(doc: Document, summary: dict, s: Study) -> None:
         + "."
     )
     doc.table(["architecture", "λ", "noise", "the paper's reading", "largest stable magnitude",
-               "first unstable (why)", "paper", "verdict"], rows)  # fmt: skip
+               "first unstable (why)", "largest certified", "paper", "verdict"], rows)  # fmt: skip
     doc.img(fig, "Noise tolerance: max ‖y − η‖ per run and magnitude; marks for the runs that break a limit")
+    lines = []
+    for label, c in certified.items():
+        if c["largest_certified"] is None:
+            lines.append(f"**{label}**: no certificate ({c['why']})")
+            continue
+        line = f"**{label}**: certified up to |n_i| ≤ {fmt(c['largest_certified'])}"
+        if "half" in c:
+            line += (
+                f"; at half of it ({fmt(c['half'])}) the bound on the full model is {fmt(c['bound_at_half'])} m "
+                f"(decay {fmt(c['decay_at_half'])}; the stability definition's error limit is "
+                f"{fmt(st.error_limit(s.flight))} m), and a constant bias of that size flown and checked: "
+                + ("held" if c["held_at_half"] else "NOT held")
+                + f" (max ‖y − η‖ {fmt(c['max_error_at_half'])} m"
+                + ("" if c["region_held_at_half"] else ", but the run left the region")
+                + ")"
+            )
+        lines.append(line + f" ({c['seconds']:.1f} s)")
+    doc.p(
+        "**Certified, not only simulated.** The column *largest certified* is the largest bound ε on the noise of "
+        "the 12 measured states (any noise with |n_i| ≤ ε, a constant bias or a sampled one) for which hierflat "
+        "proves a bound on ‖y − η‖ for the quadrotor flown (the full model (13), the yaw loop included), over the "
+        "box the noise-free run's states sweep widened by "
+        f"{100 * CERTIFIED_WIDEN:g} % of its span and {CERTIFIED_PAD:g} (`hierflat.robust.mismatch_bound` with "
+        "`noise`, `largest_noise`; the noise "
+        "enters through T, a and b of the design, bounded by interval arithmetic over the region). The bound "
+        "holds while the state stays in that box, which each checked run reports. It does not cover noise on "
+        "the compensator states w1, w1_dot (the controller's own). The simulated magnitudes are observations "
+        "of single runs; the certified ones are guarantees, and far smaller:"
+    )
+    doc.ul(lines)
     doc.p(
         "The paper gives neither gains for λ = 1 and λ = 20 nor its stability criterion, so a verdict here is only "
         "as good as the stated design and limits; `summary.json` holds every run."

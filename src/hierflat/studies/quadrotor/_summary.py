@@ -153,9 +153,12 @@ def paper_vs_hierflat_section(doc: Document, summary: dict) -> None:
         e = nt[f"{label}/constant bias"]
         row(
             f"claim: {label} stable under constant noise up to {e['paper_claim']:g} (λ = {e['decay']:g}) — largest "
-            "stable constant bias",
+            "stable constant bias (simulated) vs largest certified noise bound (hierflat.robust, section 5)",
             fmt(e["paper_claim"]),
-            [("noise_tolerance", f"{label}/constant bias", "largest_stable")],
+            [
+                ("noise_tolerance", f"{label}/constant bias", "largest_stable"),
+                ("noise_tolerance", f"{label}/constant bias", "largest_certified"),
+            ],  # fmt: skip
             e["verdict"] + (" (top of the grid)" if e["largest_is_grid_top"] else ""),
         )
     row(
@@ -180,6 +183,12 @@ def paper_vs_hierflat_section(doc: Document, summary: dict) -> None:
     )
     doc.table(["quantity", "paper", "hierflat", "difference", "verdict"],
               [[r["quantity"], r["paper"], r["hierflat"], r["difference"], r["verdict"]] for r in rows])  # fmt: skip
+
+
+def _certified(entry: Mapping[str, Any]) -> str:
+    """``; certified: ε`` of a noise-tolerance entry (the largest noise bound hierflat.robust proves), if any."""
+    eps = entry.get("largest_certified")
+    return "" if eps is None else f"; certified: {fmt(eps)}"
 
 
 def provenance_section(doc: Document, summary: dict) -> None:
@@ -258,8 +267,8 @@ def update_readme(
             f"afforded {at_least(c2['largest_afforded'], lam)}); three-level can allow λ > 20 — "
             f"{c3['claim']['verdict']} (largest {at_least(c3['largest_afforded'], lam)}); stable under a constant "
             f"bias of 0.7 (two-level, λ = 1) — {n2['verdict'].split(':')[0]} (largest "
-            f"{at_least(n2['largest_stable'], mags)}); of 0.4 (three-level, λ = 20) — {n3['verdict'].split(':')[0]} "
-            f"(largest {at_least(n3['largest_stable'], mags)}).",
+            f"{at_least(n2['largest_stable'], mags)}{_certified(n2)}); of 0.4 (three-level, λ = 20) — "
+            f"{n3['verdict'].split(':')[0]} (largest {at_least(n3['largest_stable'], mags)}{_certified(n3)}).",
         ]
     lines += [
         "",
