@@ -195,6 +195,31 @@ def test_measurement_noise_in_the_three_level_hierarchy(design):
     assert 0.01 * rb.radius <= worst <= rb.radius  # covered, and the noise's part is not vacuous
 
 
+def test_a_disturbance_of_the_plant_inputs_is_bounded(design):
+    """w + d reaches the plant (a prolonged input too: the thrust u1 is a compensator state plus d)."""
+    ctl, _ = design
+    plant = hf.models.pvtol(0.0)
+    x0 = np.array([0.1, -0.1, 0.05, 0.0, 0.0, 0.0, 1.0, 0.0])
+    mb = mismatch_bound(ctl, plant, FULL, disturbance=[0.02, 0.02])
+    assert mb.disturbance is not None and mb.disturbance.state_dependent  # J g_P depends on θ
+    rb = mb.bound(x0, (0.0, 10.0))
+    worst = 0.0
+    for d in ([0.02, 0.02], [-0.02, 0.02], [0.02, -0.02], lambda t: 0.02 * np.array([np.sin(3 * t), np.cos(t)])):
+        res = simulate(plant, ctl, x0, (0.0, 10.0), disturbance=d)
+        chk = rb.check(res)
+        assert chk.held and chk.region_held, chk.summary()
+        worst = max(worst, float(np.abs(res.output_error - rb._nominal(res.t)).max()))
+    assert 0.01 * rb.radius <= worst <= rb.radius
+    # one bound per input, or a mapping; bad ones are refused with the fix
+    assert mismatch_bound(ctl, plant, FULL, disturbance={"u1": 0.02}).bound(x0, (0.0, 10.0)).value < rb.value
+    with pytest.raises(ValueError, match=r"disturbance names 'w9', which is not an input of the plant: \['u1', 'u2'\]"):
+        mismatch_bound(ctl, plant, FULL, disturbance={"w9": 0.1})
+    with pytest.raises(ValueError, match="disturbance has 3 bounds; give one per plant input"):
+        mismatch_bound(ctl, plant, FULL, disturbance=[0.1, 0.1, 0.1])
+    with pytest.raises(ValueError, match="the disturbance's effect depends on \\['theta'\\], which the region does not"):
+        mismatch_bound(ctl, plant, {k: v for k, v in REGION.items() if k != "theta"}, disturbance=0.1)
+
+
 def test_the_largest_certified_noise(design):
     from hierflat.robust import largest_noise
 

@@ -38,6 +38,12 @@ def _one(tmp_path, **changes):
     return json.loads((tmp_path / "s.json").read_text())["robust"]
 
 
+def test_a_scenario_disturbance_produces_its_robust_bound(tmp_path):
+    rob = _one(tmp_path, disturbance=[0.01, -0.01])
+    assert rob["error"] is None and rob["held"] and rob["region_held"], rob
+    assert rob["bound"] > _one(tmp_path)["bound"]  # the disturbance's share is in it
+
+
 def test_what_stops_a_robust_bound_is_recorded_with_the_run(tmp_path):
     rob = _one(tmp_path, noise={"kind": "gaussian", "std": 0.001})
     assert not rob["held"] and "has no bound: give robust.noise_bound" in rob["error"]

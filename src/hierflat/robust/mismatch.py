@@ -308,7 +308,9 @@ class RobustBound:
                 f"state stayed in the region between them (the loop's fastest time scale asks for "
                 f"{self.max_step:.3g}): simulate with t_eval={n} or more"
             )
-        global_ = not self.mismatch.variables and self.mismatch.noise is None  # (a constant mismatch: no region)
+        dist = self.mismatch.disturbance
+        global_ = (not self.mismatch.variables and self.mismatch.noise is None
+                   and (dist is None or not dist.state_dependent))  # (a constant mismatch: no region)  # fmt: skip
         exit_ = None if global_ else self.mismatch.region.exit(result.state_names, result.t, result.x)
         env = self.over_time(result.t)
         err = np.asarray(result.output_error, dtype=float)
@@ -451,6 +453,7 @@ class MismatchBound:
     #: noise over the loss the noise costs it, for the best M; the loss is linear in ε but for the widening
     #: of the region by ε, so this is an upper estimate).  inf when the noise costs no decay.
     noise_headroom: float | None = None
+    disturbance: DisturbanceTerms | None = None  # a bound on a disturbance of the plant's inputs
     _setup: object = field(default=None, repr=False, compare=False)  # (:func:`_prepare`: for other noise bounds)
     # the plan's forced part of the nominal loop per (t0, tf) (:func:`_forced_part`): the same for every start
     _forced: dict = field(default_factory=dict, repr=False, compare=False)
@@ -467,7 +470,8 @@ class MismatchBound:
         UncertifiedNoise
             If no M keeps a decay with this noise (it says by how much).
         """
-        return _certify(self._setup, _noise_bound_of(noise, self.controller.linearization))
+        dist = None if self.disturbance is None else self.disturbance.dbar
+        return _certify(self._setup, _noise_bound_of(noise, self.controller.linearization), dist)
 
     def largest_noise(self, *, x0=None, t_span: tuple[float, float] | None = None, allowed: float | None = None,
                       rtol: float = 0.05) -> float:  # fmt: skip
@@ -476,7 +480,8 @@ class MismatchBound:
             raise ValueError("largest_noise(allowed=...) needs the run it bounds: give x0 and t_span")
         if not (isinstance(rtol, (int, float)) and 0 < rtol < 1):
             raise ValueError(f"rtol must be a number in (0, 1), got {rtol!r}")
-        return _largest_noise(self._setup, x0, t_span, allowed, rtol)
+        dist = None if self.disturbance is None else self.disturbance.dbar
+        return _largest_noise(self._setup, x0, t_span, allowed, rtol, dist)
 
     def bound(self, x0, t_span: tuple[float, float]) -> RobustBound:
         """The robust bound of a run from ``x0`` (the extended start state) over ``t_span``.
@@ -533,6 +538,8 @@ class MismatchBound:
         a = self.w0.upper + np.abs(U) @ c  # the forcing of V_ε at the grid points
         if self.noise is not None:
             a = a + self.noise.forcing(self.M, np.abs(U))
+        if self.disturbance is not None:
+            a = a + self.disturbance.forcing(self.M)
         if not np.all(np.isfinite(a)):
             raise ValueError(
                 f"no robust bound: the mismatch is unbounded over the region (sup ‖√M δ0‖ = {self.w0.upper:.3g}, "
@@ -671,7 +678,7 @@ def _robust_Ms(loop: _Loop, vertices: list[np.ndarray], rate_hint: float, M0: np
 
 def mismatch_bound(
     controller, plant, region: Region | Mapping, *, noise: float | Mapping[str, float] | None = None,
-    max_boxes: int = 400,
+    disturbance: float | Mapping[str, float] | None = None, max_boxes: int = 400,
 ) -> MismatchBound:  # fmt: skip
     """Bound the mismatch between ``plant`` and the design of ``controller`` over ``region`` (module notes).
 
@@ -694,6 +701,11 @@ def mismatch_bound(
         controller's own and exact): the design then computes its command from ``x + n`` (see
         :class:`NoiseTerms`).  In the three-level hierarchy the noise enters through the tracking loop:
         ``u = u_v(ξ_d) + K_t (T(x+n) − ξ_d) = u_nom + K_t ε + K_t ΔT`` (ξ_d is the controller's own, exact).
+    disturbance : float, sequence or mapping, optional
+        A bound on a disturbance of the plant's inputs (``simulate(..., disturbance=d)``: ``w + d`` reaches the
+        plant), ``|d_j(t)| ≤ d̄_j``: a number for all inputs, one per plant input, or ``{input: d̄}``.  In the
+        design's coordinates it is ``J g_P d``; with ``|J g_P|`` enclosed entrywise over the region (G), it
+        adds ``‖|√M| G d̄‖`` to the forcing of V_ε.
     max_boxes : int
         Work limit of each enclosure.
 
@@ -712,7 +724,7 @@ def mismatch_bound(
     """
     region = _checked_region(controller, region, max_boxes)
     noise = _noise_bound_of(noise, controller.linearization)
-    return _certify(_prepare(controller, plant, region, max_boxes), noise)
+    return _certify(_prepare(controller, plant, region, max_boxes), noise, disturbance)
 
 
 def _noise_bound_of(noise, lin):
@@ -774,6 +786,7 @@ class _Setup:
     forced: tuple
     U_sel: np.ndarray
     max_boxes: int
+    g_plant: sp.Matrix  # the plant's own g (n0 × m), in the design's state symbols
     _candidates: list = field(default_factory=list)
 
     def candidates(self) -> list[tuple[np.ndarray, float, SupBound, tuple, float]]:
@@ -816,6 +829,9 @@ def _prepare(controller, plant, region: Region, max_boxes: int) -> _Setup:
     gD = sp.Matrix(ext.g).xreplace(dvals)
     fP = sp.Matrix(pext.f).xreplace(pvals).applyfunc(lambda e: _by_name(e, table))
     gP = sp.Matrix(pext.g).xreplace(pvals).applyfunc(lambda e: _by_name(e, table))
+    # the plant's own input matrix (a disturbance adds to the inputs reaching the plant, prolonged ones too)
+    g_plant = sp.Matrix(plant.g).xreplace({k: sp.Float(float(v)) for k, v in plant.params.items()})
+    g_plant = g_plant.applyfunc(lambda e: _by_name(e, table))
     J = sp.Matrix(lin.T_expr).xreplace(dvals).jacobian(list(ext.states))
     a = sp.Matrix(lin.a_expr).xreplace(dvals)
     b = sp.Matrix(lin.b_expr).xreplace(dvals)
@@ -848,14 +864,79 @@ def _prepare(controller, plant, region: Region, max_boxes: int) -> _Setup:
     forced = _forced_part(controller, t0, tf)
     _, _, U_sel = _nominal_loop(controller, zero, t0, tf, None if loop.Kt is None else zero, forced=forced)
     return _Setup(controller, region, loop, J, gP, d0, d1, variables, lo, hi, vertices, gap, rate_hint, M0, forced,
-                  U_sel, max_boxes)  # fmt: skip
+                  U_sel, max_boxes, g_plant)  # fmt: skip
 
 
-def _certify(setup: _Setup, noise) -> MismatchBound:
-    """The certificate with a noise bound (None, a number, one per measured state or a mapping)."""
+def _disturbance_terms(setup: _Setup, disturbance) -> DisturbanceTerms | None:
+    """The bound of a plant-input disturbance in the design's coordinates (see :func:`mismatch_bound`)."""
+    if disturbance is None:
+        return None
+    lin = setup.controller.linearization
+    inputs = list(lin.system.input_names)
+    dbar = np.zeros(len(inputs))
+    if isinstance(disturbance, Mapping):
+        for name, value in disturbance.items():
+            if name not in inputs:
+                raise ValueError(f"disturbance names {name!r}, which is not an input of the plant: {inputs}")
+            dbar[inputs.index(name)] = float(value)
+    elif np.ndim(disturbance) == 0:
+        dbar[:] = float(disturbance)
+    else:
+        vec = np.abs(np.asarray(disturbance, dtype=float).ravel())
+        if vec.size != len(inputs):
+            raise ValueError(f"disturbance has {vec.size} bounds; give one per plant input {inputs}")
+        dbar[:] = vec
+    if not (np.all(dbar >= 0) and np.all(np.isfinite(dbar))):
+        raise ValueError(f"disturbance bounds must be finite and >= 0, got {disturbance!r}")
+    n0 = lin.system.n
+    Gd = sp.zeros(setup.gP.shape[0], setup.g_plant.shape[1])  # w + d reaches the plant; the compensator is exact
+    Gd[:n0, :] = setup.g_plant
+    exprs = list((setup.J * Gd)[list(setup.loop.xi), :])
+    states = list(lin.extended_system.states)
+    used = set().union(*(sp.sympify(e).free_symbols for e in exprs))
+    syms = [x for x in states if x in used]
+    rows = len(setup.loop.xi)
+    if not syms:
+        G = np.abs(np.array([float(e) for e in exprs])).reshape(rows, len(inputs))
+        return DisturbanceTerms(_readonly(dbar), _readonly(G), state_dependent=False)
+    else:
+        missing = [str(x) for x in syms if str(x) not in setup.region.names]
+        if missing:
+            raise ValueError(
+                f"the disturbance's effect depends on {missing}, which the region does not bound; give their ranges"
+            )
+        from .enclosure import enclose
+
+        idx = [setup.region.names.index(str(x)) for x in syms]
+        enc = enclose(exprs, syms, setup.region.lower[idx], setup.region.upper[idx])
+        G = np.maximum(np.abs(enc.lower), np.abs(enc.upper)).reshape(rows, len(inputs))
+        if not np.all(np.isfinite(G)):
+            raise ValueError("no robust bound: the disturbance's effect is unbounded over the region; shrink it")
+    return DisturbanceTerms(_readonly(dbar), _readonly(G))
+
+
+@dataclass(frozen=True)
+class DisturbanceTerms:
+    """A plant-input disturbance ``|d_j| ≤ d̄_j`` in the design's coordinates: ``|J g_P| ≤ G`` over the region."""
+
+    dbar: np.ndarray
+    G: np.ndarray
+    state_dependent: bool = True  # whether G was enclosed over the region (else it holds everywhere)
+
+    def forcing(self, M: np.ndarray) -> float:
+        """``‖|√M| G d̄‖`` (rounded up): what the disturbance adds to the forcing of V_ε."""
+        ev, U = np.linalg.eigh(M)
+        S = np.abs((U * np.sqrt(ev)) @ U.T) * _INFLATE
+        return float(np.linalg.norm(S @ self.G @ self.dbar)) * _INFLATE
+
+
+def _certify(setup: _Setup, noise, disturbance=None) -> MismatchBound:
+    """The certificate with a noise bound (None, a number, one per measured state or a mapping) and a bound on a
+    disturbance of the plant's inputs."""
     controller, loop, region = setup.controller, setup.loop, setup.region
     lin = controller.linearization
     ext = lin.extended_system
+    dist = _disturbance_terms(setup, disturbance)
     terms = None
     if noise is not None:
         eps = np.zeros(len(ext.states))
@@ -899,10 +980,13 @@ def _certify(setup: _Setup, noise) -> MismatchBound:
             controller=controller,
             noise=terms,
             output_gap=setup.gap,
+            disturbance=dist,
         )
         drive = cand.w0.upper + sum(ci.upper * rj for ci, rj in zip(cand.c, r))
         if terms is not None:
             drive += float(np.max(terms.forcing(M, np.abs(U_sel))))
+        if dist is not None:
+            drive += dist.forcing(M)
         radius = cand.output_factor * drive / rate
         if best is None or radius < best[0]:
             best = (radius, cand)
@@ -1167,13 +1251,13 @@ def largest_noise(
     return _largest_noise(setup, x0, t_span, allowed, rtol)
 
 
-def _largest_noise(setup: _Setup, x0, t_span, allowed: float | None, rtol: float) -> float:
+def _largest_noise(setup: _Setup, x0, t_span, allowed: float | None, rtol: float, disturbance=None) -> float:
     """The search of :func:`largest_noise` on a prepared certificate."""
 
     def attempt(eps: float) -> tuple[bool, float | None]:
         """(certified, the predicted factor to the boundary)."""
         try:
-            mb = _certify(setup, eps)
+            mb = _certify(setup, eps, disturbance)
         except UncertifiedNoise as exc:
             return False, exc.factor
         except ValueError:

@@ -42,8 +42,7 @@ def robust_record(sc: Scenario, built: BuiltScenario, res: Result, *, x0=None, n
     noise = built.simulate_kwargs.get("noise") if noise is False else noise
     t0 = time.perf_counter()
     try:
-        if sc.disturbance is not None:
-            raise ValueError("the robust bound does not cover a disturbance of the plant's inputs yet; remove one")
+        dist = None if sc.disturbance is None else [abs(float(d)) for d in sc.disturbance]  # (constant: its size)
         eps = spec["noise_bound"]
         if eps is None and noise is not None:
             eps = noise.bound(built.plant.n)
@@ -53,7 +52,8 @@ def robust_record(sc: Scenario, built: BuiltScenario, res: Result, *, x0=None, n
         store = {} if certificates is None else certificates
         if key not in store:
             try:
-                store[key] = mismatch_bound(built.controller, built.plant, dict(spec["region"]), noise=eps)
+                store[key] = mismatch_bound(built.controller, built.plant, dict(spec["region"]), noise=eps,
+                                            disturbance=dist)  # fmt: skip
             except (ValueError, NotImplementedError, ArithmeticError) as exc:
                 store[key] = exc
         mb = store[key]
