@@ -216,7 +216,7 @@ def test_a_disturbance_of_the_plant_inputs_is_bounded(design):
         mismatch_bound(ctl, plant, FULL, disturbance={"w9": 0.1})
     with pytest.raises(ValueError, match="disturbance has 3 bounds; give one per plant input"):
         mismatch_bound(ctl, plant, FULL, disturbance=[0.1, 0.1, 0.1])
-    with pytest.raises(ValueError, match="the disturbance's effect depends on \\['theta'\\], which the region does not"):
+    with pytest.raises(ValueError, match=r"the disturbance's effect depends on \['theta'\], which the region"):
         mismatch_bound(ctl, plant, {k: v for k, v in REGION.items() if k != "theta"}, disturbance=0.1)
 
 
