@@ -46,6 +46,46 @@ from .systems import ControlAffineSystem
 __all__ = ["Status", "Result", "simulate", "PlantLoop"]
 
 
+def _with_robust(robust, plant, controller, x0, t_span, kw: dict) -> Result:
+    """:func:`simulate` with ``robust=``: the certificate (given, or computed over a region), the run on an output
+    grid fine enough for its check, and the check attached to the result."""
+    from collections.abc import Mapping
+
+    from .robust import MismatchBound, Region, mismatch_bound
+
+    if isinstance(robust, MismatchBound):
+        if robust.controller is not controller:
+            raise ValueError(
+                "robust= holds a MismatchBound computed for another controller; compute it for this one with "
+                "hierflat.robust.mismatch_bound(controller, plant, region)"
+            )
+        mb = robust
+    elif isinstance(robust, (Region, Mapping)):
+        if kw["noise_on_compensator"]:
+            raise ValueError("the robust bound assumes exact compensator states; drop noise_on_compensator")
+        d = kw["disturbance"]
+        if callable(d):
+            raise ValueError(
+                "robust= with a region cannot bound a disturbance given as a function of time: compute the "
+                "certificate with mismatch_bound(..., disturbance=<a bound on |d_j|>) and pass it as robust="
+            )
+        dbar = None if d is None else np.abs(np.asarray(d, dtype=float))
+        mb = mismatch_bound(controller, plant, robust, noise=kw["noise"], disturbance=dbar)
+    else:
+        raise TypeError(
+            f"robust must be a hierflat.robust.MismatchBound, a Region or a mapping {{state: (lower, upper)}}, "
+            f"got {type(robust).__name__}"
+        )
+    from .sim.run_inputs import default_output_count, time_span
+
+    rb = mb.bound(x0, t_span)
+    t0, tf = time_span(t_span)
+    if kw["t_eval"] is None:  # the default grid, made fine enough to check the region between samples
+        kw["t_eval"] = max(default_output_count(t0, tf), int(math.ceil((tf - t0) / rb.max_step)) + 1)
+    res = simulate(plant, controller, x0, t_span, **kw)
+    return dataclasses.replace(res, robust=rb.check(res))
+
+
 def _disturbance_fn(disturbance, m: int) -> Callable[[float], np.ndarray] | None:
     if disturbance is None:
         return None
@@ -101,6 +141,7 @@ def simulate(
     max_step: float | None = math.inf,
     memory_limit: float = MEMORY_LIMIT,
     integrator: str | None = None,
+    robust=None,
 ) -> Result:
     """Run ``controller`` on ``plant`` from ``x0`` over ``t_span``.
 
@@ -160,6 +201,13 @@ def simulate(
         5(4)) or ``"tsit5"`` (Tsitouras 5(4)); default
         :data:`hierflat.engine.DEFAULT_INTEGRATOR`.  Only for the compiled
         engine (a scipy ``method`` names its own).
+    robust : MismatchBound, Region or mapping, optional
+        Check the run against a certified bound on the true plant (:mod:`hierflat.robust`) and report it
+        as the result's ``robust`` (and in its ``summary()``).  A region (``{state: (lower, upper)}``)
+        computes the certificate here, with the noise's own bound and a constant disturbance's size;
+        a :class:`~hierflat.robust.MismatchBound` is used as given (compute it with ``noise=`` and
+        ``disturbance=`` for a run that has them).  Without ``t_eval`` the output grid is made fine enough
+        to check the region between samples.
 
     Returns
     -------
@@ -179,6 +227,14 @@ def simulate(
     SingularityError
         If the start state is on the singular set of the design's b(x).
     """
+    if robust is not None:
+        return _with_robust(
+            robust, plant, controller, x0, t_span,
+            dict(t_eval=t_eval, method=method, rtol=rtol, atol=atol, noise=noise,
+                 noise_on_compensator=noise_on_compensator, disturbance=disturbance,
+                 divergence_limit=divergence_limit, max_step=max_step, memory_limit=memory_limit,
+                 integrator=integrator),
+        )  # fmt: skip
     wall0 = time.perf_counter()
     opts = check_solver_options(rtol, atol, max_step, divergence_limit)
     _check_method(method)

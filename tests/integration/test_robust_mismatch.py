@@ -372,3 +372,26 @@ def test_the_nominal_loop_follows_the_auxiliary_chains_as_the_controller_does(re
     assert np.allclose(nominal(res.t), res.output_error, atol=1e-7)
     w = np.column_stack([np.interp(grid, res.t, res.w[:, j]) for j in range(2)])
     assert np.max(np.abs(U - w)) < 1e-3 * max(1.0, np.max(np.abs(w)))
+
+
+def test_simulate_reports_the_robust_bound_of_its_run(design):
+    """simulate(..., robust=region) certifies, flies on a grid fine enough to check, and reports the check."""
+    from hierflat.noise import ConstantBias
+
+    ctl, mb = design
+    x0 = np.array([0.1, -0.1, 0.05, 0.0, 0.0, 0.0, 1.0, 0.0])
+    res = simulate(hf.models.pvtol(0.05), ctl, x0, (0.0, 10.0), robust=REGION)
+    assert res.robust.held and res.robust.region_held and res.robust.bound == pytest.approx(
+        mb.bound(x0, (0.0, 10.0)).value, rel=1e-9)  # fmt: skip
+    assert "robust bound" in res.summary() and "the run stayed in the region" in res.summary()
+    # with noise and a constant disturbance: their bounds are taken from the run's own
+    res = simulate(hf.models.pvtol(0.0), ctl, x0, (0.0, 10.0), robust=FULL, noise=ConstantBias(1e-3),
+                   disturbance=[0.01, -0.01])  # fmt: skip
+    assert res.robust.held, res.robust.summary()
+    assert res.robust.bound > simulate(hf.models.pvtol(0.0), ctl, x0, (0.0, 10.0), robust=FULL).robust.bound
+    with pytest.raises(ValueError, match="cannot bound a disturbance given as a function of time"):
+        simulate(hf.models.pvtol(0.0), ctl, x0, (0.0, 10.0), robust=FULL, disturbance=lambda t: [0.0, 0.0])
+    with pytest.raises(TypeError, match="robust must be a hierflat.robust.MismatchBound, a Region or a mapping"):
+        simulate(hf.models.pvtol(0.0), ctl, x0, (0.0, 10.0), robust=0.1)
+    with pytest.raises(ValueError, match="the start is outside the region: theta = 0.9"):
+        simulate(hf.models.pvtol(0.05), ctl, [0.1, -0.1, 0.9, 0, 0, 0, 1, 0], (0.0, 10.0), robust=mb)

@@ -107,6 +107,9 @@ class Result:
     command_names : tuple of str
         The names of :attr:`w_ext`'s columns: the extended system's inputs (a prolonged input's highest
         derivative, ``v_dot`` for a unicycle; the plant's input names where nothing is prolonged).
+    robust : RobustCheck or None
+        With ``simulate(..., robust=...)``: the run checked against its certified bound on the true plant
+        (:mod:`hierflat.robust`: held, whether it stayed in the region, the bound); None otherwise.
     """
 
     t: np.ndarray
@@ -142,6 +145,7 @@ class Result:
     model_inputs: np.ndarray | None = None
     model_input_names: tuple[str, ...] = ()
     command_names: tuple[str, ...] = ()
+    robust: object = field(compare=False, default=None)
 
     def __post_init__(self):
         for k in (
@@ -349,4 +353,6 @@ class Result:
             parts.append(f"max ||y - y_d|| = {self.max_tracking_error:.4g}")
         if self.message:
             parts.append(self.message)
+        if self.robust is not None:
+            parts.append(self.robust.summary())
         return "; ".join(parts)

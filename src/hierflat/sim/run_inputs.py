@@ -109,6 +109,11 @@ def state_label(lin, i: int) -> str:
     return f"{names[i]} (x0[{i}])" if i < len(names) else f"x0[{i}]"
 
 
+def default_output_count(t0: float, tf: float) -> int:
+    """The number of output times when ``t_eval`` is not given: 100 per unit time (at most 100001)."""
+    return int(round((tf - t0) * 100)) + 1 if tf - t0 <= 1000 else 100001
+
+
 def output_times(t_eval, t0: float, tf: float, row_bytes: float = 8.0, memory_limit: float | None = None):
     """The output grid of a run, refused before allocation when ``count * row_bytes`` exceeds the limit."""
 
@@ -121,7 +126,7 @@ def output_times(t_eval, t0: float, tf: float, row_bytes: float = 8.0, memory_li
         )
 
     if t_eval is None:
-        count = int(round((tf - t0) * 100)) + 1 if tf - t0 <= 1000 else 100001
+        count = default_output_count(t0, tf)
         check(count)
         return np.linspace(t0, tf, count)
     if isinstance(t_eval, (bool, np.bool_)):
