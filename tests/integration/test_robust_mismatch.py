@@ -395,3 +395,24 @@ def test_simulate_reports_the_robust_bound_of_its_run(design):
         simulate(hf.models.pvtol(0.0), ctl, x0, (0.0, 10.0), robust=0.1)
     with pytest.raises(ValueError, match="the start is outside the region: theta = 0.9"):
         simulate(hf.models.pvtol(0.05), ctl, [0.1, -0.1, 0.9, 0, 0, 0, 1, 0], (0.0, 10.0), robust=mb)
+
+
+def test_the_noise_terms_follow_the_loops_input_order():
+    """Abstracting y2 and leaving y1 to an auxiliary loop puts u2 first in the loop: the noise's change of b
+    (here only in u2's column, 1/(1 + 0.1 cos y1)) must sit in the column K's first row multiplies."""
+    from hierflat.controllers import ChainLayout, TrackingLoop
+    from hierflat.robust.mismatch import _loop_of
+
+    lin = hf.feedback_linearize(_coupled(0.1))
+    sys1 = ChainLayout.of(lin, ["y2"], 2).brunovsky()
+    sf = hf.simulation_function(sys1, hf.abstract(sys1), decay=1.0)
+    ctl = hf.TwoLevelController(lin, sf, hf.straight_line([0.0], [0.5], 0.0, 6.0), outputs=["y2"],
+                                auxiliary={"y1": TrackingLoop([2.0, 2.0], 0.0)})  # fmt: skip
+    assert _loop_of(ctl).inputs.tolist() == [1, 0]
+    plant = _coupled(0.2)
+    mb = mismatch_bound(ctl, plant, {"y1": (-1.0, 1.0), "y2": (-1.0, 1.5), "v1": (-2, 2), "v2": (-2, 2)}, noise=1e-3)
+    N1 = mb.noise.N1
+    assert np.any(N1[:, 0] > 0) and np.all(N1[:, 1] == 0)  # u2's column first
+    x0 = np.array([0.1, -0.1, 0.0, 0.1])
+    res = simulate(plant, ctl, x0, (0.0, 6.0), noise=hf.noise.ConstantBias(1e-3), robust=mb)
+    assert res.robust.held, res.robust.summary()

@@ -404,7 +404,7 @@ def _noise_terms(lin, loop: _Loop, J, gP, region: Region, eps: np.ndarray, d1) -
     return NoiseTerms(
         eps=_readonly(eps),
         N0=_readonly(Ga @ (DA @ eps)),
-        N1=_readonly(Ga @ (DB @ eps)),
+        N1=_readonly((Ga @ (DB @ eps))[:, list(loop.inputs)]),  # (columns: u in the loop's order, as K's rows)
         NT=_readonly(DT @ eps),
         D1=_readonly(D1),
         B=_readonly(loop.B),
