@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import sympy as sp
 
 import hierflat as hf
 from hierflat.robust import Region, mismatch_bound
@@ -251,7 +252,6 @@ def test_bad_noise_bounds_are_refused(design):
 def test_a_plant_with_other_outputs_adds_their_gap(design):
     # the same dynamics, measured by a sensor 5 cm off the centre: y = (x + 0.05 sin θ, y); the bound covers the
     # design's C T(x) − η, and the output gap sup ‖h_P − h_D‖ over the region is added to it
-    import sympy as sp
 
     from hierflat.systems import ControlAffineSystem
 
@@ -307,7 +307,6 @@ def test_bad_arguments_of_the_bound_say_what_to_change(design):
 def _coupled(eps: float):
     """Two double integrators; the plant couples them where the design does not: y1'' = w1 + ε sin(y2) and
     y2'' = (1 + ε cos y1) w2 (a mismatch that the auxiliary chain y2 feeds and receives)."""
-    import sympy as sp
 
     y1, y2, v1, v2 = sp.symbols("y1 y2 v1 v2", real=True)
     w1, w2 = sp.symbols("w1 w2", real=True)
@@ -416,3 +415,22 @@ def test_the_noise_terms_follow_the_loops_input_order():
     x0 = np.array([0.1, -0.1, 0.0, 0.1])
     res = simulate(plant, ctl, x0, (0.0, 6.0), noise=hf.noise.ConstantBias(1e-3), robust=mb)
     assert res.robust.held, res.robust.summary()
+
+
+def test_a_three_level_reference_started_from_the_measured_state_is_covered():
+    """xi_d0="measured" starts ξ_d at T(x0 + n0): the reference carries the start's noise, and the command
+    (K − K_t) Φ(t) ΔT0 more than the nominal one (a review found the envelope broken at 451 % without it)."""
+    from hierflat.noise import ConstantBias
+
+    x, xd, u = sp.symbols("x x_dot u", real=True)
+    dbl = hf.ControlAffineSystem(states=[x, xd], inputs=[u], f=[xd, 0], g=[[0], [1]], outputs=[x], name="dbl")
+    lin = hf.feedback_linearize(dbl)
+    sf = hf.simulation_function(lin.linear_system, hf.abstract(lin.linear_system), decay=5.0)
+    plan = hf.straight_line([0.0], [1.0], 0.0, 10.0)
+    region = {"x": (-2, 3), "x_dot": (-2, 2)}
+    for xi_d0 in ("measured", [0.0, 0.0]):
+        ctl = hf.ThreeLevelController(lin, sf, plan, tracking_poles=[-0.5, -0.5], xi_d0=xi_d0)
+        for bias in ([0.01, 0.0], [0.0, 0.01], [0.01, -0.01]):
+            mb = mismatch_bound(ctl, dbl, region, noise=np.abs(bias))
+            res = simulate(dbl, ctl, [0.0, 0.0], (0.0, 10.0), noise=ConstantBias(bias), robust=mb)
+            assert res.robust.held, (xi_d0, bias, res.robust.summary())

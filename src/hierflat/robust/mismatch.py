@@ -361,6 +361,31 @@ class NoiseTerms:
         return const + np.linalg.norm(U_abs @ (S @ self.N1).T, axis=1)
 
 
+def _measured_start_forcing(noise: NoiseTerms, M: np.ndarray, loop: _Loop, sf, grid: np.ndarray) -> np.ndarray:
+    """What a three-level reference started from the *measured* state adds to the forcing of V_ε, on the grid.
+
+    With ``xi_d0="measured"`` the controller starts ξ_d at ``T(x0 + n0) = ξ_d,nom(t0) + ΔT0``, ``|ΔT0| ≤ NT``;
+    the reference then carries ``Φ(t) ΔT0`` (Φ = e^{(A+BK)(t−t0)}, its own loop), and the command
+    ``u_v(ξ_d) + K_t(T(x+n) − ξ_d)`` gets ``(K − K_t) Φ(t) ΔT0`` more than the nominal one, which reaches ξ̇
+    through ``B + δ1 + δ1n``: ``‖|√M| (|B| + D1 + N1) |(K − K_t) Φ(t)| NT‖``.
+    """
+    from scipy.linalg import expm
+
+    ev, U = np.linalg.eigh(M)
+    S = np.abs((U * np.sqrt(ev)) @ U.T) * _INFLATE
+    m, n = sf.K.shape
+    G = S @ (np.abs(noise.B) + noise.D1 + noise.N1)[:, :m]
+    dK = np.asarray(sf.K, dtype=float) - loop.Kt
+    NT = noise.NT[:n]
+    step = expm(sf.closed_loop[0] * float(grid[1] - grid[0])) if grid.size > 1 else np.eye(n)
+    P = np.eye(n)
+    out = np.empty(grid.size)
+    for k in range(grid.size):  # (the grid is uniform: Φ(t_k) = step^k)
+        out[k] = np.linalg.norm(G @ (np.abs(dK @ P) @ NT))
+        P = P @ step
+    return out * _INFLATE
+
+
 def _noise_terms(lin, loop: _Loop, J, gP, region: Region, eps: np.ndarray, d1) -> NoiseTerms:
     """The entrywise bounds of :class:`NoiseTerms` (interval arithmetic over the region, widened by ε)."""
     from .enclosure import enclose
@@ -538,6 +563,8 @@ class MismatchBound:
         a = self.w0.upper + np.abs(U) @ c  # the forcing of V_ε at the grid points
         if self.noise is not None:
             a = a + self.noise.forcing(self.M, np.abs(U))
+            if loop.Kt is not None and isinstance(getattr(ctl, "xi_d0", None), str):  # ξ_d0 = T(x0 + n0)
+                a = a + _measured_start_forcing(self.noise, self.M, loop, sf, grid)
         if self.disturbance is not None:
             a = a + self.disturbance.forcing(self.M)
         if not np.all(np.isfinite(a)):
