@@ -434,3 +434,35 @@ def test_a_three_level_reference_started_from_the_measured_state_is_covered():
             mb = mismatch_bound(ctl, dbl, region, noise=np.abs(bias))
             res = simulate(dbl, ctl, [0.0, 0.0], (0.0, 10.0), noise=ConstantBias(bias), robust=mb)
             assert res.robust.held, (xi_d0, bias, res.robust.summary())
+
+
+def test_a_disturbance_through_an_input_transformation_is_enclosed_as_it_acts():
+    """With an input transformation the disturbance is added to the transformed inputs: it reaches ξ̇ as
+    J g β d.  G must dominate |J g β| at every point of the region (sampled here)."""
+    from hierflat.robust.mismatch import _loop_of
+    from hierflat.sim.plant_loop import design_plant
+
+    lin = hf.feedback_linearize(hf.models.pvtol(0.05, outputs="flat"), prolong="auto")
+    assert lin.input_transform is not None
+    sf = hf.simulation_function(lin.linear_system, hf.abstract(lin.linear_system), decay=1.0)
+    ctl = hf.TwoLevelController(lin, sf, hf.straight_line([0, 0.05], [2, 1.05], 0.0, 10.0))
+    plant = hf.models.pvtol(0.05, outputs="flat")
+    ext = lin.extended_system
+    region = {"theta": (-0.7, 0.7), "theta_dot": (-2.5, 2.5)}
+    region.update({n: (-1.0, 1.0) for n in ext.state_names if n not in region})
+    mb = mismatch_bound(ctl, plant, region, disturbance=[0.05, 0.05])
+    driven = design_plant(plant, lin)
+    pv = {k: float(v) for k, v in driven.params.items()}
+    dv = {k: float(v) for k, v in ext.params.items()}
+    J = sp.Matrix(lin.T_expr).xreplace(dv).jacobian(list(ext.states))
+    table = {str(s): s for s in ext.states}
+    g = sp.Matrix(driven.g).xreplace(pv).applyfunc(lambda e: e.xreplace({s: table[str(s)] for s in e.free_symbols
+                                                                          if str(s) in table}))  # fmt: skip
+    Gd = sp.zeros(ext.n, g.shape[1])
+    Gd[: g.shape[0], :] = g
+    f = sp.lambdify(list(ext.states), (J * Gd)[list(_loop_of(ctl).xi), :], "numpy")
+    rng = np.random.default_rng(0)
+    lo = np.array([region[n][0] for n in ext.state_names])
+    hi = np.array([region[n][1] for n in ext.state_names])
+    for _ in range(200):
+        assert np.all(np.abs(np.asarray(f(*rng.uniform(lo, hi)), dtype=float)) <= mb.disturbance.G + 1e-12)

@@ -856,8 +856,12 @@ def _prepare(controller, plant, region: Region, max_boxes: int) -> _Setup:
     gD = sp.Matrix(ext.g).xreplace(dvals)
     fP = sp.Matrix(pext.f).xreplace(pvals).applyfunc(lambda e: _by_name(e, table))
     gP = sp.Matrix(pext.g).xreplace(pvals).applyfunc(lambda e: _by_name(e, table))
-    # the plant's own input matrix (a disturbance adds to the inputs reaching the plant, prolonged ones too)
-    g_plant = sp.Matrix(plant.g).xreplace({k: sp.Float(float(v)) for k, v in plant.params.items()})
+    # the plant's own input matrix (a disturbance adds to the inputs reaching the plant, prolonged ones too),
+    # through the design's input transformation when it has one (d is added to the transformed inputs)
+    from ..sim.plant_loop import design_plant
+
+    driven = design_plant(plant, lin)
+    g_plant = sp.Matrix(driven.g).xreplace({k: sp.Float(float(v)) for k, v in driven.params.items()})
     g_plant = g_plant.applyfunc(lambda e: _by_name(e, table))
     J = sp.Matrix(lin.T_expr).xreplace(dvals).jacobian(list(ext.states))
     a = sp.Matrix(lin.a_expr).xreplace(dvals)
