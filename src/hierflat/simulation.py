@@ -53,6 +53,8 @@ def _with_robust(robust, plant, controller, x0, t_span, kw: dict) -> Result:
 
     from .robust import MismatchBound, Region, mismatch_bound
 
+    if kw["noise_on_compensator"] and kw["noise"] is not None:
+        raise ValueError("the robust bound assumes exact compensator states; drop noise_on_compensator")
     if isinstance(robust, MismatchBound):
         if robust.controller is not controller:
             raise ValueError(
@@ -61,8 +63,6 @@ def _with_robust(robust, plant, controller, x0, t_span, kw: dict) -> Result:
             )
         mb = robust
     elif isinstance(robust, (Region, Mapping)):
-        if kw["noise_on_compensator"]:
-            raise ValueError("the robust bound assumes exact compensator states; drop noise_on_compensator")
         d = kw["disturbance"]
         if callable(d):
             raise ValueError(
@@ -80,8 +80,14 @@ def _with_robust(robust, plant, controller, x0, t_span, kw: dict) -> Result:
 
     rb = mb.bound(x0, t_span)
     t0, tf = time_span(t_span)
+    need = int(math.ceil((tf - t0) / rb.max_step)) + 1
     if kw["t_eval"] is None:  # the default grid, made fine enough to check the region between samples
-        kw["t_eval"] = max(default_output_count(t0, tf), int(math.ceil((tf - t0) / rb.max_step)) + 1)
+        kw["t_eval"] = max(default_output_count(t0, tf), need)
+    elif isinstance(kw["t_eval"], (int, np.integer)) and not isinstance(kw["t_eval"], bool) and kw["t_eval"] < need:
+        raise ValueError(
+            f"t_eval={kw['t_eval']} is too coarse to check that the state stays in the region between output "
+            f"times (the loop's fastest time scale asks for {need} or more); give t_eval={need} or leave it out"
+        )
     res = simulate(plant, controller, x0, t_span, **kw)
     return dataclasses.replace(res, robust=rb.check(res))
 

@@ -281,6 +281,16 @@ def test_a_check_refuses_a_run_it_was_not_computed_for(design):
         rb.check(simulate(plant, ctl, x0, (0.0, 10.0), noise=ConstantBias(1e-3)))
     with pytest.raises(ValueError, match=r"too coarse to check .* simulate with t_eval=\d+ or more"):
         rb.check(simulate(plant, ctl, x0, (0.0, 10.0), t_eval=3))
+    with pytest.raises(ValueError, match="assumes no disturbance of the plant's inputs, and the run had constant"):
+        rb.check(simulate(plant, ctl, x0, (0.0, 10.0), disturbance=[0.5, 0.0]))
+    other = hf.TwoLevelController(ctl.linearization, ctl.simulation_function, hf.straight_line([0, 0], [1, 2], 0, 10))
+    with pytest.raises(ValueError, match="computed for another controller: the run's abstract output"):
+        rb.check(simulate(plant, other, x0, (0.0, 10.0)))
+    three = hf.ThreeLevelController(ctl.linearization, ctl.simulation_function, ctl.plan, tracking_poles=[-2] * 4)
+    with pytest.raises(ValueError, match="computed for a two-level design, and the run is three-level"):
+        rb.check(simulate(plant, three, x0, (0.0, 10.0)))
+    with pytest.raises(TypeError, match="check takes the Result of a run"):
+        rb.check(None)
 
 
 def test_bad_arguments_of_the_bound_say_what_to_change(design):
@@ -466,3 +476,27 @@ def test_a_disturbance_through_an_input_transformation_is_enclosed_as_it_acts():
     hi = np.array([region[n][1] for n in ext.state_names])
     for _ in range(200):
         assert np.all(np.abs(np.asarray(f(*rng.uniform(lo, hi)), dtype=float)) <= mb.disturbance.G + 1e-12)
+
+
+def test_a_region_where_the_plant_is_undefined_is_refused_at_the_certificate():
+    x, v, u = sp.symbols("x v u", real=True)
+    k = sp.Symbol("k", real=True)
+
+    def model(kv):
+        return hf.ControlAffineSystem(states=[x, v], inputs=[u], f=[v, k / x], g=[[0], [1]], outputs=[x],
+                                      params={k: kv}, name="gap")  # fmt: skip
+
+    lin = hf.feedback_linearize(model(0.0))
+    sf = hf.simulation_function(lin.linear_system, hf.abstract(lin.linear_system), decay=1.0)
+    ctl = hf.TwoLevelController(lin, sf, hf.straight_line([0.5], [1.0], 0.0, 5.0))
+    with pytest.raises(ValueError, match="the mismatch is unbounded over the region"):
+        mismatch_bound(ctl, model(0.1), {"x": (-1.0, 1.0)})
+    from hierflat.robust import largest_noise
+
+    with pytest.raises(ValueError, match="the mismatch is unbounded over the region"):
+        largest_noise(ctl, model(0.1), {"x": (-1.0, 1.0), "v": (-1, 1)})
+    with pytest.raises(ValueError, match="allowed must be a finite number > 0"):
+        largest_noise(ctl, model(0.1), {"x": (0.2, 1.0), "v": (-1, 1)}, allowed=float("nan"), x0=[0.5, 0],
+                      t_span=(0, 5))  # fmt: skip
+    with pytest.raises(ValueError, match="the noise bound of x must be a number >= 0, got 'abc'"):
+        mismatch_bound(ctl, model(0.1), {"x": (0.2, 1.0), "v": (-1, 1)}, noise={"x": "abc"})

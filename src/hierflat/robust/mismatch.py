@@ -207,7 +207,8 @@ class RobustCheck:
     exit : tuple or None
         ``(time, state, value)`` of the first sample outside the region.
     max_ratio : float
-        max over the run of error / envelope (≤ 1 when the bound held).
+        max over the run of error / (envelope + the check's slack for the run's integration error): ≤ 1
+        exactly when the error stayed under the envelope.
     max_error : float
     bound : float
         The supremum of the envelope.
@@ -219,15 +220,23 @@ class RobustCheck:
     max_ratio: float
     max_error: float
     bound: float
+    excess: tuple | None = None  # (time, by how much) of the largest excess over the envelope, if any
 
     def summary(self) -> str:
         where = "stayed in the region" if self.region_held else (
             f"left the region at t = {self.exit[0]:.4g} ({self.exit[1]} = {self.exit[2]:.4g}): the bound does not apply"
         )  # fmt: skip
-        return (
+        text = (
             f"robust bound {self.bound:.4g}, held: {self.held}; the run {where}; max error {self.max_error:.4g}, at "
             f"most {100 * self.max_ratio:.3g}% of the envelope at any output time"
         )
+        if self.excess is not None and self.region_held:
+            text += (
+                f"; the error exceeded the envelope by {self.excess[1]:.3g} at t = {self.excess[0]:.4g} (a run "
+                "integrated at loose tolerances can exceed a tight envelope by its own integration error: "
+                "rtol=1e-8 or finer)"
+            )
+        return text
 
 
 @dataclass(frozen=True)
@@ -274,7 +283,10 @@ class RobustBound:
         """``‖C e_nom(t)‖ + c_out V_ε(t)`` (V_ε bounded on each grid interval by its larger end's bound)."""
         tt = np.asarray(t, dtype=float)
         if np.any(tt < self.t0 - 1e-12) or np.any(tt > self._grid[-1] + 1e-9 * max(1.0, abs(self._grid[-1]))):
-            raise ValueError(f"the bound covers [{self.t0:g}, {self._grid[-1]:g}]; got times outside it")
+            raise ValueError(
+                f"the bound covers [{self.t0:g}, {self._grid[-1]:g}]; got times outside it: compute the bound over "
+                "the run's own t_span (MismatchBound.bound(x0, t_span))"
+            )
         k = np.clip(np.searchsorted(self._grid, tt, side="right") - 1, 0, self._cap.size - 1)
         return self._nominal(tt) + self.output_factor * self._cap[k] + self.output_gap
 
@@ -289,12 +301,36 @@ class RobustBound:
             message gives the ``t_eval`` to simulate with).  A plant or noise magnitude other than the
             bound's cannot be told from a Result: that is the caller's to keep.
         """
+        from ..sim.result import Result
+
+        if not isinstance(result, Result):
+            raise TypeError(f"check takes the Result of a run (hierflat.simulate), got {type(result).__name__}")
         if result.x.shape[0] and self.x0 is not None:
             if not np.allclose(result.x[0], self.x0, rtol=1e-12, atol=1e-12) or abs(result.t[0] - self.t0) > 1e-12:
                 raise ValueError(
                     "this bound was computed for another run (its start is x0 at t0 = "
                     f"{self.t0:g}); compute the bound of this run with MismatchBound.bound(x0, t_span)"
                 )
+        ctl = self.mismatch.controller
+        if result.architecture != getattr(type(ctl), "architecture", result.architecture):
+            raise ValueError(
+                f"this bound was computed for a {type(ctl).architecture} design, and the run is {result.architecture}"
+            )
+        if result.t.size:  # the plan this bound follows: η = H z(t) of the run must be the controller's
+            from ..sim.run_inputs import plan_values
+
+            Z, _ = plan_values(ctl, np.asarray(result.t, dtype=float))
+            eta = Z @ np.asarray(ctl.simulation_function.abstraction.H, dtype=float).T
+            if result.eta.shape != eta.shape or not np.allclose(result.eta, eta, rtol=1e-9, atol=1e-9):
+                raise ValueError(
+                    "this bound was computed for another controller: the run's abstract output η(t) is not this "
+                    "design's plan; compute the bound with the controller the run flew"
+                )
+        if self.mismatch.disturbance is None and getattr(result, "disturbance", "none") != "none":
+            raise ValueError(
+                f"this bound assumes no disturbance of the plant's inputs, and the run had {result.disturbance}: "
+                "compute it with mismatch_bound(..., disturbance=<a bound on |d_j|>)"
+            )
         if self.mismatch.noise is None and getattr(result, "noise", "none") != "none":
             raise ValueError(
                 f"this bound assumes no measurement noise, and the run had {result.noise}: compute it with "
@@ -314,15 +350,20 @@ class RobustBound:
         exit_ = None if global_ else self.mismatch.region.exit(result.state_names, result.t, result.x)
         env = self.over_time(result.t)
         err = np.asarray(result.output_error, dtype=float)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r = np.where(env > 0, err / env, np.where(err > 0, np.inf, 0.0))
-        ratio = float(np.max(r)) if err.size else math.nan
-        # (the run's own integration error: the slack of the nominal bound's check, BOUND_RTOL, and 1e-8 absolute)
-        slack = BOUND_RTOL * env + 1e-8 * max(1.0, float(np.max(env)) if env.size else 1.0)
+        # the run's own integration error: relative to the envelope's peak (an envelope that touches 0, the
+        # design's own error with no mismatch, is matched only to the run's accuracy), as the nominal bound's
+        # check (BOUND_RTOL), and 1e-8 absolute
+        peak = float(np.max(env)) if env.size else 0.0
+        slack = BOUND_RTOL * peak + 1e-8 * max(1.0, peak)
+        ratio = float(np.max(err / (env + slack))) if err.size else math.nan  # (≤ 1 exactly when within)
         within = bool(err.size) and bool(np.all(err <= env + slack))
         held = bool(result.ok) and exit_ is None and within
+        worst = None
+        if err.size and not within:
+            k = int(np.argmax(err - env))
+            worst = (float(result.t[k]), float(err[k] - env[k]))
         return RobustCheck(held, exit_ is None, exit_, ratio, float(np.max(err)) if err.size else math.nan,
-                           self.value)  # fmt: skip
+                           self.value, worst)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -501,10 +542,7 @@ class MismatchBound:
     def largest_noise(self, *, x0=None, t_span: tuple[float, float] | None = None, allowed: float | None = None,
                       rtol: float = 0.05) -> float:  # fmt: skip
         """:func:`largest_noise` for this plant, design and region, reusing this certificate's noise-free part."""
-        if allowed is not None and (x0 is None or t_span is None):
-            raise ValueError("largest_noise(allowed=...) needs the run it bounds: give x0 and t_span")
-        if not (isinstance(rtol, (int, float)) and 0 < rtol < 1):
-            raise ValueError(f"rtol must be a number in (0, 1), got {rtol!r}")
+        _check_search(allowed, x0, t_span, rtol)
         dist = None if self.disturbance is None else self.disturbance.dbar
         return _largest_noise(self._setup, x0, t_span, allowed, rtol, dist)
 
@@ -976,11 +1014,22 @@ def _certify(setup: _Setup, noise, disturbance=None) -> MismatchBound:
             for name, value in noise.items():
                 if name not in plant_states:
                     raise ValueError(f"noise names {name!r}, which is not a measured state of {plant_states}")
-                eps[plant_states.index(name)] = float(value)
+                try:
+                    eps[plant_states.index(name)] = float(value)
+                except (TypeError, ValueError):
+                    raise ValueError(f"the noise bound of {name} must be a number >= 0, got {value!r}") from None
         elif np.ndim(noise) == 0:
-            eps[: len(plant_states)] = float(noise)
+            try:
+                eps[: len(plant_states)] = float(noise)
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"noise must be a number, one per measured state or a mapping, got {noise!r}"
+                ) from None
         else:
-            vec = np.asarray(noise, dtype=float).ravel()
+            try:
+                vec = np.asarray(noise, dtype=float).ravel()
+            except (TypeError, ValueError):
+                raise ValueError(f"noise bounds must be numbers, got {noise!r}") from None
             if vec.size != len(plant_states):
                 raise ValueError(f"noise has {vec.size} bounds; give one per measured state {plant_states}")
             eps[: len(plant_states)] = vec
@@ -989,7 +1038,7 @@ def _certify(setup: _Setup, noise, disturbance=None) -> MismatchBound:
         terms = _noise_terms(lin, loop, setup.J, setup.gP, region, eps, setup.d1)
     U_sel = setup.U_sel
     r = np.max(np.abs(U_sel), axis=0)
-    best, short, headroom = None, [], 0.0
+    best, short, headroom, unbounded = None, [], 0.0, None
     for M, rate, w0, c, output_factor in setup.candidates():
         if terms is not None:
             loss = terms.rate_loss(M)
@@ -1019,8 +1068,17 @@ def _certify(setup: _Setup, noise, disturbance=None) -> MismatchBound:
         if dist is not None:
             drive += dist.forcing(M)
         radius = cand.output_factor * drive / rate
+        if not math.isfinite(radius):
+            unbounded = (cand.w0.upper, [ci.upper for ci in cand.c])
+            continue
         if best is None or radius < best[0]:
             best = (radius, cand)
+    if best is None and not short:
+        w0, cs = unbounded
+        raise ValueError(
+            f"no robust bound: the mismatch is unbounded over the region (sup ‖√M δ0‖ = {w0:.3g}, gains {cs}): the "
+            "model is undefined inside it (a division by zero?); shrink the region away from where it is"
+        )
     if best is None:
         # the loss is (nearly) linear in ε: the best matrix's proven decay over its loss scales the noise down
         mu, loss = max(short, key=lambda p: p[0] / p[1])
@@ -1272,14 +1330,26 @@ def largest_noise(
     even a tiny noise (1e-9) is not certified, and inf when every noise is (a plant whose a, b and T are
     affine: the noise then moves the bound but never breaks the certificate; give ``allowed`` to cap the
     bound as well).
-    """
-    if allowed is not None and (x0 is None or t_span is None):
-        raise ValueError("largest_noise(allowed=...) needs the run it bounds: give x0 and t_span")
-    if not (isinstance(rtol, (int, float)) and 0 < rtol < 1):
-        raise ValueError(f"rtol must be a number in (0, 1), got {rtol!r}")
 
+    Raises
+    ------
+    ValueError
+        If the certificate fails without the noise (the mismatch unbounded over the region, no M): it says why.
+    """
+    _check_search(allowed, x0, t_span, rtol)
     setup = _prepare(controller, plant, _checked_region(controller, region, max_boxes), max_boxes)
     return _largest_noise(setup, x0, t_span, allowed, rtol)
+
+
+def _check_search(allowed, x0, t_span, rtol) -> None:
+    """The arguments of a largest-noise search."""
+    if allowed is not None:
+        if not (isinstance(allowed, (int, float)) and math.isfinite(allowed) and allowed > 0):
+            raise ValueError(f"allowed must be a finite number > 0 (the largest bound accepted), got {allowed!r}")
+        if x0 is None or t_span is None:
+            raise ValueError("largest_noise(allowed=...) needs the run it bounds: give x0 and t_span")
+    if not (isinstance(rtol, (int, float)) and 0 < rtol < 1):
+        raise ValueError(f"rtol must be a number in (0, 1), got {rtol!r}")
 
 
 def _largest_noise(setup: _Setup, x0, t_span, allowed: float | None, rtol: float, disturbance=None) -> float:
@@ -1298,6 +1368,10 @@ def _largest_noise(setup: _Setup, x0, t_span, allowed: float | None, rtol: float
         return True, mb.noise_headroom
 
     lo, hi = 1e-9, math.inf
+    try:  # (a certificate that fails for another reason than the noise says so)
+        _certify(setup, lo, disturbance)
+    except UncertifiedNoise:
+        return 0.0
     ok, factor = attempt(lo)
     if not ok:
         return 0.0

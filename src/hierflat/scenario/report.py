@@ -43,11 +43,19 @@ def robust_record(sc: Scenario, built: BuiltScenario, res: Result, *, x0=None, n
     t0 = time.perf_counter()
     try:
         dist = None if sc.disturbance is None else [abs(float(d)) for d in sc.disturbance]  # (constant: its size)
+        if noise is not None and built.simulate_kwargs.get("noise_on_compensator"):
+            raise ValueError("the robust bound assumes exact compensator states; drop noise_on_compensator")
         eps = spec["noise_bound"]
+        own = None if noise is None else noise.bound(built.plant.n)
         if eps is None and noise is not None:
-            eps = noise.bound(built.plant.n)
+            eps = own
             if eps is None:
                 raise ValueError(f"the noise ({noise.describe()}) has no bound: give robust.noise_bound")
+        elif eps is not None and own is not None and np.any(np.asarray(own, dtype=float) > float(eps)):
+            raise ValueError(
+                f"robust.noise_bound {eps:g} is below the run's own noise ({noise.describe()}, bound "
+                f"{float(np.max(own)):g}): the bound would not cover it; raise noise_bound or drop it"
+            )
         key = None if eps is None else tuple(float(e) for e in np.atleast_1d(eps))
         store = {} if certificates is None else certificates
         if key not in store:

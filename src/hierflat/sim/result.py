@@ -107,6 +107,9 @@ class Result:
     command_names : tuple of str
         The names of :attr:`w_ext`'s columns: the extended system's inputs (a prolonged input's highest
         derivative, ``v_dot`` for a unicycle; the plant's input names where nothing is prolonged).
+    disturbance : str
+        The disturbance of the plant's inputs the run had (``"none"``, ``"constant [...]"`` or ``"a function of
+        time"``).
     robust : RobustCheck or None
         With ``simulate(..., robust=...)``: the run checked against its certified bound on the true plant
         (:mod:`hierflat.robust`: held, whether it stayed in the region, the bound); None otherwise.
@@ -146,6 +149,7 @@ class Result:
     model_input_names: tuple[str, ...] = ()
     command_names: tuple[str, ...] = ()
     robust: object = field(compare=False, default=None)
+    disturbance: str = "none"
 
     def __post_init__(self):
         for k in (

@@ -13,7 +13,7 @@ from ..status import ENGINE_CODES, MAX_STEPS, SolverOptions, bound_held
 from .protocol import controller_name
 from .result import Result
 from .run_inputs import plan_start, plan_values
-from .setup import RunSetup, near_singular_note, run_stop_message
+from .setup import RunSetup, describe_disturbance, near_singular_note, run_stop_message
 
 __all__ = ["run_scipy", "locate_crossing", "ControllerRaised", "user_call"]
 
@@ -339,6 +339,7 @@ def assemble(setup: RunSetup, T, S, status, message, t_stop, method_name, nfev, 
         output_names=tuple(loop.plant.output_names), input_names=loop.plant.input_names,
         command_names=tuple(loop.extended.input_names),
         noise=noise.describe() if noise is not None else "none", method=method_name,
+        disturbance=describe_disturbance(setup.disturbance),
         wall_time=time.perf_counter() - setup.wall0, rhs_evaluations=int(nfev), controller_states=C,
     )  # fmt: skip
     if not setup.hierarchy:

@@ -45,6 +45,15 @@ class RunSetup:
     integrator: str = "tsit5"
 
 
+def describe_disturbance(disturbance) -> str:
+    """A run's disturbance of the plant's inputs, as results record it."""
+    if disturbance is None:
+        return "none"
+    if callable(disturbance):
+        return "a function of time"
+    return "constant " + np.array2string(np.asarray(disturbance, dtype=float), precision=6, separator=", ")
+
+
 def refuse_singular_start(exc: SingularityError):
     raise SingularityError(
         f"the start state is on the singular set of the design's input map: {exc}",
