@@ -624,6 +624,23 @@ class MismatchBound:
                            nominal, grid, cap, _readonly(x0), gap, _check_step(ctl))  # fmt: skip
 
 
+#: Expressions up to this many operations are simplified (sympy's ``simplify``, whose cost grows steeply: 90 s
+#: was seen for one 261-operation entry of a planar arm's mismatch); larger ones only have their fractions
+#: cancelled.  Either way the enclosure is sound: simplifying only makes it tighter.
+SIMPLIFY_OPS = 120
+
+
+def _tidy(expr):
+    """An entry of the mismatch made smaller before it is enclosed (see :data:`SIMPLIFY_OPS`)."""
+    e = sp.sympify(expr)
+    if e.is_number:
+        return e
+    if sp.count_ops(e) <= SIMPLIFY_OPS:
+        return sp.simplify(e)
+    out = sp.cancel(sp.together(e))
+    return out if sp.count_ops(out) < sp.count_ops(e) else e
+
+
 def _by_name(expr, table: Mapping[str, sp.Symbol]):
     e = sp.sympify(expr)
     return e.xreplace({s: table[str(s)] for s in e.free_symbols if str(s) in table})
@@ -904,11 +921,11 @@ def _prepare(controller, plant, region: Region, max_boxes: int) -> _Setup:
     J = sp.Matrix(lin.T_expr).xreplace(dvals).jacobian(list(ext.states))
     a = sp.Matrix(lin.a_expr).xreplace(dvals)
     b = sp.Matrix(lin.b_expr).xreplace(dvals)
-    dF = (fP - fD).applyfunc(sp.simplify)
-    dG = (gP - gD).applyfunc(sp.simplify)
+    dF = (fP - fD).applyfunc(_tidy)
+    dG = (gP - gD).applyfunc(_tidy)
     xi = list(loop.xi)  # (the abstracted chains in the simulation function's order, then the auxiliary ones)
-    d0 = (J * (dF + dG * a))[xi, :].applyfunc(sp.simplify)
-    d1 = (J * dG * b)[xi, list(loop.inputs)].applyfunc(sp.simplify)
+    d0 = (J * (dF + dG * a))[xi, :].applyfunc(_tidy)
+    d1 = (J * dG * b)[xi, list(loop.inputs)].applyfunc(_tidy)
     used = set().union(*(sp.sympify(e).free_symbols for e in (*d0, *d1)))
     variables = tuple(s for s in ext.states if s in used)
     unbounded = [str(s) for s in variables if str(s) not in region.names]
@@ -1210,7 +1227,7 @@ def _output_gap(lin, pext, controller, region: Region, table, dvals, pvals, max_
     hD = sp.Matrix(lin.extended_system.outputs).xreplace(dvals)
     hP = sp.Matrix(pext.outputs).xreplace(pvals).applyfunc(lambda e: _by_name(e, table))
     rows = list(controller.layout.abstracted)
-    diff = [sp.simplify(hP[i] - hD[i]) for i in rows]
+    diff = [_tidy(hP[i] - hD[i]) for i in rows]
     if all(d == 0 for d in diff):
         return None
     states = list(lin.extended_system.states)
