@@ -62,6 +62,7 @@ def _with_robust(robust, plant, controller, x0, t_span, kw: dict) -> Result:
                 "hierflat.robust.mismatch_bound(controller, plant, region)"
             )
         mb = robust
+        _within_assumptions(mb, kw["noise"], kw["disturbance"], controller.linearization.system.n)
     elif isinstance(robust, (Region, Mapping)):
         d = kw["disturbance"]
         if callable(d):
@@ -90,6 +91,30 @@ def _with_robust(robust, plant, controller, x0, t_span, kw: dict) -> Result:
         )
     res = simulate(plant, controller, x0, t_span, **kw)
     return dataclasses.replace(res, robust=rb.check(res))
+
+
+def _within_assumptions(mb, noise, disturbance, n: int) -> None:
+    """Refuse a run whose noise or constant disturbance is larger than the certificate ``mb`` assumed."""
+    if noise is not None:
+        own = noise.bound(n)
+        if own is None:
+            raise ValueError(f"the run's noise ({noise.describe()}) has no bound, so no robust bound covers it")
+        assumed = np.zeros(n) if mb.noise is None else mb.noise.eps[:n]
+        if np.any(np.broadcast_to(np.asarray(own, dtype=float), (n,)) > assumed * (1 + 1e-12)):
+            raise ValueError(
+                f"the run's noise ({noise.describe()}) is larger than the certificate assumed (|n_i| <= "
+                f"{np.array2string(assumed, precision=4)}): compute it with mismatch_bound(..., noise=<the run's "
+                "bound>) or give robust= a region"
+            )
+    if disturbance is not None and not callable(disturbance):
+        d = np.abs(np.asarray(disturbance, dtype=float))
+        assumed = np.zeros(d.size) if mb.disturbance is None else mb.disturbance.dbar
+        if np.any(d > assumed * (1 + 1e-12)):
+            raise ValueError(
+                f"the run's disturbance {np.array2string(d, precision=4)} is larger than the certificate assumed "
+                f"(|d_j| <= {np.array2string(assumed, precision=4)}): compute it with mismatch_bound(..., "
+                "disturbance=<the run's bound>) or give robust= a region"
+            )
 
 
 def _disturbance_fn(disturbance, m: int) -> Callable[[float], np.ndarray] | None:
@@ -327,6 +352,7 @@ def simulate(
         wall0,
         times_key(t_eval, times),
         integrator,
+        bool(noise_on_compensator),
     )
     if method in ("auto", "compiled") and hierarchy:
         result = try_compiled(setup, method)

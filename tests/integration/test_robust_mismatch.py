@@ -291,6 +291,15 @@ def test_a_check_refuses_a_run_it_was_not_computed_for(design):
         rb.check(simulate(plant, three, x0, (0.0, 10.0)))
     with pytest.raises(TypeError, match="check takes the Result of a run"):
         rb.check(None)
+    noisy = mb.with_noise(1e-3).bound(x0, (0.0, 10.0))
+    with pytest.raises(ValueError, match="measured the compensator states with noise too"):
+        noisy.check(simulate(plant, ctl, x0, (0.0, 10.0), noise=ConstantBias(1e-3), noise_on_compensator=True))
+    # simulate(robust=MismatchBound) compares the run's own noise and disturbance with what the bound assumed
+    with pytest.raises(ValueError, match=r"the run's noise \(constant bias.*\) is larger than the certificate"):
+        simulate(plant, ctl, x0, (0.0, 10.0), noise=ConstantBias(0.2), robust=mb.with_noise(1e-3))
+    dist = mismatch_bound(ctl, plant, REGION, disturbance=0.01)
+    with pytest.raises(ValueError, match="the run's disturbance .* is larger than the certificate assumed"):
+        simulate(plant, ctl, x0, (0.0, 10.0), disturbance=[0.5, 0.0], robust=dist)
 
 
 def test_bad_arguments_of_the_bound_say_what_to_change(design):
@@ -500,3 +509,40 @@ def test_a_region_where_the_plant_is_undefined_is_refused_at_the_certificate():
                       t_span=(0, 5))  # fmt: skip
     with pytest.raises(ValueError, match="the noise bound of x must be a number >= 0, got 'abc'"):
         mismatch_bound(ctl, model(0.1), {"x": (0.2, 1.0), "v": (-1, 1)}, noise={"x": "abc"})
+
+
+def test_a_fast_moving_auxiliary_reference_is_not_lost_between_the_grid_points():
+    """A reference at the bound's grid's Nyquist frequency is ~0 at every grid point: its y_d^(r) is sampled
+    within each step too, so its bound stays of the size of a slightly slower one's (a review found 4e-13)."""
+    from hierflat.controllers import ChainLayout, TrackingLoop
+    from hierflat.robust.mismatch import _time_grid
+
+    y1, y2, v1, v2 = sp.symbols("y1 y2 v1 v2", real=True)
+    w1, w2 = sp.symbols("w1 w2", real=True)
+    e = sp.Symbol("e", real=True)
+
+    def model(ev):
+        return hf.ControlAffineSystem(states=(y1, y2, v1, v2), inputs=(w1, w2), f=[v1, v2, 0, 0],
+                                      g=[[0, 0], [0, 0], [1, e * sp.sin(y2)], [0, 2]], outputs=[y1, y2],
+                                      params={e: ev}, name="fast reference")  # fmt: skip
+
+    lin = hf.feedback_linearize(model(0.0))
+    sys1 = ChainLayout.of(lin, ["y1"], 2).brunovsky()
+    sf = hf.simulation_function(sys1, hf.abstract(sys1), decay=1.0)
+    plan = hf.straight_line([0.0], [0.0], 0.0, 8.0)
+
+    def bound(omega):
+        a = min(1.0 / omega, 0.015)
+
+        def ref(t):
+            return np.array([a * np.sin(omega * t), a * omega * np.cos(omega * t), -a * omega**2 * np.sin(omega * t)])
+
+        ctl = hf.TwoLevelController(lin, sf, plan, outputs=["y1"], auxiliary={"y2": TrackingLoop([3.0, 3.0], ref)})
+        mb = mismatch_bound(ctl, model(0.3), {"y1": (-0.5, 0.5), "y2": (-0.02, 0.02), "v1": (-1, 1), "v2": (-1.5, 1.5)})
+        return mb.bound([0.0, 0.0, 0.0, a * omega], (0.0, 8.0)).value, ctl
+
+    slower, ctl = bound(1.0)
+    step = float(np.diff(_time_grid(ctl, 0.0, 8.0))[0])
+    near, _ = bound(0.97 * np.pi / step)
+    at, _ = bound(np.pi / step)
+    assert at >= 0.3 * near > 0.1 * slower

@@ -331,6 +331,13 @@ class RobustBound:
                 f"this bound assumes no disturbance of the plant's inputs, and the run had {result.disturbance}: "
                 "compute it with mismatch_bound(..., disturbance=<a bound on |d_j|>)"
             )
+        from ..sim.setup import ON_COMPENSATOR
+
+        if ON_COMPENSATOR in getattr(result, "noise", ""):
+            raise ValueError(
+                "the run measured the compensator states with noise too; the robust bound assumes them exact "
+                "(they are the controller's own): simulate without noise_on_compensator"
+            )
         if self.mismatch.noise is None and getattr(result, "noise", "none") != "none":
             raise ValueError(
                 f"this bound assumes no measurement noise, and the run had {result.noise}: compute it with "
@@ -611,6 +618,9 @@ class MismatchBound:
                 f"gains {c.tolist()}): shrink the region away from where the model is undefined"
             )
         a_int = np.maximum(a[:-1], a[1:])  # held at its larger end on each interval
+        ff_cap = self._forced[key][3]  # a moving auxiliary reference's y_d^(r) between the grid's points
+        if ff_cap.size and np.any(ff_cap):
+            a_int = a_int + ff_cap @ c[c.size - ff_cap.shape[1] :]
         mu = self.rate
         decay = np.exp(-mu * np.diff(grid))
         Vk = np.zeros(grid.size)
@@ -1244,13 +1254,18 @@ def _output_gap(lin, pext, controller, region: Region, table, dvals, pvals, max_
     return sup_norm(diff, used, region.lower[idx], region.upper[idx], max_boxes=max_boxes)
 
 
+#: Points per step of the bound's grid at which a moving auxiliary reference's y_d^(r) is also sampled.
+AUX_SUBSAMPLES = 16
+
+
 def _forced_part(controller, t0: float, tf: float):
     """The part of the design's own loop that the plan drives, from zero: ``(solution, grid, u on the grid)``.
 
     ``ė_p = (A + BK) e_p + (BR − PG) v(t)``, ``e_p(t0) = 0``, integrated at rtol 1e-11 (DOP853), and the
     inputs it gives on the grid (:func:`_time_grid`): ``Rv + Qz + K e_p`` on the abstracted chains,
     ``y_d^(r)`` on the auxiliary ones.  It does not depend on the start, so a bound computes it once for all
-    the runs it bounds.
+    the runs it bounds.  A moving auxiliary reference's y_d^(r) is also sampled :data:`AUX_SUBSAMPLES` times
+    per step; the largest |y_d^(r)| within each step is returned as the fourth item (added to the forcing).
     """
     from scipy.integrate import solve_ivp
 
@@ -1275,10 +1290,17 @@ def _forced_part(controller, t0: float, tf: float):
     Z, V = plan_values(controller, grid)
     u_abs = V @ sf.R.T + Z @ ab.Q.T + sol.sol(grid).T @ sf.K.T
     u_aux = np.zeros((grid.size, len(loop.aux)))
+    cap = np.zeros((grid.size - 1, len(loop.aux)))
+    sub = np.linspace(0.0, 1.0, AUX_SUBSAMPLES + 1)[1:-1]
     for j, (_, r, aux) in enumerate(loop.aux):  # u_x = y_d^(r) − c·(ξ_x − y_d): its y_d^(r)
         if callable(aux.reference):
             u_aux[:, j] = [aux.reference_derivatives(float(t))[r] for t in grid]
-    return sol, grid, np.hstack([u_abs, u_aux])
+            # within each step too: a moving reference may turn between the grid's points (one at a multiple
+            # of the grid's Nyquist frequency is ~0 at every point of it)
+            inner = grid[:-1, None] + sub[None, :] * np.diff(grid)[:, None]
+            vals = np.array([aux.reference_derivatives(float(t))[r] for t in inner.ravel()]).reshape(inner.shape)
+            cap[:, j] = np.max(np.abs(vals), axis=1)
+    return sol, grid, np.hstack([u_abs, u_aux]), cap
 
 
 def _nominal_loop(controller, e0: np.ndarray, t0: float, tf: float, e_trk0: np.ndarray | None = None,
@@ -1301,7 +1323,7 @@ def _nominal_loop(controller, e0: np.ndarray, t0: float, tf: float, e_trk0: np.n
     loop = _loop_of(controller)
     Acl = sf.closed_loop[0]
     C = sf.system.C
-    sol_p, grid, u_p = _forced_part(controller, t0, tf) if forced is None else forced
+    sol_p, grid, u_p, _ = _forced_part(controller, t0, tf) if forced is None else forced
 
     n, nx = Acl.shape[0], loop.n - loop.n_abs
     Kt = loop.Kt if e_trk0 is not None else None

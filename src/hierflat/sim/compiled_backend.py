@@ -25,7 +25,7 @@ from .plant_loop import PlantLoop
 from .protocol import controller_name
 from .result import Result
 from .run_inputs import check_hierarchy_inputs, output_times, plan_start, stretch, time_span, times_key
-from .setup import RunSetup, describe_disturbance, near_singular_note, run_stop_message, start_check
+from .setup import RunSetup, describe_disturbance, describe_noise, near_singular_note, run_stop_message, start_check
 
 __all__ = ["Prepared", "prepared", "simulate_compiled", "try_compiled", "row_bytes"]
 
@@ -221,7 +221,7 @@ def simulate_compiled(setup: RunSetup, prep: Prepared | None = None) -> Result:
         abstracted_outputs=tuple(lab.names[i] for i in lab.abstracted),
         input_names=plant.input_names,
         command_names=tuple(loop.extended.input_names),
-        noise=setup.noise.describe() if setup.noise is not None else "none",
+        noise=describe_noise(setup),
         disturbance=describe_disturbance(setup.disturbance),
         method=f"compiled ({INTEGRATOR_NAMES[setup.integrator]})",
         bound_initial=value,

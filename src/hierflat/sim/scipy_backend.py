@@ -13,7 +13,7 @@ from ..status import ENGINE_CODES, MAX_STEPS, SolverOptions, bound_held
 from .protocol import controller_name
 from .result import Result
 from .run_inputs import plan_start, plan_values
-from .setup import RunSetup, describe_disturbance, near_singular_note, run_stop_message
+from .setup import RunSetup, describe_disturbance, describe_noise, near_singular_note, run_stop_message
 
 __all__ = ["run_scipy", "locate_crossing", "ControllerRaised", "user_call"]
 
@@ -312,7 +312,7 @@ def assemble(setup: RunSetup, T, S, status, message, t_stop, method_name, nfev, 
     undefined (NaN, as the compiled engine records them).
     """
     controller, loop = setup.controller, setup.loop
-    breaks, offsets, dist, noise = setup.breaks, setup.offsets, setup.dist, setup.noise
+    breaks, offsets, dist = setup.breaks, setup.offsets, setup.dist
     x0, t0, tf, times = setup.x0, setup.t0, setup.tf, setup.times
     n, nc = loop.n, int(controller.n_states)
     N = T.size
@@ -338,7 +338,7 @@ def assemble(setup: RunSetup, T, S, status, message, t_stop, method_name, nfev, 
         units=dict(loop.extended.units),
         output_names=tuple(loop.plant.output_names), input_names=loop.plant.input_names,
         command_names=tuple(loop.extended.input_names),
-        noise=noise.describe() if noise is not None else "none", method=method_name,
+        noise=describe_noise(setup), method=method_name,
         disturbance=describe_disturbance(setup.disturbance),
         wall_time=time.perf_counter() - setup.wall0, rhs_evaluations=int(nfev), controller_states=C,
     )  # fmt: skip

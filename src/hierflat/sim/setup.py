@@ -43,6 +43,18 @@ class RunSetup:
     wall0: float
     times_key: str | None = None
     integrator: str = "tsit5"
+    noise_on_compensator: bool = False
+
+
+#: What a result's ``noise`` says when the compensator states were measured with noise too.
+ON_COMPENSATOR = "; the compensator states too"
+
+
+def describe_noise(setup: RunSetup) -> str:
+    """A run's measurement noise, as results record it."""
+    if setup.noise is None:
+        return "none"
+    return setup.noise.describe() + (ON_COMPENSATOR if setup.noise_on_compensator else "")
 
 
 def describe_disturbance(disturbance) -> str:
