@@ -105,7 +105,10 @@ def test_a_region_that_does_not_bound_what_the_mismatch_uses_is_refused(design):
 def test_too_large_a_mismatch_has_no_certificate_and_says_so(design):
     ctl, _ = design
     wide = dict(REGION, u1=(0.1, 2.0), theta=(-1.2, 1.2))
-    with pytest.raises(ValueError, match="no robust bound: no matrix M proves a decay"):
+    # it says by how much: the worst vertex's own loop (unstable: an eigenvalue's real part; or stable by how much)
+    how = r"(at the worst vertex the loop itself is unstable \(an eigenvalue with real part \+[0-9.e+-]+\)"
+    how += r"|every vertex)"
+    with pytest.raises(ValueError, match=r"no robust bound: no matrix M proves a decay .*: " + how):
         mismatch_bound(ctl, hf.models.pvtol(0.6), wide)
 
 

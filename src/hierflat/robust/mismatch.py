@@ -760,9 +760,18 @@ def _robust_Ms(loop: _Loop, vertices: list[np.ndarray], rate_hint: float, M0: np
         if proven > 0:
             out.append((M, proven))
     if not out:
+        # by how much: the worst vertex's own loop (no common M can exist when one vertex is unstable)
+        abscissae = [float(np.max(np.linalg.eigvals(A + (B + D) @ K).real)) for D in vertices]
+        worst = max(abscissae)
+        how = (
+            f"at the worst vertex the loop itself is unstable (an eigenvalue with real part {worst:+.3g})"
+            if worst >= 0
+            else f"every vertex's loop is stable (the worst decays at {-worst:.3g}), but no one M proves it at all "
+            f"{len(vertices)} vertices together"
+        )
         raise ValueError(
             f"no robust bound: no matrix M proves a decay for every x in the region ({len(vertices)} vertex "
-            f"matrices of the mismatch, decays tried down to {0.1 * rate_hint:.3g}); shrink the region, or "
+            f"matrices of the mismatch, decays tried down to {0.1 * rate_hint:.3g}): {how}; shrink the region, or "
             "fly a design closer to the plant"
         )
     return out
