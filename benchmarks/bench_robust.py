@@ -60,12 +60,41 @@ def report(label, region, mb, build, runs, inside, held, ratios, shares, t_bound
         print(f"  median deviation from the design's own error / robust part of the bound: {np.median(shares):.3g}")
 
 
-def tally(rb, chk, res, ratios, shares) -> None:
+def tally(rb, res, ratios, shares) -> None:
     ratios.append(res.max_output_error / rb.value)
     nominal = rb._nominal(res.t)
     robust = float(np.max(rb.over_time(res.t) - nominal))
     if robust > 0:
         shares.append(float(np.max(np.abs(res.output_error - nominal))) / robust)
+
+
+def fly_many(label, ctl, plant, region, eps, runs, start, t_span, t_eval=None) -> None:
+    """Certify once, then fly ``runs`` runs from ``start(rng)`` (with a random bias |n_i| <= eps on the measured
+    states when eps is given), check each against its bound and print the tallies."""
+    t = time.perf_counter()
+    mb = mismatch_bound(ctl, plant, region, noise=eps)
+    build = time.perf_counter() - t
+    rng = np.random.default_rng(0)
+    inside = held = 0
+    ratios, shares, t_bound, t_run = [], [], 0.0, 0.0
+    for _ in range(runs):
+        x0 = start(rng)
+        t = time.perf_counter()
+        try:
+            rb = mb.bound(x0, t_span)
+        except ValueError:  # a start outside the region: no bound, and not a run inside it
+            continue
+        t_bound += time.perf_counter() - t
+        t = time.perf_counter()
+        bias = None if eps is None else ConstantBias(rng.uniform(-eps, eps, plant.n))
+        res = hf.simulate(plant, ctl, x0, t_span, noise=bias, t_eval=t_eval)
+        t_run += time.perf_counter() - t
+        chk = rb.check(res)
+        if chk.region_held:
+            inside += 1
+            held += chk.held
+            tally(rb, res, ratios, shares)
+    report(label, region, mb, build, runs, inside, held, ratios, shares, t_bound, t_run)
 
 
 def pvtol(runs: int) -> None:
@@ -78,68 +107,35 @@ def pvtol(runs: int) -> None:
         ("gravity = 1.2", hf.models.pvtol(0.0, gravity=1.2), REGION, None),
         ("epsilon = 0 with constant biases |n_i| <= 1e-3", hf.models.pvtol(0.0), full, 1e-3),
     )
+
+    def start(rng):
+        return np.array([*rng.uniform(-0.3, 0.3, 2), rng.uniform(-0.2, 0.2), *rng.uniform(-0.3, 0.3, 3),
+                         rng.uniform(0.85, 1.15), rng.uniform(-0.3, 0.3)])  # fmt: skip
+
     for label, plant, region, eps in cases:
-        t = time.perf_counter()
-        mb = mismatch_bound(ctl, plant, region, noise=eps)
-        build = time.perf_counter() - t
-        rng = np.random.default_rng(0)
-        inside = held = 0
-        ratios, shares, t_bound, t_run = [], [], 0.0, 0.0
-        for _ in range(runs):
-            x0 = np.array([*rng.uniform(-0.3, 0.3, 2), rng.uniform(-0.2, 0.2), *rng.uniform(-0.3, 0.3, 3),
-                           rng.uniform(0.85, 1.15), rng.uniform(-0.3, 0.3)])  # fmt: skip
-            t = time.perf_counter()
-            rb = mb.bound(x0, (0.0, 10.0))
-            t_bound += time.perf_counter() - t
-            t = time.perf_counter()
-            bias = None if eps is None else ConstantBias(rng.uniform(-eps, eps, 6))
-            res = hf.simulate(plant, ctl, x0, (0.0, 10.0), noise=bias)
-            t_run += time.perf_counter() - t
-            chk = rb.check(res)
-            if chk.region_held:
-                inside += 1
-                held += chk.held
-                tally(rb, chk, res, ratios, shares)
-        report(f"PVTOL {label}, flown by the epsilon = 0, g = 1 design", region, mb, build, runs, inside, held,
-               ratios, shares, t_bound, t_run)  # fmt: skip
+        fly_many(f"PVTOL {label}, flown by the epsilon = 0, g = 1 design", ctl, plant, region, eps, runs, start,
+                 (0.0, 10.0))  # fmt: skip
 
 
 def quadrotor(runs: int, eps: float = 1e-4) -> None:
+    from hierflat.robust.mismatch import _check_step
     from hierflat.scenario import load_scenarios
 
     built = load_scenarios("quadrotor_robust")["paper_start"].build()
     ctl, plant, region = built.controller, built.plant, dict(built.scenario.robust["region"])
-    t = time.perf_counter()
-    mb = mismatch_bound(ctl, plant, region, noise=eps)
-    build = time.perf_counter() - t
-    rng = np.random.default_rng(0)
-    inside = held = 0
-    ratios, shares, t_bound, t_run = [], [], 0.0, 0.0
     xe0 = np.asarray(built.x0, dtype=float)
     t_span = built.t_span
-    n_eval = int(np.ceil((t_span[1] - t_span[0]) / mb.bound(xe0, t_span).max_step)) + 1
-    for _ in range(runs):
+    n_eval = int(np.ceil((t_span[1] - t_span[0]) / _check_step(ctl))) + 1
+
+    def start(rng):
         # around x_e(t0): positions ±0.3 m, tilts ±0.02 rad, yaw ±0.005 rad, rates ±0.05, thrust ±0.5
-        x0 = xe0 + np.concatenate([rng.uniform(-0.3, 0.3, 3), [rng.uniform(-0.005, 0.005)],
-                                   rng.uniform(-0.02, 0.02, 2), rng.uniform(-0.05, 0.05, 3),
-                                   [rng.uniform(-0.005, 0.005)], rng.uniform(-0.05, 0.05, 2),
-                                   [rng.uniform(-0.5, 0.5), rng.uniform(-0.05, 0.05)]])  # fmt: skip
-        t = time.perf_counter()
-        try:
-            rb = mb.bound(x0, t_span)
-        except ValueError:  # a start outside the region: no bound, and not a run of this count
-            continue
-        t_bound += time.perf_counter() - t
-        t = time.perf_counter()
-        res = hf.simulate(plant, ctl, x0, t_span, noise=ConstantBias(rng.uniform(-eps, eps, 12)), t_eval=n_eval)
-        t_run += time.perf_counter() - t
-        chk = rb.check(res)
-        if chk.region_held:
-            inside += 1
-            held += chk.held
-            tally(rb, chk, res, ratios, shares)
-    report(f"quadrotor, the paper's small-yaw design (lambda = 3) on the full model, constant biases |n_i| <= {eps:g}",
-           region, mb, build, runs, inside, held, ratios, shares, t_bound, t_run)  # fmt: skip
+        return xe0 + np.concatenate([rng.uniform(-0.3, 0.3, 3), [rng.uniform(-0.005, 0.005)],
+                                     rng.uniform(-0.02, 0.02, 2), rng.uniform(-0.05, 0.05, 3),
+                                     [rng.uniform(-0.005, 0.005)], rng.uniform(-0.05, 0.05, 2),
+                                     [rng.uniform(-0.5, 0.5), rng.uniform(-0.05, 0.05)]])  # fmt: skip
+
+    label = f"quadrotor, the paper's small-yaw design (lambda = 3) on the full model, constant biases |n_i| <= {eps:g}"
+    fly_many(label, ctl, plant, region, eps, runs, start, t_span, n_eval)
 
 
 if __name__ == "__main__":

@@ -326,19 +326,19 @@ class RobustBound:
                     "this bound was computed for another controller: the run's abstract output η(t) is not this "
                     "design's plan; compute the bound with the controller the run flew"
                 )
-        if self.mismatch.disturbance is None and getattr(result, "disturbance", "none") != "none":
+        if self.mismatch.disturbance is None and result.disturbance != "none":
             raise ValueError(
                 f"this bound assumes no disturbance of the plant's inputs, and the run had {result.disturbance}: "
                 "compute it with mismatch_bound(..., disturbance=<a bound on |d_j|>)"
             )
         from ..sim.setup import ON_COMPENSATOR
 
-        if ON_COMPENSATOR in getattr(result, "noise", ""):
+        if ON_COMPENSATOR in result.noise:
             raise ValueError(
                 "the run measured the compensator states with noise too; the robust bound assumes them exact "
                 "(they are the controller's own): simulate without noise_on_compensator"
             )
-        if self.mismatch.noise is None and getattr(result, "noise", "none") != "none":
+        if self.mismatch.noise is None and result.noise != "none":
             raise ValueError(
                 f"this bound assumes no measurement noise, and the run had {result.noise}: compute it with "
                 "mismatch_bound(..., noise=<the noise's bound>)"
