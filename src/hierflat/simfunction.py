@@ -537,18 +537,34 @@ class SimulationFunction:
         ValueError
             If a time lies before ``t0``, or the certificate fails (there is no bound to give).
         """
+        return self.envelope(t, float(self.value(z0, xi0)), v_inf, t0)
+
+    def envelope(self, t: ArrayLike, v0: float, v_inf: float, t0: float = 0.0) -> np.ndarray:
+        """:meth:`bound_over_time` from the start value ``V(z0, ξ0) ≤ v0`` instead of the two states.
+
+        Every start with ``V(z0, ξ0) ≤ v0`` gets this envelope (it is increasing in
+        ``v0``): a planner uses it to keep a margin for a whole set of starts.  It is
+        monotone in ``t`` (decreasing when ``v0`` exceeds the limit it tends to,
+        increasing otherwise), so its largest value over an interval is at one end.
+
+        Raises
+        ------
+        ValueError
+            If a time lies before ``t0``, ``v0`` or ``v_inf`` is negative, or the certificate fails.
+        """
         tt = np.asarray(t, dtype=float)
         if np.any(tt < t0) or not np.all(np.isfinite(tt)):
             raise ValueError(f"bound_over_time() needs finite times t >= t0 = {t0:g} (the start of the run)")
+        if not (np.isfinite(v0) and v0 >= 0.0):
+            raise ValueError(f"the start value V(z0, xi0) must be a number >= 0, got {v0!r}")
         cert = self.certificate()
         if not cert.passed:
             raise ValueError(f"no bound: the certificate of this design fails ({cert.message})")
         lam = min(self.decay, cert.certified_decay)
         scale = max(1.0, float(np.sqrt(cert.output_ratio)))
-        v0 = float(self.value(z0, xi0))
         g = float(self.gamma(v_inf)) * self.decay / lam
         decay = np.exp(-lam * (tt - t0))
-        return scale * (decay * v0 + (1.0 - decay) * g)
+        return scale * (decay * float(v0) + (1.0 - decay) * g)
 
     def interface(self, v: ArrayLike, z: ArrayLike, xi: ArrayLike) -> np.ndarray:
         """The interface of Theorem 2, eq. (4): ``u = Rv + Qz + K(ξ − Pz)``.
