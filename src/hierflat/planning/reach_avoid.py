@@ -259,7 +259,7 @@ def reach_avoid(
         Cells of the search grid (default 160,000 in 2-D, 64,000 in 3-D).
     slack : float, optional
         Extra clearance the search keeps beyond the margin, room for the fit to
-        round corners (default two grid cells).
+        round corners (default one grid cell).
     grid : int
         Times of the verification grid.
 
@@ -309,15 +309,27 @@ def reach_avoid(
     floor = max(float(np.linalg.norm(v_start)), float(np.linalg.norm(v_goal)) if v_goal is not None else 0.0)
     speed = max(speed, 1.05 * floor) if max_speed is None else speed
     last_error = None
-    for attempt in range(4):
+    adjusted = 0
+    for attempt in range(7):
         _check_ends(workspace, margin, a, b, speed, t0, tf)
         tic = time.perf_counter()
-        path, legs, cell = _search(workspace, margin, a, b, vias, speed, t0, tf, ncell, slack)
+        # a moving start (end) leaves (arrives) along its velocity: a first (last) straight segment that way
+        a_s = _launch(workspace, margin, a, v_start, +1.0, speed, t0, tf)
+        b_s = _launch(workspace, margin, b, v_goal, -1.0, speed, t0, tf)
+        path, legs, cell = _search(workspace, margin, a_s, b_s, vias, speed, t0, tf, ncell, slack,
+                                   t_start=t0 + float(np.linalg.norm(a_s - a)) / speed)  # fmt: skip
+        if a_s is not a:
+            path = np.vstack([a, path])
+            legs = (0,) + tuple(k + 1 for k in legs[1:])
+        if b_s is not b:
+            path = np.vstack([path, b])
+            legs = legs[:-1] + (len(path) - 1,)
         clock["search"] += time.perf_counter() - tic
         length = float(np.sum(np.linalg.norm(np.diff(path, axis=0), axis=1)))
         need = 1.5 * length / T
-        if max_speed is None and need > speed * 1.001 and attempt < 3:
+        if max_speed is None and need > speed * 1.001 and adjusted < 2:
             speed = need  # (the margin grows with it: search again under the new margin)
+            adjusted += 1
             continue
         if length / T > speed:
             raise InfeasiblePlanError(
@@ -332,8 +344,8 @@ def reach_avoid(
         except InfeasiblePlanError as exc:
             clock["fit"] += time.perf_counter() - tic
             last_error = exc
-            if max_speed is None and attempt < 3:
-                speed *= 1.4
+            if max_speed is None and attempt < 6:
+                speed *= 1.3  # (a faster plan rounds its corners more easily; its margin is larger)
                 continue
             raise
         clock["fit"] += time.perf_counter() - tic
@@ -385,7 +397,27 @@ def _check_ends(ws: Workspace, margin: Margin, a, b, speed, t0, tf) -> None:
 
 
 # ------------------------------------------------------------------------------------------------ search
-def _search(ws, margin, a, b, vias, speed, t0, tf, ncell, slack):
+def _launch(ws, margin, p, vel, sign, speed, t0, tf):
+    """The point a moving start leaves through (sign +1) or a moving goal is reached from (-1), or ``p`` itself.
+
+    A straight segment along the velocity, about a tenth of the horizon at that speed long (halved until it
+    keeps the margin), so that the fit's first (last) piece can start (end) with that velocity.
+    """
+    if vel is None or not np.any(vel):
+        return p
+    length = 0.1 * (tf - t0) * float(np.linalg.norm(vel))
+    q = p
+    for _ in range(12):
+        q = p + sign * 0.1 * (tf - t0) * vel * (length / (0.1 * (tf - t0) * float(np.linalg.norm(vel))))
+        seg = (p, q) if sign > 0 else (q, p)
+        t_seg = t0 if sign > 0 else tf - length / speed
+        if _segment_ok(ws, margin, *seg, t_seg, speed, tf, 0.0, p):
+            return q
+        length *= 0.5
+    return p
+
+
+def _search(ws, margin, a, b, vias, speed, t0, tf, ncell, slack, t_start):
     """Waypoints start -> (a point of each via region) -> goal through cells that keep the margin."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
@@ -397,7 +429,7 @@ def _search(ws, margin, a, b, vias, speed, t0, tf, ncell, slack):
     hs = ext / n
     cell = float(np.max(hs))
     half_diag = 0.5 * float(np.linalg.norm(hs))
-    sl = 2.0 * cell if slack is None else float(slack)
+    sl = cell if slack is None else float(slack)
     if not (np.isfinite(sl) and sl >= 0):
         raise ValueError(f"slack must be a number >= 0, got {slack!r}")
     axes = [ws.lower[i] + (np.arange(n[i]) + 0.5) * hs[i] for i in range(D)]
@@ -410,7 +442,7 @@ def _search(ws, margin, a, b, vias, speed, t0, tf, ncell, slack):
 
     path = [a]
     legs = [0]
-    here, t_lb = a, t0
+    here, t_lb = a, t_start
     targets = [(v.region, v.window, i) for i, v in enumerate(vias)] + [(None, None, -1)]
     for region, window, k in targets:
         # the earliest time a point y of this leg can be reached: its distance from the leg's start at the limit
@@ -426,18 +458,14 @@ def _search(ws, margin, a, b, vias, speed, t0, tf, ncell, slack):
             wts.append(np.full(int(ok.sum()), float(np.linalg.norm(np.array(o) * hs))))
         # the leg's start and its end (the goal, or the via region's cells deep enough inside) as extra nodes
         s_node, g_node = N, N + 1
-        near = _near_cells(pts, here, 1.5 * cell)
-        near = near[free[near]]
-        ok_s = [j for j in near if _segment_ok(ws, margin, here, pts[j], t_lb, speed, tf, 0.0)]
+        ok_s = _connect(pts, free, here, lambda j: _segment_ok(ws, margin, here, pts[j], t_lb, speed, tf, 0.0))
         if not ok_s:
             raise InfeasiblePlanError(_blocked_message(ws, margin, here, speed, "leaves", t_lb))
         rows.append(np.full(len(ok_s), s_node))
         cols.append(np.array(ok_s, dtype=int))
         wts.append(np.linalg.norm(pts[ok_s] - here, axis=1))
         if region is None:
-            end_cells = _near_cells(pts, b, 1.5 * cell)
-            end_cells = [j for j in end_cells[free[end_cells]]
-                         if _segment_ok(ws, margin, pts[j], b, t_lb, speed, tf, 0.0, here)]  # fmt: skip
+            end_cells = _connect(pts, free, b, lambda j: _segment_ok(ws, margin, pts[j], b, t_lb, speed, tf, 0.0, here))
             if not end_cells:
                 raise InfeasiblePlanError(_blocked_message(ws, margin, b, speed, "reaches", tf))
             wend = np.linalg.norm(pts[end_cells] - b, axis=1)
@@ -479,8 +507,22 @@ def _search(ws, margin, a, b, vias, speed, t0, tf, ncell, slack):
     return np.array(path), tuple(legs), cell
 
 
-def _near_cells(pts, p, r) -> np.ndarray:
-    return np.nonzero(np.max(np.abs(pts - p), axis=1) <= r)[0]
+def _connect(pts, free, p, ok, tries: int = 64, keep: int = 8) -> list:
+    """Up to ``keep`` of the ``tries`` free cells nearest to ``p`` that a checked segment joins to it."""
+    cand = np.nonzero(free)[0]
+    if cand.size == 0:
+        return []
+    dist = np.linalg.norm(pts[cand] - p, axis=1)
+    k = min(tries, cand.size)
+    near = cand[np.argpartition(dist, k - 1)[:k]]
+    near = near[np.argsort(np.linalg.norm(pts[near] - p, axis=1))]
+    out = []
+    for j in near:
+        if ok(int(j)):
+            out.append(int(j))
+            if len(out) >= keep:
+                break
+    return out
 
 
 def _segment_ok(ws, margin, p, q, t_lb, speed, tf, slack, leg_start=None) -> bool:

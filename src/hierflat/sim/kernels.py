@@ -46,8 +46,8 @@ __all__ = [
 
 
 SUPPORTED = (
-    "polynomial plans (straight line, polynomial, constrained; held after their end with hold=True), constant "
-    "auxiliary references, constant disturbances"
+    "polynomial and piecewise-polynomial plans (straight line, polynomial, constrained, reach_avoid; held after "
+    "their end with hold=True), constant auxiliary references, constant disturbances"
 )
 
 #: Integrator status codes and their meaning, as ``"status: what happened"`` (from the one table,
@@ -79,14 +79,28 @@ _LOOP = r"""
 
 @njit(cache=True, error_model="numpy")
 def _plan(t, B):
-    # z and dz/dt of the polynomial plan at t (centred basis sigma = (t - centre) / half-width); after
-    # P_TEND (the end of a plan built with hold=True; +inf otherwise) z(t_end) is held with dz/dt = 0
+    # z and dz/dt of the piecewise-polynomial plan at t: P_NPC pieces, each a record (start time, centre,
+    # half-width, then PZ rows of P_NC coefficients in sigma = (t - centre) / half-width); the piece is
+    # the last one starting at or before t (bisection).  After P_TEND (the end of a plan built with
+    # hold=True; +inf otherwise) z(t_end) is held with dz/dt = 0
     nc = int(B[P_NC])
-    hw = B[P_HW]
+    npc = int(B[P_NPC])
+    rec = 3 + PZ * nc
     held = t > B[P_TEND]
-    sig = ((B[P_TEND] if held else t) - B[P_TC]) / hw
+    tq = B[P_TEND] if held else t
+    lo = 0
+    hi = npc - 1
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if B[P_COEF + mid * rec] <= tq:
+            lo = mid
+        else:
+            hi = mid - 1
+    base0 = P_COEF + lo * rec
+    hw = B[base0 + 2]
+    sig = (tq - B[base0 + 1]) / hw
     for j in range(PZ):
-        base = P_COEF + j * nc
+        base = base0 + 3 + j * nc
         acc = 0.0
         dacc = 0.0
         for k in range(nc - 1, -1, -1):
@@ -456,7 +470,7 @@ class _Layout:
 
 def _layout(n, m, nc, mabs, pz, ny, law, stages: int = 7, n_plant: int = 0, n_design: int = 0,
             n_guard: int = 1) -> _Layout:  # fmt: skip
-    sizes = [("LAW", law.n_params), ("PLANT", n_plant), ("DESIGN", n_design), ("DIST", m), ("TC", 1), ("HW", 1),
+    sizes = [("LAW", law.n_params), ("PLANT", n_plant), ("DESIGN", n_design), ("DIST", m), ("NPC", 1),
              ("STOL", 1), ("TEND", 1), ("NC", 1)]  # fmt: skip
     prm, k = {}, 0
     for name, size in sizes:
@@ -739,10 +753,31 @@ def plan_polynomial(plan, max_degree: int = 40):
     return _plan_polynomial(plan, max_degree)
 
 
+def plan_pieces(plan) -> list | None:
+    """A plan as pieces ``(start time, centre, half_width, coefficients (dim, degree + 1))``, or None.
+
+    A piecewise-polynomial plan gives its own pieces; any other plan is one piece
+    (:func:`plan_polynomial`) or None when it is not polynomial.
+    """
+    from ..planning.piecewise import PiecewisePolynomialPlan
+
+    if isinstance(plan, PiecewisePolynomialPlan):
+        out = []
+        for j in range(plan.pieces):
+            tc, hw, c = plan.piece_polynomial(j)
+            out.append((float(plan.breaks[j]), tc, hw, np.ascontiguousarray(np.asarray(c, dtype=float).T)))
+        return out
+    poly = _plan_polynomial(plan)
+    if poly is None:
+        return None
+    tc, hw, coef = poly
+    return [(float(plan.t0), tc, hw, coef)]
+
+
 def _controller_plan(controller):
-    """plan_polynomial of a controller's plan, memoized on its linearization while the plan lives."""
+    """plan_pieces of a controller's plan, memoized on its linearization while the plan lives."""
     plan = controller.plan
-    return memoize_on(controller.linearization, "plan_polynomial", plan, lambda: _plan_polynomial(plan))
+    return memoize_on(controller.linearization, "plan_pieces", plan, lambda: plan_pieces(plan))
 
 
 # --------------------------------------------------------------------------- kernels
@@ -791,15 +826,14 @@ class ClosedLoopKernels:
         """The flat parameter vector of one run: the law's numbers, disturbance, plan (see :func:`_layout`)."""
         lay = self.sizes
         desc = _description(controller)
-        poly = _controller_plan(controller)
-        if poly is None:
+        pieces = _controller_plan(controller)
+        if pieces is None:
             raise ValueError(
-                "the compiled engine needs a polynomial plan (straight line, polynomial, constrained); "
-                "use simulate(..., method='RK45') for this plan"
+                "the compiled engine needs a polynomial or piecewise-polynomial plan (straight line, polynomial, "
+                "constrained, reach_avoid); use simulate(..., method='RK45') for this plan"
             )
-        tc, hw, coef = poly
-        nc = coef.shape[1]
-        prm = np.zeros(lay.nprm + lay.pz * nc)
+        nc = max(c.shape[1] for _, _, _, c in pieces)
+        prm = np.zeros(lay.nprm + len(pieces) * (3 + lay.pz * nc))
         o = lay.prm
         law = desc.parameters()
         if law.size != lay.law.n_params:
@@ -812,13 +846,18 @@ class ClosedLoopKernels:
             if d.shape != (lay.m,) or not np.all(np.isfinite(d)):
                 raise ValueError(f"disturbance must be {lay.m} finite numbers (one per plant input)")
             prm[o["DIST"] : o["DIST"] + lay.m] = d
-        prm[o["TC"]] = tc
-        prm[o["HW"]] = hw
+        prm[o["NPC"]] = len(pieces)
         prm[o["STOL"]] = controller.linearization.singular_tol
         plan = controller.plan
         prm[o["TEND"]] = float(plan.tf) if getattr(plan, "hold", False) else np.inf
         prm[o["NC"]] = nc
-        prm[o["COEF"] :] = coef.ravel()
+        rec = 3 + lay.pz * nc
+        for k, (ts, tc, hw, coef) in enumerate(pieces):
+            base = o["COEF"] + k * rec
+            prm[base : base + 3] = ts, tc, hw
+            block = np.zeros((lay.pz, nc))
+            block[:, : coef.shape[1]] = coef
+            prm[base + 3 : base + rec] = block.ravel()
         return prm
 
     @property
