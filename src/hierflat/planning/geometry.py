@@ -344,9 +344,7 @@ class Polytope(Obstacle):
 
 def _as_obstacle(o, i: int, dim: int) -> Obstacle:
     if not isinstance(o, Obstacle):
-        raise TypeError(
-            f"obstacles[{i}] must be a Box, Ball or Polytope of hierflat.planning, got {type(o).__name__}"
-        )
+        raise TypeError(f"obstacles[{i}] must be a Box, Ball or Polytope of hierflat.planning, got {type(o).__name__}")
     if o.dim != dim:
         raise ValueError(f"obstacles[{i}] ({o!r}) is {o.dim}-D; the workspace is {dim}-D")
     return o

@@ -295,7 +295,9 @@ def reach_avoid(
     free_goal = isinstance(goal_velocity, str) and goal_velocity == "free"
     if isinstance(goal_velocity, str) and not free_goal:
         raise ValueError(f"goal_velocity must be numbers or 'free', got {goal_velocity!r}")
-    v_goal = None if free_goal else (np.zeros(D) if goal_velocity is None else _point(goal_velocity, "goal_velocity", D))
+    v_goal = None
+    if not free_goal:
+        v_goal = np.zeros(D) if goal_velocity is None else _point(goal_velocity, "goal_velocity", D)
     if max_speed is not None and not (np.isfinite(float(max_speed)) and float(max_speed) > 0):
         raise ValueError(f"max_speed must be a positive number, got {max_speed!r}")
     names = tuple(names) if names is not None else workspace.names
@@ -458,14 +460,20 @@ def _search(ws, margin, a, b, vias, speed, t0, tf, ncell, slack, t_start):
             wts.append(np.full(int(ok.sum()), float(np.linalg.norm(np.array(o) * hs))))
         # the leg's start and its end (the goal, or the via region's cells deep enough inside) as extra nodes
         s_node, g_node = N, N + 1
-        ok_s = _connect(pts, free, here, lambda j: _segment_ok(ws, margin, here, pts[j], t_lb, speed, tf, 0.0))
+        ok_s = _connect(
+            pts, free, here, lambda j, p=here, t=t_lb: _segment_ok(ws, margin, p, pts[j], t, speed, tf, 0.0)
+        )
         if not ok_s:
             raise InfeasiblePlanError(_blocked_message(ws, margin, here, speed, "leaves", t_lb))
         rows.append(np.full(len(ok_s), s_node))
         cols.append(np.array(ok_s, dtype=int))
         wts.append(np.linalg.norm(pts[ok_s] - here, axis=1))
         if region is None:
-            end_cells = _connect(pts, free, b, lambda j: _segment_ok(ws, margin, pts[j], b, t_lb, speed, tf, 0.0, here))
+
+            def to_goal(j, p=here, t=t_lb):
+                return _segment_ok(ws, margin, pts[j], b, t, speed, tf, 0.0, p)
+
+            end_cells = _connect(pts, free, b, to_goal)
             if not end_cells:
                 raise InfeasiblePlanError(_blocked_message(ws, margin, b, speed, "reaches", tf))
             wend = np.linalg.norm(pts[end_cells] - b, axis=1)
