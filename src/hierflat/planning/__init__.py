@@ -18,6 +18,12 @@ most careful:
   (thrust range, tilt limit, ...) and a margin from the singular set of b(x),
   checked on a time grid.
 
+* :func:`reach_avoid` — among obstacles (:class:`Workspace` of :class:`Box`,
+  :class:`Ball`, :class:`Polytope`): a piecewise-polynomial plan whose clearance
+  to every obstacle exceeds the certified bound (a number, or the bound (7)
+  decaying over time, :func:`design_margin`) at every time, with that clearance
+  verified (:class:`ReachAvoidPlan`).
+
 Every plan is a frozen :class:`Plan` with ``z(t)``, ``v(t)`` and
 ``derivatives(t, order)``.  :func:`check_plan` evaluates any plan (the straight
 line included) against the same constraints, recovering the concrete state
@@ -31,9 +37,13 @@ from .check import PlanReport, check_plan
 from .constrained import ConstrainedPlan, constrained
 from .constraints import BoundsConstraint, Constraint, TiltConstraint, bounds_constraint, tilt_constraint
 from .errors import InfeasiblePlanError, InversionError
+from .geometry import Ball, Box, Obstacle, Polytope, Workspace
 from .inverse import FlatInverse, flat_inverse, singularity_margin
+from .margins import Margin, constant_margin, design_margin
+from .piecewise import PiecewisePolynomialPlan
 from .plans import Plan, PolynomialPlan, StraightLinePlan, straight_line
 from .polynomials import polynomial, polynomial_from_states
+from .reach_avoid import ClearanceCheck, ReachAvoidPlan, Via, certify_clearance, reach_avoid
 
 __all__ = [
     "Plan",
@@ -56,4 +66,19 @@ __all__ = [
     "tilt_constraint",
     "singularity_margin",
     "flat_inverse",
+    # planning among obstacles
+    "Workspace",
+    "Obstacle",
+    "Box",
+    "Ball",
+    "Polytope",
+    "Via",
+    "Margin",
+    "constant_margin",
+    "design_margin",
+    "PiecewisePolynomialPlan",
+    "ReachAvoidPlan",
+    "ClearanceCheck",
+    "reach_avoid",
+    "certify_clearance",
 ]

@@ -95,8 +95,9 @@ def _segment_argmin(obs: Obstacle, p: np.ndarray, q: np.ndarray) -> float:
     if np.allclose(p, q):
         return 0.0
     exact = getattr(obs, "_segment_tau", None)
-    if exact is not None:
-        return exact(p, q)
+    tau = exact(p, q) if exact is not None else None
+    if tau is not None:
+        return tau
     f = _distance_function(obs)
     lo, hi = 0.0, 1.0
     g = 0.5 * (np.sqrt(5.0) - 1.0)
@@ -177,6 +178,8 @@ class Box(Obstacle):
                 cands.append(min(hi_t, max(lo_t, float(((tgt[act] - p[act]) @ d[act]) / den))))
         cands = np.array(cands)
         vals = self.clearance(p + cands[:, None] * d)
+        if np.min(vals) <= 0.0:
+            return None  # (the segment enters the box: its deepest point, by the general search)
         return float(cands[int(np.argmin(vals))])
 
     def expanded(self, margin: float) -> Box:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -77,16 +78,28 @@ class PiecewisePolynomialPlan(Plan):
         a, b = float(self.breaks[j]), float(self.breaks[j + 1])
         return 0.5 * (a + b), 0.5 * (b - a), np.asarray(self.coeffs[j])
 
+    @functools.cached_property
+    def _derivative_coeffs(self) -> tuple[np.ndarray, ...]:
+        # per order k: (pieces, degree + 1 - k, dim) coefficients of d^k z / dσ^k, scaled by half_j^-k
+        hw = 0.5 * np.diff(self.breaks)
+        out, c = [], np.asarray(self.coeffs)
+        for k in range(self.degree + 1):
+            out.append(c * hw[:, None, None] ** (-k))
+            c = npoly.polyder(c, 1, axis=1) if c.shape[1] > 1 else np.zeros_like(c[:, :1])
+        return tuple(out)
+
     def _eval(self, t, order):
-        j = np.clip(np.searchsorted(self.breaks, t, side="right") - 1, 0, self.pieces - 1)
+        br = self.breaks
+        j = np.clip(np.searchsorted(br, t, side="right") - 1, 0, self.pieces - 1)
+        sig = (t - 0.5 * (br[j] + br[j + 1])) / (0.5 * (br[j + 1] - br[j]))
         out = np.zeros((t.size, order + 1, self.dim))
-        for piece in np.unique(j):
-            sel = j == piece
-            tc, hw, c = self.piece_polynomial(int(piece))
-            sig = (t[sel] - tc) / hw
-            for k in range(min(order, self.degree) + 1):
-                ck = npoly.polyder(c, k, axis=0) if k else c
-                out[sel, k, :] = npoly.polyval(sig, ck, tensor=True).T * hw ** (-k)
+        dc = self._derivative_coeffs
+        for k in range(min(order, self.degree) + 1):
+            c = dc[k][j]  # (N, terms, dim)
+            acc = c[:, -1, :].copy()
+            for i in range(c.shape[1] - 2, -1, -1):  # Horner
+                acc = acc * sig[:, None] + c[:, i, :]
+            out[:, k, :] = acc
         return out
 
     def _continuity(self) -> int:

@@ -46,7 +46,7 @@ from math import comb, factorial
 import numpy as np
 
 from .errors import InfeasiblePlanError
-from .geometry import Ball, Box, Obstacle, Polytope, Workspace
+from .geometry import Obstacle, Workspace
 from .margins import Margin, as_margin
 from .piecewise import PiecewisePolynomialPlan, bezier_to_power
 
@@ -759,6 +759,3 @@ def certify_clearance(plan, workspace: Workspace, margin: Margin, speed_bound: f
     h = np.diff(t)
     between = 0.5 * (c[:-1] + c[1:] - speed_bound * h) - np.maximum(m[:-1], m[1:])
     return float(min(np.min(between), np.min(c - m))), t, c, m
-
-
-__all__ += ["Box", "Ball", "Polytope", "Workspace"]
