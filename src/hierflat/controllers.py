@@ -18,6 +18,7 @@ controller against a plant.
 from __future__ import annotations
 
 import abc
+import copy
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -482,6 +483,19 @@ class Hierarchy(abc.ABC):
         self._G_pinv = np.linalg.pinv(ab.G)
         self._F = np.array(ab.F)
         self._xi_abs = self.layout.abstract_xi
+
+    def with_plan(self, plan):
+        """The same hierarchy (design, gains, auxiliary loops) flying another plan of the same outputs.
+
+        For example the plan of :func:`hierflat.planning.reach_avoid`::
+
+            flying = controller.with_plan(reach_avoid(workspace, start, goal, t0, tf, bound=...).plan)
+        """
+        plan = getattr(plan, "plan", plan)  # (a ReachAvoidPlan gives its plan)
+        _plan_check(plan, self.simulation_function.abstraction.p)
+        out = copy.copy(self)
+        out.plan = plan
+        return out
 
     # ---------------------------------------------------------- abstract level
     def abstract_input(self, t: float) -> np.ndarray:

@@ -137,7 +137,7 @@ class ReachAvoidPlan:
     piece_margins : ndarray
         The margin each piece's corridor keeps (its largest over the piece's interval).
     timings : dict
-        Seconds spent in ``search``, ``fit`` and ``certify``.
+        Seconds spent in ``search``, ``fit`` and ``certify`` (and ``cell``: the search grid's cell size).
     """
 
     plan: PiecewisePolynomialPlan
@@ -186,8 +186,20 @@ class ReachAvoidPlan:
         return ClearanceCheck(float(c[k]), float(t[k]), self.workspace.nearest(y[k]), float(np.max(err)), within,
                               bool(np.min(c) < 0.0), self.certified_clearance)  # fmt: skip
 
+    def plot(self, results=(), **kw):
+        """The plan, its certified tube and the runs in ``results`` (see :func:`plot_reach_avoid`)."""
+        from .figures import plot_reach_avoid
+
+        return plot_reach_avoid(self, results, **kw)
+
+    def to_html(self, path, results=(), **kw) -> str:
+        """An interactive 3-D view (plotly) written to ``path`` (see :func:`reach_avoid_html`)."""
+        from .figures import reach_avoid_html
+
+        return reach_avoid_html(self, path, results, **kw)
+
     def summary(self) -> str:
-        tm = ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in self.timings.items())
+        tm = ", ".join(f"{k} {v * 1e3:.0f} ms" for k, v in self.timings.items() if k != "cell")
         return (f"reach-avoid plan: {self.plan.pieces} pieces over [{self.plan.t0:g}, {self.plan.tf:g}] s, "
                 f"speed <= {self.speed_bound:.3g} (limit {self.speed_limit:.3g}); margin {self.margin_start:.3g} "
                 f"-> {self.margin_end:.3g}; certified clearance beyond it {self.certified_clearance:.3g} "
@@ -259,7 +271,7 @@ def reach_avoid(
         Cells of the search grid (default 160,000 in 2-D, 64,000 in 3-D).
     slack : float, optional
         Extra clearance the search keeps beyond the margin, room for the fit to
-        round corners (default one grid cell).
+        round corners (default half a grid cell).
     grid : int
         Times of the verification grid.
 
@@ -431,7 +443,7 @@ def _search(ws, margin, a, b, vias, speed, t0, tf, ncell, slack, t_start):
     hs = ext / n
     cell = float(np.max(hs))
     half_diag = 0.5 * float(np.linalg.norm(hs))
-    sl = cell if slack is None else float(slack)
+    sl = 0.5 * cell if slack is None else float(slack)
     if not (np.isfinite(sl) and sl >= 0):
         raise ValueError(f"slack must be a number >= 0, got {slack!r}")
     axes = [ws.lower[i] + (np.arange(n[i]) + 0.5) * hs[i] for i in range(D)]
@@ -449,15 +461,17 @@ def _search(ws, margin, a, b, vias, speed, t0, tf, ncell, slack, t_start):
     for region, window, k in targets:
         # the earliest time a point y of this leg can be reached: its distance from the leg's start at the limit
         req = margin.after(t_lb + np.maximum(np.linalg.norm(pts - here, axis=1) - half_diag, 0.0) / speed, speed, tf)
-        free = clear >= req + half_diag + sl
+        room = clear - req - sl  # a cell is free with room >= 0; an edge needs half its length more at both ends
+        free = room >= 0.0
         rows, cols, wts = [], [], []
         for o in offsets:
             src = idx[tuple(slice(max(0, -d), n[i] - max(0, d)) for i, d in enumerate(o))].ravel()
             dst = idx[tuple(slice(max(0, d), n[i] - max(0, -d)) for i, d in enumerate(o))].ravel()
-            ok = free[src] & free[dst]
+            length = float(np.linalg.norm(np.array(o) * hs))
+            ok = np.minimum(room[src], room[dst]) >= 0.5 * length  # (clearance is 1-Lipschitz along the edge)
             rows.append(src[ok])
             cols.append(dst[ok])
-            wts.append(np.full(int(ok.sum()), float(np.linalg.norm(np.array(o) * hs))))
+            wts.append(np.full(int(ok.sum()), length))
         # the leg's start and its end (the goal, or the via region's cells deep enough inside) as extra nodes
         s_node, g_node = N, N + 1
         ok_s = _connect(
@@ -479,7 +493,7 @@ def _search(ws, margin, a, b, vias, speed, t0, tf, ncell, slack, t_start):
             wend = np.linalg.norm(pts[end_cells] - b, axis=1)
         else:
             deep = -region.clearance(pts)  # how far inside the region
-            end_cells = np.nonzero(free & (deep >= req + half_diag))[0]
+            end_cells = np.nonzero(free & (deep >= req))[0]  # (the joint is the cell centre itself)
             if end_cells.size == 0:
                 raise InfeasiblePlanError(
                     f"via[{k}] ({region!r}) has no point at least the margin ({float(np.min(req)):.3g} or more) "
