@@ -33,6 +33,7 @@ numpy eigenvalues before a design is returned.
 
 from __future__ import annotations
 
+import functools
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -557,14 +558,18 @@ class SimulationFunction:
             raise ValueError(f"bound_over_time() needs finite times t >= t0 = {t0:g} (the start of the run)")
         if not (np.isfinite(v0) and v0 >= 0.0):
             raise ValueError(f"the start value V(z0, xi0) must be a number >= 0, got {v0!r}")
-        cert = self.certificate()
-        if not cert.passed:
-            raise ValueError(f"no bound: the certificate of this design fails ({cert.message})")
-        lam = min(self.decay, cert.certified_decay)
-        scale = max(1.0, float(np.sqrt(cert.output_ratio)))
+        lam, scale = self._certified_constants
         g = float(self.gamma(v_inf)) * self.decay / lam
         decay = np.exp(-lam * (tt - t0))
         return scale * (decay * float(v0) + (1.0 - decay) * g)
+
+    @functools.cached_property
+    def _certified_constants(self) -> tuple[float, float]:
+        # (decay λ' the numpy certificate proves, output factor): checked once per design (M, K, λ are frozen)
+        cert = self.certificate()
+        if not cert.passed:
+            raise ValueError(f"no bound: the certificate of this design fails ({cert.message})")
+        return min(self.decay, cert.certified_decay), max(1.0, float(np.sqrt(cert.output_ratio)))
 
     def interface(self, v: ArrayLike, z: ArrayLike, xi: ArrayLike) -> np.ndarray:
         """The interface of Theorem 2, eq. (4): ``u = Rv + Qz + K(ξ − Pz)``.

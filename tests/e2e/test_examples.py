@@ -48,3 +48,15 @@ def test_pvtol_example_defines_its_model_itself():
     code = (EXAMPLES / "pvtol_from_scratch.py").read_text().split('"""', 2)[2]  # without the docstring
     assert "catalog" not in code and "hierflat.models" not in code
     assert "hf.ControlAffineSystem(" in code and 'prolong="auto"' in code
+
+
+def test_reach_avoid_example_flies_both_plans_clear_of_the_obstacles(tmp_path):
+    r = run_example("reach_avoid.py", tmp_path, str(tmp_path / "out"))
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert out.count("no obstacle touched") == 2 and "within the margin" in out, out
+    assert "a constant tube 0.9 of the same certificate finds no plan" in out, out
+    for name in ("reach_avoid_unicycle.png", "reach_avoid_quadrotor.png"):
+        assert (tmp_path / "out" / name).stat().st_size > 10_000
+    html = (tmp_path / "out" / "reach_avoid_quadrotor.html").read_text(encoding="utf-8")
+    assert "plotly" in html and "certified tube" in html

@@ -19,6 +19,7 @@ in) and reports the smallest clearance to all of it, and which part is nearest.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -413,7 +414,24 @@ class Workspace:
 
     def clearance(self, y) -> np.ndarray:
         """The smallest clearance to the boundary and every obstacle (a lower bound on the free distance)."""
-        return np.min(self.clearances(y), axis=-1)
+        y = _points(y, self.dim)
+        out = self.boundary_clearance(y)
+        lo, hi, others = self._grouped
+        if lo.shape[0]:  # every box at once: the same formula as Box.clearance
+            flat = y.reshape(-1, 1, self.dim)
+            d = np.maximum(lo - flat, flat - hi)  # (points, boxes, dim)
+            box = np.linalg.norm(np.maximum(d, 0.0), axis=-1) + np.minimum(np.max(d, axis=-1), 0.0)
+            out = np.minimum(out, np.min(box, axis=-1).reshape(y.shape[:-1]))
+        for o in others:
+            out = np.minimum(out, o.clearance(y))
+        return out
+
+    @functools.cached_property
+    def _grouped(self) -> tuple[np.ndarray, np.ndarray, tuple[Obstacle, ...]]:
+        boxes = [o for o in self.obstacles if isinstance(o, Box)]
+        lo = np.array([b.lower for b in boxes]).reshape(-1, self.dim)
+        hi = np.array([b.upper for b in boxes]).reshape(-1, self.dim)
+        return lo, hi, tuple(o for o in self.obstacles if not isinstance(o, Box))
 
     def nearest(self, y) -> str:
         """What is nearest to the point ``y`` (for messages): ``"the workspace boundary"`` or the obstacle."""

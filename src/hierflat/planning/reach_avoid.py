@@ -324,14 +324,16 @@ def reach_avoid(
     speed = max(speed, 1.05 * floor) if max_speed is None else speed
     last_error = None
     adjusted = 0
+    cells_grid = None
     for attempt in range(7):
         _check_ends(workspace, margin, a, b, speed, t0, tf)
         tic = time.perf_counter()
         # a moving start (end) leaves (arrives) along its velocity: a first (last) straight segment that way
         a_s = _launch(workspace, margin, a, v_start, +1.0, speed, t0, tf)
         b_s = _launch(workspace, margin, b, v_goal, -1.0, speed, t0, tf)
+        cells_grid = _grid(workspace, ncell) if cells_grid is None else cells_grid
         path, legs, cell = _search(workspace, margin, a_s, b_s, vias, speed, t0, tf, ncell, slack,
-                                   t_start=t0 + float(np.linalg.norm(a_s - a)) / speed)  # fmt: skip
+                                   t_start=t0 + float(np.linalg.norm(a_s - a)) / speed, grid=cells_grid)  # fmt: skip
         if a_s is not a:
             path = np.vstack([a, path])
             legs = (0,) + tuple(k + 1 for k in legs[1:])
@@ -431,24 +433,31 @@ def _launch(ws, margin, p, vel, sign, speed, t0, tf):
     return p
 
 
-def _search(ws, margin, a, b, vias, speed, t0, tf, ncell, slack, t_start):
-    """Waypoints start -> (a point of each via region) -> goal through cells that keep the margin."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import dijkstra
-
+def _grid(ws, ncell: int):
+    """The search grid: cell centres, their clearance, cells per axis and cell sizes (cached per workspace)."""
     D = ws.dim
     ext = ws.upper - ws.lower
     h = (float(np.prod(ext)) / ncell) ** (1.0 / D)
     n = np.maximum(np.ceil(ext / h).astype(int), 4)
     hs = ext / n
+    axes = [ws.lower[i] + (np.arange(n[i]) + 0.5) * hs[i] for i in range(D)]
+    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, D)
+    clear = np.concatenate([ws.clearance(chunk) for chunk in np.array_split(pts, max(1, pts.shape[0] // 8192))])
+    return pts, clear, n, hs
+
+
+def _search(ws, margin, a, b, vias, speed, t0, tf, ncell, slack, t_start, grid=None):
+    """Waypoints start -> (a point of each via region) -> goal through cells that keep the margin."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    D = ws.dim
+    pts, clear, n, hs = grid if grid is not None else _grid(ws, ncell)
     cell = float(np.max(hs))
     half_diag = 0.5 * float(np.linalg.norm(hs))
     sl = 0.5 * cell if slack is None else float(slack)
     if not (np.isfinite(sl) and sl >= 0):
         raise ValueError(f"slack must be a number >= 0, got {slack!r}")
-    axes = [ws.lower[i] + (np.arange(n[i]) + 0.5) * hs[i] for i in range(D)]
-    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, D)
-    clear = ws.clearance(pts)
     N = pts.shape[0]
     shape = tuple(int(k) for k in n)
     idx = np.arange(N).reshape(shape)
@@ -548,10 +557,19 @@ def _connect(pts, free, p, ok, tries: int = 64, keep: int = 8) -> list:
 
 
 def _segment_ok(ws, margin, p, q, t_lb, speed, tf, slack, leg_start=None) -> bool:
-    """Whether the segment [p, q] keeps the margin it may be reached at (plus ``slack``), exactly."""
+    """Whether the segment [p, q] keeps the margin it may be reached at (plus ``slack``).
+
+    Sound: the clearance at points ``δ`` apart along the segment, less ``δ/2`` (it is 1-Lipschitz), all
+    obstacles at once; ``δ`` a twentieth of what is needed.
+    """
     start = p if leg_start is None else leg_start
     need = float(margin.after(t_lb + _point_segment_distance(start, p, q) / speed, speed, tf)) + slack
-    return ws.segment_clearance(p, q) >= need
+    length = float(np.linalg.norm(q - p))
+    step = max(0.05 * need, 1e-6 * max(1.0, length)) if need > 0 else 1e-3 * max(1.0, length)
+    n = int(min(20_000, np.ceil(length / step))) + 1
+    s = np.linspace(0.0, 1.0, n)[:, None]
+    c = float(np.min(ws.clearance(p + s * (q - p)))) - 0.5 * length / (n - 1) if n > 1 else float(ws.clearance(p))
+    return c >= need
 
 
 def _point_segment_distance(c, p, q) -> float:
