@@ -159,3 +159,48 @@ def test_random_starts_inside_the_certified_set_never_touch_an_obstacle(unicycle
         assert res.ok and chk.within_margin and not chk.touched, chk.summary()
         flown += 1
     assert flown >= 30
+
+
+def test_the_shipped_maze_scenario_plans_flies_and_records_its_clearance(tmp_path):
+    import json
+
+    from hierflat.scenario import run_file
+
+    run_file("unicycle_maze", out_dir=tmp_path, names=["two_level"])
+    rec = json.loads((tmp_path / "two_level.json").read_text())
+    obs = rec["obstacles"]
+    assert rec["result"]["status"] == "ok"
+    assert obs["certified_clearance"] >= 0.0 and obs["within_margin"] and not obs["touched"]
+    assert obs["min_distance"] > obs["margin_end"] > 0.0
+    assert "closest approach" in obs["summary"]
+
+
+def test_obstacles_of_a_straight_line_plan_are_reported_not_certified():
+    base = load_scenarios("unicycle")["two_level"]
+    sc = base.with_changes(obstacles=[{"ball": {"center": [5.0, 2.5], "radius": 0.5}}])  # on the line's way
+    b = sc.build()
+    res = b.run()
+    from hierflat.scenario.report import clearance_record
+
+    rec = clearance_record(b, res)
+    assert rec["certified_clearance"] is None and rec["touched"], rec
+
+
+@pytest.mark.parametrize(
+    "obstacles, match",
+    [
+        ([{"box": {"lower": [0, 0], "upper": [1]}}], "2 numbers|1 numbers|as lower"),
+        ([{"ball": {"center": [0, 0], "radius": -1}}], "positive"),
+        ([{"cone": {"apex": [0, 0]}}], "obstacle kind"),
+        ([{"polytope": {"A": [[1, 0], [0, 1], [1, 1]], "b": [1, 1, 1]}}], "bounded"),
+        ([{"ball": {"center": [0, 0, 0], "radius": 1}}], "3-D"),
+        ({"box": {}}, "a list of obstacles"),
+    ],
+)
+def test_bad_obstacles_in_a_scenario_name_the_field(obstacles, match):
+    from hierflat.scenario import ScenarioError
+
+    base = load_scenarios("unicycle")["two_level"]
+    with pytest.raises(ScenarioError, match=match) as info:
+        base.with_changes(obstacles=obstacles).build()
+    assert "obstacles" in str(info.value)

@@ -107,7 +107,7 @@ def _build_plan(sc: Scenario, at: _At, lin: Linearization, outputs: tuple[str, .
     tf = sc.t_span[1] if p["tf"] is None else p["tf"]
     kind = p["kind"]
     with _blame(pat):
-        if kind == "straight_line":
+        if kind in ("straight_line", "reach_avoid"):  # (reach_avoid: replaced once the controller exists)
             if len(p["z0"]) != len(outputs):
                 raise (pat / "z0").error(
                     f"has {len(p['z0'])} components for the {len(outputs)} abstracted outputs {list(outputs)}"
@@ -155,6 +155,54 @@ def _build_plan(sc: Scenario, at: _At, lin: Linearization, outputs: tuple[str, .
             f"drop plan.t0/plan.tf (they default to t_span), set hold: true, or shorten t_span"
         )
     return plan
+
+
+def _shape(spec):
+    from .. import planning
+
+    data = {k: v for k, v in spec.items() if k != "kind"}
+    return {"box": planning.Box, "ball": planning.Ball, "polytope": planning.Polytope}[spec["kind"]](**data)
+
+
+def _workspace(sc: Scenario, at: _At, outputs: tuple[str, ...]):
+    """The scenario's obstacles in a workspace: the reach-avoid plan's bounds, else an unbounded box."""
+    from .. import planning
+
+    obs = tuple(_shape(o) for o in (sc.obstacles or ()))
+    for i, o in enumerate(obs):
+        if o.dim != len(outputs):
+            raise (at / "obstacles" / i).error(
+                f"is {o.dim}-D; the abstracted outputs {list(outputs)} are {len(outputs)}-D"
+            )
+    if sc.plan["kind"] == "reach_avoid":
+        lo, hi = sc.plan["workspace"]
+    else:
+        lo, hi = (-1e12,) * len(outputs), (1e12,) * len(outputs)
+    with _blame(at / "plan" / "workspace"):
+        return planning.Workspace(lo, hi, obstacles=obs, names=outputs)
+
+
+def _reach_avoid_plan(sc: Scenario, at: _At, ws, controller, x0, outputs):
+    from .. import planning
+
+    p = sc.plan
+    t0 = sc.t_span[0] if p["t0"] is None else p["t0"]
+    tf = sc.t_span[1] if p["tf"] is None else p["tf"]
+    kw = {}
+    if p["bound"] == "design":
+        kw["bound"] = controller.simulation_function
+        if p["start_value"] is not None:
+            kw["start_value"] = p["start_value"]
+        else:
+            kw["xi0"] = controller.bound_start(x0, controller.initial_state(x0))
+    else:
+        kw["bound"] = p["bound"]
+    vias = [planning.Via(_shape(v["region"]), window=v["window"]) for v in p["via"]]
+    with _blame(at / "plan"):
+        return planning.reach_avoid(
+            ws, p["z0"], p["zf"], t0, tf, via=vias, max_speed=p["max_speed"], start_velocity=p["start_velocity"],
+            goal_velocity=p["goal_velocity"], names=outputs, hold=p["hold"], cells=p["cells"], **kw,
+        )  # fmt: skip
 
 
 def _build_auxiliary(sc: Scenario, at: _At, layout: ChainLayout):
@@ -319,6 +367,14 @@ def _build(sc: Scenario, cache: MutableMapping | None) -> BuiltScenario:
                     lin, sf, plan, outputs=list(outputs), auxiliary=aux, xi_d0=xi_d0, **tracking
                 )
 
+    workspace = None
+    certified = None
+    if sc.obstacles is not None or sc.plan["kind"] == "reach_avoid":
+        workspace = _workspace(sc, at, outputs)
+    if sc.plan["kind"] == "reach_avoid":
+        certified = _reach_avoid_plan(sc, at, workspace, controller, x0, outputs)
+        controller = controller.with_plan(certified)
+        plan = certified.plan
     measured = plant.n + (lin.n - lin.system.n if sc.noise_on_compensator else 0)
     noise = _noise_object(sc.noise)
     if sc.noise is not None:
@@ -356,6 +412,8 @@ def _build(sc: Scenario, cache: MutableMapping | None) -> BuiltScenario:
         simulation_function=sf,
         plan=plan,
         controller=controller,
+        workspace=workspace,
+        reach_avoid=certified,
         x0=x0,
         t_span=sc.t_span,
         simulate_kwargs=kwargs,
@@ -386,6 +444,10 @@ class BuiltScenario:
         M, K, R, λ, γ (Lemma 1, Theorem 2).
     plan : Plan
     controller : TwoLevelController or ThreeLevelController
+    workspace : Workspace or None
+        The ``obstacles`` (and the reach-avoid plan's workspace) in the abstracted outputs' space.
+    reach_avoid : ReachAvoidPlan or None
+        The certified plan of ``plan: {kind: reach_avoid}`` (its clearance and margin).
     x0 : ndarray
         Extended start state (read-only).
     t_span : (float, float)
@@ -405,6 +467,8 @@ class BuiltScenario:
     simulation_function: SimulationFunction
     plan: Any
     controller: TwoLevelController | ThreeLevelController
+    workspace: Any
+    reach_avoid: Any
     x0: np.ndarray
     t_span: tuple[float, float]
     simulate_kwargs: Mapping[str, Any]

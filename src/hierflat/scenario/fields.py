@@ -58,6 +58,7 @@ SCENARIO_FIELDS = (
     "noise_on_compensator",
     "disturbance",
     "robust",
+    "obstacles",
     "solver",
 )
 _FIELDS = SCENARIO_FIELDS  # the former private name
@@ -83,6 +84,10 @@ _PLAN_KEYS = MappingProxyType(
         "constrained": (
             "kind", "x0", "xf", "outputs", "t0", "tf", "fixed", "constraints", "degree", "grid",
             "singular_margin", "tolerance", "max_iter", "hold",
+        ),
+        "reach_avoid": (
+            "kind", "z0", "zf", "t0", "tf", "hold", "workspace", "bound", "start_value", "max_speed",
+            "start_velocity", "goal_velocity", "via", "cells",
         ),
     }
 )  # fmt: skip
@@ -291,6 +296,8 @@ def _v_plan(at: _At, v):
     if out["t0"] is not None and out["tf"] is not None and not out["tf"] > out["t0"]:
         raise at.error(f"the plan needs tf > t0, got t0={out['t0']:g}, tf={out['tf']:g}")
     out["hold"] = False if m.get("hold") is None else _bool(at / "hold", m["hold"])
+    if kind == "reach_avoid":
+        return _v_reach_avoid(at, m, out)
     if kind == "straight_line":
         for k in ("z0", "zf"):
             if m.get(k) is None:
@@ -325,6 +332,105 @@ def _v_plan(at: _At, v):
     )
     out["tolerance"] = 1e-6 if m.get("tolerance") is None else _number(at / "tolerance", m["tolerance"], positive=True)
     out["max_iter"] = 100 if m.get("max_iter") is None else _integer(at / "max_iter", m["max_iter"], minimum=1)
+    return MappingProxyType(out)
+
+
+_SHAPE_FORM = (
+    "{box: {lower: [...], upper: [...]}}, {ball: {center: [...], radius: r}} or {polytope: {A: [[...], ...], b: [...]}}"
+)
+
+
+def _v_shape(at: _At, v):
+    """One obstacle or via region: ``{box: {lower, upper}}``, ``{ball: {center, radius}}``, ``{polytope: {A, b}}``."""
+    m = _mapping(at, v, _SHAPE_FORM)
+    if len(m) != 1:
+        raise at.expected(_SHAPE_FORM + " (one kind per entry)", v)
+    kind = _choice(at, next(iter(m)), ("box", "ball", "polytope"), "an obstacle kind, one of")
+    a = at / kind
+    spec = _mapping(a, m[kind], _SHAPE_FORM)
+    keys = {"box": ("lower", "upper"), "ball": ("center", "radius"), "polytope": ("A", "b")}[kind]
+    _check_keys(a, spec, keys)
+    for k in keys:
+        if spec.get(k) is None:
+            raise (a / k).error(f"missing required field of a {kind}")
+    if kind == "box":
+        lo = _vector(a / "lower", spec["lower"])
+        hi = _vector(a / "upper", spec["upper"], length=len(lo), form=f"a list of {len(lo)} numbers (as lower)")
+        data = {"lower": lo, "upper": hi}
+    elif kind == "ball":
+        data = {"center": _vector(a / "center", spec["center"]),
+                "radius": _number(a / "radius", spec["radius"], positive=True)}  # fmt: skip
+    else:
+        A = _matrix(a / "A", spec["A"])
+        b = _vector(a / "b", spec["b"], length=len(A), form=f"a list of {len(A)} numbers (one per row of A)")
+        data = {"A": tuple(tuple(map(float, r)) for r in A), "b": b}
+    from ..planning import Ball, Box, Polytope  # (checked by the shapes themselves: lower < upper, bounded, ...)
+
+    with _blame(at):
+        {"box": Box, "ball": Ball, "polytope": Polytope}[kind](**data)
+    return MappingProxyType({"kind": kind, **data})
+
+
+def _v_obstacles(at: _At, v):
+    """``obstacles: [ {box: ...}, {ball: ...}, {polytope: ...} ]`` in the space of the abstracted outputs."""
+    if v is None:
+        return None
+    if not isinstance(v, (list, tuple)):
+        raise at.expected("a list of obstacles, each " + _SHAPE_FORM, v)
+    return tuple(_v_shape(at / i, o) for i, o in enumerate(v))
+
+
+def _v_reach_avoid(at: _At, m, out):
+    """The fields of ``plan: {kind: reach_avoid, ...}`` (see :func:`hierflat.planning.reach_avoid`)."""
+    for k in ("z0", "zf"):
+        if m.get(k) is None:
+            raise (at / k).error("missing required field; expected a list of numbers (the planned outputs)")
+    out["z0"] = _vector(at / "z0", m["z0"])
+    n = len(out["z0"])
+    out["zf"] = _vector(at / "zf", m["zf"], length=n, form=f"a list of {n} numbers (as many as z0)")
+    ws = m.get("workspace")
+    if ws is None:
+        raise (at / "workspace").error("missing required field; expected {lower: [...], upper: [...]}")
+    wm = _mapping(at / "workspace", ws, "a mapping {lower: [...], upper: [...]}")
+    _check_keys(at / "workspace", wm, ("lower", "upper"))
+    out["workspace"] = tuple(
+        _vector(at / "workspace" / k, wm.get(k), length=n, form=f"a list of {n} numbers") for k in ("lower", "upper")
+    )
+    b = m.get("bound", "design")
+    if b != "design" and not _is_number(b):
+        raise (at / "bound").expected("'design' (the decaying bound (7) of this scenario's design) or a number", b)
+    out["bound"] = "design" if b == "design" else _number(at / "bound", b, nonneg=True)
+    sv = m.get("start_value")
+    out["start_value"] = None if sv is None else _number(at / "start_value", sv, nonneg=True)
+    ms = m.get("max_speed")
+    out["max_speed"] = None if ms is None else _number(at / "max_speed", ms, positive=True)
+    for k in ("start_velocity", "goal_velocity"):
+        val = m.get(k)
+        if val == "free" and k == "goal_velocity":
+            out[k] = "free"
+        else:
+            out[k] = None if val is None else _vector(at / k, val, length=n, form=f"a list of {n} numbers")
+    vias = m.get("via") or ()
+    if not isinstance(vias, (list, tuple)):
+        raise (at / "via").expected("a list of {region: <shape>, window: [earliest, latest]}", vias)
+    vs = []
+    for i, v in enumerate(vias):
+        a = at / "via" / i
+        vm = _mapping(a, v, "a mapping {region: <shape>, window: [earliest, latest] (optional)}")
+        _check_keys(a, vm, ("region", "window"))
+        if vm.get("region") is None:
+            raise (a / "region").error("missing required field; expected " + _SHAPE_FORM)
+        w = vm.get("window")
+        if w is not None:
+            if not isinstance(w, (list, tuple)) or len(w) != 2:
+                raise (a / "window").expected("a pair [earliest, latest]", w)
+            w = tuple(_number(a / "window" / j, x) for j, x in enumerate(w))
+            if not w[0] <= w[1]:
+                raise (a / "window").expected("a pair [earliest, latest] with earliest <= latest", list(w))
+        vs.append(MappingProxyType({"region": _v_shape(a / "region", vm["region"]), "window": w}))
+    out["via"] = tuple(vs)
+    c = m.get("cells")
+    out["cells"] = None if c is None else _integer(at / "cells", c, minimum=16)
     return MappingProxyType(out)
 
 

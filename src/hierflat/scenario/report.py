@@ -23,6 +23,29 @@ def _num(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
+def clearance_record(built: BuiltScenario, res: Result) -> dict:
+    """The run's closest approach to the scenario's obstacles, next to the plan's certified clearance."""
+    from ..planning.reach_avoid import _planned_outputs
+
+    ws = built.workspace
+    rap = built.reach_avoid
+    if rap is not None:
+        chk = rap.check(res)
+        return {"min_distance": _num(chk.min_distance), "at_time": chk.at_time, "nearest": chk.nearest,
+                "within_margin": chk.within_margin, "touched": chk.touched,
+                "certified_clearance": _num(chk.certified_clearance), "margin_start": _num(rap.margin_start),
+                "margin_end": _num(rap.margin_end), "speed_bound": _num(rap.speed_bound),
+                "planning_s": sum(v for k, v in rap.timings.items() if k != "cell"),
+                "summary": chk.summary()}  # fmt: skip
+    y = _planned_outputs(res, built.plan, None)
+    c = ws.clearance(y)
+    k = int(np.argmin(c))
+    return {"min_distance": _num(c[k]), "at_time": float(res.t[k]), "nearest": ws.nearest(y[k]),
+            "touched": bool(c[k] < 0), "certified_clearance": None,
+            "summary": f"closest approach {c[k]:.4g} at t = {res.t[k]:.3g} s ({ws.nearest(y[k])}); the plan is not "
+                       f"certified against the obstacles (plan kind {built.scenario.plan['kind']!r})"}  # fmt: skip
+
+
 def robust_record(sc: Scenario, built: BuiltScenario, res: Result, *, x0=None, noise=False,
                   certificates: dict | None = None) -> dict:  # fmt: skip
     """The robust bound of a scenario's run (its ``robust`` field; see :mod:`hierflat.robust`), as data.
@@ -131,6 +154,8 @@ def _record(sc: Scenario, built: BuiltScenario | None, res: Result | None, error
         }
         if sc.robust is not None and built is not None:
             rec["robust"] = robust_record(sc, built, res)
+        if built is not None and built.workspace is not None:
+            rec["obstacles"] = clearance_record(built, res)
     else:
         rec["result"] = {"status": "error", "message": error}
     rec["timing"] = timing

@@ -108,6 +108,12 @@ def run_file(
                 line += f", max ||y - eta|| = {res.max_output_error:.4g}"
                 if res.tracking_error is not None:
                     line += f", max ||y - y_d|| = {res.max_tracking_error:.4g}"
+                obs = rec.get("obstacles")
+                if obs is not None:
+                    cert = obs.get("certified_clearance")
+                    line += (f", closest approach to an obstacle {obs['min_distance']:.3g}"
+                             + (f" (certified clearance beyond the margin {cert:.3g})" if cert is not None else "")
+                             + (" TOUCHED" if obs["touched"] else ""))  # fmt: skip
                 rob = rec.get("robust")
                 if rob is not None:
                     line += (f", robust bound {rob['bound']:.4g} {'held' if rob['held'] else 'NOT held'}"

@@ -21,6 +21,7 @@ from .fields import (
     _v_K,
     _v_names,
     _v_noise,
+    _v_obstacles,
     _v_plan,
     _v_prolong,
     _v_R,
@@ -79,6 +80,7 @@ class Scenario:
     noise_on_compensator: bool = False
     disturbance: tuple[float, ...] | None = None
     robust: Mapping[str, Any] | None = None
+    obstacles: tuple | None = None
     solver: Mapping[str, Any] = field(default_factory=lambda: _SOLVER_DEFAULTS)
     source: str = field(default="<dict>", compare=False)
     #: Whether ``model: "package.module:function"`` was allowed (an opt-in of the caller, never of the file).
@@ -292,5 +294,6 @@ def _validate(name, data, at: _At, inherited: frozenset, source: str, *, allow_i
         None if d is None else _vector(at / "disturbance", d, form="a list of numbers (one per plant input)")
     )
     kw["robust"] = _v_robust(at / "robust", m.get("robust"))
+    kw["obstacles"] = _v_obstacles(at / "obstacles", m.get("obstacles"))
     kw["solver"] = _v_solver(at / "solver", m.get("solver"))
     return Scenario(**kw)
