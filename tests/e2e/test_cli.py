@@ -24,7 +24,7 @@ def quick_run(tmp_path_factory):
 #: The figures of the study (each written as PNG, PDF and SVG).
 FIGURES = ("fig4_two_level", "fig4_two_level_error", "fig4_two_level_eq6", "fig4_two_level_eq6_error",
            "fig5_three_level", "fig5_three_level_error", "fig5_three_level_eq6", "fig5_three_level_eq6_error",
-           "lambda_sweep", "noise_sweep", "stability_map", "yaw_maneuver", "planning")  # fmt: skip
+           "lambda_sweep", "noise_sweep", "stability_map", "yaw_maneuver", "planning", "reach_avoid")  # fmt: skip
 
 
 def test_reproduce_quick_writes_every_output(quick_run):
@@ -49,12 +49,16 @@ def test_reproduce_quick_writes_every_output(quick_run):
         "more robust",
         "yaw maneuver",
         "plan that honours",
+        "certified planning through a window and a forest",
         "Errata",
         "The tracking law u_2^F uses the x error",
         "How this was produced",
     ):
         assert section in report, section
     assert "../" not in report and "docs/" not in report  # the report stands alone
+    assert "plotly" in (out / "reach_avoid.html").read_text(encoding="utf-8")
+    obs = json.loads((out / "summary.json").read_text())["obstacles"]
+    assert obs["certified_clearance"] >= 0 and not obs["flight"]["touched"] and obs["flight"]["within_margin"]
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") == report.count("](") == len(FIGURES)
 

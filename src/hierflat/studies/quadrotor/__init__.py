@@ -43,6 +43,7 @@ from ._beyond import planning_section, yaw_section
 from ._claims import lambda_section, map_section, noise_section, robustness_section, same_lambda_section
 from ._common import Progress, Study, StudySettings, jsonable
 from ._designs import figures_section, inputs_section, linearization_section, simfunction_section
+from ._obstacles import obstacles_section
 from ._summary import check_readme, paper_vs_hierflat_section, provenance_section, update_readme
 from .errata import errata_section
 
@@ -148,6 +149,8 @@ def _reproduce(out_dir, quick: bool, st: StudySettings, custom: bool, stream, ex
                   doc.blocks.extend(yaw_doc.blocks))),
         ("beyond the paper: a planned trajectory within thrust and tilt limits",
          lambda: planning_section(doc, summary, s)),
+        ("beyond the paper: certified planning through a window and a forest",
+         lambda: obstacles_section(doc, summary, s)),
         ("errata", lambda: errata_section(doc, summary, s)),
     )  # fmt: skip
     prog = Progress(stream, len(steps) + 1)

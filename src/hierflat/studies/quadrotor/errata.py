@@ -333,7 +333,7 @@ def errata_section(doc: Document, summary: dict, s: Study) -> None:
         "full_model_flat": {"prolongation": full, **check},
     }
     summary["errata"] = data
-    doc.h(1, "11. Errata: what the paper prints that the model does not give")
+    doc.h(1, "12. Errata: what the paper prints that the model does not give")
     doc.h(2, "The input map")
     doc.p("The paper prints the matrix whose inverse gives (ẇ1, w2, w3) from u as")
     doc.code(PAPER_MATRIX_TEXT)
