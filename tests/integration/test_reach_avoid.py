@@ -204,3 +204,42 @@ def test_bad_obstacles_in_a_scenario_name_the_field(obstacles, match):
     with pytest.raises(ScenarioError, match=match) as info:
         base.with_changes(obstacles=obstacles).build()
     assert "obstacles" in str(info.value)
+
+
+def test_a_thin_polytope_spike_is_passed_with_a_certificate_that_agrees_with_the_corridor():
+    from hierflat.planning import Polytope
+
+    def triangle(P):
+        P = np.asarray(P, float)
+        A, b = [], []
+        for i in range(3):
+            p, q, r = P[i], P[(i + 1) % 3], P[(i + 2) % 3]
+            n = np.array([q[1] - p[1], p[0] - q[0]])
+            n = -n if n @ (r - p) > 0 else n  # (outward)
+            A.append(n)
+            b.append(n @ p)
+        return Polytope(np.array(A), np.array(b))
+
+    for apex in (4.5, 5.0, 5.5):  # a thin spike whose tip the plan passes just above or beside
+        ws = Workspace([0, 0], [10, 10], obstacles=[triangle([[4.6, 0.5], [5.4, 0.5], [5.0, apex]])])
+        r = reach_avoid(ws, [1, 5], [9, 5], 0.0, 10.0, bound=0.3)
+        assert r.certified_clearance >= 0.0 and _dense_check(r)[0] >= 0.0
+
+
+def test_the_speed_bound_is_tight_and_a_rest_to_rest_plan_fits_under_a_modest_limit():
+    ws = Workspace([0, 0], [12, 4])
+    r = reach_avoid(ws, [1, 2], [11, 2], 0.0, 10.0, bound=0.1, max_speed=3.0)
+    _, peak = _dense_check(r)
+    assert peak <= r.speed_bound <= 1.01 * peak  # (one piece's own velocity control points say 7/2.19 x more)
+
+
+def test_a_margin_built_for_another_start_time_or_point_is_refused():
+    sf = hf.simulation_function(hf.LinearSystem.brunovsky([2, 2]), decay=1.0)
+    ws = Workspace([0, 0], [10, 10])
+    with pytest.raises(ValueError, match="t0 = 10"):
+        reach_avoid(ws, [1, 1], [9, 9], 10.0, 40.0, bound=design_margin(sf, start_value=2.0))
+    m = design_margin(sf, xi0=[1.0, 0.0, 1.0, 0.0], z0=[1.0, 1.0])
+    with pytest.raises(ValueError, match="plan start"):
+        reach_avoid(ws, [2, 2], [9, 9], 0.0, 30.0, bound=m)
+    with pytest.raises(ValueError, match="go with bound=SimulationFunction"):
+        reach_avoid(ws, [1, 1], [9, 9], 0.0, 30.0, bound=0.3, start_value=1.0)

@@ -7,8 +7,9 @@ answers two queries on points ``y`` of shape ``(..., dim)``:
 * ``clearance(y)`` — a lower bound on the Euclidean distance from ``y`` to the
   shape, negative inside (minus the depth: the distance to the boundary).
   It is exact for boxes and balls, and inside polytopes; outside a polytope it is
-  ``max_i (a_iᵀy − b_i)/‖a_i‖`` (the farthest facet's plane), never more than
-  the distance.  Every clearance is 1-Lipschitz in ``y``, which is what the
+  ``max_n (nᵀy − h(n))`` over the faces' normals and evenly spread directions (h the
+  support function), never more than the distance and within a fraction of a percent
+  of it.  Every clearance is 1-Lipschitz in ``y``, which is what the
   certificate of a plan uses between its grid points.
 * ``segment_clearance(p, q)`` — the same bound for the whole segment [p, q]
   (its smallest value along the segment; the function is convex along it).
@@ -232,8 +233,10 @@ class Ball(Obstacle):
 class Polytope(Obstacle):
     """A bounded convex polytope in halfspace form ``A y ≤ b`` (one row per face).
 
-    ``clearance`` outside is the farthest face's plane distance, a lower bound on
-    the true distance (sound for certification; exact inside).
+    ``clearance`` is ``max_n (nᵀy − h(n))`` over the faces' normals and evenly
+    spread unit directions (h the support function, from the vertices): exact
+    inside, a lower bound on the distance outside (sound for certification), within
+    a fraction of a percent of it near edges and corners.
     """
 
     A: np.ndarray
@@ -280,64 +283,76 @@ class Polytope(Obstacle):
     def dim(self) -> int:
         return int(self.A.shape[1])
 
+    @functools.cached_property
+    def vertices(self) -> np.ndarray:
+        """The polytope's vertices (from its halfspaces, around its Chebyshev centre)."""
+        from scipy.optimize import linprog
+        from scipy.spatial import HalfspaceIntersection
+
+        n = self.dim
+        res = linprog(np.r_[np.zeros(n), -1.0], A_ub=np.c_[self.A, np.ones(len(self.b))], b_ub=self.b,
+                      bounds=[(None, None)] * n + [(0, None)], method="highs")  # fmt: skip
+        hs = HalfspaceIntersection(np.c_[self.A, -self.b], res.x[:n])
+        v = np.asarray(hs.intersections, dtype=float)
+        v.setflags(write=False)
+        return v
+
+    @functools.cached_property
+    def _directions(self) -> tuple[np.ndarray, np.ndarray]:
+        # unit directions n (the faces' normals, then evenly spread ones) and the support h(n) = max over the
+        # polytope of n.y (at a vertex): for every unit n, the distance from y is at least n.y - h(n)
+        n = self.dim
+        k = 360 if n == 2 else 1200 if n == 3 else 64 * n
+        if n == 2:
+            ang = np.linspace(0.0, 2 * np.pi, k, endpoint=False)
+            spread = np.c_[np.cos(ang), np.sin(ang)]
+        elif n == 3:  # a Fibonacci sphere
+            i = np.arange(k) + 0.5
+            phi = np.arccos(1 - 2 * i / k)
+            th = np.pi * (1 + 5**0.5) * i
+            spread = np.c_[np.cos(th) * np.sin(phi), np.sin(th) * np.sin(phi), np.cos(phi)]
+        else:
+            spread = np.random.default_rng(0).normal(size=(k, n))
+            spread /= np.linalg.norm(spread, axis=1, keepdims=True)
+        N = np.vstack([self.A, spread])
+        h = np.max(self.vertices @ N.T, axis=0)
+        h[: len(self.b)] = np.minimum(h[: len(self.b)], self.b)  # (a face's support is its offset)
+        return N, h
+
     def clearance(self, y) -> np.ndarray:
+        # max over the directions of n.y - h(n): exact inside (the faces give minus the depth, and no direction
+        # gives more), a lower bound outside that the spread directions bring within a fraction of a percent of
+        # the distance near edges and corners
         y = _points(y, self.dim)
-        return np.max(y @ self.A.T - self.b, axis=-1)
+        N, h = self._directions
+        return np.max(y @ N.T - h, axis=-1)
 
     def closest_point(self, y) -> np.ndarray:
         from scipy.optimize import minimize
 
         y = _points(y, self.dim)
-        x0 = np.clip(y, *self._box())
+        x0 = np.clip(y, np.min(self.vertices, axis=0), np.max(self.vertices, axis=0))
         res = minimize(lambda x: 0.5 * float((x - y) @ (x - y)), x0, jac=lambda x: x - y, method="SLSQP",
                        constraints=[{"type": "ineq", "fun": lambda x: self.b - self.A @ x, "jac": lambda x: -self.A}],
                        options={"ftol": 1e-14, "maxiter": 200})  # fmt: skip
         x = res.x
-        # (pull it onto the polytope: SLSQP may leave it outside by its tolerance)
         viol = float(np.max(self.A @ x - self.b))
-        if viol > 0:
+        if viol > 0:  # (pull it onto the polytope: SLSQP may leave it outside by its tolerance)
             x = x - viol * (x - y) / max(np.linalg.norm(x - y), 1e-300)
         return x
 
-    def _box(self) -> tuple[np.ndarray, np.ndarray]:
-        from scipy.optimize import linprog
-
-        lo, hi = np.empty(self.dim), np.empty(self.dim)
-        for i in range(self.dim):
-            e = np.eye(self.dim)[i]
-            lo[i] = linprog(e, A_ub=self.A, b_ub=self.b, bounds=[(None, None)] * self.dim, method="highs").fun
-            hi[i] = -linprog(-e, A_ub=self.A, b_ub=self.b, bounds=[(None, None)] * self.dim, method="highs").fun
-        return lo, hi
-
     def separating_plane(self, p, q) -> tuple[np.ndarray, float]:
-        # the closest pair of a segment and a polytope by a small QP; the plane's offset is then taken as the
-        # polytope's support in that direction, so the obstacle side holds exactly whatever the QP's accuracy
-        from scipy.optimize import linprog, minimize
-
+        # the direction of the set that separates the segment best: the plane n.y = h(n) has the polytope on
+        # one side and the segment beyond it by the returned gap; a point beyond the plane by m has clearance
+        # >= m in the sense of clearance() above (the same directions): the fit's corridor and the certificate
+        # measure alike
         p, q = _points(p, self.dim), _points(q, self.dim)
-        n_ = self.dim
-        d = q - p
-
-        def fun(x):
-            g = p + x[0] * d - x[1:]
-            return 0.5 * float(g @ g)
-
-        def jac(x):
-            g = p + x[0] * d - x[1:]
-            return np.r_[float(g @ d), -g]
-
-        x0 = np.r_[0.5, np.clip(p + 0.5 * d, *self._box())]
-        cons = [{"type": "ineq", "fun": lambda x: self.b - self.A @ x[1:],
-                 "jac": lambda x: np.c_[np.zeros(len(self.b)), -self.A]}]  # fmt: skip
-        res = minimize(fun, x0, jac=jac, method="SLSQP", bounds=[(0.0, 1.0)] + [(None, None)] * n_,
-                       constraints=cons, options={"ftol": 1e-15, "maxiter": 300})  # fmt: skip
-        gap = p + res.x[0] * d - res.x[1:]
-        g = float(np.linalg.norm(gap))
-        if not g > 0.0:
+        N, h = self._directions
+        gap = np.minimum(N @ p, N @ q) - h
+        k = int(np.argmax(gap))
+        if not gap[k] > 0.0:
             raise ValueError(f"the segment {p.tolist()} -> {q.tolist()} meets {self!r}: no plane separates them")
-        n = gap / g
-        sup = -linprog(-n, A_ub=self.A, b_ub=self.b, bounds=[(None, None)] * n_, method="highs").fun
-        return n, float(sup)
+        return N[k].copy(), float(h[k])
 
     def expanded(self, margin: float) -> Polytope:
         return Polytope(self.A, self.b + margin)

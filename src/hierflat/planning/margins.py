@@ -46,6 +46,7 @@ class Margin:
     value: float
     simulation_function: object = None
     t0: float = 0.0
+    z0: tuple | None = None  # the plan start V(z0, xi0) was computed with (None: a start_value, any z0)
 
     def at(self, t, v_inf: float) -> np.ndarray:
         """The margin at times ``t`` (array) for a plan whose ``sup ‖v‖`` is at most ``v_inf``."""
@@ -125,6 +126,13 @@ def design_margin(simulation_function, *, xi0=None, z0=None, start_value: float 
     if start_value is None:
         if z0 is None:
             raise ValueError("xi0 needs z0 too (the plan's start z(t0)): V(z0, xi0) is the margin's start value")
+        sf = simulation_function
+        n, p = sf.abstraction.P.shape
+        if np.size(xi0) != n or np.size(z0) != p:
+            raise ValueError(
+                f"this design has a {n}-state Σ1 and a {p}-dimensional plan: xi0 must have {n} numbers (got "
+                f"{np.size(xi0)}; controller.bound_start(x0) gives it) and z0 {p} (got {np.size(z0)})"
+            )
         v0 = float(simulation_function.value(z0, xi0))
     else:
         v0 = float(start_value)
@@ -133,7 +141,11 @@ def design_margin(simulation_function, *, xi0=None, z0=None, start_value: float 
     cert = simulation_function.certificate()
     if not cert.passed:
         raise ValueError(f"no margin: the certificate of this design fails ({cert.message})")
-    return Margin("design", v0, simulation_function, float(t0))
+    t0 = float(t0)
+    if not np.isfinite(t0):
+        raise ValueError(f"t0 must be a finite number, got {t0!r}")
+    z = None if start_value is not None else tuple(float(v) for v in np.ravel(z0))
+    return Margin("design", v0, simulation_function, t0, z)
 
 
 def as_margin(bound, *, t0: float, z0=None, xi0=None, start_value=None) -> Margin:
@@ -141,6 +153,21 @@ def as_margin(bound, *, t0: float, z0=None, xi0=None, start_value=None) -> Margi
     from ..simfunction import SimulationFunction
 
     if isinstance(bound, Margin):
+        if xi0 is not None or start_value is not None:
+            raise ValueError("xi0= and start_value= go with bound=SimulationFunction; a Margin already has its start")
+        if bound.kind == "design":
+            if abs(bound.t0 - t0) > 1e-9 * max(1.0, abs(t0)):
+                raise ValueError(
+                    f"the margin starts decaying at t0 = {bound.t0:g} but the plan starts at t0 = {t0:g}: build it "
+                    f"with design_margin(..., t0={t0:g})"
+                )
+            if bound.z0 is not None and z0 is not None and not np.allclose(bound.z0, z0, rtol=1e-9, atol=1e-12):
+                raise ValueError(
+                    f"the margin's V(z0, xi0) is for the plan start z0 = {list(bound.z0)}, not {np.ravel(z0).tolist()}"
+                    ": build it with design_margin(..., z0=start)"
+                )
+            if bound.z0 is not None and len(bound.z0) != np.size(z0):
+                raise ValueError(f"the margin is for a {len(bound.z0)}-D plan; this one is {np.size(z0)}-D")
         return bound
     if isinstance(bound, SimulationFunction):
         if xi0 is None and start_value is None:
@@ -150,6 +177,8 @@ def as_margin(bound, *, t0: float, z0=None, xi0=None, start_value=None) -> Margi
                 "term can be used"
             )
         return design_margin(bound, xi0=xi0, z0=z0, start_value=start_value, t0=t0)
+    if xi0 is not None or start_value is not None:
+        raise ValueError("xi0= and start_value= go with bound=SimulationFunction (a number is a constant tube)")
     if isinstance(bound, bool) or not isinstance(bound, (int, float, np.integer, np.floating)):
         raise TypeError(
             f"bound must be a number, a Margin (hierflat.planning.design_margin / constant_margin) or a "

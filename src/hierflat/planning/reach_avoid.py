@@ -37,6 +37,7 @@ with the sides fixed the fit is convex.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import time
 from collections.abc import Sequence
@@ -55,6 +56,9 @@ __all__ = ["Via", "ReachAvoidPlan", "ClearanceCheck", "reach_avoid", "certify_cl
 #: Bézier degree of each piece, the derivatives kept continuous, and the one whose energy is minimised.
 DEGREE, CONTINUITY, SMOOTHED = 7, 3, 3
 
+#: Parts of each piece whose velocity control points the fit keeps under the speed limit.
+SPEED_SPLITS = 4
+
 
 @dataclass(frozen=True)
 class Via:
@@ -72,6 +76,8 @@ class Via:
         if not isinstance(self.region, Obstacle):
             raise TypeError(f"Via region must be a Box, Ball or Polytope, got {type(self.region).__name__}")
         if self.window is not None:
+            if isinstance(self.window, str) or np.size(self.window) != 2:
+                raise ValueError(f"Via window must be a pair (earliest, latest), got {self.window!r}")
             a, b = (float(v) for v in self.window)
             if not (np.isfinite(a) and np.isfinite(b) and a <= b):
                 raise ValueError(f"Via window must be (earliest, latest) with earliest <= latest, got {self.window}")
@@ -288,6 +294,16 @@ def reach_avoid(
         lower speed, a longer horizon).
     """
     clock = {"search": 0.0, "fit": 0.0, "certify": 0.0}
+    for name, val in (("t0", t0), ("tf", tf)):
+        if isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating)):
+            raise TypeError(f"{name} must be a number (seconds), got {val!r}")
+    if isinstance(grid, bool) or not isinstance(grid, (int, np.integer)) or grid < 2:
+        raise ValueError(f"grid must be an integer >= 2 (times of the verification grid), got {grid!r}")
+    numbers = (int, float, np.integer, np.floating)
+    if max_speed is not None and (isinstance(max_speed, bool) or not isinstance(max_speed, numbers)):
+        raise TypeError(f"max_speed must be a positive number or None, got {max_speed!r}")
+    if isinstance(via, Via):
+        raise TypeError("via must be a list of Via (in the order to visit them), e.g. via=[Via(region)]")
     if not isinstance(workspace, Workspace):
         raise TypeError(f"workspace must be a hierflat.planning.Workspace, got {type(workspace).__name__}")
     D = workspace.dim
@@ -326,14 +342,23 @@ def reach_avoid(
     adjusted = 0
     cells_grid = None
     for attempt in range(7):
-        _check_ends(workspace, margin, a, b, speed, t0, tf)
         tic = time.perf_counter()
-        # a moving start (end) leaves (arrives) along its velocity: a first (last) straight segment that way
-        a_s = _launch(workspace, margin, a, v_start, +1.0, speed, t0, tf)
-        b_s = _launch(workspace, margin, b, v_goal, -1.0, speed, t0, tf)
-        cells_grid = _grid(workspace, ncell) if cells_grid is None else cells_grid
-        path, legs, cell = _search(workspace, margin, a_s, b_s, vias, speed, t0, tf, ncell, slack,
-                                   t_start=t0 + float(np.linalg.norm(a_s - a)) / speed, grid=cells_grid)  # fmt: skip
+        try:
+            _check_ends(workspace, margin, a, b, speed, t0, tf)
+            # a moving start (end) leaves (arrives) along its velocity: a first (last) straight segment that way
+            a_s = _launch(workspace, margin, a, v_start, +1.0, speed, t0, tf)
+            b_s = _launch(workspace, margin, b, v_goal, -1.0, speed, t0, tf)
+            cells_grid = _grid(workspace, ncell) if cells_grid is None else cells_grid
+            t_launch = t0 + float(np.linalg.norm(a_s - a)) / speed
+            path, legs, cell = _search(workspace, margin, a_s, b_s, vias, speed, t0, tf, ncell, slack,
+                                       t_start=t_launch, grid=cells_grid)  # fmt: skip
+        except InfeasiblePlanError as exc:
+            if last_error is None:
+                raise
+            raise InfeasiblePlanError(
+                f"{exc}. (This came after raising the speed limit to {speed:.3g}, which enlarges the margin, because "
+                f"the fit had failed first: {last_error})"
+            ) from None
         if a_s is not a:
             path = np.vstack([a, path])
             legs = (0,) + tuple(k + 1 for k in legs[1:])
@@ -359,7 +384,7 @@ def reach_avoid(
             cps, piece_m = _fit(workspace, margin, path, breaks, speed, a, b, v_start, v_goal, vias, legs)
         except InfeasiblePlanError as exc:
             clock["fit"] += time.perf_counter() - tic
-            last_error = exc
+            last_error = last_error or exc
             if max_speed is None and attempt < 6:
                 speed *= 1.3  # (a faster plan rounds its corners more easily; its margin is larger)
                 continue
@@ -741,8 +766,10 @@ def _fit(ws, margin, path, breaks, speed, a, b, v_start, v_goal, vias, legs):
             )
         lhs = sum(sps.vstack(G[k]).tocsr() @ X[:, k] for k in range(D))
         cons.append(lhs >= np.concatenate(h))
-    # velocity control points: ‖·‖ ≤ speed (the velocity stays in their hull)
-    Dv = sps.block_diag([diff[1] / Tj[j] for j in range(npiece)]).tocsr()
+    # velocity control points of each quarter of each piece: ‖·‖ ≤ speed (the velocity stays in their hull;
+    # a piece's own velocity control points alone overstate its speed by up to 3x)
+    sub = _subdivision(d - 1, SPEED_SPLITS) @ diff[1]
+    Dv = sps.block_diag([sub / Tj[j] for j in range(npiece)]).tocsr()
     cons.append(cp.SOC(np.full(Dv.shape[0], speed), Dv @ X, axis=1))
     # jerk energy: Σ_j T_j ∫_0^1 ‖jerk‖² ds, exact through the Bernstein Gram matrix
     Gm = _bernstein_gram(d - SMOOTHED)
@@ -762,12 +789,35 @@ def _fit(ws, margin, path, breaks, speed, a, b, v_start, v_goal, vias, legs):
     return cps, m_piece
 
 
+@functools.lru_cache(maxsize=8)
+def _subdivision(m: int, parts: int) -> np.ndarray:
+    """Rows: the control points of the Bézier curve of degree m restricted to each of ``parts`` equal parts.
+
+    The restriction of a Bézier curve to [a, b] is a Bézier curve of the same degree whose control points
+    are linear in the original ones (found here by interpolation at Chebyshev points: exact up to rounding).
+    """
+    u = 0.5 - 0.5 * np.cos(np.pi * (np.arange(m + 1) + 0.5) / (m + 1))
+
+    def bern(s):
+        return np.array([[comb(m, k) * x**k * (1 - x) ** (m - k) for k in range(m + 1)] for x in s])
+
+    Bu_inv = np.linalg.inv(bern(u))
+    out = [Bu_inv @ bern(a + (b - a) * u) for a, b in zip(np.arange(parts) / parts, np.arange(1, parts + 1) / parts)]
+    return np.vstack(out)
+
+
 def _speed_bound(cps: np.ndarray, breaks: np.ndarray) -> float:
-    """sup ‖ż‖ over the plan: the largest velocity control point (a Bézier curve lies in their hull)."""
+    """sup ‖ż‖ over the plan: the largest velocity control point of 32 equal parts of each piece.
+
+    A Bézier curve lies in the convex hull of its control points, and so does each part of it, whose control
+    points are those of the restriction; with 32 parts the bound is within a fraction of a percent of the peak.
+    """
     d = cps.shape[1] - 1
     Tj = np.diff(breaks)
-    V = d * np.diff(cps, axis=1) / Tj[:, None, None]
-    return float(np.max(np.linalg.norm(V, axis=-1))) * (1 + 1e-9)
+    V = d * np.diff(cps, axis=1) / Tj[:, None, None]  # (pieces, d, dim): each piece's velocity control points
+    S = _subdivision(d - 1, 32)
+    W = np.einsum("rk,pkd->prd", S, V)
+    return float(np.max(np.linalg.norm(W, axis=-1))) * (1 + 1e-9)
 
 
 # ------------------------------------------------------------------------------------------------ certificate
