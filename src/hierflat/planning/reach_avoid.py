@@ -543,8 +543,9 @@ def _search(ws, margin, a, b, vias, speed, t0, tf, ncell, slack, t_start, grid=N
             what = "the goal" if region is None else f"via[{k}]"
             raise InfeasiblePlanError(
                 f"no path from {here.tolist()} to {what} keeps the margin ({margin.describe(speed)}; the search "
-                f"kept {sl:.3g} more for the fit). To fix: a design with a smaller bound (a larger decay or a "
-                f"smaller start error), a lower speed (a longer horizon), or fewer obstacles in the way"
+                f"kept {sl:.3g} more for the fit, on cells of {cell:.3g}). To fix: a design with a smaller bound (a "
+                f"larger decay or a smaller start error), a lower speed (a longer horizon), fewer obstacles in the "
+                f"way, or, for a narrow passage, a finer search grid (cells=) and less slack (slack=)"
             )
         chain = []
         j = int(pred[g_node])
