@@ -243,3 +243,22 @@ def test_a_margin_built_for_another_start_time_or_point_is_refused():
         reach_avoid(ws, [2, 2], [9, 9], 0.0, 30.0, bound=m)
     with pytest.raises(ValueError, match="go with bound=SimulationFunction"):
         reach_avoid(ws, [1, 1], [9, 9], 0.0, 30.0, bound=0.3, start_value=1.0)
+
+
+def test_a_mismatched_plant_gets_a_margin_that_covers_the_robust_bound_of_its_own_plan():
+    from hierflat.robust import Region, mismatch_bound
+
+    sc = load_scenarios("pvtol_robust")["mismatch"].with_changes(model_params={"epsilon": 0.0, "gravity": 1.05})
+    b = sc.build()
+    mb = mismatch_bound(b.controller, b.plant, Region.box(dict(sc.robust["region"])))
+    ws = Workspace([-3, -3], [5, 4], obstacles=[Ball([1.0, 0.0], 0.2)], names=("x", "y"))
+    r = reach_avoid(ws, [0, 0], [2, 1], 0.0, 10.0, bound=mb, x0=b.x0)
+    assert r.robust is not None and r.robust.value <= r.margin_start  # the plan's own robust bound is covered
+    assert r.certified_clearance >= 0.0
+    res = hf.simulate(b.plant, b.controller.with_plan(r), np.array(b.x0), (0.0, 10.0), t_eval=2001)
+    rc = r.robust.check(res)
+    assert rc.held and rc.region_held
+    chk = r.check(res)
+    assert chk.within_margin and not chk.touched
+    with pytest.raises(ValueError, match="x0="):
+        reach_avoid(ws, [0, 0], [2, 1], 0.0, 10.0, bound=mb)

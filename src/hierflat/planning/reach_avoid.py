@@ -159,6 +159,9 @@ class ReachAvoidPlan:
     control_points: np.ndarray
     piece_margins: np.ndarray
     timings: dict = field(default_factory=dict)
+    #: With ``bound=`` a MismatchBound: the robust bound of this plan's run (its ``value`` is at most the
+    #: constant margin the plan keeps; it holds while the run stays in its region: check the run with it).
+    robust: object = None
 
     @property
     def margin_start(self) -> float:
@@ -244,6 +247,7 @@ def reach_avoid(
     cells: int | None = None,
     slack: float | None = None,
     grid: int = 4000,
+    x0=None,
 ) -> ReachAvoidPlan:
     """A plan from ``start`` to ``goal`` whose clearance to every obstacle is at least the bound at every time.
 
@@ -280,6 +284,12 @@ def reach_avoid(
         round corners (default half a grid cell).
     grid : int
         Times of the verification grid.
+    x0 : array_like, optional
+        With ``bound=`` a :class:`~hierflat.robust.MismatchBound` (a plant that differs from the design):
+        the plant's extended start state.  The plan then keeps a constant margin at least the robust bound
+        of its own run (planned, the robust bound recomputed for the plan, re-planned with a larger margin
+        until it covers it); ``ReachAvoidPlan.robust`` holds that bound, valid while the run stays in the
+        certificate's region (check the run with ``plan.robust.check(result)``).
 
     Returns
     -------
@@ -293,6 +303,15 @@ def reach_avoid(
         says the margin and what would give a plan (a faster-decaying design, a
         lower speed, a longer horizon).
     """
+    from ..robust.mismatch import MismatchBound
+
+    if isinstance(bound, MismatchBound):
+        return _robust_reach_avoid(workspace, start, goal, t0, tf, bound, x0, xi0=xi0, start_value=start_value,
+                                   via=via, max_speed=max_speed, start_velocity=start_velocity,
+                                   goal_velocity=goal_velocity, names=names, hold=hold, cells=cells, slack=slack,
+                                   grid=grid)  # fmt: skip
+    if x0 is not None:
+        raise ValueError("x0= goes with bound=MismatchBound (the robust bound of a run from x0)")
     clock = {"search": 0.0, "fit": 0.0, "certify": 0.0}
     for name, val in (("t0", t0), ("tf", tf)):
         if isinstance(val, bool) or not isinstance(val, (int, float, np.integer, np.floating)):
@@ -411,6 +430,35 @@ def reach_avoid(
         )
     return ReachAvoidPlan(plan, workspace, margin, speed, vbar, certified, tg, cg, mg, path, cps, piece_m,
                           dict(clock, cell=cell))  # fmt: skip
+
+
+def _robust_reach_avoid(workspace, start, goal, t0, tf, mb, x0, *, xi0, start_value, **kw) -> ReachAvoidPlan:
+    """reach_avoid with the robust bound of a mismatched plant: a constant margin that covers the plan's own bound."""
+    import dataclasses
+
+    from .margins import constant_margin
+    from .plans import straight_line
+
+    if x0 is None:
+        raise ValueError("bound=MismatchBound needs x0= (the plant's extended start state): the bound is of a run")
+    if xi0 is not None or start_value is not None:
+        raise ValueError("xi0= and start_value= go with bound=SimulationFunction; a MismatchBound takes x0=")
+    if not isinstance(workspace, Workspace):
+        raise TypeError(f"workspace must be a hierflat.planning.Workspace, got {type(workspace).__name__}")
+    t0, tf = float(t0), float(tf)
+    a = _point(start, "start", workspace.dim)
+    line = straight_line(a, _point(goal, "goal", workspace.dim), t0, tf, names=kw.get("names") or workspace.names)
+    margin = mb.with_plan(line).bound(x0, (t0, tf)).value  # (a first guess: the straight line's own bound)
+    for _ in range(5):
+        rap = reach_avoid(workspace, start, goal, t0, tf, bound=constant_margin(margin), **kw)
+        rb = mb.with_plan(rap.plan).bound(x0, (t0, tf))
+        if rb.value <= margin:
+            return dataclasses.replace(rap, robust=rb)
+        margin = 1.05 * rb.value
+    raise InfeasiblePlanError(
+        f"the robust bound of each plan exceeded the margin it was planned with (last: {rb.value:.3g} > "
+        f"{margin / 1.05:.3g}); a smaller region, a design with a faster decay, or fewer obstacles may help"
+    )
 
 
 def _point(v, what: str, D: int) -> np.ndarray:

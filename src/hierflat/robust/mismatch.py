@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import sympy as sp
@@ -533,6 +533,15 @@ class MismatchBound:
 
     def __post_init__(self):
         object.__setattr__(self, "M", _readonly(self.M))
+
+    def with_plan(self, plan) -> MismatchBound:
+        """The same certificate (plant, design, region, M) for the controller flying another plan.
+
+        Only the plan's forced part of the nominal loop depends on the plan; it is computed again by
+        :meth:`bound`.  (This is what :func:`hierflat.planning.reach_avoid` uses with ``bound=`` a
+        MismatchBound.)
+        """
+        return replace(self, controller=self.controller.with_plan(plan), _forced={})
 
     def with_noise(self, noise) -> MismatchBound:
         """The same plant, design and region with another measurement-noise bound (see :func:`mismatch_bound`):
