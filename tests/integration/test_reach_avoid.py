@@ -262,3 +262,19 @@ def test_a_mismatched_plant_gets_a_margin_that_covers_the_robust_bound_of_its_ow
     assert chk.within_margin and not chk.touched
     with pytest.raises(ValueError, match="x0="):
         reach_avoid(ws, [0, 0], [2, 1], 0.0, 10.0, bound=mb)
+
+
+def test_a_sweep_of_the_maze_records_each_runs_closest_approach(tmp_path):
+    import csv
+
+    from hierflat.sweeps import sweep
+
+    out = tmp_path / "maze.csv"
+    sweep("unicycle_maze", {"x0_offset.x": {"uniform": [-0.1, 0.1]}, "x0_offset.y": {"uniform": [-0.1, 0.1]}},
+          samples=12, out=out, scenario="certified_set", executor="batch", progress=False)  # fmt: skip
+    rows = list(csv.DictReader(out.open()))
+    assert len(rows) == 12
+    for r in rows:
+        assert r["status"] == "ok", r
+        assert float(r["certified_clearance"]) >= 0.0 and r["touched"] == "False"
+        assert float(r["min_distance"]) > 0.0 and r["within_margin"] == "True"

@@ -147,15 +147,22 @@ def _result_columns(params: Sequence[str]) -> list[str]:
 ROBUST_COLUMNS = ("robust_bound", "robust_held", "robust_region_held", "robust_error")
 
 
-def _columns(params: list[str], input_names, state_names, robust: bool = False) -> list[str]:
+#: The columns of a sweep whose scenario has ``obstacles`` (each run's closest approach; the certified clearance
+#: and whether the run stayed within its margin for a ``reach_avoid`` plan, blank otherwise).
+OBSTACLE_COLUMNS = ("min_distance", "certified_clearance", "within_margin", "touched")
+
+
+def _columns(params: list[str], input_names, state_names, robust: bool = False, obstacles: bool = False) -> list[str]:
     cols = ["run_key", "scenario", *params, *_result_columns(params), *(ROBUST_COLUMNS if robust else ())]
+    cols += list(OBSTACLE_COLUMNS) if obstacles else []
     cols += [f"peak_{nm}" for nm in input_names]
     cols += [f"peak_abs_{nm}" for nm in state_names]
     cols += ["rhs_evaluations", "wall_time"]
     return cols
 
 
-def _cells(row: dict, scen_name: str, params: list[str], n_in: int, n_st: int, robust: bool = False) -> list[str]:
+def _cells(row: dict, scen_name: str, params: list[str], n_in: int, n_st: int, robust: bool = False,
+           obstacles: bool = False) -> list[str]:  # fmt: skip
     p = row["params"]
     out = [row["run_key"], scen_name, *[_fmt_param(p.get(k)) for k in params]]
     failed = "architecture" not in row  # the run failed before it could run
@@ -171,6 +178,8 @@ def _cells(row: dict, scen_name: str, params: list[str], n_in: int, n_st: int, r
     if robust:  # (blank for a run that failed before its bound, or whose bound stopped: robust_error says why)
         cells = {c: _fmt(row[c]) for c in ROBUST_COLUMNS if c in row and row[c] is not None}
         out += [cells.get(c, "").replace("\r", " ").replace("\n", " ") for c in ROBUST_COLUMNS]
+    if obstacles:
+        out += [_fmt(row[c]) if row.get(c) is not None else "" for c in OBSTACLE_COLUMNS]
     out += [""] * (n_in + n_st) if failed else [_fmt(v) for v in (*row["peak_inputs"], *row["peak_states"])]
     out += ["" if failed else _fmt(row["rhs_evaluations"]), _fmt(row["wall_time"])]
     return out

@@ -235,14 +235,15 @@ def _sweep_locked(base, runs, params, sheet, executor, scheduler, workers, progr
     _check_noises(pending, built0.simulate_kwargs["noise"])
     # the first write, once everything was checked
     robust = base.robust is not None and controller is None
-    sheet.start(_columns(params, inputs, states, robust), drop=stale)
+    obstacles = built0.workspace is not None and controller is None
+    sheet.start(_columns(params, inputs, states, robust, obstacles), drop=stale)
 
     counts = {"failed": 0, "done": 0, "retried": 0}
     bar = _Progress(len(pending), progress)
     n_in, n_st = len(inputs), len(states)
 
     def write(rows):
-        sheet.append([_cells(r, base.name, params, n_in, n_st, robust) for r in rows])
+        sheet.append([_cells(r, base.name, params, n_in, n_st, robust, obstacles) for r in rows])
         counts["done"] += len(rows)
         counts["failed"] += sum(r["status"] != "ok" for r in rows)
         bar.update(len(rows))

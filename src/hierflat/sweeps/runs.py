@@ -107,8 +107,9 @@ def _run_group(scenario, design: Mapping, runs: Sequence[tuple[str, dict]], cach
         rows, prepared = _prepare(built, runs, plant_only=controller is not None)
         if controller is not None:
             rows += _run_user(built, controller, prepared)
-        elif sc.robust is not None:  # each run's robust bound is checked on its trajectory: one at a time
-            rows += _run_each(built, prepared, robust=True)
+        elif sc.robust is not None or built.workspace is not None:
+            # each run's robust bound, or its distance to the obstacles, is checked on its trajectory: one at a time
+            rows += _run_each(built, prepared, robust=sc.robust is not None, obstacles=built.workspace is not None)
         else:
             done = _run_compiled(built, prepared, threads)
             rows += _run_each(built, prepared) if done is None else done
@@ -181,16 +182,18 @@ def _run_compiled(built, prepared: Sequence[tuple], threads: int | None) -> list
     ]
 
 
-def _run_each(built, prepared: Sequence[tuple], robust: bool = False) -> list[dict]:
+def _run_each(built, prepared: Sequence[tuple], robust: bool = False, obstacles: bool = False) -> list[dict]:
     """The rows of the runs done one at a time with the scenario's method (a singular start is ``singular``).
 
     ``robust``: each row also gets the run's robust bound (the scenario's ``robust`` field, see
     :func:`hierflat.scenario.report.robust_record`): ``robust_bound``, ``robust_held`` (the run finished, stayed
     in the region and under the bound), ``robust_region_held`` and ``robust_error`` (what stopped the bound).
-    The certificate of each noise bound is computed once for the design's runs.
+    The certificate of each noise bound is computed once for the design's runs.  ``obstacles``: each row also
+    gets the run's ``min_distance`` to the scenario's obstacles, the plan's ``certified_clearance`` and whether
+    the run stayed ``within_margin`` (a ``reach_avoid`` plan; blank otherwise) and ``touched`` an obstacle.
     """
     from ..errors import SingularityError
-    from ..scenario.report import robust_record
+    from ..scenario.report import clearance_record, robust_record
 
     n_plant = built.plant.n
     certificates: dict = {}
@@ -212,5 +215,9 @@ def _run_each(built, prepared: Sequence[tuple], robust: bool = False) -> list[di
             row.update(robust_bound=rec["bound"], robust_held=rec["held"], robust_region_held=rec["region_held"],
                        robust_error=rec["error"] or "")  # fmt: skip
             row["wall_time"] = time.perf_counter() - t1
+        if obstacles:
+            rec = clearance_record(built, r)
+            row.update(min_distance=rec["min_distance"], certified_clearance=rec["certified_clearance"],
+                       within_margin=rec.get("within_margin"), touched=rec["touched"])  # fmt: skip
         rows.append(row)
     return rows
