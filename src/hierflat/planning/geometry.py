@@ -20,6 +20,7 @@ in) and reports the smallest clearance to all of it, and which part is nearest.
 
 from __future__ import annotations
 
+import abc
 import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -52,18 +53,18 @@ def _points(y, dim: int) -> np.ndarray:
     return p
 
 
-class Obstacle:
+class Obstacle(abc.ABC):
     """A convex obstacle in output space (base of :class:`Box`, :class:`Ball`, :class:`Polytope`)."""
 
     dim: int
 
-    def clearance(self, y) -> np.ndarray:  # pragma: no cover - abstract
+    @abc.abstractmethod
+    def clearance(self, y) -> np.ndarray:
         """Lower bound on the distance from points ``y (..., dim)`` to the obstacle (negative inside)."""
-        raise NotImplementedError
 
-    def closest_point(self, y) -> np.ndarray:  # pragma: no cover - abstract
+    @abc.abstractmethod
+    def closest_point(self, y) -> np.ndarray:
         """The obstacle's point nearest to ``y`` (one point, shape ``(dim,)``; ``y`` outside the obstacle)."""
-        raise NotImplementedError
 
     def segment_clearance(self, p, q) -> float:
         """The smallest :meth:`clearance` along the segment [p, q] (golden-section search: it is convex)."""
@@ -87,9 +88,9 @@ class Obstacle:
         # the closest pair's plane: the obstacle lies in n.y <= n.b, the segment in n.y >= n.s = n.b + d
         return n, float(n @ b)
 
-    def expanded(self, margin: float) -> Obstacle:  # pragma: no cover - abstract
+    @abc.abstractmethod
+    def expanded(self, margin: float) -> Obstacle:
         """The obstacle grown by ``margin`` (an outer approximation for polytopes: faces moved out)."""
-        raise NotImplementedError
 
 
 def _segment_argmin(obs: Obstacle, p: np.ndarray, q: np.ndarray) -> float:
@@ -100,7 +101,10 @@ def _segment_argmin(obs: Obstacle, p: np.ndarray, q: np.ndarray) -> float:
     tau = exact(p, q) if exact is not None else None
     if tau is not None:
         return tau
-    f = _distance_function(obs)
+
+    def f(y):  # the convex function minimised along the segment
+        return float(obs.clearance(y))
+
     lo, hi = 0.0, 1.0
     g = 0.5 * (np.sqrt(5.0) - 1.0)
     a, b = hi - g * (hi - lo), lo + g * (hi - lo)
@@ -119,11 +123,6 @@ def _segment_argmin(obs: Obstacle, p: np.ndarray, q: np.ndarray) -> float:
     cands = [0.0, 1.0, 0.5 * (lo + hi)]
     vals = [f(p + c * (q - p)) for c in cands]
     return cands[int(np.argmin(vals))]
-
-
-def _distance_function(obs: Obstacle):
-    # the convex function minimised along a segment: the distance outside, the (convex) clearance inside
-    return lambda y: float(obs.clearance(y))
 
 
 @dataclass(frozen=True)

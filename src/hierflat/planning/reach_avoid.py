@@ -400,7 +400,7 @@ def reach_avoid(
         tic = time.perf_counter()
         try:
             breaks = _allocate(path, legs, vias, t0, tf, speed)
-            cps, piece_m = _fit(workspace, margin, path, breaks, speed, a, b, v_start, v_goal, vias, legs)
+            cps, piece_m = _fit(workspace, margin, path, breaks, speed, a, b, v_start, v_goal, legs)
         except InfeasiblePlanError as exc:
             clock["fit"] += time.perf_counter() - tic
             last_error = last_error or exc
@@ -495,9 +495,8 @@ def _launch(ws, margin, p, vel, sign, speed, t0, tf):
     if vel is None or not np.any(vel):
         return p
     length = 0.1 * (tf - t0) * float(np.linalg.norm(vel))
-    q = p
     for _ in range(12):
-        q = p + sign * 0.1 * (tf - t0) * vel * (length / (0.1 * (tf - t0) * float(np.linalg.norm(vel))))
+        q = p + sign * length * vel / float(np.linalg.norm(vel))
         seg = (p, q) if sign > 0 else (q, p)
         t_seg = t0 if sign > 0 else tf - length / speed
         if _segment_ok(ws, margin, *seg, t_seg, speed, tf, 0.0, p):
@@ -750,7 +749,7 @@ def _difference(d: int, k: int) -> np.ndarray:
     return Dm * (factorial(d) / factorial(d - k))
 
 
-def _fit(ws, margin, path, breaks, speed, a, b, v_start, v_goal, vias, legs):
+def _fit(ws, margin, path, breaks, speed, a, b, v_start, v_goal, legs):
     """Bézier control points of every piece (minimum jerk, C³, in the corridors, under the speed limit)."""
     import cvxpy as cp
     import scipy.sparse as sps
