@@ -91,6 +91,9 @@ def _parser() -> argparse.ArgumentParser:
         sub.add_parser("sweep", help="robustness sweep of a scenario: one CSV row per run, resumable, local or Dask")
     )
     add_plot_arguments(sub.add_parser("plot", help="stability map and error distribution of a sweep file"))
+    from .export.command_line import add_export_arguments
+
+    add_export_arguments(sub.add_parser("export", help="export a scenario's controller for an embedded target (C)"))
     return p
 
 
@@ -130,6 +133,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         from .sweeps import cli_plot
 
         return cli_plot(args)
+    if args.command == "export":
+        from .export.command_line import cli_export
+
+        return cli_export(args)
     return EXIT_INPUT  # pragma: no cover - argparse enforces the choices
 
 

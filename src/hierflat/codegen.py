@@ -1036,3 +1036,190 @@ def check_compiled(
         npoints=points,
         seed=seed,
     )
+
+
+# ---------------------------------------------------------------------------- C
+#: The C types of :func:`c_function`'s two precisions, and the suffix of their literals and math functions.
+C_PRECISIONS = {"double": ("double", ""), "float": ("float", "F")}
+
+
+def _c_printer(precision: str):
+    """A C99 printer: exact literals, small integer powers as products, constants as literals (strict C99)."""
+    from sympy.codegen.ast import float32, real
+    from sympy.printing.c import C99CodePrinter
+
+    ctype, suffix = C_PRECISIONS[precision]
+
+    class _CPrinter(C99CodePrinter):
+        def _literal(self, value: float) -> str:
+            if precision == "float":
+                text = format(float(np.float32(value)), ".9g")
+            else:
+                text = repr(float(value))
+            if not any(ch in text for ch in ".en"):  # (inf/nan are printed by sympy's own methods)
+                text += ".0"
+            return text + suffix
+
+        def _print_Float(self, expr):
+            return self._literal(float(expr))
+
+        def _print_Integer(self, expr):
+            return self._literal(float(int(expr.p)))
+
+        def _print_Rational(self, expr):
+            return f"({self._literal(float(expr.p))}/{self._literal(float(expr.q))})"
+
+        def _print_Pi(self, expr):  # M_PI is POSIX, not C99
+            return self._literal(math.pi)
+
+        def _print_Exp1(self, expr):
+            return self._literal(math.e)
+
+        def _print_Pow(self, expr, rational=False):
+            base, exp = expr.as_base_exp()
+            if exp.is_Integer and 1 < int(exp) <= 4:
+                b = self.parenthesize(base, 100)
+                return "(" + "*".join([b] * int(exp)) + ")"
+            if exp.is_Integer and int(exp) < 0:
+                den = base if int(exp) == -1 else sp.Pow(base, -exp, evaluate=False)
+                return f"({self._literal(1.0)}/{self.parenthesize(den, 100)})"
+            fn = "sqrt" + suffix.lower()
+            if exp == sp.Rational(1, 2):
+                return f"{fn}({self._print(base)})"
+            if exp == sp.Rational(-1, 2):
+                return f"({self._literal(1.0)}/{fn}({self._print(base)}))"
+            # pow, not cbrt, for other fractions: NaN below zero, as the model (and Python) is undefined there
+            return f"pow{suffix.lower()}({self._print(base)}, {self._print(exp)})"
+
+    settings = {"type_aliases": {real: float32}} if precision == "float" else {}
+    return _CPrinter(settings)
+
+
+@dataclass(frozen=True, eq=False)
+class CFunction:
+    """A C function generated from sympy expressions (:func:`c_function`); ``check`` compares a build of it.
+
+    Attributes
+    ----------
+    name : str
+        The C function's name.
+    source : str
+        Its C99 text: ``int name(const T *a0, ..., T *out)`` writing the flattened result, returning 0.
+    size : int
+        Length of ``out``.
+    arg_sizes : tuple of int
+    precision : str
+    """
+
+    name: str
+    source: str
+    size: int
+    arg_sizes: tuple[int, ...]
+    precision: str
+    _flat: tuple = field(repr=False)
+    _dummies: tuple = field(repr=False)
+    _arg_groups: tuple = field(repr=False)
+    _entries: tuple = field(repr=False)
+
+    def check(self, call: Callable[..., np.ndarray], *, points: int = CHECK_POINTS) -> CodeCheck:
+        """Compare a compiled build of this function with a 30-digit evaluation of its expressions.
+
+        Parameters
+        ----------
+        call : callable
+            ``call(*args) -> ndarray``: the compiled function, one float array per argument group.
+        points : int
+
+        Raises
+        ------
+        CodegenMismatchError
+            If the build disagrees with the expressions (relative :data:`CHECK_TOL`).
+        ValueError
+            For a ``float`` build: single precision cannot meet the tolerance; check the double build.
+        """
+        if self.precision != "double":
+            raise ValueError(f"{self.name}: only a double-precision build is checked against the expressions")
+
+        def run(point):
+            return np.asarray(call(*[np.array(g, dtype=float) for g in point]), dtype=float).reshape(-1)
+
+        return _check_model(
+            self.name,
+            list(self._flat),
+            [list(d) for d in self._dummies],
+            (self.size,),
+            point_paths={"C": run},
+            batch_paths={},
+            entry_code={"C": list(self._entries)},
+            seed_text=self.source,
+            arg_groups=[list(g) for g in self._arg_groups],
+            npoints=points,
+        )
+
+
+def c_function(
+    exprs,
+    arg_groups: Sequence[Sequence[sp.Symbol]],
+    *,
+    name: str,
+    subs: dict | None = None,
+    precision: str = "double",
+    qualifier: str = "static",
+) -> CFunction:
+    """C99 source of ``int name(const T *a0, ..., T *out)`` computing the flattened ``exprs`` (only ``math.h``).
+
+    Common subexpressions are shared (:func:`sympy.cse`), parameter values (``subs``) become literals that
+    round-trip exactly, and integer powers up to 4 are products.  Build the text with a C compiler and pass
+    the result to :meth:`CFunction.check` to compare it with the expressions.
+
+    Parameters
+    ----------
+    exprs, arg_groups, subs
+        As for :func:`compile_exprs`.
+    name : str
+        A C identifier.
+    precision : {"double", "float"}
+    qualifier : str
+        Written before the definition (``"static"``, or a macro that expands to it).
+
+    Raises
+    ------
+    ValueError
+        For an unknown precision or a name that is not an identifier.
+    ModelError
+        If the expressions use a function C's ``math.h`` does not have; the message names it.
+    """
+    if precision not in C_PRECISIONS:
+        raise ValueError(f"precision must be one of {sorted(C_PRECISIONS)}, got {precision!r}")
+    if not (isinstance(name, str) and re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name)):
+        raise ValueError(f"c_function: name must be a C identifier, got {name!r}")
+    shape, dummies, replacements, reduced, flat = _prepare(exprs, arg_groups, subs, name)
+    ctype = C_PRECISIONS[precision][0]
+    printer = _c_printer(precision)
+    _refuse_unsupported(name, flat, [printer], "C (math.h)")
+    reps, entries = _doprint_all(name, flat, replacements, reduced, printer, "C (math.h)")
+    args = [f"const {ctype} *restrict a{g}" for g in range(len(arg_groups))] + [f"{ctype} *restrict out"]
+    lines = [f"{qualifier} int {name}({', '.join(args)})".lstrip(), "{"]
+    for g, dgrp in enumerate(dummies):
+        for i, d in enumerate(dgrp):
+            lines.append(f"    const {ctype} {d} = a{g}[{i}];")
+    for sym, code in reps:
+        lines.append(f"    const {ctype} {sym} = {code};")
+    for i, code in enumerate(entries):
+        lines.append(f"    out[{i}] = {code};")
+    read = set(re.findall(r"\b_[ac]\w*", "\n".join([c for _, c in reps] + entries)))
+    for u in [str(d) for dgrp in dummies for d in dgrp] + [s for s, _ in reps]:
+        if u not in read:  # (-Wunused-variable under -Werror: a state the expressions do not read)
+            lines.append(f"    (void){u};")
+    lines += ["    return 0;", "}"]
+    return CFunction(
+        name=name,
+        source="\n".join(lines) + "\n",
+        size=len(flat),
+        arg_sizes=tuple(len(g) for g in arg_groups),
+        precision=precision,
+        _flat=tuple(flat),
+        _dummies=tuple(tuple(d) for d in dummies),
+        _arg_groups=tuple(tuple(g) for g in arg_groups),
+        _entries=tuple(entries),
+    )

@@ -273,3 +273,77 @@ def test_the_property_check_detects_the_old_printer(monkeypatch):
     val = _kernel_values(src, "k", point, 1)[0]
     assert val == pytest.approx(3.0) and ref == pytest.approx(12.0)
     assert not _agrees(float(val), ref, _scale(expr, _subs([[X]], point)))
+
+
+# ---------------------------------------------------------------------------- the C printer (hierflat.export)
+def _c_values(fn, point, tmp_path):
+    """Build ``fn`` (a CFunction) with the system compiler and evaluate it at ``point``."""
+    import ctypes
+    import subprocess
+
+    from hierflat.export import C_FLAGS, find_compiler
+
+    src = tmp_path / f"{fn.name}.c"
+    src.write_text("#include <math.h>\n" + fn.source)
+    lib = tmp_path / f"lib{fn.name}.so"
+    subprocess.run([find_compiler(), *C_FLAGS, "-fPIC", "-shared", str(src), "-o", str(lib), "-lm"], check=True)
+    f = getattr(ctypes.CDLL(str(lib)), fn.name)
+    dp = ctypes.POINTER(ctypes.c_double)
+    args = [np.ascontiguousarray(g, dtype=float) for g in point]
+    out = np.empty(fn.size)
+    f.argtypes, f.restype = [dp] * (len(args) + 1), ctypes.c_int
+    f(*[a.ctypes.data_as(dp) for a in args], out.ctypes.data_as(dp))
+    return out
+
+
+_C_COMPARED: list[int] = []
+
+
+@pytest.mark.skipif(__import__("shutil").which("cc") is None, reason="no C compiler (cc) on this machine")
+@settings(
+    max_examples=40,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.data_too_large,
+                           HealthCheck.function_scoped_fixture],
+)  # fmt: skip
+@given(model=models(), raw_points=st.lists(st.lists(coords, min_size=3, max_size=3), min_size=2, max_size=2))
+def test_c_code_equals_sympy(model, raw_points, tmp_path_factory):
+    """The C export's printer: random models built with -Werror -pedantic equal sympy's 30-digit values."""
+    from hierflat.codegen import c_function
+
+    exprs, entries, groups = model
+    assume(_real_model(entries))
+    sizes = [len(g) for g in groups]
+    offsets = np.cumsum([0, *sizes])
+    points = [tuple(tuple(raw[offsets[g] : offsets[g + 1]]) for g in range(len(groups))) for raw in raw_points]
+    fn = c_function(exprs, groups, name="random_c", qualifier="")  # (extern: the test calls it)
+    tmp = tmp_path_factory.mktemp("c")
+    compared = 0
+    for point in points:
+        sub = _subs(groups, point)
+        refs = [_real_finite(_sympy_value(e, sub)) for e in entries]
+        if any(r is None for r in refs):
+            continue
+        vals = _c_values(fn, point, tmp)
+        for i, (e, ref) in enumerate(zip(entries, refs)):
+            if _agrees(float(vals[i]), ref):
+                compared += 1
+                continue
+            scale = _scale(e, sub)
+            if scale is None or scale > _LARGEST_EXACT or _cannot_evaluate_in_double(e, sub):
+                continue  # (as above: double code cannot evaluate this point faithfully)
+            assert _agrees(float(vals[i]), ref, scale), (
+                f"C code of entry {i} = {e} at {point}: {vals[i]!r}, sympy: {ref!r}\n{fn.source}"
+            )
+            compared += 1
+    _C_COMPARED.append(compared)
+
+
+def test_the_c_property_compared_values():
+    """The C property is not vacuous (run after it)."""
+    if not _C_COMPARED:
+        pytest.skip("run together with test_c_code_equals_sympy")
+    assert len(_C_COMPARED) >= 40
+    assert sum(c > 0 for c in _C_COMPARED) >= 0.5 * len(_C_COMPARED)

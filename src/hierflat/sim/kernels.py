@@ -31,6 +31,7 @@ __all__ = [
     "structure_key",
     "cache_dir",
     "plan_polynomial",
+    "plan_pieces",
     "run_single",
     "unsupported_reason",
     "check_integrator",

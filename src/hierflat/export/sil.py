@@ -1,0 +1,205 @@
+"""Software in the loop: the exported C controller ticking at a fixed rate against the plant integrated in Python.
+
+At each tick ``t_k = t0 + k/rate`` the C controller's ``NAME_step`` reads the
+plant's state, returns the plant's inputs ``w`` (held until the next tick:
+sample and hold) and advances its own state ``c``; the plant is integrated over
+the tick by classical Runge–Kutta 4 with ``substeps`` steps.  The run is set
+beside the continuous-time closed loop (:func:`hierflat.simulate` on the same
+design and start) and reports how far it moved from it, and whether the bound
+(7) of the design still held on the sampled run.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..sim.emit_c import RETURN_CODES
+from ..status import Status, bound_held
+
+__all__ = ["SILResult", "software_in_the_loop"]
+
+
+@dataclass(frozen=True)
+class SILResult:
+    """A software-in-the-loop run (see the module documentation).  Arrays: time first.
+
+    Attributes
+    ----------
+    t : (N,) ndarray
+        The ticks reached.
+    x, w, c : ndarray
+        Plant state, the inputs the C controller sent, its state, at each tick.
+    bounded_error : (N,) ndarray
+        The figure bound (7) covers: ‖y − η‖ (two-level) or ‖y_d − η‖ (three-level, y_d of the C's ξ_d).
+    output_error : (N,) ndarray
+        ‖y − η‖ of the plant.
+    bound : float
+        The design's bound (7) for this start (from the continuous-time run).
+    bound_held : bool
+        The run finished and ``bounded_error`` stayed at or below ``bound``.
+    status : Status
+    message : str
+    rate : float
+    continuous : Result
+        The continuous-time run at the same ticks.
+    output_deviation : float
+        Largest ‖y − y_continuous‖ of the abstracted outputs over the ticks.
+    error_change : float
+        max bounded error of this run minus that of the continuous run.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    w: np.ndarray
+    c: np.ndarray
+    bounded_error: np.ndarray
+    output_error: np.ndarray
+    bound: float
+    bound_held: bool
+    status: Status
+    message: str
+    rate: float
+    continuous: object
+    output_deviation: float
+    error_change: float
+
+    def summary(self) -> str:
+        """One paragraph: the bound, and how far the sampled run moved from the continuous-time one."""
+        ct = self.continuous
+        ct_max = float(np.max(ct.reference_error if ct.reference_error is not None else ct.output_error))
+        peak = float(np.max(self.bounded_error)) if self.bounded_error.size else math.nan
+        held = "held" if self.bound_held else "did NOT hold"
+        return (
+            f"C controller at {self.rate:g} Hz (sample and hold), {self.status.value}: bound (7) {self.bound:.4g} "
+            f"{held} (largest bounded error {peak:.4g}; continuous time {ct_max:.4g}, change "
+            f"{self.error_change:+.2e}). "
+            f"The abstracted outputs moved from the continuous-time run by at most {self.output_deviation:.3e}."
+            + (f" {self.message}" if self.message else "")
+        )
+
+
+def _rk4(f, x, w, h: float, steps: int) -> np.ndarray:
+    for _ in range(steps):
+        k1 = f(x, w)
+        k2 = f(x + 0.5 * h * k1, w)
+        k3 = f(x + 0.5 * h * k2, w)
+        k4 = f(x + h * k3, w)
+        x = x + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return x
+
+
+def software_in_the_loop(export, plant, x0, t_span=None, *, rate: float = 500.0, substeps: int = 4,
+                         library=None) -> SILResult:  # fmt: skip
+    """Fly ``plant`` with the exported C controller at ``rate`` Hz (see the module documentation).
+
+    Parameters
+    ----------
+    export : CExport
+        What :func:`hierflat.export_c` returned (it knows its controller).
+    plant : ControlAffineSystem
+        The true plant, with the model's own inputs.
+    x0 : array_like
+        The extended start state (plant states, then the compensators), as :func:`hierflat.simulate` takes it;
+        the C controller reads the plant's part and starts its compensators from its own start values.
+    t_span : (float, float), optional
+        Default: the plan's [t0, tf].
+    rate : float
+        Control rate in Hz.
+    substeps : int
+        Runge–Kutta 4 steps of the plant per tick.
+    library : CLibrary, optional
+        An already built library of the export.
+
+    Returns
+    -------
+    SILResult
+    """
+    from ..simulation import simulate
+
+    if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
+        raise ValueError(f"rate must be a positive number of Hz, got {rate!r}")
+    if not (isinstance(substeps, int) and substeps >= 1):
+        raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+    controller = export.controller
+    lib = library if library is not None else export.build()
+    code = export.code
+    t0, tf = (code.t0, code.tf) if t_span is None else (float(t_span[0]), float(t_span[1]))
+    dt = 1.0 / float(rate)
+    nt = int(round((tf - t0) / dt))
+    if nt < 1 or not math.isclose(t0 + nt * dt, tf, rel_tol=0, abs_tol=1e-9 * max(1.0, abs(tf))):
+        raise ValueError(f"t_span [{t0:g}, {tf:g}] is not a whole number of ticks at {rate:g} Hz")
+    x0 = np.asarray(x0, dtype=float).ravel()
+    lin = controller.linearization
+    n0 = lin.system.n
+    times = t0 + dt * np.arange(nt + 1)
+    cont = simulate(plant, controller, x0, (t0, tf), t_eval=times, rtol=1e-10, atol=1e-12)
+    f = plant.dynamics.scalar_kernel  # (1-d float arrays, as _rk4 passes them)
+    x = x0[:n0].copy()
+    ci, c = lib.init(x)
+    if ci:
+        raise ValueError(f"{export.name}_init returned {ci} at the start: {RETURN_CODES.get(ci, '?')}")
+    X, W, C, T = [], [], [], []
+    status, message = Status.OK, ""
+    for k in range(nt + 1):
+        t = float(times[k])
+        if k == nt:  # the last tick: its output, no step beyond the span
+            cw, w = lib.output(t, x, c)
+        else:
+            cw, w, c_next = lib.step(t, dt, x, c)
+        if cw:
+            status = Status.SINGULAR if cw == 1 else Status.INTEGRATOR_FAILED
+            message = f"{export.name}_step returned {cw} at t = {t:g}: {RETURN_CODES.get(cw, '?')}"
+            break
+        T.append(t)
+        X.append(x.copy())
+        W.append(w)
+        C.append(c.copy())
+        if k == nt:
+            break
+        x = _rk4(f, x, w, dt / substeps, substeps)
+        c = c_next
+        if not np.all(np.isfinite(x)):
+            status, message = Status.DIVERGED, f"the plant's state became non-finite after t = {t:g}"
+            break
+    T, X, W = np.array(T), np.array(X).reshape(-1, n0), np.array(W).reshape(len(T), -1)
+    C = np.array(C).reshape(len(T), -1)
+    lay = controller.layout
+    ab = controller.simulation_function.abstraction
+    Y = np.array([plant.output(xx) for xx in X]).reshape(len(T), -1)
+    idx = [list(plant.output_names).index(lay.names[i]) for i in lay.abstracted]
+    y_abs = Y[:, idx]
+    eta = np.asarray(controller.plan.z(T), dtype=float).reshape(len(T), -1) @ np.asarray(ab.H, dtype=float).T
+    out_err = np.linalg.norm(y_abs - eta, axis=1)
+    n_prol = lin.n - n0
+    if controller.n_states:
+        yd = C[:, n_prol:] @ np.asarray(controller.reference_system.C, dtype=float).T
+        bounded = np.linalg.norm(yd - eta, axis=1)
+        ct_bounded = cont.reference_error
+    else:
+        bounded, ct_bounded = out_err, cont.output_error
+    m = min(len(T), cont.t.size)
+    ct_y = np.asarray(cont.y)[:m][:, idx]
+    deviation = float(np.max(np.linalg.norm(y_abs[:m] - ct_y, axis=1))) if m else math.nan
+    peak = float(np.max(bounded)) if bounded.size else math.nan
+    change = peak - float(np.max(ct_bounded)) if ct_bounded is not None and ct_bounded.size else math.nan
+    if status is Status.OK and len(T) < nt + 1:
+        status = Status.INTEGRATOR_FAILED
+    return SILResult(
+        t=T,
+        x=X,
+        w=W,
+        c=C,
+        bounded_error=bounded,
+        output_error=out_err,
+        bound=float(cont.bound),
+        bound_held=bool(bound_held(status, peak, float(cont.bound))),
+        status=status,
+        message=message,
+        rate=float(rate),
+        continuous=cont,
+        output_deviation=deviation,
+        error_change=change,
+    )
