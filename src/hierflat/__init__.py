@@ -9,10 +9,10 @@ The pipeline (see the README)::
     all --TwoLevelController / ThreeLevelController (or your own Controller)--> w
     plant + controller --simulate--> Result (trajectories, bound check, status)
 
-The top level holds the names of that pipeline (``__all__``, 30 names); the rest lives
+The top level holds the names of that pipeline (``__all__``, 31 names); the rest lives
 in its module: :mod:`hierflat.linearization`, :mod:`hierflat.abstraction`,
 :mod:`hierflat.simfunction`, :mod:`hierflat.planning`, :mod:`hierflat.controllers`,
-:mod:`hierflat.noise`, :mod:`hierflat.sweeps`, :mod:`hierflat.scenario`,
+:mod:`hierflat.noise`, :mod:`hierflat.sweeps`, :mod:`hierflat.scenario`, :mod:`hierflat.export`,
 :mod:`hierflat.design_file` and :mod:`hierflat.errors`.  Names that used to be at the top
 level still work there for one release, with a ``DeprecationWarning`` naming their module.
 """
@@ -26,6 +26,7 @@ from .controllers import ThreeLevelController, TrackingLoop, TwoLevelController
 from .design_file import load_design, save_design
 from .engine import BatchResult, RunSpec, simulate_batch
 from .errors import InfeasibleLMIError, ModelError, NotLinearizableError, SingularityError
+from .export import export_c
 from .linearization import feedback_linearize
 from .models.catalog import register_model
 from .planning import check_plan, constrained, polynomial, straight_line
@@ -68,9 +69,10 @@ __all__ = [
     "load_scenarios",
     "run_file",
     "register_model",
-    # designs as files
+    # designs as files, and as C
     "save_design",
     "load_design",
+    "export_c",
     # errors (the others, and the warnings, are in hierflat.errors)
     "ModelError",
     "NotLinearizableError",

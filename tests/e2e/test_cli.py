@@ -1,6 +1,7 @@
 """The main job: `hierflat reproduce quadrotor --quick` writes its outputs, and they hold up."""
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -410,3 +411,24 @@ def test_console_script_never_prints_a_traceback(tmp_path):
         assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
         assert r.stderr.startswith("hierflat: error: ") and "fix:" in r.stderr
     assert not sentinel.exists() and not (tmp_path / "out").exists()
+
+
+@pytest.mark.skipif(shutil.which("cc") is None or shutil.which("make") is None, reason="no C compiler or make")
+def test_export_c_then_make(tmp_path, capsys):
+    """``hierflat export c paper_quadrotor --scenario two_level --out DIR && make -C DIR``, as the README says."""
+    out = tmp_path / "quad"
+    code = main(["export", "c", "paper_quadrotor", "--scenario", "two_level", "--out", str(out), "--name", "quad"])
+    printed = capsys.readouterr().out
+    assert code == 0
+    assert "quad_output / quad_derivative equal the Python controller at 64 random states" in printed
+    assert f"make -C {out}" in printed
+    r = subprocess.run(["make", "-C", str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert (out / "libquad.a").exists() and (out / "libquad.so").exists()
+    assert "quad_step(t, dt, x, c, w)" in (out / "README.md").read_text()
+    # bad input: a name that is not a C identifier, an unknown scenario
+    assert main(["export", "c", "paper_quadrotor", "--scenario", "two_level", "--out", str(out), "--name", "2x"]) == 2
+    err = capsys.readouterr().err
+    assert "C identifier" in err and "fix:" in err and "Traceback" not in err
+    assert main(["export", "c", "paper_quadrotor", "--scenario", "nope", "--out", str(out)]) == 2
+    assert "has no scenario 'nope'" in capsys.readouterr().err
