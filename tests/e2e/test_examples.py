@@ -1,6 +1,7 @@
 """The example scripts run as a newcomer would run them: in a fresh process, from another folder."""
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -60,3 +61,13 @@ def test_reach_avoid_example_flies_both_plans_clear_of_the_obstacles(tmp_path):
         assert (tmp_path / "out" / name).stat().st_size > 10_000
     html = (tmp_path / "out" / "reach_avoid_quadrotor.html").read_text(encoding="utf-8")
     assert "plotly" in html and "certified tube" in html
+
+
+@pytest.mark.skipif(shutil.which("cc") is None or shutil.which("make") is None, reason="no C compiler or make")
+def test_export_c_example_builds_and_flies_the_c_controller(tmp_path):
+    out = tmp_path / "out"
+    r = run_example("export_c.py", tmp_path, str(out))
+    assert "quad_output / quad_derivative equal the Python controller" in r.stdout
+    assert r.stdout.count("bound (7) 1.967 held") == 2  # at 500 Hz and at 50 Hz
+    assert (out / "software_in_the_loop.png").stat().st_size > 10_000
+    assert subprocess.run(["make", "-C", str(out / "quad")], capture_output=True).returncode == 0

@@ -49,6 +49,8 @@ class SILResult:
         Largest ‖y − y_continuous‖ of the abstracted outputs over the ticks.
     error_change : float
         max bounded error of this run minus that of the continuous run.
+    y_abstracted : ndarray
+        The plant's abstracted outputs at each tick.
     """
 
     t: np.ndarray
@@ -65,6 +67,8 @@ class SILResult:
     continuous: object
     output_deviation: float
     error_change: float
+    y_abstracted: np.ndarray = None
+    _abstracted: tuple = ()
 
     def summary(self) -> str:
         """One paragraph: the bound, and how far the sampled run moved from the continuous-time one."""
@@ -79,6 +83,47 @@ class SILResult:
             f"The abstracted outputs moved from the continuous-time run by at most {self.output_deviation:.3e}."
             + (f" {self.message}" if self.message else "")
         )
+
+    def plot(self, path=None, *, others=()):
+        """The bounded error of this run (and of ``others``, e.g. slower rates) beside the continuous-time run
+        and the bound (7), and the outputs' distance from the continuous-time run.  Saved to ``path`` if given.
+
+        Returns
+        -------
+        matplotlib.figure.Figure
+        """
+        import matplotlib
+
+        if path is not None:
+            matplotlib.use("Agg", force=False)
+        import matplotlib.pyplot as plt
+
+        ct = self.continuous
+        ct_b = ct.reference_error if ct.reference_error is not None else ct.output_error
+        fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True, constrained_layout=True)
+        what = "‖y_d − η‖" if ct.reference_error is not None else "‖y − η‖"
+        a1.plot(ct.t, ct_b, color="k", lw=2.2, label="continuous time (Python)")
+        for run in (self, *others):
+            a1.plot(run.t, run.bounded_error, lw=1.1, ls="--", label=f"C controller at {run.rate:g} Hz")
+            rc = run.continuous  # (at the run's own ticks)
+            m = min(run.t.size, rc.t.size)
+            dev = np.linalg.norm(run.y_abstracted[:m] - np.asarray(rc.y)[:m][:, list(run._abstracted)], axis=1)
+            a2.semilogy(run.t[:m], np.maximum(dev, 1e-16), lw=1.1, label=f"{run.rate:g} Hz")
+        a1.axhline(self.bound, color="tab:red", lw=1.2, label=f"bound (7) = {self.bound:.3g}")
+        a1.set_ylabel(f"{what} (output units)")
+        a1.set_title("Software in the loop: the exported C controller, sample and hold")
+        a1.legend(loc="upper right", fontsize=8)
+        floor = [float(np.median(np.linalg.norm(r.y_abstracted - np.asarray(r.continuous.y)[: r.t.size][:, list(
+            r._abstracted)], axis=1))) for r in (self, *others) if r.t.size]  # fmt: skip
+        if floor and max(floor) > 0:
+            a2.set_ylim(bottom=1e-2 * min(f for f in floor if f > 0) if any(f > 0 for f in floor) else None)
+        a2.set_ylabel("‖y − y_continuous‖")
+        a2.set_xlabel("t (s)")
+        a2.legend(loc="lower right", fontsize=8)
+        if path is not None:
+            fig.savefig(path, dpi=150)
+            plt.close(fig)
+        return fig
 
 
 def _rk4(f, x, w, h: float, steps: int) -> np.ndarray:
@@ -202,4 +247,6 @@ def software_in_the_loop(export, plant, x0, t_span=None, *, rate: float = 500.0,
         continuous=cont,
         output_deviation=deviation,
         error_change=change,
+        y_abstracted=y_abs,
+        _abstracted=tuple(idx),
     )
