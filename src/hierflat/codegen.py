@@ -108,17 +108,20 @@ class _LiteralsMixin:
         return super()._print_Rational(expr)
 
 
+def _product(printer, base, k: int) -> str:
+    """``base**k`` as a product for a small k, wrapped in parentheses: it replaces one operand of ``**``,
+    which binds tighter than ``/`` (``3/p**2`` must not become ``3/p*p``)."""
+    b = printer.parenthesize(base, 100)
+    return "(" + "*".join([b] * k) + ")"
+
+
 class _MathPrinter(_LiteralsMixin, PythonCodePrinter):
     """Python printer using :mod:`math`, with integer powers written as products."""
 
     def _print_Pow(self, expr, rational=False):
         base, exp = expr.as_base_exp()
         if exp.is_Integer and 1 < int(exp) <= 4:
-            b = self.parenthesize(base, 100)
-            # The product is wrapped in parentheses: it replaces one operand of
-            # ``**``, which binds tighter than ``/`` (``3/p**2`` must not become
-            # ``3/p*p``).
-            return "(" + "*".join([b] * int(exp)) + ")"
+            return _product(self, base, int(exp))
         if exp.is_Integer and int(exp) < 0:
             # 1/(p**k), not p**-k: numba's integer power raises ZeroDivisionError at p = 0 whatever the
             # error model, where a division gives inf (and the run reports the pole instead of crashing)
@@ -1078,8 +1081,7 @@ def _c_printer(precision: str):
         def _print_Pow(self, expr, rational=False):
             base, exp = expr.as_base_exp()
             if exp.is_Integer and 1 < int(exp) <= 4:
-                b = self.parenthesize(base, 100)
-                return "(" + "*".join([b] * int(exp)) + ")"
+                return _product(self, base, int(exp))
             if exp.is_Integer and int(exp) < 0:
                 den = base if int(exp) == -1 else sp.Pow(base, -exp, evaluate=False)
                 return f"({self._literal(1.0)}/{self.parenthesize(den, 100)})"
@@ -1092,7 +1094,9 @@ def _c_printer(precision: str):
             return f"pow{suffix.lower()}({self._print(base)}, {self._print(exp)})"
 
     settings = {"type_aliases": {real: float32}} if precision == "float" else {}
-    return _CPrinter(settings)
+    printer = _CPrinter(settings)
+    printer.math_macros = {}  # (sympy would print pi/2 as M_PI_2, sqrt(2) as M_SQRT2: POSIX, not C99)
+    return printer
 
 
 @dataclass(frozen=True, eq=False)

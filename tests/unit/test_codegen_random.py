@@ -347,3 +347,16 @@ def test_the_c_property_compared_values():
         pytest.skip("run together with test_c_code_equals_sympy")
     assert len(_C_COMPARED) >= 40
     assert sum(c > 0 for c in _C_COMPARED) >= 0.5 * len(_C_COMPARED)
+
+
+@pytest.mark.skipif(__import__("shutil").which("cc") is None, reason="no C compiler (cc) on this machine")
+def test_c_constants_are_strict_c99_literals(tmp_path):
+    """sympy's C printer writes pi/2 as M_PI_2, sqrt(2) as M_SQRT2 (POSIX, undefined under -std=c99)."""
+    from hierflat.codegen import c_function
+
+    exprs = [sp.pi / 2, sp.sqrt(2) * X, 1 / sp.pi, sp.log(2) * X, sp.E * X, 2 / sp.sqrt(sp.pi), sp.pi / 4 + X**-2]
+    fn = c_function(exprs, [[X]], name="consts", qualifier="")
+    assert "M_" not in fn.source
+    vals = _c_values(fn, ((0.7,),), tmp_path)
+    ref = [float(e.subs(X, 0.7)) for e in exprs]
+    assert np.allclose(vals, ref, rtol=1e-15, atol=0)
