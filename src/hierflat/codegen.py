@@ -1056,6 +1056,12 @@ def _c_printer(precision: str):
     class _CPrinter(C99CodePrinter):
         def _literal(self, value: float) -> str:
             if precision == "float":
+                v = abs(float(value))
+                if v != 0.0 and math.isfinite(v) and not (1.1754943508222875e-38 <= v <= 3.4028234663852886e38):
+                    raise ValueError(
+                        f"the model holds the number {float(value):.6g}, outside single precision's range: generate "
+                        f"it with precision='double' (or rescale the model's units)"
+                    )
                 text = format(float(np.float32(value)), ".9g")
             else:
                 text = repr(float(value))
@@ -1071,6 +1077,10 @@ def _c_printer(precision: str):
 
         def _print_Rational(self, expr):
             return f"({self._literal(float(expr.p))}/{self._literal(float(expr.q))})"
+
+        def _print_Mod(self, expr):  # sympy's (and Python's) Mod takes the divisor's sign; C's fmod the dividend's
+            a, b = (f"({self._print(e)})" for e in expr.args)
+            return f"({a} - {b}*floor{suffix.lower()}({a}/{b}))"
 
         def _print_Pi(self, expr):  # M_PI is POSIX, not C99
             return self._literal(math.pi)

@@ -270,3 +270,113 @@ def test_build_errors_name_the_compiler_output(tmp_path):
     (tmp_path / "broken.c").write_text("int broken(void) { return }\n")
     with pytest.raises(RuntimeError, match="rejected the export"):
         build_c(tmp_path, "broken")
+
+
+# ---------------------------------------------------------------------------- found by a hostile review
+def _tanks():
+    """Two tanks in cascade (Torricelli outflow sqrt(2 g h)): defined only for h >= 0."""
+    import sympy as sp
+
+    import hierflat as hf
+
+    h1, h2, u = sp.symbols("h1 h2 u", real=True)
+    g, a1, a2 = sp.symbols("g a1 a2", positive=True)
+    sysm = hf.ControlAffineSystem(
+        states=[h1, h2], inputs=[u], f=[-a1 * sp.sqrt(2 * g * h1), a1 * sp.sqrt(2 * g * h1) - a2 * sp.sqrt(2 * g * h2)],
+        g=[[1], [0]], outputs=[h2], params={g: 9.81, a1: 0.05, a2: 0.04}, name="two tanks",
+    )  # fmt: skip
+    lin = hf.feedback_linearize(sysm)
+    sf = hf.simulation_function(lin.linear_system, hf.abstract(lin.linear_system), decay=1.0, R="zero_lag")
+    return sysm, hf.TwoLevelController(lin, sf, hf.straight_line([0.3], [0.4], 0.0, 20.0))
+
+
+def test_a_model_with_a_restricted_domain_exports_and_says_where_it_is_undefined(tmp_path):
+    plant, ctl = _tanks()
+    exp = export_c(ctl, tmp_path, name="tanks", x0=[0.4, 0.32])
+    assert exp.check is not None and exp.check.undefined > 0  # states with a negative level were drawn
+    lib = exp.build()
+    assert lib.output(1.0, [-0.1, 0.3], [])[0] == 4  # sqrt of a negative level: undefined, not numbers
+    res = exp.software_in_the_loop(plant, [0.4, 0.32], rate=500.0)
+    assert res.status.value == "ok" and res.output_deviation < 1e-3
+
+
+def test_non_finite_states_return_4_and_leave_the_outputs(built, tmp_path):
+    b = built("paper_quadrotor", "three_level")
+    lib = export_c(b.controller, tmp_path, name="q", x0=b.x0, check=False).build()
+    x = np.asarray(b.x0)[:12].copy()
+    code, c = lib.init(x)
+    for bad in (np.nan, np.inf):
+        xb = x.copy()
+        xb[7] = bad
+        assert lib.output(1.0, xb, c)[0] == 4 and lib.derivative(1.0, xb, c)[0] == 4
+        code, w, c_after = lib.step(1.0, 0.002, xb, c)
+        assert code == 4 and np.all(np.isnan(w)) and np.array_equal(c_after, c)
+        assert lib.init(xb)[0] == 4
+        cb = c.copy()
+        cb[5] = bad
+        assert lib.output(1.0, x, cb)[0] == 4
+
+
+def test_rebuilding_another_design_in_the_same_folder_loads_the_new_one(built, tmp_path):
+    b = built("unicycle", "two_level")
+    ctl = b.controller
+    a = export_c(ctl, tmp_path, name="u", x0=b.x0, check=False).build()
+    other = ctl.with_plan(type(ctl.plan)(t0=ctl.plan.t0, tf=ctl.plan.tf, z0=ctl.plan.z0, zf=-np.asarray(ctl.plan.zf)))
+    bb = export_c(other, tmp_path, name="u", x0=b.x0, check=False).build()
+    x = np.asarray(b.x0)[: a.nx]
+    _, c = a.init(x)
+    wa, wb = a.output(5.0, x, c)[1], bb.output(5.0, x, c)[1]
+    assert np.allclose(wb, _python(other, x, c)(5.0)[0], rtol=1e-12) and not np.allclose(wa, wb)
+
+
+def test_the_last_tick_before_the_plan_ends_succeeds(built, tmp_path):
+    b = built("paper_quadrotor", "two_level")
+    lib = export_c(b.controller, tmp_path, name="q", x0=b.x0, check=False).build()
+    x = np.asarray(b.x0)[:12]
+    _, c = lib.init(x)
+    assert lib.step(19.999, 0.002, x, c)[0] == 0 and lib.step(20.0, 0.002, x, c)[0] == 0
+    assert lib.step(20.01, 0.002, x, c)[0] == 2
+
+
+def test_header_is_usable_from_cpp_and_subclasses_with_another_law_are_refused(built, tmp_path):
+    b = built("paper_quadrotor", "two_level")
+    exp = export_c(b.controller, tmp_path, name="q", x0=b.x0, check=False)
+    assert 'extern "C" {' in (tmp_path / "q.h").read_text()
+
+    class Tweaked(TwoLevelController):
+        def output(self, t, x, c=None):
+            return 1.1 * super().output(t, x, c)
+
+    ctl = b.controller
+    tweaked = Tweaked(ctl.linearization, ctl.simulation_function, ctl.plan)
+    with pytest.raises(TypeError, match="subclass of TwoLevelController that overrides output"):
+        export_c(tweaked, tmp_path, name="q", x0=b.x0)
+    with pytest.raises(ValueError, match="give one of the two"):
+        export_c(ctl, tmp_path, name="q", x0=b.x0, compensator_start=[9.0, 0.0])
+    assert exp.nc == 2
+
+
+def test_a_float_export_refuses_numbers_beyond_single_precision(tmp_path):
+    import sympy as sp
+
+    import hierflat as hf
+
+    p, v, u = sp.symbols("p v u", real=True)
+    m = sp.Symbol("m", positive=True)
+    sysm = hf.ControlAffineSystem(states=[p, v], inputs=[u], f=[v, 0], g=[[0], [1 / m]], outputs=[p],
+                                  params={m: 1e-45}, name="tiny mass")  # fmt: skip
+    lin = hf.feedback_linearize(sysm)
+    sf = hf.simulation_function(lin.linear_system, hf.abstract(lin.linear_system), decay=1.0, R="zero_lag")
+    ctl = hf.TwoLevelController(lin, sf, hf.straight_line([0.0], [1.0], 0.0, 5.0))
+    with pytest.raises(ValueError, match="single precision"):
+        export_c(ctl, tmp_path, name="tiny", precision="float")
+    assert export_c(ctl, tmp_path / "d", name="tiny").check.output_error <= EQUAL_RTOL
+
+
+def test_three_level_sil_reports_the_plants_error_beside_the_reference_bound(built, tmp_path):
+    b = built("paper_quadrotor", "three_level")
+    exp = export_c(b.controller, tmp_path, name="q3", x0=b.x0)
+    res = exp.software_in_the_loop(b.plant, b.x0, rate=500.0)
+    text = res.summary()
+    assert "covers the reference only" in text and "The plant's ‖y − η‖ reached" in text
+    assert f"{np.max(res.output_error):.4g}" in text

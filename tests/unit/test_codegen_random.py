@@ -360,3 +360,20 @@ def test_c_constants_are_strict_c99_literals(tmp_path):
     vals = _c_values(fn, ((0.7,),), tmp_path)
     ref = [float(e.subs(X, 0.7)) for e in exprs]
     assert np.allclose(vals, ref, rtol=1e-15, atol=0)
+
+
+@pytest.mark.skipif(__import__("shutil").which("cc") is None, reason="no C compiler (cc) on this machine")
+def test_c_mod_takes_the_divisors_sign_and_float_range_is_refused(tmp_path):
+    """C's fmod takes the dividend's sign; sympy's (and Python's) Mod the divisor's."""
+    from hierflat.codegen import c_function
+
+    exprs = [sp.Mod(X, 2 * sp.pi), sp.Mod(X + Y, 3), sp.Mod(X, -2)]
+    fn = c_function(exprs, [[X, Y]], name="mods", qualifier="")
+    for pt in ((-7.3, 0.4), (5.1, -9.0)):
+        vals = _c_values(fn, (pt,), tmp_path)
+        ref = [float(e.subs({X: pt[0], Y: pt[1]})) for e in exprs]
+        assert np.allclose(vals, ref, rtol=1e-14, atol=1e-14)
+    with pytest.raises(ValueError, match="outside single precision's range"):
+        c_function([X * 1e40], [[X]], name="big", precision="float")
+    with pytest.raises(ValueError, match="outside single precision's range"):
+        c_function([X * 1e-45], [[X]], name="tiny", precision="float")

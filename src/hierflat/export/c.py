@@ -20,6 +20,7 @@ loop, users' own scripts).
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import os
 import shutil
 import subprocess
@@ -174,6 +175,10 @@ class ExportCheck:
         Largest ‖C − Python‖∞ / ‖Python‖∞ of ``NAME_output`` and ``NAME_derivative``.
     float_error : float or None
         For a float export: largest relative error of its output against the double build.
+    undefined : int
+        Random states outside the model's domain (Python cannot evaluate it; the C returned 4 there).
+    float_failed : int
+        States where the float build returned nonzero and the double build did not.
     """
 
     name: str
@@ -183,17 +188,22 @@ class ExportCheck:
     output_error: float
     derivative_error: float
     float_error: float | None = None
+    undefined: int = 0
+    float_failed: int = 0
 
     def __str__(self) -> str:
         lines = [str(k) for k in self.kernels]
         lines.append(
             f"{self.name}_output / {self.name}_derivative equal the Python controller at {self.states} random states "
             f"(largest relative error {self.output_error:.1e} / {self.derivative_error:.1e} <= {EQUAL_RTOL:.0e}; "
-            f"{self.singular_agree} singular for both)"
+            f"{self.singular_agree} singular for both"
+            + (f", {self.undefined} outside the model's domain for both" if self.undefined else "")
+            + ")"
         )
         if self.float_error is not None:
             lines.append(
                 f"float build: largest relative error of {self.name}_output against double {self.float_error:.1e}"
+                + (f"; it failed at {self.float_failed} states where double works" if self.float_failed else "")
             )
         return "\n".join(lines)
 
@@ -236,7 +246,18 @@ class CExport:
         return len(self.code.controller_state_names)
 
     def build(self, *, compiler: str | None = None, out=None) -> CLibrary:
-        """Build the export as a shared library and load it (:class:`CLibrary`)."""
+        """Build the export as a shared library and load it (:class:`CLibrary`).
+
+        The library is written under a name that holds a hash of the files it is built from
+        (``.build/libNAME-<hash>.so`` in the export's folder): a process loads a shared library once per
+        path, so a second design exported to the same folder must not reuse the first one's path.
+        """
+        if out is None:
+            digest = hashlib.sha256(
+                (self.directory / f"{self.name}.c").read_bytes() + (self.directory / f"{self.name}.h").read_bytes()
+            ).hexdigest()[:16]
+            out = self.directory / ".build" / f"lib{self.name}-{digest}.so"
+            out.parent.mkdir(exist_ok=True)
         path = build_c(self.directory, self.name, compiler=compiler, out=out)
         return CLibrary(path, self.name, self.nx, self.nw, self.nc, self.precision)
 
@@ -330,7 +351,7 @@ def _check(exp: CExport, controller, start_ext, compiler, seed: int) -> ExportCh
             raise AssertionError(f"{exp.name}_init differs from the controller's initial state: {c0} vs {c_ref0}")
         worst_w = worst_dc = 0.0
         worst_f = 0.0
-        singular = compared = 0
+        singular = compared = undefined = float_failed = 0
         t0, tf = code.t0, code.tf
         for k in range(CHECK_STATES):
             scale = 0.05 if k < CHECK_STATES // 2 else 0.3
@@ -343,12 +364,23 @@ def _check(exp: CExport, controller, start_ext, compiler, seed: int) -> ExportCh
                 with np.errstate(all="ignore"):
                     rw, rdc = ref(t, x, c)
             except SingularityError:
-                if cw != 1 or cd != 1:
+                if cw not in (1, 4) or cd not in (1, 4):
                     raise AssertionError(
                         f"at t = {t}, x = {x.tolist()}, c = {c.tolist()} the Python controller is singular and "
                         f"{exp.name}_output returned {cw}; please report it"
                     ) from None
                 singular += 1
+                continue
+            except (ValueError, TypeError, ArithmeticError) as exc:
+                # outside the model's domain (the root of a negative number, a log of zero): the Python
+                # controller cannot evaluate it, and the C must say so (4) rather than return numbers
+                if cw == 0 or cd == 0:
+                    raise AssertionError(
+                        f"at t = {t}, x = {x.tolist()}, c = {c.tolist()} the Python controller cannot evaluate "
+                        f"the model ({type(exc).__name__}: {exc}) and {exp.name}_output returned {cw} with "
+                        f"w = {w.tolist()}; please report it"
+                    ) from None
+                undefined += 1
                 continue
             if cw or cd:
                 raise AssertionError(
@@ -366,16 +398,25 @@ def _check(exp: CExport, controller, start_ext, compiler, seed: int) -> ExportCh
             worst_w, worst_dc = max(worst_w, ew), max(worst_dc, ed)
             if own is not None:
                 cf, wf = own.output(t, x, c)
-                if cf == 0:
+                if cf == 0 and np.all(np.isfinite(wf)):
                     worst_f = max(worst_f, _rel(wf, rw))
+                else:
+                    float_failed += 1
             compared += 1
         if compared == 0:
             raise ValueError(
-                f"{exp.name}: every random state near the start was singular; give a start state off the "
-                f"singular set (x0=...)"
+                f"{exp.name}: every random state near the start was singular or outside the model's domain "
+                f"({singular} singular, {undefined} undefined); give a start state inside it, off the singular "
+                f"set (x0=...)"
             )
-    return ExportCheck(exp.name, tuple(kchecks), compared + singular, singular, worst_w, worst_dc,
-                       worst_f if own is not None else None)  # fmt: skip
+        if float_failed > compared // 2:
+            raise ValueError(
+                f"{exp.name}: the float build fails (returns nonzero) at {float_failed} of {compared} states where "
+                f"the double build works: single precision cannot evaluate this design (a determinant or a "
+                f"parameter beyond float's range); export it with precision='double' or rescale the model"
+            )
+    return ExportCheck(exp.name, tuple(kchecks), compared + singular + undefined, singular, worst_w, worst_dc,
+                       worst_f if own is not None else None, undefined, float_failed)  # fmt: skip
 
 
 def export_c(
@@ -443,8 +484,14 @@ def export_c(
                 f"x0 must be {lin.n} finite numbers (the extended start state {list(lin.extended_system.state_names)})"
                 f" or {lin.system.n} (the plant's), got {np.asarray(x0).ravel().tolist()}"
             )
-        if compensator_start is None and start.size == lin.n:
-            compensator_start = start[lin.system.n :]
+        if start.size == lin.n:
+            if compensator_start is None:
+                compensator_start = start[lin.system.n :]
+            elif not np.array_equal(np.asarray(compensator_start, dtype=float).ravel(), start[lin.system.n :]):
+                raise ValueError(
+                    f"x0 gives the compensators {start[lin.system.n :].tolist()} and compensator_start gives "
+                    f"{np.asarray(compensator_start).ravel().tolist()}: give one of the two"
+                )
     code = c_controller(controller, name=name, precision=precision, compensator_start=compensator_start,
                         extra_units=units)  # fmt: skip
     directory = Path(directory)
@@ -539,7 +586,11 @@ def _readme(code: CController) -> str:
         "",
         "```c",
         f'#include "{n}.h"',
-        f"{T} x[{up}_NX], c[{up}_NC], w[{up}_NW];",
+        (
+            f"{T} x[{up}_NX], c[{up}_NC], w[{up}_NW];"
+            if code.controller_state_names
+            else f"{T} x[{up}_NX], w[{up}_NW], *c = NULL;  /* {up}_NC = 0: no controller state */"
+        ),  # fmt: skip
         "/* at start: x = the measured plant state */",
         f"{n}_init(x, c);",
         f"/* every tick of dt seconds, at time t (plan time: from {up}_T0 = {code.t0:g} to {up}_TF = {code.tf:g}) */",
@@ -558,7 +609,22 @@ def _readme(code: CController) -> str:
     lines += [f"- `{k}`: {v}" for k, v in RETURN_CODES.items()]
     lines += [
         "",
-        f"The plan is {held}.",
+        f"The plan is {held}."
+        + (
+            ""
+            if code.hold
+            else " A tick that ends after TF (t in (TF - dt, TF]) still "
+            "succeeds: its later Runge-Kutta stages read the plan at TF."
+        ),
+        "",
+        "The functions test for NaN and infinity (code 4): do not build them with `-ffast-math`, which "
+        "removes such tests."
+        + (
+            " In float, t loses precision far from 0 (the spacing of floats at 86400 s "
+            "is 8 ms): keep the plan's times near 0."
+            if code.precision == "float"
+            else ""
+        ),
         "",
         f"## x: the measured plant state ({up}_NX = {len(code.state_names)})",
         "",

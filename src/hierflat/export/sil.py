@@ -71,18 +71,23 @@ class SILResult:
     _abstracted: tuple = ()
 
     def summary(self) -> str:
-        """One paragraph: the bound, and how far the sampled run moved from the continuous-time one."""
+        """One paragraph: the bound, the plant's error, and how far the sampled run moved from continuous time."""
         ct = self.continuous
-        ct_max = float(np.max(ct.reference_error if ct.reference_error is not None else ct.output_error))
+        three = ct.reference_error is not None
+        ct_max = float(np.max(ct.reference_error if three else ct.output_error))
         peak = float(np.max(self.bounded_error)) if self.bounded_error.size else math.nan
         held = "held" if self.bound_held else "did NOT hold"
-        return (
+        covers = " on the reference ‖y_d − η‖ (the three-level bound covers the reference only)" if three else ""
+        text = (
             f"C controller at {self.rate:g} Hz (sample and hold), {self.status.value}: bound (7) {self.bound:.4g} "
-            f"{held} (largest bounded error {peak:.4g}; continuous time {ct_max:.4g}, change "
-            f"{self.error_change:+.2e}). "
-            f"The abstracted outputs moved from the continuous-time run by at most {self.output_deviation:.3e}."
-            + (f" {self.message}" if self.message else "")
+            f"{held}{covers} (largest bounded error {peak:.4g}; continuous time {ct_max:.4g}, change "
+            f"{self.error_change:+.2e})."
         )
+        if three:
+            own = float(np.max(self.output_error)) if self.output_error.size else math.nan
+            text += f" The plant's ‖y − η‖ reached {own:.4g} (continuous time {float(np.max(ct.output_error)):.4g})."
+        text += f" The abstracted outputs moved from the continuous-time run by at most {self.output_deviation:.3e}."
+        return text + (f" {self.message}" if self.message else "")
 
     def plot(self, path=None, *, others=()):
         """The bounded error of this run (and of ``others``, e.g. slower rates) beside the continuous-time run
@@ -195,7 +200,7 @@ def software_in_the_loop(export, plant, x0, t_span=None, *, rate: float = 500.0,
         else:
             cw, w, c_next = lib.step(t, dt, x, c)
         if cw:
-            status = Status.SINGULAR if cw == 1 else Status.INTEGRATOR_FAILED
+            status = {1: Status.SINGULAR, 4: Status.DIVERGED}.get(cw, Status.INTEGRATOR_FAILED)
             message = f"{export.name}_step returned {cw} at t = {t:g}: {RETURN_CODES.get(cw, '?')}"
             break
         T.append(t)

@@ -42,7 +42,12 @@ RETURN_CODES = {
     "outputs untouched",
     2: "t is outside the plan's time span [t0, tf] (a plan built with hold=True is held after tf)",
     3: "bad argument: dt is not a positive finite number",
+    4: "undefined: a measured state is not finite, or the model is undefined there (a result would not be "
+    "finite); outputs untouched",
 }
+
+#: Of a float export: numbers single precision holds (beyond them a literal would be inf or flush to zero).
+FLOAT_RANGE = (1.1754943508222875e-38, 3.4028234663852886e38)
 
 #: C99's keywords (and names of its standard library a generated identifier must not take).
 C_KEYWORDS = frozenset(
@@ -105,10 +110,32 @@ def _lit(value: float, precision: str) -> str:
     v = float(value)
     if not np.isfinite(v):
         raise ValueError(f"the design holds a non-finite number ({v}); it cannot be exported")
+    if precision == "float" and v != 0.0 and not (FLOAT_RANGE[0] <= abs(v) <= FLOAT_RANGE[1]):
+        raise ValueError(
+            f"the design holds {v:.6g}, outside single precision's range [{FLOAT_RANGE[0]:.3g}, "
+            f"{FLOAT_RANGE[1]:.3g}]: export it with precision='double' (or rescale the model's units)"
+        )
     text = format(float(np.float32(v)), ".9g") if precision == "float" else repr(v)
     if not any(ch in text for ch in ".e"):
         text += ".0"
     return text + C_PRECISIONS[precision][1]
+
+
+#: The methods whose law the export writes: a subclass that overrides one flies another law.
+_LAW_METHODS = (
+    "output",
+    "derivative",
+    "initial_state",
+    "__call__",
+    "flat_input",
+    "describe",
+    "abstract_input",
+    "abstract_state",
+    "reference_input",
+    "reference_derivative",
+    "_aux_inputs",
+    "_law_matrices",
+)
 
 
 def unsupported_export(controller) -> str | None:
@@ -117,6 +144,14 @@ def unsupported_export(controller) -> str | None:
         return (
             f"a controller of class {type(controller).__name__}: the C export writes the two- and three-level "
             f"hierarchies (TwoLevelController, ThreeLevelController), whose law it can describe"
+        )
+    base = TwoLevelController if isinstance(controller, TwoLevelController) else ThreeLevelController
+    changed = [m for m in _LAW_METHODS if hasattr(base, m) and getattr(type(controller), m) is not getattr(base, m)]
+    if changed:
+        return (
+            f"a controller of class {type(controller).__name__}, a subclass of {base.__name__} that overrides "
+            f"{', '.join(changed)}: the C export writes {base.__name__}'s law, not the override; export a "
+            f"{base.__name__} (or keep the law and change only what it does not read)"
         )
     for nm, loop in controller.auxiliary.items():
         if callable(loop.reference):
@@ -170,8 +205,7 @@ def c_controller(
         raise ValueError(f"precision must be 'double' or 'float', got {precision!r}")
     why = unsupported_export(controller)
     if why is not None:
-        hierarchy = isinstance(controller, (TwoLevelController, ThreeLevelController))
-        raise (ValueError if hierarchy else TypeError)(f"cannot export {why}")
+        raise (TypeError if "a controller of class" in why else ValueError)(f"cannot export {why}")
     lin = controller.linearization
     ext = lin.extended_system
     n, m = lin.n, lin.m
@@ -258,6 +292,10 @@ def c_controller(
         f"#define {up}_TF {L(tf)}",
         "",
         "/* Return codes: " + "; ".join(f"{k} {v.split(':')[0]}" for k, v in RETURN_CODES.items()) + ". */",
+        "",
+        "#ifdef __cplusplus",
+        'extern "C" {',
+        "#endif",
     ]
     carr = f"{T} c[{up}_NC]" if nc else f"{T} *c"
     H += [
@@ -266,6 +304,10 @@ def c_controller(
         f"int {name}_derivative({T} t, const {T} x[{up}_NX], const {carr}, "
         + (f"{T} dc[{up}_NC]);" if nc else f"{T} *dc);"),
         f"int {name}_step({T} t, {T} dt, const {T} x[{up}_NX], {carr}, {T} w[{up}_NW]);",
+        "",
+        "#ifdef __cplusplus",
+        "}",
+        "#endif",
         "",
         f"#endif /* {up}_H */",
         "",
@@ -284,6 +326,7 @@ def c_controller(
         "#else",
         f"#define {qual} static",
         "#endif",
+        f"#define {up}_FINITE(v) ((v) - (v) == 0)  /* false for NaN and inf (do not build with -ffast-math) */",
         "",
         f"/* the plan: {len(rows)} piece(s), each [start time, centre, half-width, then {pz} rows of {ncf}",
         "   coefficients in s = (t - centre) / half-width, constant term first] */",
@@ -356,7 +399,13 @@ def c_controller(
     ]
     S += [f"    xe[{i}] = x[{i}];" for i in range(n0)]
     S += [f"    xe[{n0 + k}] = c[{k}];" for k in range(n_prol)]
+    S += [f"    for (code = 0; code < {n}; ++code)", f"        if (!{up}_FINITE(xe[code]))", "            return 4;"]
+    if n_ref:
+        S += [f"    for (code = {n_prol}; code < {nc}; ++code)", f"        if (!{up}_FINITE(c[code]))",
+              "            return 4;"]  # fmt: skip
     S.append(f"    {name}_design(xe, d);")
+    S += [f"    for (code = 0; code < {nd}; ++code)  /* the model is undefined here (a pole, a root of a negative) */",
+          f"        if (!{up}_FINITE(d[code]))", "            return 4;"]  # fmt: skip
     # singular where |det D| <= tol * prod_i ||row_i D|| (compared squared), as the simulators decide
     rsq = []
     for i in range(m):
@@ -391,6 +440,9 @@ def c_controller(
         S.append(f"    dref[{i}] = dc_{i};")
     if not n_ref:
         S.append("    (void)dref;")
+    fin = [f"wext[{i}]" for i in range(m)] + [f"dref[{i}]" for i in range(n_ref)]
+    S.append("    if (!(" + " && ".join(f"{up}_FINITE({v})" for v in fin) + "))")
+    S.append("        return 4;")
     used = "\n".join(S)
     for op in desc.ops:  # (-Wunused-variable: a vector the commands do not read)
         if not op.observe:
@@ -401,26 +453,25 @@ def c_controller(
 
     cparam = f"const {T} c[{up}_NC]" if nc else f"const {T} *c"
     # init
-    S += [f"int {name}_init(const {T} x0[{up}_NX], {carr})", "{"]
-    S += [f"    c[{k}] = {L(v)};" for k, v in enumerate(cs)]
-    if n_ref:
-        xd0 = getattr(controller, "xi_d0", "measured")
-        if isinstance(xd0, str):
-            S += [f"    {T} xe[{n}], d[{nd}];", "    int i;", f"    for (i = 0; i < {up}_NX; ++i)",
-                  "        xe[i] = x0[i];"]  # fmt: skip
-            S += [f"    xe[{n0 + k}] = c[{k}];" for k in range(n_prol)]
-            S.append(f"    {name}_design(xe, d);")
-            S += [f"    c[{n_prol + i}] = d[{int(j)}];" for i, j in enumerate(xi_abs)]
-            S.append(f"    for (i = 0; i < {up}_NC; ++i)")
-            S.append("        if (!(c[i] - c[i] == 0))  /* not finite */")
-            S.append("            return 1;")
-        else:
-            S.append("    (void)x0;")
-            S += [f"    c[{n_prol + i}] = {L(v)};" for i, v in enumerate(np.asarray(xd0, dtype=float))]
+    S += [f"int {name}_init(const {T} x0[{up}_NX], {carr})", "{", "    int i;"]
+    S += [f"    for (i = 0; i < {up}_NX; ++i)", f"        if (!{up}_FINITE(x0[i]))", "            return 4;"]
+    if not nc:
+        S += ["    (void)c;"]
     else:
-        S.append("    (void)x0;")
-        if not nc:
-            S.append("    (void)c;")
+        S += [f"    {T} cn[{nc}];"]
+        S += [f"    cn[{k}] = {L(v)};" for k, v in enumerate(cs)]
+        xd0 = getattr(controller, "xi_d0", "measured")
+        if n_ref and isinstance(xd0, str):
+            S += [f"    {T} xe[{n}], d[{nd}];", f"    for (i = 0; i < {up}_NX; ++i)", "        xe[i] = x0[i];"]
+            S += [f"    xe[{n0 + k}] = cn[{k}];" for k in range(n_prol)]
+            S.append(f"    {name}_design(xe, d);")
+            S += [f"    cn[{n_prol + i}] = d[{int(j)}];" for i, j in enumerate(xi_abs)]
+        else:
+            if n_ref:
+                S += [f"    cn[{n_prol + i}] = {L(v)};" for i, v in enumerate(np.asarray(xd0, dtype=float))]
+        S += [f"    for (i = 0; i < {nc}; ++i)", f"        if (!{up}_FINITE(cn[i]))",
+              "            return 4;  /* c untouched */"]  # fmt: skip
+        S += [f"    for (i = 0; i < {nc}; ++i)", "        c[i] = cn[i];"]
     S += ["    return 0;", "}", ""]
     # output
     S += [
@@ -479,24 +530,34 @@ def c_controller(
     ]
     if nc:
         h = f"{L(0.5)} * dt"
+        if not hold:  # a tick that ends after TF reads the plan at TF for its later stages (documented)
+            S += [f"    {T} th = t + {h}, t1 = t + dt;", f"    if (th > {L(tf)})", f"        th = {L(tf)};",
+                  f"    if (t1 > {L(tf)})", f"        t1 = {L(tf)};"]  # fmt: skip
+        else:
+            S += [f"    const {T} th = t + {h}, t1 = t + dt;"]
         S += [
             f"    {T} k1[{nc}], k2[{nc}], k3[{nc}], k4[{nc}], ct[{nc}];",
             f"    if ((code = {name}_derivative(t, x, c, k1)))",
             "        return code;",
             f"    for (j = 0; j < {nc}; ++j)",
             f"        ct[j] = c[j] + {h} * k1[j];",
-            f"    if ((code = {name}_derivative(t + {h}, x, ct, k2)))",
+            f"    if ((code = {name}_derivative(th, x, ct, k2)))",
             "        return code;",
             f"    for (j = 0; j < {nc}; ++j)",
             f"        ct[j] = c[j] + {h} * k2[j];",
-            f"    if ((code = {name}_derivative(t + {h}, x, ct, k3)))",
+            f"    if ((code = {name}_derivative(th, x, ct, k3)))",
             "        return code;",
             f"    for (j = 0; j < {nc}; ++j)",
             "        ct[j] = c[j] + dt * k3[j];",
-            f"    if ((code = {name}_derivative(t + dt, x, ct, k4)))",
+            f"    if ((code = {name}_derivative(t1, x, ct, k4)))",
             "        return code;",
+            f"    for (j = 0; j < {nc}; ++j) {{",
+            f"        ct[j] = c[j] + dt / {L(6)} * (k1[j] + {L(2)} * k2[j] + {L(2)} * k3[j] + k4[j]);",
+            f"        if (!{up}_FINITE(ct[j]))",
+            "            return 4;",
+            "    }",
             f"    for (j = 0; j < {nc}; ++j)",
-            f"        c[j] += dt / {L(6)} * (k1[j] + {L(2)} * k2[j] + {L(2)} * k3[j] + k4[j]);",
+            "        c[j] = ct[j];",
         ]
     else:
         S.append("    (void)c;")
