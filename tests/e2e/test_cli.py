@@ -432,3 +432,8 @@ def test_export_c_then_make(tmp_path, capsys):
     assert "C identifier" in err and "fix:" in err and "Traceback" not in err
     assert main(["export", "c", "paper_quadrotor", "--scenario", "nope", "--out", str(out)]) == 2
     assert "has no scenario 'nope'" in capsys.readouterr().err
+    # the default name holds the file's and the scenario's (two exports in one firmware must differ)
+    assert (
+        main(["export", "c", "unicycle", "--scenario", "three_level", "--out", str(tmp_path / "u"), "--no-check"]) == 0
+    )
+    assert (tmp_path / "u" / "unicycle_three_level.h").exists()

@@ -320,13 +320,16 @@ def test_non_finite_states_return_4_and_leave_the_outputs(built, tmp_path):
 def test_rebuilding_another_design_in_the_same_folder_loads_the_new_one(built, tmp_path):
     b = built("unicycle", "two_level")
     ctl = b.controller
-    a = export_c(ctl, tmp_path, name="u", x0=b.x0, check=False).build()
+    ea = export_c(ctl, tmp_path, name="u", x0=b.x0, check=False)
+    a = ea.build()
     other = ctl.with_plan(type(ctl.plan)(t0=ctl.plan.t0, tf=ctl.plan.tf, z0=ctl.plan.z0, zf=-np.asarray(ctl.plan.zf)))
     bb = export_c(other, tmp_path, name="u", x0=b.x0, check=False).build()
     x = np.asarray(b.x0)[: a.nx]
     _, c = a.init(x)
     wa, wb = a.output(5.0, x, c)[1], bb.output(5.0, x, c)[1]
     assert np.allclose(wb, _python(other, x, c)(5.0)[0], rtol=1e-12) and not np.allclose(wa, wb)
+    # the first export object still builds its own design, though the folder now holds the second's files
+    assert np.array_equal(ea.build().output(5.0, x, c)[1], wa)
 
 
 def test_the_last_tick_before_the_plan_ends_succeeds(built, tmp_path):
@@ -353,6 +356,8 @@ def test_header_is_usable_from_cpp_and_subclasses_with_another_law_are_refused(b
         export_c(tweaked, tmp_path, name="q", x0=b.x0)
     with pytest.raises(ValueError, match="give one of the two"):
         export_c(ctl, tmp_path, name="q", x0=b.x0, compensator_start=[9.0, 0.0])
+    with pytest.raises(ValueError, match="cannot start there"):  # zero thrust: the start is singular
+        export_c(ctl, tmp_path, name="q", compensator_start=[0.0, 0.0])
     assert exp.nc == 2
 
 
@@ -380,3 +385,6 @@ def test_three_level_sil_reports_the_plants_error_beside_the_reference_bound(bui
     text = res.summary()
     assert "covers the reference only" in text and "The plant's ‖y − η‖ reached" in text
     assert f"{np.max(res.output_error):.4g}" in text
+    assert "the state by at most" in text and res.state_deviation >= res.output_deviation / 2
+    readme = (tmp_path / "README.md").read_text()
+    assert "starts xi_d at the design's constant" in readme  # (the paper's nominal ξ_d(t0))

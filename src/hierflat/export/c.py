@@ -248,17 +248,16 @@ class CExport:
     def build(self, *, compiler: str | None = None, out=None) -> CLibrary:
         """Build the export as a shared library and load it (:class:`CLibrary`).
 
-        The library is written under a name that holds a hash of the files it is built from
-        (``.build/libNAME-<hash>.so`` in the export's folder): a process loads a shared library once per
-        path, so a second design exported to the same folder must not reuse the first one's path.
+        It is built from this export's own text (never from whatever the folder holds now: another export
+        may have replaced the files), in ``.build/<hash>/`` of the export's folder, the hash of that text:
+        a process loads a shared library once per path, so another design must not reuse this one's.
         """
-        if out is None:
-            digest = hashlib.sha256(
-                (self.directory / f"{self.name}.c").read_bytes() + (self.directory / f"{self.name}.h").read_bytes()
-            ).hexdigest()[:16]
-            out = self.directory / ".build" / f"lib{self.name}-{digest}.so"
-            out.parent.mkdir(exist_ok=True)
-        path = build_c(self.directory, self.name, compiler=compiler, out=out)
+        digest = hashlib.sha256((self.code.source + "\0" + self.code.header).encode()).hexdigest()[:16]
+        src = self.directory / ".build" / digest
+        src.mkdir(parents=True, exist_ok=True)
+        (src / f"{self.name}.c").write_text(self.code.source)
+        (src / f"{self.name}.h").write_text(self.code.header)
+        path = build_c(src, self.name, compiler=compiler, out=out)
         return CLibrary(path, self.name, self.nx, self.nw, self.nc, self.precision)
 
     def software_in_the_loop(self, plant, x0, t_span=None, *, rate: float = 500.0, substeps: int = 4):
@@ -344,6 +343,13 @@ def _check(exp: CExport, controller, start_ext, compiler, seed: int) -> ExportCh
         code0, c0 = dbl.init(start[:n0])
         if code0:
             raise ValueError(f"{exp.name}_init returned {code0} at the start state: {RETURN_CODES.get(code0, '')}")
+        cs0 = dbl.output(code.t0, start[:n0], c0)[0]
+        if cs0:
+            raise ValueError(
+                f"{exp.name}_output returns {cs0} at the start state and t0 ({RETURN_CODES.get(cs0, '?')}): the "
+                f"controller cannot start there; give a start off the singular set (x0, compensator_start: for "
+                f"the quadrotor a nonzero thrust)"
+            )
         c_ref0 = np.asarray(controller.initial_state(np.concatenate([start[:n0], c0[: lin.n - n0]])), dtype=float)
         if not np.allclose(
             c0[lin.n - n0 :], c_ref0, rtol=EQUAL_RTOL, atol=EQUAL_RTOL * (1 + np.max(np.abs(c_ref0), initial=0))
@@ -647,4 +653,18 @@ def _readme(code: CController) -> str:
             f"`{n}_init` starts the compensators at {list(code.compensator_start)} (the design's start).",
             "",
         ]
+    if code.reference_start is not None:
+        lines += [
+            f"`{n}_init` starts xi_d " + ("at T of the measured start state (the tracking loop starts with zero "
+            "error)." if isinstance(code.reference_start, str) else f"at the design's constant "
+            f"{list(code.reference_start)}, whatever state is measured."),
+            "",
+        ]  # fmt: skip
+    lines += [
+        "Compute the tick's time as `t = T0 + k * dt` rather than adding dt up: added up, the rounding "
+        "of many ticks can carry the last one past TF (code 2), in float within seconds.",
+        "Where the model is undefined (code 4) a math function may have set `errno` (EDOM); build with "
+        "`-fno-math-errno` if nothing must change it.",
+        "",
+    ]
     return "\n".join(lines)

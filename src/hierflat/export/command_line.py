@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import time
+from pathlib import Path
 
 __all__ = ["add_export_arguments", "cli_export"]
 
@@ -22,7 +24,12 @@ def add_export_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPa
     c.add_argument("file", help="scenario file (YAML), or the name of a shipped one (e.g. paper_quadrotor)")
     c.add_argument("--scenario", "-s", required=True, metavar="NAME", help="the scenario whose controller to export")
     c.add_argument("--out", required=True, metavar="DIR", help="folder to write (created if missing)")
-    c.add_argument("--name", default=None, help="prefix of the files and C functions (default: the scenario's name)")
+    c.add_argument(
+        "--name",
+        default=None,
+        help="prefix of the files and C functions (default: the file's and the scenario's names, e.g. "
+        "paper_quadrotor_two_level)",
+    )
     c.add_argument("--precision", choices=["double", "float"], default="double", help="C type (default: double)")
     c.add_argument("--no-check", action="store_true", help="write the files only (no build, no comparison)")
     c.add_argument(
@@ -44,14 +51,19 @@ def cli_export(args: argparse.Namespace) -> int:
     from .c import export_c
 
     t0 = time.perf_counter()
-    name = args.name if args.name is not None else args.scenario
-    if args.name is None:
+    if args.name is not None:
+        name = args.name
+    else:  # (distinct per model and scenario: two exports in one firmware must not share their names)
+        stem = Path(str(args.file)).name.removesuffix(".yaml").removesuffix(".yml")
+        name = re.sub(r"[^A-Za-z0-9_]", "_", f"{stem}_{args.scenario}")[:31].strip("_") or "controller"
+        if not name[0].isalpha():
+            name = "c" + name[:30]
         try:
             check_c_name(name)
         except ValueError:
             raise ValueError(
-                f"the scenario's name {name!r} is not a C identifier, so it cannot name the export; give --name "
-                f"(a letter, then letters, digits or _)"
+                f"the default name {name!r} (from the file's and the scenario's names) is not a usable C "
+                f"identifier; give --name (a letter, then letters, digits or _)"
             ) from None
     scenarios = load_scenarios(args.file, allow_import=bool(args.allow_import))
     if args.scenario not in scenarios:

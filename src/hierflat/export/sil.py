@@ -51,6 +51,9 @@ class SILResult:
         max bounded error of this run minus that of the continuous run.
     y_abstracted : ndarray
         The plant's abstracted outputs at each tick.
+    state_deviation : float
+        Largest |x_i − x_i,continuous| over the plant's states and the ticks; ``state_deviation_at`` names
+        the state, the time and both values (the outputs alone can hide a plant that, say, turned around).
     """
 
     t: np.ndarray
@@ -69,6 +72,8 @@ class SILResult:
     error_change: float
     y_abstracted: np.ndarray = None
     _abstracted: tuple = ()
+    state_deviation: float = math.nan
+    state_deviation_at: str = ""
 
     def summary(self) -> str:
         """One paragraph: the bound, the plant's error, and how far the sampled run moved from continuous time."""
@@ -78,16 +83,20 @@ class SILResult:
         peak = float(np.max(self.bounded_error)) if self.bounded_error.size else math.nan
         held = "held" if self.bound_held else "did NOT hold"
         covers = " on the reference ‖y_d − η‖ (the three-level bound covers the reference only)" if three else ""
+        stop = f" ({self.message})" if self.message else ""
         text = (
-            f"C controller at {self.rate:g} Hz (sample and hold), {self.status.value}: bound (7) {self.bound:.4g} "
+            f"C controller at {self.rate:g} Hz (sample and hold), {self.status.value}{stop}: bound (7) "
+            f"{self.bound:.4g} "
             f"{held}{covers} (largest bounded error {peak:.4g}; continuous time {ct_max:.4g}, change "
             f"{self.error_change:+.2e})."
         )
         if three:
             own = float(np.max(self.output_error)) if self.output_error.size else math.nan
             text += f" The plant's ‖y − η‖ reached {own:.4g} (continuous time {float(np.max(ct.output_error)):.4g})."
-        text += f" The abstracted outputs moved from the continuous-time run by at most {self.output_deviation:.3e}."
-        return text + (f" {self.message}" if self.message else "")
+        text += f" The abstracted outputs moved from the continuous-time run by at most {self.output_deviation:.3e}"
+        if self.state_deviation_at:
+            text += f"; the state by at most {self.state_deviation:.3e} ({self.state_deviation_at})"
+        return text + "."
 
     def plot(self, path=None, *, others=()):
         """The bounded error of this run (and of ``others``, e.g. slower rates) beside the continuous-time run
@@ -233,6 +242,14 @@ def software_in_the_loop(export, plant, x0, t_span=None, *, rate: float = 500.0,
     m = min(len(T), cont.t.size)
     ct_y = np.asarray(cont.y)[:m][:, idx]
     deviation = float(np.max(np.linalg.norm(y_abs[:m] - ct_y, axis=1))) if m else math.nan
+    dx = np.abs(X[:m] - np.asarray(cont.x)[:m, :n0]) if m else np.zeros((0, n0))
+    dev_at, dev_x = "", math.nan
+    if dx.size:
+        k_, i_ = np.unravel_index(int(np.argmax(dx)), dx.shape)
+        dev_x = float(dx[k_, i_])
+        names = tuple(getattr(plant, "state_names", ()))
+        nm = names[i_] if i_ < len(names) else f"x[{i_}]"
+        dev_at = f"in {nm} at t = {T[k_]:g}: {X[k_, i_]:.4g} against {float(np.asarray(cont.x)[k_, i_]):.4g}"
     peak = float(np.max(bounded)) if bounded.size else math.nan
     change = peak - float(np.max(ct_bounded)) if ct_bounded is not None and ct_bounded.size else math.nan
     if status is Status.OK and len(T) < nt + 1:
@@ -254,4 +271,6 @@ def software_in_the_loop(export, plant, x0, t_span=None, *, rate: float = 500.0,
         error_change=change,
         y_abstracted=y_abs,
         _abstracted=tuple(idx),
+        state_deviation=dev_x,
+        state_deviation_at=dev_at,
     )

@@ -93,6 +93,7 @@ class CController:
     hold: bool
     compensator_start: tuple[float, ...]
     architecture: str
+    reference_start: object = None  # (three-level: "measured" or the constant xi_d0)
 
 
 def check_c_name(name) -> str:
@@ -577,4 +578,13 @@ def c_controller(
         hold=hold,
         compensator_start=tuple(float(v) for v in cs),
         architecture=controller.architecture,
+        reference_start=(
+            None
+            if not n_ref
+            else (
+                xd
+                if isinstance(xd := getattr(controller, "xi_d0", "measured"), str)
+                else tuple(float(v) for v in np.asarray(xd, dtype=float))
+            )
+        ),  # fmt: skip
     )
