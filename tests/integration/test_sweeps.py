@@ -267,3 +267,19 @@ def test_cli_and_plot(tmp_path, capsys):
     with pytest.raises(ValueError, match="expected KEY=V1,V2"):
         parse_grid(["decay"])
     assert Path(out).exists()
+
+
+def test_sweep_help_lists_every_grid_key_and_each_is_accepted(capsys):
+    from hierflat.cli import main
+    from hierflat.sweeps.grid import _check_param, grid_keys
+
+    with pytest.raises(SystemExit):
+        main(["sweep", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    keys = grid_keys()
+    assert {"decay", "K", "noise_magnitude", "x0_offset.<state>", "tracking_gains", "plan"} <= set(keys)
+    for k in keys:
+        assert k in text
+        _check_param(k.replace("<state>", "theta"), None)  # (a listed key is a key)
+    with pytest.raises(ValueError, match="cannot be swept"):
+        _check_param("model", None)

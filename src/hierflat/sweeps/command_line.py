@@ -195,9 +195,12 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     parser.add_argument("file", help="scenario file (YAML), or the name of a shipped one (e.g. paper_quadrotor)")
     parser.add_argument("--scenario", "-s", default=None, metavar="NAME",
                         help="the scenario to vary (needed when the file holds several)")  # fmt: skip
+    from .grid import grid_keys
+
     parser.add_argument("--grid", "-g", action="append", default=[], metavar="KEY=VALUES",
                         help="a swept parameter: KEY=V1,V2,... or KEY=LO:HI:N (repeatable), e.g. "
-                             "--grid decay=1,3,5 --grid noise_kind=uniform --grid noise_magnitude=0:0.7:8")  # fmt: skip
+                             "--grid decay=1,3,5 --grid noise_kind=uniform --grid noise_magnitude=0:0.7:8. "
+                             f"KEY is one of: {', '.join(grid_keys())}")  # fmt: skip
     parser.add_argument("--grid-file", default=None, metavar="GRID.yaml",
                         help="a YAML/JSON mapping parameter -> list of values (merged with --grid)")  # fmt: skip
     parser.add_argument("--samples", type=int, default=None, metavar="N",

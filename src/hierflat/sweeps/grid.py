@@ -97,6 +97,21 @@ def _check_value(param: str, v, base):
     return v
 
 
+#: The grid keys named first (the others are the scenario's fields that may be swept).
+_COMMON_KEYS = ("decay", "K", "architecture", "noise_kind", "noise_magnitude", "noise_rate", "seed", "noise",
+                "x0_offset.<state>", "x0_perturbation", "x0_seed")  # fmt: skip
+
+
+def grid_keys() -> tuple[str, ...]:
+    """The parameters a grid may vary: run-level keys (noise, seeds, start offsets) and the scenario's fields.
+
+    ``x0_offset.<state>`` stands for one key per state name (e.g. ``x0_offset.theta``).
+    """
+    from ..scenario import SCENARIO_FIELDS
+
+    return _COMMON_KEYS + tuple(f for f in SCENARIO_FIELDS if f not in _COMMON_KEYS and f not in _NOT_IN_GRID)
+
+
 def _check_param(param, base) -> None:
     from ..scenario import SCENARIO_FIELDS
 
@@ -107,9 +122,7 @@ def _check_param(param, base) -> None:
     if param in _NOT_IN_GRID or param not in SCENARIO_FIELDS:
         import difflib
 
-        known = ["decay", "K", "architecture", "noise_kind", "noise_magnitude", "noise_rate", "seed", "noise",
-                 "x0_offset.<state>", "x0_perturbation", "x0_seed"]  # fmt: skip
-        others = [f for f in SCENARIO_FIELDS if f not in known and f not in _NOT_IN_GRID]
+        known, others = list(_COMMON_KEYS), [k for k in grid_keys() if k not in _COMMON_KEYS]
         close = difflib.get_close_matches(param, known + others, n=1)
         hint = f"did you mean {close[0]!r}? " if close else ""
         why = "cannot be swept" if param in _NOT_IN_GRID else "is not a sweep parameter"
