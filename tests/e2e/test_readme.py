@@ -33,3 +33,13 @@ def test_readme_registered_model_runs_through_a_scenario(capsys):
     sys = ns["maglev"]()
     # the generated dynamics agree with the model's 1/p² term: v' = g − k u / (m p²)
     assert abs(sys.dynamics([0.01, 0.0], [2.0])[1] - (9.81 - 1e-4 * 2.0 / (0.05 * 0.01**2))) < 1e-9
+
+
+def test_ci_runs_the_readme_commands():
+    """``.ci/run`` installs as the README says and runs its test command and its documentation build."""
+    root = Path(__file__).resolve().parents[2]
+    readme, ci = (root / "README.md").read_text(), (root / ".ci" / "run").read_text()
+    test_cmd = 'pip install -e ".[test]" && python -m pytest'
+    assert test_cmd in readme and test_cmd in ci.splitlines()[-1]
+    assert "bash scripts/setup_docs.sh && mkdocs build --strict" in readme
+    assert "bash scripts/setup_docs.sh && NO_MKDOCS_2_WARNING=1 mkdocs build --strict" in ci
