@@ -55,6 +55,7 @@ nav:
       - The quadrotor's simulation functions: simulation_functions.md
   - Gallery:
       - gallery/index.md
+      - Quadrotor (the paper): gallery/paper_quadrotor.md
       - Bicycle: gallery/bicycle.md
       - Car with a trailer: gallery/car_trailer.md
       - Planar arm: gallery/planar_arm.md

@@ -16,6 +16,7 @@ import matplotlib
 matplotlib.use("Agg")
 
 GALLERY = {
+    "paper_quadrotor": "Quadrotor (the paper's Section IV)",
     "bicycle": "Bicycle (kinematic car)",
     "car_trailer": "Car with a trailer",
     "planar_arm": "Planar two-link arm",
@@ -46,7 +47,10 @@ def _model_doc(model: str) -> str:
 
     from hierflat.models.catalog import get_model
 
-    doc = inspect.getdoc(get_model(model)) or ""
+    try:
+        doc = inspect.getdoc(get_model(model)) or ""
+    except (LookupError, ValueError, TypeError):
+        return ""
     head = doc.split("\n\n")
     body = "\n\n".join(h for h in head if not h.lstrip().startswith(("Parameters", "Returns", "----")))
     return "\n".join(["!!! quote \"The model (from its docstring)\"", "", "    ```text",
@@ -85,6 +89,11 @@ def _page(name: str, title: str) -> tuple[str, dict]:
                 f"{tuple(lin.relative_degrees)}; singular where {lin.singular_condition}.",
                 "",
                 model_doc,
+                "| state | unit |",
+                "|---|---|",
+                *(f"| `{st}` | {dict(b.plant.units).get(st, '—')} |" for st in b.plant.state_names),
+                *(f"| input `{w}` | {dict(b.plant.units).get(w, '—')} |" for w in b.plant.input_names),
+                "",
             ]
             doc_done = True
         t0 = time.perf_counter()

@@ -26,7 +26,17 @@ pytest.importorskip("mkdocs", reason="the docs extra is not installed (pip insta
 playwright = pytest.importorskip("playwright.sync_api", reason="the docs extra is not installed")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (bash scripts/setup_docs.sh)")
 
-GALLERY = ("bicycle", "car_trailer", "planar_arm", "maglev", "hovercraft", "pvtol", "unicycle", "flexible_joint")
+GALLERY = (
+    "paper_quadrotor",
+    "bicycle",
+    "car_trailer",
+    "planar_arm",
+    "maglev",
+    "hovercraft",
+    "pvtol",
+    "unicycle",
+    "flexible_joint",
+)
 #: Outside the site, pages may link only to the libraries and papers they cite.
 ALLOWED_HOSTS = ("squidfunk.github.io",)
 
