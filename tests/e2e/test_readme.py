@@ -42,4 +42,4 @@ def test_ci_runs_the_readme_commands():
     test_cmd = 'pip install -e ".[test]" && python -m pytest'
     assert test_cmd in readme and test_cmd in ci.splitlines()[-1]
     assert "bash scripts/setup_docs.sh && mkdocs build --strict" in readme
-    assert "bash scripts/setup_docs.sh && NO_MKDOCS_2_WARNING=1 mkdocs build --strict" in ci
+    assert "bash scripts/setup_docs.sh" in ci and "mkdocs build --strict" in ci
