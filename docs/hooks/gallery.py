@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 import os
+import re
 import time
 
 import matplotlib
@@ -41,6 +42,51 @@ def _fmt(v) -> str:
     return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
+_ROLE = re.compile(r":(?:func|class|mod|meth|data|attr|exc|obj|ref|math):`~?([^`]+)`")
+
+
+def _rst_to_md(text: str) -> str:
+    """The rst of a docstring as markdown: roles and double backticks as code, ``::`` as a colon."""
+    text = _ROLE.sub(lambda m: f"`{m.group(1)}`", text)
+    text = text.replace("``", "`")
+    return re.sub(r"(\S)::$", r"\1:", text, flags=re.M)
+
+
+def _scenario_fields() -> str:
+    """The "Fields of a scenario" section of :mod:`hierflat.scenario`'s docstring as a markdown list."""
+    import hierflat.scenario as sc
+
+    doc = sc.__doc__ or ""
+    body = doc[doc.index("Fields of a scenario") :].split("\n", 2)[2]  # (after the title and its underline)
+    nxt = re.search(r"\n([^\n]+)\n-{3,}\n", body)
+    if nxt:
+        body = body[: nxt.start()]
+    out, desc = [], []
+    for line in body.splitlines():
+        if line and not line.startswith(" "):
+            if desc:
+                out.append("    " + _rst_to_md(" ".join(desc)))
+                desc = []
+            out += ["", "- **" + ", ".join(f"`{t.strip()}`" for t in line.split(",")) + "**", ""]
+        elif line.strip():
+            desc.append(line.strip())
+    if desc:
+        out.append("    " + _rst_to_md(" ".join(desc)))
+    return "\n".join(out) + "\n"
+
+
+def on_page_markdown(markdown, page, config, files):
+    if "<!-- scenario-fields -->" in markdown:
+        return markdown.replace("<!-- scenario-fields -->", _scenario_fields())
+    return markdown
+
+
+def on_page_content(html, page, config, files):
+    """Docstrings are numpydoc with rst roles: show ``:func:`x``` as the code it names."""
+    html = re.sub(r":(?:func|class|mod|meth|data|attr|exc|obj|ref):(<code>)", r"\1", html)
+    return re.sub(r"(\w)::(</p>)", r"\1:\2", html)
+
+
 def _model_doc(model: str) -> str:
     """The model function's docstring (its equations and source) as a quoted block."""
     import inspect
@@ -48,7 +94,7 @@ def _model_doc(model: str) -> str:
     from hierflat.models.catalog import get_model
 
     try:
-        doc = inspect.getdoc(get_model(model)) or ""
+        doc = _rst_to_md(inspect.getdoc(get_model(model)) or "")
     except (LookupError, ValueError, TypeError):
         return ""
     head = doc.split("\n\n")
@@ -68,31 +114,46 @@ def _page(name: str, title: str) -> tuple[str, dict]:
     path = Path(hierflat.__file__).parent / "scenarios" / f"{name}.yaml"
     lines = [f"# {title}", ""]
     images: dict[str, bytes] = {}
-    rows = ["| scenario | architecture | status | bound (7) | held | max ‖y − η‖ | final ‖y − η‖ | run |",
-            "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    rows = [
+        "| scenario | architecture | status | bound (7) | it covers | largest of that | held | largest ‖y − η‖ "
+        "(plant) | final ‖y − η‖ | run |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     sections = []
     doc_done = False
     for label, sc in scenarios.items():
         b = sc.build()
         lin = b.linearization
         if not doc_done:
-            model_doc = _model_doc(sc.model)
-            how = dict(lin.prolongation) or "static feedback"
+            how = f"prolonging {dict(lin.prolongation)}" if dict(lin.prolongation) else "static feedback"
             if lin.input_transform is not None:
-                how = f"{how} after the input transformation {lin.input_transform.describe()}"
+                how = f"{how} after the input transformation `{lin.input_transform.describe()}`"
+            where = lin.singular_condition
+            sing = "nowhere singular" if where.startswith("nowhere") else f"singular where `{where}`"
+            asked = f"`prolong: {sc.prolong}`" if sc.prolong is not None else "no prolongation asked"
+            design = sc.design_model if sc.design_model not in (None, sc.model) else sc.model
+            names = lambda seq: ", ".join(f"`{v}`" for v in seq)  # noqa: E731
             lines += [
-                f"The model `{b.plant.name}`: states {', '.join(f'`{s}`' for s in b.plant.state_names)}; inputs "
-                f"{', '.join(f'`{s}`' for s in b.plant.input_names)}; flat outputs "
-                f"{', '.join(f'`{s}`' for s in b.plant.output_names)}.",
+                f"The plant `{b.plant.name}` (`model: {sc.model}`): states {names(b.plant.state_names)}; inputs "
+                f"{names(b.plant.input_names)}; flat outputs {names(b.plant.output_names)}.",
                 "",
-                f'`feedback_linearize(..., prolong="auto")` linearizes it with {how}; relative degrees '
-                f"{tuple(lin.relative_degrees)}; singular where {lin.singular_condition}.",
+                f"The controller is designed on `{design}` ({asked}): `feedback_linearize` linearizes it by {how}; "
+                f"relative degrees {tuple(lin.relative_degrees)}; {sing}.",
                 "",
-                model_doc,
-                "| state | unit |",
+            ]
+            if design != sc.model:
+                lines += [
+                    '!!! note "The design model and the plant differ"',
+                    f"    The runs fly the plant `{sc.model}` with a design made on `{design}`: the bound (7) is the "
+                    "design's. A certificate for the true plant is a [robust bound](../robust_bounds.md).",
+                    "",
+                ]
+            units = dict(b.plant.units)
+            lines += [
+                _model_doc(sc.model),
+                "| state or input | unit |",
                 "|---|---|",
-                *(f"| `{st}` | {dict(b.plant.units).get(st, '—')} |" for st in b.plant.state_names),
-                *(f"| input `{w}` | {dict(b.plant.units).get(w, '—')} |" for w in b.plant.input_names),
+                *(f"| `{v}` | {units.get(v, '—')} |" for v in (*b.plant.state_names, *b.plant.input_names)),
                 "",
             ]
             doc_done = True
@@ -102,9 +163,14 @@ def _page(name: str, title: str) -> tuple[str, dict]:
         fig = res.plot(title=f"{title}: {label} ({res.architecture})")
         img = f"{name}_{label}.png"
         images[img] = _png(fig)
-        rows.append(f"| `{label}` | {res.architecture} | {res.status.value} | {_fmt(res.bound)} | "
-                    f"{'yes' if res.bound_held else 'no'} | {_fmt(res.max_output_error)} | "
-                    f"{_fmt(res.final_output_error)} | {wall:.1f} s |")  # fmt: skip
+        three = res.reference_error is not None
+        covers = "‖y_d − η‖ (the reference)" if three else "‖y − η‖"
+        covered = res.max_reference_error if three else res.max_output_error
+        rows.append(
+            f"| `{label}` | {res.architecture} | {res.status.value} | {_fmt(res.bound)} | {covers} | {_fmt(covered)} "
+            f"| {'yes' if res.bound_held else 'no'} | {_fmt(res.max_output_error)} | {_fmt(res.final_output_error)} "
+            f"| {wall:.1f} s |"
+        )
         sections += [f"## `{label}`", "", res.summary(), "", f"![{title}, {label}]({img})", ""]
     lines += [
         f"Run during the documentation build from the shipped scenario file (`hierflat run {name}` runs the same), "
