@@ -75,11 +75,7 @@ def _build():
     L += [f"    out[{n0}] = y[{n0 + 1}]", f"    out[{n0 + 1}] = w0", "    return 0"]
     ns["tin"], ns["pf"] = tin, pf
     exec("\n".join(L), ns)
-    rhs_law = njit(ns["rhs"], inline="always")
-
-    @njit(inline="always")
-    def rhs(t, y, out, tv, e, uv, u, w, z):
-        return rhs_law(t, y, out, tv)
+    rhs = njit(ns["rhs"], inline="always")
 
     A = np.array([[0, 0, 0, 0, 0, 0], [1 / 5, 0, 0, 0, 0, 0], [3 / 40, 9 / 40, 0, 0, 0, 0],
                   [44 / 45, -56 / 15, 32 / 9, 0, 0, 0], [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729, 0, 0],
@@ -93,10 +89,9 @@ def _build():
         ns_ = y0.size
         y, yn, ks = y0.copy(), np.empty(ns_), np.empty((7, ns_))
         tmp = np.empty(ns_)
-        tv, e, uv, u, w, z = np.empty(n + 1 + 2 * m * m + m), np.empty(nabs), np.empty(mabs), np.empty(m), \
-            np.empty(m), np.empty(pz)  # fmt: skip
+        tv = np.empty(n + 1 + 2 * m * m + m)
         t, h, nfev = t0, h0, 0
-        rhs(t, y, ks[0], tv, e, uv, u, w, z)
+        rhs(t, y, ks[0], tv)
         nfev += 1
         while t < tf:
             if t + h > tf:
@@ -108,13 +103,13 @@ def _build():
                         for r in range(s):
                             acc += h * A[s, r] * ks[r, i]
                         tmp[i] = acc
-                    rhs(t + C[s] * h, tmp, ks[s], tv, e, uv, u, w, z)
+                    rhs(t + C[s] * h, tmp, ks[s], tv)
                 for i in range(ns_):
                     acc = y[i]
                     for r in range(6):
                         acc += h * Bw[r] * ks[r, i]
                     yn[i] = acc
-                rhs(t + h, yn, ks[6], tv, e, uv, u, w, z)
+                rhs(t + h, yn, ks[6], tv)
                 nfev += 6
                 err = 0.0
                 for i in range(ns_):
