@@ -34,6 +34,7 @@ numpy eigenvalues before a design is returned.
 from __future__ import annotations
 
 import functools
+import math
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -468,6 +469,9 @@ class SimulationFunction:
         >>> float(sf.value([0.0], [0.0]))
         0.0
         """
+        if type(z) is np.ndarray and type(xi) is np.ndarray and z.ndim == 1 == xi.ndim:  # (one point)
+            e = xi.astype(float, copy=False) - self.abstraction.P @ z.astype(float, copy=False)
+            return math.sqrt(max(float(e @ (self.M @ e)), 0.0))
         e = np.asarray(xi, dtype=float) - np.asarray(z, dtype=float) @ self.abstraction.P.T
         q = np.einsum("...i,ij,...j->...", e, self.M, e)
         out = np.sqrt(np.maximum(q, 0.0))

@@ -130,6 +130,9 @@ def bound_held(status, max_bounded_error, bound):
     (True, False)
     """
     scalar = isinstance(status, str)
+    if scalar and type(max_bounded_error) is float and type(bound) is float:  # (one run: no arrays needed)
+        s = status.value if isinstance(status, Status) else status
+        return s == Status.OK.value and max_bounded_error <= bound * (1 + BOUND_RTOL) + BOUND_ATOL
     st = np.array([status] if scalar else [str(s.value if isinstance(s, Status) else s) for s in status])
     ok = st == Status.OK.value
     err = np.asarray(max_bounded_error, dtype=float)
@@ -162,6 +165,11 @@ DIVERGENCE_LIMIT_MAX = 1e150
 MAX_STEPS = 1_000_000
 
 
+_RTOL_RANGE = f"{RTOL_MIN:.3g} <= rtol <= {RTOL_MAX:g}"
+_ATOL_RANGE = f"0 < atol <= {ATOL_MAX:g}"
+_DIVERGENCE_RANGE = f"0 < divergence_limit <= {DIVERGENCE_LIMIT_MAX:g}"
+
+
 class SolverOptions(NamedTuple):
     """Checked integration options (floats; ``max_step`` is ``inf`` for no limit)."""
 
@@ -172,6 +180,8 @@ class SolverOptions(NamedTuple):
 
 
 def _real(name: str, value, allowed: str) -> float:
+    if type(value) is float and value == value:  # (the common case, without the number ABCs)
+        return value
     if isinstance(value, bool) or not isinstance(value, (numbers.Real, np.floating, np.integer)):
         raise TypeError(f"{name} must be a real number ({allowed}), got {type(value).__name__} {value!r}")
     v = float(value)
@@ -212,7 +222,7 @@ def check_solver_options(rtol, atol, max_step=math.inf, divergence_limit=1e6) ->
     TypeError
         A value that is not a real number.
     """
-    rng = f"{RTOL_MIN:.3g} <= rtol <= {RTOL_MAX:g}"
+    rng = _RTOL_RANGE
     r = _real("rtol", rtol, rng)
     if not (RTOL_MIN <= r <= RTOL_MAX):
         if 0 < r < RTOL_MIN:
@@ -225,7 +235,7 @@ def check_solver_options(rtol, atol, max_step=math.inf, divergence_limit=1e6) ->
         else:
             hint = "it must be positive"
         raise ValueError(f"rtol = {r!r} is outside {rng}: {hint}")
-    arng = f"0 < atol <= {ATOL_MAX:g}"
+    arng = _ATOL_RANGE
     a = _real("atol", atol, arng)
     if not (0.0 < a <= ATOL_MAX):
         if a > ATOL_MAX:
@@ -245,7 +255,7 @@ def check_solver_options(rtol, atol, max_step=math.inf, divergence_limit=1e6) ->
         ms = _real("max_step", max_step, "> 0, or inf / None for no limit")
         if not (ms > 0.0):
             raise ValueError(f"max_step = {ms!r} must be > 0 (or math.inf / None for no limit)")
-    d = _real("divergence_limit", divergence_limit, f"0 < divergence_limit <= {DIVERGENCE_LIMIT_MAX:g}")
+    d = _real("divergence_limit", divergence_limit, _DIVERGENCE_RANGE)
     if not (0.0 < d <= DIVERGENCE_LIMIT_MAX):
         raise ValueError(
             f"divergence_limit = {d!r} must satisfy 0 < divergence_limit <= {DIVERGENCE_LIMIT_MAX:g} "

@@ -585,3 +585,17 @@ def test_cli_run(tmp_path, capsys):
     f.write_text("scenarios: {a: {decay: 1}}\n")
     assert cli_run([str(f), "--out", str(out), "--quiet"]) == 2
     assert "scenarios.a.model: missing required field" in capsys.readouterr().err
+
+
+def test_scenarios_and_their_builds_pickle():
+    """A scenario (and what it builds) goes to a worker process: its read-only mappings must pickle."""
+    import pickle
+
+    scs = load_scenarios("paper_quadrotor")
+    for name, sc in scs.items():
+        back = pickle.loads(pickle.dumps(sc))
+        assert back.name == sc.name and dict(back.model_params) == dict(sc.model_params), name
+    built = pickle.loads(pickle.dumps(scs["two_level"].build()))
+    assert built.controller.simulation_function.certificate().passed
+    with pytest.raises(TypeError):
+        back.model_params["m"] = 1.0  # still read-only

@@ -6,11 +6,11 @@ import math
 import time
 from collections.abc import Callable, Mapping, MutableMapping, Sequence
 from dataclasses import dataclass
-from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .._frozen import FrozenMap
 from ..abstraction import Abstraction, abstract
 from ..controllers import ChainLayout, ThreeLevelController, TrackingLoop, TwoLevelController
 from ..linearization import Linearization, feedback_linearize
@@ -387,7 +387,7 @@ def _build(sc: Scenario, cache: MutableMapping | None) -> BuiltScenario:
             )
         dist = np.array(sc.disturbance, dtype=float)
     s = sc.solver
-    kwargs = MappingProxyType(
+    kwargs = FrozenMap(
         {
             "t_eval": s["t_eval"],
             "method": s["method"],

@@ -5,11 +5,11 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Callable, Mapping
-from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
+from .._frozen import FrozenMap
 from ..controllers import check_gain_order, gains_from_poles, hurwitz_gains
 from ..models.catalog import SHIPPED_MODELS
 from ..noise import PARAMETER_FORMS, NoiseModel, noise_class, noise_from_data, noise_kinds
@@ -74,10 +74,10 @@ _THREE_LEVEL_ONLY = ("tracking_gains", "tracking_poles", "xi_d0")
 _ARCHITECTURES = ("two-level", "three-level")
 _METHODS = ("auto", "compiled", "RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
 #: Defaults of the ``solver:`` mapping (those of :func:`hierflat.simulate`; null max_step = no limit).
-_SOLVER_DEFAULTS = MappingProxyType(
+_SOLVER_DEFAULTS = FrozenMap(
     {"method": "auto", "rtol": 1e-8, "atol": 1e-10, "t_eval": None, "max_step": None, "divergence_limit": 1e6}
 )
-_PLAN_KEYS = MappingProxyType(
+_PLAN_KEYS = FrozenMap(
     {
         "straight_line": ("kind", "z0", "zf", "t0", "tf", "hold"),
         "polynomial_from_states": ("kind", "x0", "xf", "outputs", "t0", "tf", "hold"),
@@ -100,7 +100,7 @@ def _v_prolong(at: _At, v):
     if isinstance(v, str):
         raise at.expected("a mapping input -> number of integrators (e.g. {w1: 2}), 'auto' or null", v)
     m = _mapping(at, v, "a mapping input -> number of integrators (e.g. {w1: 2}), 'auto' or null")
-    return MappingProxyType({k: _integer(at / k, x, minimum=0) for k, x in m.items()})
+    return FrozenMap({k: _integer(at / k, x, minimum=0) for k, x in m.items()})
 
 
 def _v_names(at: _At, v, what="flat output names") -> tuple[str, ...]:
@@ -127,7 +127,7 @@ def _v_K(at: _At, v):
             )
         gains = _vector(at / "per_chain", v["per_chain"])
         scale = 1.0 if v.get("scale") is None else _number(at / "scale", v["scale"])
-        return MappingProxyType({"per_chain": gains, "scale": scale})
+        return FrozenMap({"per_chain": gains, "scale": scale})
     return _matrix(at, v, form)
 
 
@@ -190,7 +190,7 @@ def _per_chain(at: _At, v, form: str, item: Callable, what: str):
         _mapping(at, v, form)
         if not v:
             raise at.expected(form, v)
-        return MappingProxyType({k: item(at / k, x, f"{what} for {k}") for k, x in v.items()})
+        return FrozenMap({k: item(at / k, x, f"{what} for {k}") for k, x in v.items()})
     if not isinstance(v, (list, tuple)) or not v:
         raise at.expected(form, v)
     if all(isinstance(x, (list, tuple)) for x in v):
@@ -219,7 +219,7 @@ def _v_xi_d0(at: _At, v):
         _check_keys(at, v, ("T_of",))
         if "T_of" not in v:
             raise (at / "T_of").error("missing required field; expected the extended state whose T(x) starts ξ_d")
-        return MappingProxyType({"T_of": _vector(at / "T_of", v["T_of"])})
+        return FrozenMap({"T_of": _vector(at / "T_of", v["T_of"])})
     return _vector(at, v, form=form)
 
 
@@ -240,8 +240,8 @@ def _v_auxiliary(at: _At, v):
             )
         gains = _v_gains(a / "gains", spec["gains"], f"auxiliary gains for {name}")
         ref = 0.0 if spec.get("reference") is None else _number(a / "reference", spec["reference"])
-        out[name] = MappingProxyType({"gains": gains, "reference": ref})
-    return MappingProxyType(out)
+        out[name] = FrozenMap({"gains": gains, "reference": ref})
+    return FrozenMap(out)
 
 
 def _v_t_span(at: _At, v) -> tuple[float, float]:
@@ -268,7 +268,7 @@ def _v_constraint(at: _At, v):
             raise at.error("a bounds constraint needs lo, hi or both")
         if lo is not None and hi is not None and not lo < hi:
             raise at.error(f"bounds need lo < hi, got lo={lo:g}, hi={hi:g}")
-        return MappingProxyType({"bounds": name, "lo": lo, "hi": hi})
+        return FrozenMap({"bounds": name, "lo": lo, "hi": hi})
     if "tilt" in m:
         _check_keys(at, m, ("tilt", "pitch", "roll"))
         ang = _number(at / "tilt", m["tilt"], positive=True, form="a tilt angle in (0, pi) radians")
@@ -278,7 +278,7 @@ def _v_constraint(at: _At, v):
         for k in ("pitch", "roll"):
             if m.get(k) is not None:
                 out[k] = _string(at / k, m[k], "a state name")
-        return MappingProxyType(out)
+        return FrozenMap(out)
     _check_keys(at, m, ("bounds", "tilt"), what="constraint kind")
     raise at.expected(form, v)
 
@@ -306,18 +306,18 @@ def _v_plan(at: _At, v):
         out["zf"] = _vector(
             at / "zf", m["zf"], length=len(out["z0"]), form=f"a list of {len(out['z0'])} numbers (as many as z0)"
         )
-        return MappingProxyType(out)
+        return FrozenMap(out)
     if m.get("xf") is None:
         raise (at / "xf").error("missing required field; expected the extended end state (list of numbers)")
     out["x0"] = None if m.get("x0") is None else _vector(at / "x0", m["x0"])
     out["xf"] = _vector(at / "xf", m["xf"])
     out["outputs"] = None if m.get("outputs") is None else _v_names(at / "outputs", m["outputs"])
     if kind == "polynomial_from_states":
-        return MappingProxyType(out)
+        return FrozenMap(out)
     fixed = m.get("fixed")
     if fixed is not None:
         fm = _mapping(at / "fixed", fixed, "a mapping flat output -> value, e.g. {phi: 0.0}")
-        fixed = MappingProxyType({k: _number(at / "fixed" / k, x) for k, x in fm.items()})
+        fixed = FrozenMap({k: _number(at / "fixed" / k, x) for k, x in fm.items()})
     out["fixed"] = fixed
     cons = m.get("constraints")
     if cons is None:
@@ -332,7 +332,7 @@ def _v_plan(at: _At, v):
     )
     out["tolerance"] = 1e-6 if m.get("tolerance") is None else _number(at / "tolerance", m["tolerance"], positive=True)
     out["max_iter"] = 100 if m.get("max_iter") is None else _integer(at / "max_iter", m["max_iter"], minimum=1)
-    return MappingProxyType(out)
+    return FrozenMap(out)
 
 
 _SHAPE_FORM = (
@@ -368,7 +368,7 @@ def _v_shape(at: _At, v):
 
     with _blame(at):
         {"box": Box, "ball": Ball, "polytope": Polytope}[kind](**data)
-    return MappingProxyType({"kind": kind, **data})
+    return FrozenMap({"kind": kind, **data})
 
 
 def _v_obstacles(at: _At, v):
@@ -427,11 +427,11 @@ def _v_reach_avoid(at: _At, m, out):
             w = tuple(_number(a / "window" / j, x) for j, x in enumerate(w))
             if not w[0] <= w[1]:
                 raise (a / "window").expected("a pair [earliest, latest] with earliest <= latest", list(w))
-        vs.append(MappingProxyType({"region": _v_shape(a / "region", vm["region"]), "window": w}))
+        vs.append(FrozenMap({"region": _v_shape(a / "region", vm["region"]), "window": w}))
     out["via"] = tuple(vs)
     c = m.get("cells")
     out["cells"] = None if c is None else _integer(at / "cells", c, minimum=16)
-    return MappingProxyType(out)
+    return FrozenMap(out)
 
 
 def _v_noise(at: _At, v):
@@ -452,7 +452,7 @@ def _v_noise(at: _At, v):
         out[prm.name] = _noise_parameter(at / prm.name, prm, m.get(prm.name))
     with _blame(at):
         cls.from_data(out)  # the model's own checks, reported at this field
-    return MappingProxyType(out)
+    return FrozenMap(out)
 
 
 def _noise_parameter(at: _At, prm, val):
@@ -492,7 +492,7 @@ def _v_solver(at: _At, v):
         check_solver_options(out["rtol"], out["atol"], out.get("max_step"), out.get("divergence_limit", 1e6))
     except (TypeError, ValueError) as exc:
         raise at.error(str(exc)) from None
-    return MappingProxyType(out)
+    return FrozenMap(out)
 
 
 def _noise_object(spec):
@@ -546,4 +546,4 @@ def _v_robust(at: _At, v):
         nb = _number(at / "noise_bound", nb)
         if not nb >= 0:
             raise (at / "noise_bound").expected("a number >= 0 (the bound on |n_i| of every measured state)", nb)
-    return MappingProxyType({"region": MappingProxyType(out), "noise_bound": nb})
+    return FrozenMap({"region": FrozenMap(out), "noise_bound": nb})

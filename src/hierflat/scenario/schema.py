@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Mapping, MutableMapping
 from dataclasses import dataclass, field
-from types import MappingProxyType
 from typing import TYPE_CHECKING, Any
 
+from .._frozen import FrozenMap
 from .builder import _build
 from .errors import ScenarioError, _At, _Source, _suggest
 from .fields import (
@@ -64,7 +64,7 @@ class Scenario:
     t_span: tuple[float, float]
     plan: Mapping[str, Any]
     description: str = ""
-    model_params: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+    model_params: Mapping[str, Any] = field(default_factory=FrozenMap)
     design_model: str | None = None
     design_params: Mapping[str, Any] | None = None
     prolong: Mapping[str, int] | str | None = None

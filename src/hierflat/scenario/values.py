@@ -5,11 +5,11 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping, Sequence
-from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
+from .._frozen import FrozenMap
 from .errors import ScenarioError, _At, _suggest
 
 
@@ -128,9 +128,9 @@ def _param_value(at: _At, v):
 
 def _params(at: _At, v) -> Mapping[str, Any]:
     if v is None:
-        return MappingProxyType({})
+        return FrozenMap()
     m = _mapping(at, v, "a mapping of parameter names to values, e.g. {L: 3.0, g: 9.81}")
-    return MappingProxyType({k: _param_value(at / k, x) for k, x in m.items()})
+    return FrozenMap({k: _param_value(at / k, x) for k, x in m.items()})
 
 
 def _params_key(params: Mapping) -> tuple:

@@ -5,9 +5,11 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from types import MappingProxyType
 
 import numpy as np
 
+from .._frozen import FrozenMap
 from ..errors import SingularityError
 from ..noise import noise_schedule
 from ..status import ENGINE_CODES, bound_held, check_step_budget
@@ -27,7 +29,7 @@ from .result import Result
 from .run_inputs import check_hierarchy_inputs, output_times, plan_start, stretch, time_span, times_key
 from .setup import RunSetup, describe_disturbance, describe_noise, near_singular_note, run_stop_message, start_check
 
-__all__ = ["Prepared", "prepared", "simulate_compiled", "try_compiled", "row_bytes"]
+__all__ = ["Prepared", "prepared", "result_labels", "simulate_compiled", "try_compiled", "row_bytes"]
 
 
 def row_bytes(loop, controller) -> float:
@@ -100,6 +102,7 @@ class Prepared:
     z0: np.ndarray
     v_sup: float
     gamma: float
+    labels: MappingProxyType  # the Result's fields that depend on the structure only (result_labels)
 
 
 def prepared(controller, plant, t_span, t_eval, opts, integrator: str, memory_limit) -> Prepared | None:
@@ -137,7 +140,8 @@ def prepared(controller, plant, t_span, t_eval, opts, integrator: str, memory_li
         z0, v_sup = plan_start(controller, t0, tf, times, tkey)
         gamma = float(controller.simulation_function.gamma(v_sup))
         prm = kern.parameters(controller)
-        return Prepared(loop, t0, tf, times, tkey, breaks, offsets, kern, prm, z0, v_sup, gamma)
+        labels = result_labels(loop, controller, integrator)
+        return Prepared(loop, t0, tf, times, tkey, breaks, offsets, kern, prm, z0, v_sup, gamma, labels)
 
     return memoize_on(controller.linearization, key, controller, make)
 
@@ -184,20 +188,21 @@ def simulate_compiled(setup: RunSetup, prep: Prepared | None = None) -> Result:
             Wp[:, j] = X[:, k]
     if dconst is not None:
         Wp += dconst
+    Wp.setflags(write=False)
     fig = p + 2 * mabs  # the observation vector: y, eta, y_d, then the three figures (see hierflat.engine)
     sf = controller.simulation_function
     if prep is not None:
-        z0, gamma = prep.z0, prep.gamma
+        z0, gamma, labels = prep.z0, prep.gamma, prep.labels
     else:
         z0, v_sup = plan_start(controller, setup.t0, setup.tf, setup.times, setup.times_key)
         gamma = float(sf.gamma(v_sup))
+        labels = result_labels(loop, controller, setup.integrator)
     xi0 = controller.bound_start(setup.x0, setup.c0)
     on_reference = controller.n_states > 0 and controller.flat_reference(setup.c0[None, :]) is not None
     bounded = O[:, fig + 1] if on_reference else O[:, fig]
     value = float(sf.value(z0, xi0))
     bound = max(value, gamma)  # eq. (7)
-    lab = controller.layout
-    return Result(
+    return Result._of_engine(
         t=T,
         x=X,
         y=O[:, :p],
@@ -215,19 +220,29 @@ def simulate_compiled(setup: RunSetup, prep: Prepared | None = None) -> Result:
         status=status,
         message=message,
         t_stop=float(t_stop),
-        architecture=controller_name(controller),
-        state_names=loop.extended.state_names,
-        output_names=tuple(plant.output_names),
-        abstracted_outputs=tuple(lab.names[i] for i in lab.abstracted),
-        input_names=plant.input_names,
-        command_names=tuple(loop.extended.input_names),
         noise=describe_noise(setup),
         disturbance=describe_disturbance(setup.disturbance),
-        method=f"compiled ({INTEGRATOR_NAMES[setup.integrator]})",
         bound_initial=value,
         bound_gamma=gamma,
         wall_time=time.perf_counter() - setup.wall0,
         rhs_evaluations=int(nfev),
         controller_states=C,
-        units=dict(loop.extended.units),
+        **labels,
+    )
+
+
+def result_labels(loop: PlantLoop, controller, integrator: str) -> MappingProxyType:
+    """The fields of a compiled run's :class:`Result` that depend on the structure only (names, units, method)."""
+    plant, lab = loop.plant, controller.layout
+    return MappingProxyType(
+        dict(
+            architecture=controller_name(controller),
+            state_names=loop.extended.state_names,
+            output_names=tuple(plant.output_names),
+            abstracted_outputs=tuple(lab.names[i] for i in lab.abstracted),
+            input_names=plant.input_names,
+            command_names=tuple(loop.extended.input_names),
+            method=f"compiled ({INTEGRATOR_NAMES[integrator]})",
+            units=FrozenMap(loop.extended.units),
+        )
     )

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field, fields
 from types import MappingProxyType
 
 import numpy as np
 
+from .._frozen import FrozenMap
 from ..status import Status
 
 __all__ = ["Result", "read_only"]
@@ -169,7 +170,26 @@ class Result:
             "model_inputs",
         ):
             object.__setattr__(self, k, read_only(getattr(self, k)))
-        object.__setattr__(self, "units", MappingProxyType(dict(self.units or {})))
+        object.__setattr__(self, "units", FrozenMap(self.units or {}))  # (read-only, and it pickles)
+
+    @classmethod
+    def _of_engine(cls, **values) -> Result:
+        """A Result of the compiled engine's own arrays, without the checks and copies of ``__init__``.
+
+        For :mod:`hierflat.sim.compiled_backend` only: every array given is read-only all the way to its
+        base already (views of what the kernel stored, frozen after the run) and ``units`` is a read-only
+        mapping (a FrozenMap); every field without a default is given.  It saves about a third of the time a short run
+        spends outside the kernel.
+        """
+        given = dict(_DEFAULTS)
+        given.update(values)
+        if len(given) != len(_FIELD_NAMES):
+            missing = sorted(set(_FIELD_NAMES) - set(given))
+            unknown = sorted(set(given) - set(_FIELD_NAMES))
+            raise TypeError(f"Result._of_engine: missing fields {missing}, unknown fields {unknown}")
+        out = object.__new__(cls)
+        out.__dict__.update(given)
+        return out
 
     @property
     def ok(self) -> bool:
@@ -360,3 +380,19 @@ class Result:
         if self.robust is not None:
             parts.append(self.robust.summary())
         return "; ".join(parts)
+
+
+def _defaults(cls) -> MappingProxyType:
+    """The fields of ``cls`` that have defaults, with them (a default factory's value made once, a dict read-only)."""
+    out = {}
+    for f in fields(cls):
+        if f.default is not MISSING:
+            out[f.name] = f.default
+        elif f.default_factory is not MISSING:
+            v = f.default_factory()
+            out[f.name] = FrozenMap(v) if isinstance(v, dict) else v
+    return MappingProxyType(out)
+
+
+_FIELD_NAMES = tuple(f.name for f in fields(Result))
+_DEFAULTS = _defaults(Result)

@@ -77,6 +77,10 @@ def real_vector(value, what: str) -> np.ndarray:
 
 def check_start_state(lin, x0, divergence_limit: float | None = None) -> np.ndarray:
     """The start state of a hierarchy's run as a float array, refused with the reason (shape, NaN, limit)."""
+    if type(x0) is np.ndarray and x0.dtype == np.float64 and x0.shape == (lin.n,):  # (the common case, one test)
+        lim = math.inf if divergence_limit is None else divergence_limit
+        if all(abs(v) < lim for v in x0.tolist()) if lim < math.inf else all(map(math.isfinite, x0.tolist())):
+            return x0.copy()
     x0 = real_vector(x0, "x0")
     if x0.ndim != 1:
         raise ValueError(
