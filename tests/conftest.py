@@ -6,8 +6,9 @@ line, the README, the examples, the study, sweeps across processes).
 
 The compiled-kernel cache is isolated per test session: a fresh private folder (removed at the end)
 is ``$HIERFLAT_CACHE_DIR`` for the session and every process it starts, so that no test reads kernels
-another run (or the user's own work) left behind.  ``HIERFLAT_TEST_CACHE_DIR`` names a folder to reuse
-instead (faster local reruns).
+another run (or the user's own work) left behind; the session's pytest-xdist workers share it (the
+controlling process makes and removes it).  ``HIERFLAT_TEST_CACHE_DIR`` names a folder to reuse instead
+(faster local reruns).
 """
 
 import os
@@ -20,9 +21,13 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # (helpers share
 _OWN_CACHE = None
 if os.environ.get("HIERFLAT_TEST_CACHE_DIR"):
     os.environ["HIERFLAT_CACHE_DIR"] = os.environ["HIERFLAT_TEST_CACHE_DIR"]
+elif os.environ.get("PYTEST_XDIST_WORKER") and os.environ.get("HIERFLAT_TEST_SESSION_CACHE"):
+    # a pytest-xdist worker: the session's folder, made by the controlling process (which removes it);
+    # the cache's writes are atomic, so workers share what they compile
+    os.environ["HIERFLAT_CACHE_DIR"] = os.environ["HIERFLAT_TEST_SESSION_CACHE"]
 else:
     _OWN_CACHE = tempfile.mkdtemp(prefix="hierflat-test-cache-")
-    os.environ["HIERFLAT_CACHE_DIR"] = _OWN_CACHE
+    os.environ["HIERFLAT_CACHE_DIR"] = os.environ["HIERFLAT_TEST_SESSION_CACHE"] = _OWN_CACHE
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

@@ -643,3 +643,13 @@ def test_the_engine_reads_its_source_back_unchanged(engine_cache, monkeypatch):
     source = kernels_for(ctl, plant).source
     head, rest = source.split("\n", 1)
     assert head.startswith("# hierflat source key: ") and rest == fresh
+
+
+def test_the_test_session_has_a_private_kernel_cache_its_workers_share():
+    """conftest: a fresh 0700 folder per session, the same one in every pytest-xdist worker."""
+    if os.environ.get("HIERFLAT_TEST_CACHE_DIR"):
+        pytest.skip("HIERFLAT_TEST_CACHE_DIR names a folder to reuse")
+    d = os.environ["HIERFLAT_CACHE_DIR"]
+    assert d == os.environ["HIERFLAT_TEST_SESSION_CACHE"]
+    assert os.path.basename(d).startswith("hierflat-test-cache-")
+    assert stat.S_IMODE(os.stat(d).st_mode) == 0o700 and os.stat(d).st_uid == os.getuid()
