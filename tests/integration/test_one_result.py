@@ -30,6 +30,12 @@ def test_a_batch_entry_and_a_single_run_have_the_same_fields_and_values(name):
         mine = np.nan if mine is None else mine
         np.testing.assert_allclose(np.asarray(theirs, float), np.asarray(mine, float), atol=1e-9, err_msg=f.name)
     assert batch.state_names == single.state_names and batch.input_names == single.input_names
+    import pickle
+
+    back = pickle.loads(pickle.dumps(batch))  # (to a worker process and back: still read-only)
+    np.testing.assert_array_equal(back.x_final, batch.x_final)
+    with pytest.raises(ValueError):
+        back.max_output_error[0] = 0.0
 
 
 def test_every_status_carries_its_meaning():
@@ -70,6 +76,7 @@ def test_a_compiled_result_is_read_only_all_the_way_and_behaves_as_one_built_by_
                 assert mine == theirs, f.name
     back = pickle.loads(pickle.dumps(res))
     np.testing.assert_array_equal(back.x, res.x)
+    assert all(frozen_all_the_way(getattr(back, k)) for k in arrays)  # (read-only again after unpickling)
     assert back.bound == res.bound and back.status is res.status and back.summary() == res.summary()
     assert dict(back.units) == dict(res.units)
     ref = hf.simulate(b.plant, b.controller, b.x0, (0.0, 2.0), t_eval=21, noise=noise, method="RK45")

@@ -160,6 +160,11 @@ class BatchResult:
             v = getattr(self, k)
             object.__setattr__(self, k, _ro(np.full(len(self.status), np.nan) if v is None else np.asarray(v, float)))
 
+    def __setstate__(self, state: dict) -> None:
+        # (unpickled arrays are writeable: made read-only again, as __init__ makes them)
+        self.__dict__.update(state)
+        self.__post_init__()
+
     def __len__(self) -> int:
         return len(self.status)
 

@@ -172,6 +172,11 @@ class Result:
             object.__setattr__(self, k, read_only(getattr(self, k)))
         object.__setattr__(self, "units", FrozenMap(self.units or {}))  # (read-only, and it pickles)
 
+    def __setstate__(self, state: dict) -> None:
+        # (unpickled arrays are writeable: made read-only again, as __init__ makes them)
+        self.__dict__.update(state)
+        self.__post_init__()
+
     @classmethod
     def _of_engine(cls, **values) -> Result:
         """A Result of the compiled engine's own arrays, without the checks and copies of ``__init__``.
