@@ -312,7 +312,8 @@ def batches(b, run_batch, n_runs: int, repeats: int) -> None:
     times = np.linspace(0.0, 20.0, 2001)  # (the batch's default output grid: 100 per unit time)
     print(f"\n{n_runs} runs in one batch, {threads} threads, medians of {repeats} (simulate_batch against the limit "
           f"loop over the same runs, in the same threads)")  # fmt: skip
-    simulate_batch(plant, cases[next(iter(cases))][:2], (0.0, 20.0), integrator="dopri5")  # warm
+    for integ in ("dopri5", "tsit5"):  # (warm)
+        simulate_batch(plant, cases[next(iter(cases))][:2], (0.0, 20.0), integrator=integ)
     for label, runs in cases.items():
         sched = [noise_schedule(r.noise, n, 0.0, 20.0, mask) for r in runs]
         _limit_batch(run_batch, x0, sched[:2], times, True, threads)  # compile
