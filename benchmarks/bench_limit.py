@@ -317,16 +317,21 @@ def batches(b, run_batch, n_runs: int, repeats: int) -> None:
     for label, runs in cases.items():
         sched = [noise_schedule(r.noise, n, 0.0, 20.0, mask) for r in runs]
         _limit_batch(run_batch, x0, sched[:2], times, True, threads)  # compile
-        bare = [_limit_batch(run_batch, x0, sched, times, False, threads) for _ in range(repeats)]
-        full = [_limit_batch(run_batch, x0, sched, times, True, threads) for _ in range(repeats)]
+        # interleaved (limit bare, limit with figures, dopri5, tsit5; repeated), so that a drift of the machine's
+        # speed during the benchmark (a host that throttles under load) falls on all four alike
+        bare, full, batch = [], [], {"dopri5": [], "tsit5": []}
+        for _ in range(repeats):
+            bare.append(_limit_batch(run_batch, x0, sched, times, False, threads))
+            full.append(_limit_batch(run_batch, x0, sched, times, True, threads))
+            for integ, outs in batch.items():
+                outs.append(simulate_batch(plant, runs, (0.0, 20.0), integrator=integ))
         t_bare, t_full = statistics.median(r[0] for r in bare), statistics.median(r[0] for r in full)
         _, XF, ST, NF = full[-1]
         print(f"   {label}")
         print(f"      limit, no figures            : {t_bare:6.3f} s ({np.mean(NF):.0f} evaluations per run)")
         print(f"      limit, the batch's figures   : {t_full:6.3f} s (at the {times.size} output times: dense "
               f"output, the law, max ||y - eta||, peaks)")  # fmt: skip
-        for integ in ("dopri5", "tsit5"):
-            outs = [simulate_batch(plant, runs, (0.0, 20.0), integrator=integ) for _ in range(repeats)]
+        for integ, outs in batch.items():
             wall = statistics.median(o.wall_time for o in outs)
             kern = statistics.median(o.integration_time for o in outs)
             o = outs[-1]

@@ -11,6 +11,7 @@ controlling process makes and removes it).  ``HIERFLAT_TEST_CACHE_DIR`` names a 
 (faster local reruns).
 """
 
+import atexit
 import os
 import shutil
 import sys
@@ -28,6 +29,7 @@ elif os.environ.get("PYTEST_XDIST_WORKER") and os.environ.get("HIERFLAT_TEST_SES
 else:
     _OWN_CACHE = tempfile.mkdtemp(prefix="hierflat-test-cache-")
     os.environ["HIERFLAT_CACHE_DIR"] = os.environ["HIERFLAT_TEST_SESSION_CACHE"] = _OWN_CACHE
+    atexit.register(shutil.rmtree, _OWN_CACHE, ignore_errors=True)  # (also when pytest stops before configuring)
 
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402

@@ -33,7 +33,12 @@ class FrozenMap(Mapping):
     __slots__ = ("_data",)
 
     def __init__(self, data: Mapping | Any = ()) -> None:
-        object.__setattr__(self, "_data", dict(data))
+        try:
+            object.__getattribute__(self, "_data")
+        except AttributeError:
+            object.__setattr__(self, "_data", dict(data))
+            return
+        raise TypeError(f"{type(self).__name__} is read-only: it cannot be initialised again")
 
     def __getitem__(self, key):
         return self._data[key]
@@ -46,6 +51,9 @@ class FrozenMap(Mapping):
 
     def __contains__(self, key) -> bool:
         return key in self._data
+
+    def __reversed__(self) -> Iterator:
+        return reversed(self._data)
 
     def __setattr__(self, name, value):
         raise AttributeError(f"{type(self).__name__} is read-only")

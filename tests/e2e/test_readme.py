@@ -39,7 +39,7 @@ def test_ci_runs_the_readme_commands():
     """``.ci/run`` installs as the README says and runs its test command and its documentation build."""
     root = Path(__file__).resolve().parents[2]
     readme, ci = (root / "README.md").read_text(), (root / ".ci" / "run").read_text()
-    test_cmd = 'pip install -e ".[test]" && python -m pytest'
+    test_cmd = 'pip install -e ".[test]" && python -m pytest -n auto --dist loadscope'
     assert test_cmd in readme and test_cmd in ci.splitlines()[-1]
     assert "bash scripts/setup_docs.sh && mkdocs build --strict" in readme
     assert "bash scripts/setup_docs.sh" in ci and "mkdocs build --strict" in ci

@@ -129,6 +129,9 @@ def test_frozen_map_is_read_only_and_pickles():
     fm2 = FrozenMap(src)
     src["a"] = 5  # a private copy: later changes do not show through
     assert fm2["a"] == 1
+    with pytest.raises(TypeError, match="read-only"):
+        fm2.__init__({"a": 7})  # (a mapping proxy ignores this; a FrozenMap refuses it)
+    assert fm2["a"] == 1 and list(reversed(FrozenMap({"x": 1, "y": 2}))) == ["y", "x"]
 
 
 @pytest.mark.parametrize("protocol", PROTOCOLS)

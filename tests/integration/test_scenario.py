@@ -599,3 +599,15 @@ def test_scenarios_and_their_builds_pickle():
     assert built.controller.simulation_function.certificate().passed
     with pytest.raises(TypeError):
         back.model_params["m"] = 1.0  # still read-only
+
+
+def test_every_shipped_scenario_round_trips_through_its_data_form():
+    """to_dict gives back what from_dict reads, obstacles and reach-avoid workspaces included (sweeps need it)."""
+    n = 0
+    for f in shipped_scenarios():
+        for k, sc in load_scenarios(f).items():
+            assert Scenario.from_dict(k, sc.to_dict()) == sc, (f, k)
+            assert sc.with_changes(decay=2.0).decay == 2.0
+            n += 1
+    maze = load_scenarios("unicycle_maze")["two_level"]
+    assert maze.obstacles and maze.plan["kind"] == "reach_avoid" and n >= 20

@@ -175,7 +175,7 @@ def _workspace(sc: Scenario, at: _At, outputs: tuple[str, ...]):
                 f"is {o.dim}-D; the abstracted outputs {list(outputs)} are {len(outputs)}-D"
             )
     if sc.plan["kind"] == "reach_avoid":
-        lo, hi = sc.plan["workspace"]
+        lo, hi = sc.plan["workspace"]["lower"], sc.plan["workspace"]["upper"]
     else:
         lo, hi = (-1e12,) * len(outputs), (1e12,) * len(outputs)
     with _blame(at / "plan" / "workspace"):

@@ -342,6 +342,8 @@ _SHAPE_FORM = (
 
 def _v_shape(at: _At, v):
     """One obstacle or via region: ``{box: {lower, upper}}``, ``{ball: {center, radius}}``, ``{polytope: {A, b}}``."""
+    if isinstance(v, Mapping) and isinstance(v.get("kind"), str):  # (the form Scenario.to_dict writes back)
+        v = {v["kind"]: {k: x for k, x in v.items() if k != "kind"}}
     m = _mapping(at, v, _SHAPE_FORM)
     if len(m) != 1:
         raise at.expected(_SHAPE_FORM + " (one kind per entry)", v)
@@ -393,8 +395,9 @@ def _v_reach_avoid(at: _At, m, out):
         raise (at / "workspace").error("missing required field; expected {lower: [...], upper: [...]}")
     wm = _mapping(at / "workspace", ws, "a mapping {lower: [...], upper: [...]}")
     _check_keys(at / "workspace", wm, ("lower", "upper"))
-    out["workspace"] = tuple(
-        _vector(at / "workspace" / k, wm.get(k), length=n, form=f"a list of {n} numbers") for k in ("lower", "upper")
+    form = f"a list of {n} numbers"
+    out["workspace"] = FrozenMap(  # (in the file's form, so that to_dict and from_dict give it back)
+        {k: _vector(at / "workspace" / k, wm.get(k), length=n, form=form) for k in ("lower", "upper")}
     )
     b = m.get("bound", "design")
     if b != "design" and not _is_number(b):

@@ -164,6 +164,11 @@ def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, 
     return oseg
 
 
+# the same, inlined at the one call site that runs at every output time (the dense output): a call that
+# passes the eight arrays above costs about a sixth of an observation; the other call sites keep the call
+_record_inline = njit(error_model="numpy", inline="always")(_record.py_func)
+
+
 @njit(cache=True, error_model="numpy")
 def _det_at(B, s0, k):
     # guard k (a factor of the singular set) at the measured state B[s0:] + B[B_OFF:]
@@ -380,8 +385,8 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                 while nout < nt and (t_out[nout] < tend or (not cross and t_out[nout] <= tend)):
                     tq = t_out[nout]
                     _dense(B, t, h, (tq - t) / h, ns, B_YT)
-                    oseg = _record(tq, nout, oseg, nseg, breaks, offsets, B, B_YT, ns, store, Y, W, UV, TT,
-                                   O, XI, False)
+                    oseg = _record_inline(tq, nout, oseg, nseg, breaks, offsets, B, B_YT, ns, store, Y, W, UV,
+                                          TT, O, XI, False)
                     t_rec = tq
                     nout += 1
                 if cross:

@@ -78,6 +78,12 @@ def _stop_pool(pool) -> None:
                 proc.join(1.0)
         except (OSError, ValueError, AttributeError):  # pragma: no cover - already gone
             pass
+    # wait for the pool's manager thread to see its workers gone and close its wakeup pipe: left running,
+    # it races the interpreter's exit, which writes to that pipe (CPython 3.11: "OSError: [Errno 9] Bad file
+    # descriptor" and a traceback after a Ctrl-C under load)
+    manager = getattr(pool, "_executor_manager_thread", None)
+    if manager is not None:
+        manager.join(2.0)
 
 
 def _submit(pool, live: dict, tasks, i: int) -> None:
