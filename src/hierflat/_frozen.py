@@ -12,7 +12,9 @@ from __future__ import annotations
 from collections.abc import Iterator, Mapping
 from typing import Any
 
-__all__ = ["FrozenMap"]
+import numpy as np
+
+__all__ = ["FrozenMap", "ReadOnlyArrays"]
 
 
 class FrozenMap(Mapping):
@@ -80,3 +82,25 @@ class FrozenMap(Mapping):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self._data!r})"
+
+
+class ReadOnlyArrays:
+    """Mixin for immutable objects that hold numpy arrays: read-only arrays stay read-only through pickling.
+
+    numpy unpickles every array writeable; the attributes that were read-only arrays when the object was
+    pickled (its matrices, start states, ...) are made read-only again when it is unpickled, so that a design
+    sent to a worker process and back cannot be changed in place, there or here.
+    """
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_readonly_arrays"] = tuple(
+            k for k, v in state.items() if isinstance(v, np.ndarray) and not v.flags.writeable
+        )
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        state = dict(state)
+        for k in state.pop("_readonly_arrays", ()):
+            state[k].setflags(write=False)
+        self.__dict__.update(state)

@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from ._frozen import FrozenMap
+from ._frozen import FrozenMap, ReadOnlyArrays
 from .systems import LinearSystem, as_linear_system
 
 if TYPE_CHECKING:
@@ -176,7 +176,7 @@ class AbstractionReport:
 
 # --------------------------------------------------------------------------- result
 @dataclass(frozen=True, eq=False)
-class Abstraction:
+class Abstraction(ReadOnlyArrays):
     """An abstraction Σ2 of Σ1 (eq. 2) with the matrices of Theorem 1.
 
     ``ż = Fz + Gv, η = Hz`` is Π-related to ``ξ̇ = Aξ + Bu, y = Cξ``.

@@ -26,7 +26,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from ._frozen import FrozenMap
+from ._frozen import FrozenMap, ReadOnlyArrays
 from .linearization import Linearization
 from .systems import LinearSystem
 
@@ -246,7 +246,7 @@ def _default_gains(r: int) -> tuple[float, ...]:
 
 
 @dataclass(frozen=True, eq=False)
-class TrackingLoop:
+class TrackingLoop(ReadOnlyArrays):
     """A chain tracker ``u = y_d^(r) − Σ_k c_k (y^(k) − y_d^(k))`` (the form of eq. 12).
 
     Used for the paper's yaw PD loop (``w4 = φ̈_d − k_φ1(φ̇ − φ̇_d) − k_φ2(φ − φ_d)``)
@@ -305,7 +305,7 @@ class TrackingLoop:
 
 
 @dataclass(frozen=True, eq=False)
-class Interface:
+class Interface(ReadOnlyArrays):
     """The interface of Theorem 2, eq. (4): ``u_v(v, z, ξ) = Rv + Qz + K(ξ − Pz)``.
 
     Examples
@@ -342,7 +342,7 @@ class Interface:
 
 
 @dataclass(frozen=True)
-class ChainLayout:
+class ChainLayout(ReadOnlyArrays):
     """Where each flat output's chain sits in ξ and u (eq. 9 ordering)."""
 
     names: tuple[str, ...]
@@ -453,7 +453,7 @@ def _plan_check(plan, dim: int) -> None:
         raise ValueError(f"the plan has {z0.size} components; the abstraction has {dim} abstract states")
 
 
-class Hierarchy(abc.ABC):
+class Hierarchy(ReadOnlyArrays, abc.ABC):
     """Shared parts of the two- and three-level controllers.
 
     Both follow the controller protocol (:mod:`hierflat.sim.protocol`): ``n_states``,

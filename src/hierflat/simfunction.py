@@ -43,6 +43,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 import scipy.linalg as sla
 
+from ._frozen import ReadOnlyArrays
 from .abstraction import Abstraction, abstract, brunovsky_chains
 from .errors import InfeasibleLMIError
 from .systems import LinearSystem, as_linear_system
@@ -398,7 +399,7 @@ def zero_lag_R(linear_system: SystemLike, abstraction: Abstraction, K: ArrayLike
 
 # --------------------------------------------------------------------------- result
 @dataclass(frozen=True, eq=False)
-class SimulationFunction:
+class SimulationFunction(ReadOnlyArrays):
     """A certified simulation function of Σ2 by Σ1 with its interface (Theorem 2).
 
     All arrays are read-only.  Build it with :func:`simulation_function`.

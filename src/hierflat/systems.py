@@ -18,7 +18,7 @@ from functools import cached_property
 import numpy as np
 import sympy as sp
 
-from ._frozen import FrozenMap
+from ._frozen import FrozenMap, ReadOnlyArrays
 from ._safe_expr import parse_expression
 from .codegen import CompiledFunction, compile_exprs
 from .errors import ModelError
@@ -476,7 +476,7 @@ def _as_real_matrix(a, what: str, ndim: int = 2) -> np.ndarray:
 
 
 @dataclass(frozen=True, eq=False)
-class LinearSystem:
+class LinearSystem(ReadOnlyArrays):
     """A linear system ``ξ̇ = Aξ + Bu, y = Cξ`` (paper eq. 1).
 
     Parameters

@@ -520,3 +520,21 @@ def test_duplicate_json_key_is_refused(uni_file, tmp_path):
     out.write_text(text.replace('"R_rule": ', '"R_rule": "given", "R_rule": ', 1))
     with pytest.raises(DesignFileError, match=r"'R_rule' appears twice .* at simulation_function\b"):
         load_design(out)
+
+
+def test_read_only_arrays_of_a_design_stay_read_only_through_pickling():
+    """numpy unpickles arrays writeable: a design sent to a worker must not become changeable in place."""
+    import hierflat as hf
+
+    b = hf.load_scenarios("unicycle")["two_level"].build()
+    back = pickle.loads(pickle.dumps(b))
+    sf, ctl = back.simulation_function, back.controller
+    arrays = {"x0": back.x0, "M": sf.M, "K": sf.K, "R": sf.R, "P": sf.abstraction.P, "A": sf.system.A,
+              "z0": ctl.plan.z0, "interface": ctl.interface.K}  # fmt: skip
+    for name, a in arrays.items():
+        assert isinstance(a, np.ndarray) and not a.flags.writeable, name
+        with pytest.raises(ValueError):
+            a.flat[0] = 1.0
+    r0, r1 = b.run(t_eval=11), back.run(t_eval=11)
+    np.testing.assert_array_equal(r0.x, r1.x)
+    assert r0.bound == r1.bound

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.polynomial import polynomial as npoly
 
+from .._frozen import ReadOnlyArrays
+
 
 def _readonly(a, dtype=float) -> np.ndarray:
     arr = np.array(a, dtype=dtype)  # copy: the caller's array stays theirs
@@ -58,7 +60,7 @@ def _check_names(names, dim: int) -> tuple[str, ...] | None:
     return names
 
 
-class Plan(abc.ABC):
+class Plan(ReadOnlyArrays, abc.ABC):
     """A trajectory z(t) of the abstract system ż = v (Section III-B, eq. 11).
 
     The abstract state z is the vector of planned flat outputs (η = z), so a

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .._frozen import FrozenMap
+from .._frozen import FrozenMap, ReadOnlyArrays
 from ..abstraction import Abstraction, abstract
 from ..controllers import ChainLayout, ThreeLevelController, TrackingLoop, TwoLevelController
 from ..linearization import Linearization, feedback_linearize
@@ -422,7 +422,7 @@ def _build(sc: Scenario, cache: MutableMapping | None) -> BuiltScenario:
 
 
 @dataclass(frozen=True, eq=False)
-class BuiltScenario:
+class BuiltScenario(ReadOnlyArrays):
     """Everything a scenario describes, constructed: run it with :meth:`run`.
 
     Attributes
