@@ -61,6 +61,8 @@ def test_a_compiled_result_is_read_only_all_the_way_and_behaves_as_one_built_by_
         assert a.dtype == np.float64 and frozen_all_the_way(a), name
         with pytest.raises(ValueError):
             a.flat[0] = 1.0
+        with pytest.raises(ValueError):
+            a.setflags(write=True)  # (not even on purpose)
     with pytest.raises(dataclasses.FrozenInstanceError):
         res.bound = 0.0  # type: ignore[misc]
     with pytest.raises(TypeError):
@@ -81,5 +83,8 @@ def test_a_compiled_result_is_read_only_all_the_way_and_behaves_as_one_built_by_
     assert dict(back.units) == dict(res.units)
     ref = hf.simulate(b.plant, b.controller, b.x0, (0.0, 2.0), t_eval=21, noise=noise, method="RK45")
     assert pickle.loads(pickle.dumps(ref)).units == ref.units  # (a Result built by __init__ pickles too)
+    for k in ("x", "w", "output_error"):
+        with pytest.raises(ValueError):
+            getattr(ref, k).setflags(write=True)
     with pytest.raises(TypeError, match="missing fields"):
         Result._of_engine(t=res.t)

@@ -69,7 +69,7 @@ class RunSpec:
 def _ro(a):
     arr = np.array(a)
     arr.setflags(write=False)
-    return arr
+    return arr.view()  # (a view of a read-only owner: its flag cannot be set back)
 
 
 @dataclass(frozen=True, eq=False)

@@ -189,6 +189,7 @@ def simulate_compiled(setup: RunSetup, prep: Prepared | None = None) -> Result:
     if dconst is not None:
         Wp += dconst
     Wp.setflags(write=False)
+    Wp = Wp.view()  # (read-only for good: a view's flag cannot be set back while its owner is read-only)
     fig = p + 2 * mabs  # the observation vector: y, eta, y_d, then the three figures (see hierflat.engine)
     sf = controller.simulation_function
     if prep is not None:

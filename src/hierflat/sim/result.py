@@ -31,7 +31,7 @@ def read_only(a):
         return a  # (the compiled engine's own arrays: no copy)
     arr = np.array(a, dtype=float)
     arr.setflags(write=False)
-    return arr
+    return arr.view()  # (a view of a read-only owner: its flag cannot be set back, the owner's could)
 
 
 @dataclass(frozen=True, eq=False)
