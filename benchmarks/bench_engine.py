@@ -140,16 +140,13 @@ def _one_engine(plant, ctl, x0, y0, integ: str, nt: int, repeats: int, t_pc: flo
     return out[4][-1][: x0.size]
 
 
-def batches(n_runs: int, repeats: int, n_check: int) -> None:
-    from hierflat.engine import RunSpec, simulate_batch
+def batch_cases(ctl, plant, x0, n_runs: int) -> dict:
+    """The two 1,000-run batches of the benchmarks (constant biases; 100 Hz sampled noise), by label."""
+    from hierflat.engine import RunSpec
     from hierflat.noise import ConstantBias, UniformNoise
-    from hierflat.scenario import load_scenarios
-    from hierflat.simulation import simulate
 
-    b = load_scenarios("paper_quadrotor")["two_level"].build()
-    plant, ctl, x0 = b.plant, b.controller, np.array(b.x0)
     rng = np.random.default_rng(0)
-    cases = {
+    return {
         "constant biases (each run: a bias vector, uniform in [-0.2, 0.2] per state)": [
             RunSpec(ctl, x0, noise=ConstantBias(rng.uniform(-0.2, 0.2, plant.n))) for _ in range(n_runs)
         ],
@@ -158,6 +155,16 @@ def batches(n_runs: int, repeats: int, n_check: int) -> None:
             for i, a in enumerate(np.linspace(0.0, 0.2, n_runs))
         ],
     }
+
+
+def batches(n_runs: int, repeats: int, n_check: int) -> None:
+    from hierflat.engine import simulate_batch
+    from hierflat.scenario import load_scenarios
+    from hierflat.simulation import simulate
+
+    b = load_scenarios("paper_quadrotor")["two_level"].build()
+    plant, ctl, x0 = b.plant, b.controller, np.array(b.x0)
+    cases = batch_cases(ctl, plant, x0, n_runs)
     nthreads = os.cpu_count()
     print(f"\n3. {n_runs} twenty-second runs in one batch (simulate_batch, {nthreads} threads; medians of {repeats})")
     simulate_batch(plant, cases[next(iter(cases))][:2], (0.0, 20.0))  # warm

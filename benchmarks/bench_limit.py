@@ -99,7 +99,6 @@ def _build():
     ns["_law"] = njit(ns["_law"], inline="always")
     rhs_o = njit(ns["rhs_o"], inline="always")
     error = njit(ns["_error"], inline="always")
-    law_o = ns["_law"]
 
     A = np.array([[0, 0, 0, 0, 0, 0], [1 / 5, 0, 0, 0, 0, 0], [3 / 40, 9 / 40, 0, 0, 0, 0],
                   [44 / 45, -56 / 15, 32 / 9, 0, 0, 0], [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729, 0, 0],
@@ -258,7 +257,7 @@ def _build():
             if a > st[1 + n_w + i]:
                 st[1 + n_w + i] = a
 
-    _law_o = law_o
+    _law_o = ns["_law"]
     return b, run, run_batch
 
 
@@ -291,23 +290,16 @@ def _limit_batch(run_batch, x0, schedules, times, observe, threads):
 
 def batches(b, run_batch, n_runs: int, repeats: int) -> None:
     """1,000-run batches against the limit loop over the same runs (same biases, same noise samples)."""
-    from hierflat.engine import RunSpec, simulate_batch
-    from hierflat.noise import ConstantBias, UniformNoise, noise_schedule
+    from bench_engine import batch_cases  # (this folder: the runs bench_engine.py times)
+
+    from hierflat.engine import simulate_batch
+    from hierflat.noise import noise_schedule
 
     plant, ctl, x0 = b.plant, b.controller, np.array(b.x0, dtype=float)
     n = x0.size
     mask = np.zeros(n, dtype=bool)
     mask[: plant.n] = True  # (noise on the plant's states, not the compensator's: the batch's default)
-    rng = np.random.default_rng(0)
-    cases = {
-        "constant biases (uniform in [-0.2, 0.2] per state)": [
-            RunSpec(ctl, x0, noise=ConstantBias(rng.uniform(-0.2, 0.2, plant.n))) for _ in range(n_runs)
-        ],
-        "100 Hz sampled uniform noise (magnitude 0 to 0.2)": [
-            RunSpec(ctl, x0, noise=UniformNoise(float(a), rate=100.0, seed=i))
-            for i, a in enumerate(np.linspace(0.0, 0.2, n_runs))
-        ],
-    }
+    cases = batch_cases(ctl, plant, x0, n_runs)  # (the same runs as bench_engine.py's)
     threads = os.cpu_count() or 1
     times = np.linspace(0.0, 20.0, 2001)  # (the batch's default output grid: 100 per unit time)
     print(f"\n{n_runs} runs in one batch, {threads} threads, medians of {repeats} (simulate_batch against the limit "
