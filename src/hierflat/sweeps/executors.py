@@ -84,6 +84,11 @@ def _stop_pool(pool) -> None:
     manager = getattr(pool, "_executor_manager_thread", None)
     if manager is not None:
         manager.join(2.0)
+        # and take the pool's wakeup out of the registry the interpreter's exit writes to: under load the
+        # manager can be closing that pipe as it is written (the join alone did not always win the race)
+        import concurrent.futures.process as cfp
+
+        getattr(cfp, "_threads_wakeups", {}).pop(manager, None)
 
 
 def _submit(pool, live: dict, tasks, i: int) -> None:
