@@ -29,6 +29,7 @@ import tempfile
 import textwrap
 import time
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 
@@ -40,20 +41,38 @@ _PROBE = textwrap.dedent(
     from hierflat.scenario import load_scenarios
     b = load_scenarios("paper_quadrotor")["two_level"].build()
     t1 = time.perf_counter()
+    import numba                                                       # (imported on first use)
+    t1n = time.perf_counter()
     kernels_for(b.controller, b.plant)
     t2 = time.perf_counter()
     b.run()                                                            # single-run kernel
     t3 = time.perf_counter()
     simulate_batch(b.plant, [RunSpec(b.controller, b.x0)], b.t_span)   # batch kernel
     t4 = time.perf_counter()
-    print(json.dumps({"setup": t1 - t0, "codegen": t2 - t1, "single": t3 - t2, "batch": t4 - t3}))
+    print(json.dumps({"setup": t1 - t0, "numba": t1n - t1, "codegen": t2 - t1n, "single": t3 - t2, "batch": t4 - t3}))
     """
 )
 
 
-def _probe(cache: str) -> dict:
-    env = dict(os.environ, HIERFLAT_CACHE_DIR=cache)
-    out = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True, check=True)
+# numba's own fixed cost of a warm start: the first call of any cached function in a new process (numba
+# initializes its typing and target registries then), whatever the function; the floor under ours
+_FLOOR_MODULE = "from numba import njit\n\n\n@njit(cache=True)\ndef f(x):\n    return x + 1.0\n"
+_FLOOR = textwrap.dedent(
+    """
+    import json, sys, time
+    import numba
+    sys.path.insert(0, sys.argv[1])
+    t0 = time.perf_counter()
+    from hf_floor import f
+    f(1.0)
+    print(json.dumps({"floor": time.perf_counter() - t0}))
+    """
+)
+
+
+def _probe(cache: str, script: str = _PROBE) -> dict:
+    env = dict(os.environ, HIERFLAT_CACHE_DIR=cache, NUMBA_CACHE_DIR=str(Path(cache) / "floor"))
+    out = subprocess.run([sys.executable, "-c", script, cache], env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -68,19 +87,27 @@ def median_time(fn, repeats: int):
 
 def compile_times(repeats: int) -> None:
     print("1. compilation (paper two-level structure; each probe is a new process)")
-    cold, warm = [], []
+    cold, warm, floor = [], [], []
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as d:
             cold.append(_probe(d))
             warm.append(_probe(d))
+            Path(d, "hf_floor.py").write_text(_FLOOR_MODULE)
+            _probe(d, _FLOOR)  # compiles and caches it
+            floor.append(_probe(d, _FLOOR)["floor"])
     for label, rec in (("cold (empty cache)", cold), ("warm (cache populated)", warm)):
-        tot = [r["codegen"] + r["single"] + r["batch"] for r in rec]
+        tot = [r["numba"] + r["codegen"] + r["single"] + r["batch"] for r in rec]
         med = {k: statistics.median(r[k] for r in rec) for k in rec[0]}
         print(
-            f"   {label:24s}: {statistics.median(tot):6.2f} s  (code generation {med['codegen']:.2f} s, "
+            f"   {label:24s}: {statistics.median(tot):6.2f} s  (importing numba {med['numba']:.2f} s, "
+            f"code generation or loading {med['codegen']:.2f} s, "
             f"first single run {med['single']:.2f} s, first batch {med['batch']:.2f} s; "
             f"before that, imports and the scenario build {med['setup']:.2f} s)"
         )
+    print(
+        f"   numba's floor under a warm start: {statistics.median(floor):.2f} s (the first call of a one-line cached "
+        "function in a new process, numba imported: numba loads its typing and target registries then)"
+    )
 
 
 def single_run(repeats: int) -> None:

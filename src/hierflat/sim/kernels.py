@@ -567,6 +567,13 @@ _HELPER_SIGNATURES = {
 _SPECIALIZED = ("plant_f", "design_Tin", "_plan", "_command", "_rhs")
 #: Of those, the ones with one call site, inlined there by numba (a call less per evaluation, no copy more).
 _INLINED = ("plant_f", "_plan")
+#: Inlined by LLVM into their callers (``forceinline``: the function's LLVM code is marked ``alwaysinline``,
+#: so numba types and lowers it once and only the optimizer sees the copies): the law, the stages and the
+#: error norm on the hot path of every step.  Measured on the paper's two-level loop: about -23 % per
+#: evaluation (241 -> 185 ns) for about +1 s of cold compile, where numba's own inlining of the same
+#: functions (``inline="always"``, typed again at every call site) cost +8 to +10 s for the same gain;
+#: inlining ``design_Tin``, the dense output or the observation as well was slower (205 ns).
+_FORCE_INLINED = ("_command", "_rhs", "_stages", "_error", "_norm")
 
 _DECORATOR_RE = re.compile(r'^@njit\(cache=True, (nogil=True, )?error_model="numpy"\)\ndef (\w+)\(', re.MULTILINE)
 
@@ -577,14 +584,16 @@ def _typed(source: str) -> str:
 
     def sign(mo: re.Match) -> str:
         name = mo.group(2)
+        force = ", forceinline=True" if name in _FORCE_INLINED else ""
         if name in _INLINED:
             return f'@njit(cache=True, error_model="numpy", inline="always")\ndef {name}('
         if name in _SPECIALIZED:
-            return mo.group(0)
+            return f'@njit(cache=True, {mo.group(1) or ""}error_model="numpy"{force})\ndef {name}('
         if name not in _HELPER_SIGNATURES:
             raise ValueError(f"generated kernel {name} is in neither _HELPER_SIGNATURES nor _SPECIALIZED; add it")
         seen.add(name)
-        return f'@njit("{_HELPER_SIGNATURES[name]}", cache=True, {mo.group(1) or ""}error_model="numpy")\ndef {name}('
+        sig = _HELPER_SIGNATURES[name]
+        return f'@njit("{sig}", cache=True, {mo.group(1) or ""}error_model="numpy"{force})\ndef {name}('
 
     out = _DECORATOR_RE.sub(sign, source)
     missing = set(_HELPER_SIGNATURES) - seen
