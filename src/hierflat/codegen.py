@@ -42,7 +42,11 @@ from sympy.printing.codeprinter import PrintMethodNotImplementedError
 from sympy.printing.numpy import SciPyPrinter
 from sympy.printing.pycode import PythonCodePrinter
 
+from ._provenance import import_digest
 from .errors import CodegenMismatchError, ModelError
+
+#: The digest of this file as imported (part of the kernel cache's key: :mod:`hierflat._provenance`).
+SOURCE_DIGEST = import_digest(__file__)
 
 __all__ = ["CodeCheck", "CompiledFunction", "check_compiled", "compile_exprs", "kernel_source"]
 

@@ -653,3 +653,32 @@ def test_the_test_session_has_a_private_kernel_cache_its_workers_share():
     assert d == os.environ["HIERFLAT_TEST_SESSION_CACHE"]
     assert os.path.basename(d).startswith("hierflat-test-cache-")
     assert stat.S_IMODE(os.stat(d).st_mode) == 0o700 and os.stat(d).st_uid == os.getuid()
+
+
+_DIGEST_PROBE = textwrap.dedent(
+    """
+    import sys
+    from pathlib import Path
+    from hierflat.sim import kernels
+    if sys.argv[1] == "edit":  # the package is changed on disk while this process runs (an upgrade)
+        p = Path(kernels.__file__)
+        p.write_text(p.read_text() + "\\n# changed after import\\n")
+    print(kernels._generator_digest())
+    """
+)
+
+
+def test_generator_digest_is_of_the_code_imported_not_of_the_files_on_disk_later(tmp_path):
+    # a process that outlives an upgrade must key its kernels by the generator it runs; reading the
+    # files when a key is first needed filed the old generator's text under the new one's key
+    shutil.copytree(Path(hierflat.__file__).parent, tmp_path / "hierflat", ignore=shutil.ignore_patterns("__pycache__"))
+    env = dict(os.environ, PYTHONPATH=str(tmp_path), PYTHONDONTWRITEBYTECODE="1")
+
+    def digest(mode: str) -> str:
+        out = subprocess.run([sys.executable, "-c", _DIGEST_PROBE, mode], env=env, cwd=tmp_path, check=True,
+                             capture_output=True, text=True)  # fmt: skip
+        return out.stdout.strip().splitlines()[-1]
+
+    before = digest("keep")
+    assert digest("edit") == before  # edited after import: still the digest of the code it runs
+    assert digest("keep") != before  # a new process runs the edited code: a new key

@@ -39,6 +39,10 @@ from functools import cached_property
 import numpy as np
 
 from .._frozen import FrozenMap
+from .._provenance import import_digest
+
+#: The digest of this file as imported (part of the kernel cache's key: :mod:`hierflat._provenance`).
+SOURCE_DIGEST = import_digest(__file__)
 
 __all__ = ["Affine", "LawDescription", "evaluate", "FIGURES"]
 

@@ -21,7 +21,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._provenance import import_digest
 from .tableau import ButcherTableau
+
+#: The digest of this file as imported (part of the kernel cache's key: :mod:`hierflat._provenance`).
+SOURCE_DIGEST = import_digest(__file__)
 
 __all__ = ["integrator_source"]
 

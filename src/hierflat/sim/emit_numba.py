@@ -27,8 +27,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._provenance import import_digest
 from ..linearization import TRANSFORM_TOL
 from .description import FIGURES, LawDescription
+
+#: The digest of this file as imported (part of the kernel cache's key: :mod:`hierflat._provenance`).
+SOURCE_DIGEST = import_digest(__file__)
 
 __all__ = ["LawLayout", "law_layout", "law_source"]
 

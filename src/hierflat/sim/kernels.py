@@ -20,10 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
+from .._provenance import import_digest
 from ..codegen import kernel_source
 from ..controllers import ThreeLevelController, TwoLevelController
 from ..status import ENGINE_CODES, MAX_STEPS
 from .memo import memoize_on
+
+#: The digest of this file as imported (part of the kernel cache's key: :mod:`hierflat._provenance`).
+SOURCE_DIGEST = import_digest(__file__)
 
 __all__ = [
     "ClosedLoopKernels",
@@ -623,8 +627,11 @@ def _generator_digest() -> str:
     from . import description, emit_integrator, emit_numba, tableau
 
     h = hashlib.sha256(f"{sys.version} numba {numba.__version__} sympy {sympy.__version__}".encode())
-    for mod in (codegen, description, emit_integrator, emit_numba, tableau, sys.modules[__name__]):
-        h.update(Path(mod.__file__).read_bytes())
+    # the files as they were when imported (hierflat._provenance), not as they are on disk now: a process
+    # that outlives an upgrade must not file its old generator's text under the new one's key
+    for mod in (codegen, description, emit_integrator, emit_numba, tableau):
+        h.update(mod.SOURCE_DIGEST.encode())
+    h.update(SOURCE_DIGEST.encode())
     return h.hexdigest()
 
 

@@ -38,6 +38,10 @@ from fractions import Fraction
 import numpy as np
 
 from .._frozen import FrozenMap
+from .._provenance import import_digest
+
+#: The digest of this file as imported (part of the kernel cache's key: :mod:`hierflat._provenance`).
+SOURCE_DIGEST = import_digest(__file__)
 
 __all__ = ["ButcherTableau", "DOPRI5", "DOPRI5_CONTD5_D", "TSIT5", "DOP853", "TABLEAUS", "ERROR_COMBINATIONS"]
 
