@@ -445,8 +445,14 @@ def _auxiliary_loops(layout: ChainLayout, auxiliary) -> dict[int, TrackingLoop]:
 def _plan_check(plan, dim: int) -> None:
     for attr in ("z", "v", "t0", "tf"):
         if not hasattr(plan, attr):
+            inner = getattr(plan, "plan", None)
+            hint = (
+                f"; a {type(plan).__name__} carries its plan with a certificate: pass its .plan"
+                if all(hasattr(inner, a) for a in ("z", "v", "t0", "tf"))
+                else ""
+            )
             raise TypeError(
-                f"plan must provide z(t), v(t), t0 and tf (see hierflat.planning); got {type(plan).__name__}"
+                f"plan must provide z(t), v(t), t0 and tf (see hierflat.planning); got {type(plan).__name__}{hint}"
             )
     z0 = np.asarray(plan.z(plan.t0), dtype=float).ravel()
     if z0.size != dim:

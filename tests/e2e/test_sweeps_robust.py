@@ -665,3 +665,24 @@ def test_oserror_hint_only_for_the_sweep_file(tmp_path):
     other = FileNotFoundError(2, "No such file or directory", str(tmp_path / "kernels" / "k.so"))
     text = sweeps._oserror_message(other, out)
     assert "names the sweep file" not in text and "k.so" in text
+
+
+_UNGUARDED = """
+import hierflat
+from hierflat.scenario import load_scenarios
+base = load_scenarios("paper_quadrotor")["two_level"].with_changes(t_span=[0.0, 2.0])
+hierflat.sweep(base, {"decay": [1.0, 3.0]}, out=OUT, executor="processes", workers=2, retries=0, progress=False)
+"""
+
+
+def test_a_script_without_the_main_guard_is_told_to_add_it(tmp_path):
+    # each spawned worker imports the script: unguarded, the sweep starts again in every worker and they
+    # die before any run finishes; the error named permissions and disk space, not the guard
+    script = tmp_path / "my_sweep.py"
+    script.write_text(f"OUT = {str(tmp_path / 'out.csv')!r}\n" + _UNGUARDED)
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert proc.returncode != 0
+    last = proc.stderr.strip().splitlines()[-1]
+    assert "SweepInfrastructureError" in last and "before any run finished" in last, last
+    assert "my_sweep.py" in last and "if __name__ ==" in last, last
+    assert data_lines(tmp_path / "out.csv") == 0

@@ -232,3 +232,45 @@ def test_kernels_numba_cannot_compile_fall_back_with_a_warning(monkeypatch, quad
     assert res.method == "RK45" and res.ok
     with pytest.raises(RuntimeError, match="method='RK45'"):
         simulate(quadrotor.full_model(), ctl, quadrotor.PAPER_XE0, (0.0, 1.0), method="compiled")
+
+
+class _ComponentsFirst:
+    """PAPER_PLAN, but z(t) and v(t) of an array t come components first, shape (dim, N) (not the documented
+    t.shape + (dim,)); at one time they are right."""
+
+    t0, tf, dim, names, hold = 0.0, 20.0, 3, None, False
+
+    def z(self, t):
+        return np.moveaxis(np.asarray(PAPER_PLAN.z(t)), -1, 0)
+
+    def v(self, t):
+        return np.moveaxis(np.asarray(PAPER_PLAN.v(t)), -1, 0)
+
+
+@pytest.mark.parametrize("method", ["compiled", "RK45"])
+def test_a_plan_answering_components_first_is_never_reshaped_into_wrong_values(quad_design, paper_sf3, method):
+    # (3, N) reshaped to (N, 3) gave eta[0] = [1, 1.01, 1.02] for z(0) = [1, 2, 3]: wrong errors and bound
+    plant, x0 = quadrotor.full_model(), quadrotor.PAPER_XE0
+    kw = dict(t_eval=11, method=method) if method == "RK45" else dict(t_eval=11)
+    good = simulate(plant, TwoLevelController(quad_design, paper_sf3, PAPER_PLAN), x0, (0.0, 5.0), **kw)
+    odd = simulate(plant, TwoLevelController(quad_design, paper_sf3, _ComponentsFirst()), x0, (0.0, 5.0), **kw)
+    np.testing.assert_allclose(odd.eta, good.eta, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(odd.eta[0], [1, 2, 3])
+    assert odd.max_output_error == pytest.approx(good.max_output_error, rel=1e-9)
+    assert odd.bound == pytest.approx(good.bound, rel=1e-9) and odd.bound_held == good.bound_held
+
+
+def test_t_span_of_more_than_two_times_is_refused(quad_design, paper_sf3):
+    ctl = TwoLevelController(quad_design, paper_sf3, PAPER_PLAN)
+    for bad in [(0.0, 1.0, 2.0), (0.0, 5.0, "junk"), (0.0,)]:
+        with pytest.raises(ValueError, match=r"t_span must be a pair \(t0, tf\)"):
+            simulate(quadrotor.full_model(), ctl, quadrotor.PAPER_XE0, bad)
+
+
+def test_a_certified_plan_passed_whole_is_told_to_pass_its_plan(quad_design, paper_sf3):
+    class Certified:  # what reach_avoid returns: the plan with its certificate
+        plan = PAPER_PLAN
+        margin = None
+
+    with pytest.raises(TypeError, match=r"got Certified; a Certified carries its plan .*pass its \.plan"):
+        TwoLevelController(quad_design, paper_sf3, Certified())

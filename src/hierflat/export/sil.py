@@ -16,7 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..planning.plans import values_at
 from ..sim.emit_c import RETURN_CODES
+from ..sim.run_inputs import time_span
 from ..status import Status, bound_held
 
 __all__ = ["SILResult", "software_in_the_loop"]
@@ -185,7 +187,7 @@ def software_in_the_loop(export, plant, x0, t_span=None, *, rate: float = 500.0,
     controller = export.controller
     lib = library if library is not None else export.build()
     code = export.code
-    t0, tf = (code.t0, code.tf) if t_span is None else (float(t_span[0]), float(t_span[1]))
+    t0, tf = (code.t0, code.tf) if t_span is None else time_span(t_span)
     dt = 1.0 / float(rate)
     nt = int(round((tf - t0) / dt))
     if nt < 1 or not math.isclose(t0 + nt * dt, tf, rel_tol=0, abs_tol=1e-9 * max(1.0, abs(tf))):
@@ -230,7 +232,7 @@ def software_in_the_loop(export, plant, x0, t_span=None, *, rate: float = 500.0,
     Y = np.array([plant.output(xx) for xx in X]).reshape(len(T), -1)
     idx = [list(plant.output_names).index(lay.names[i]) for i in lay.abstracted]
     y_abs = Y[:, idx]
-    eta = np.asarray(controller.plan.z(T), dtype=float).reshape(len(T), -1) @ np.asarray(ab.H, dtype=float).T
+    eta = values_at(controller.plan.z, T, ab.p, "plan.z") @ np.asarray(ab.H, dtype=float).T
     out_err = np.linalg.norm(y_abs - eta, axis=1)
     n_prol = lin.n - n0
     if controller.n_states:

@@ -60,6 +60,37 @@ def _check_names(names, dim: int) -> tuple[str, ...] | None:
     return names
 
 
+def values_at(fn, ts: np.ndarray, dim: int, what: str = "plan.z") -> np.ndarray:
+    """A plan's ``z`` or ``v`` (``fn``) at the 1-D times ``ts``, shape ``(len(ts), dim)``.
+
+    One vectorized call when the plan returns the documented ``t.shape + (dim,)``
+    (or ``(len(ts),)`` for ``dim`` 1); otherwise one call per time, each of which
+    must return ``dim`` values.  A vectorized answer of another shape (for example
+    ``(dim, len(ts))``, the components first) is never reshaped into place.
+    """
+    ts = np.asarray(ts, dtype=float)
+    N = ts.size
+    try:
+        out = np.asarray(fn(ts), dtype=float)
+    except (TypeError, ValueError):  # a plan evaluated at one time only
+        out = None
+    if out is not None:
+        if out.shape == (N, dim):
+            return out
+        if dim == 1 and out.shape == (N,):
+            return out.reshape(N, 1)
+    rows = []
+    for t in ts:
+        row = np.asarray(fn(float(t)), dtype=float)
+        if row.size != dim:
+            raise ValueError(
+                f"{what}(t) returned {row.size} values at t = {float(t):g} for a plan of dimension {dim}: "
+                f"return shape ({dim},) for a scalar t (and t.shape + ({dim},) for an array t)"
+            )
+        rows.append(row.reshape(dim))
+    return np.array(rows).reshape(N, dim)
+
+
 class Plan(ReadOnlyArrays, abc.ABC):
     """A trajectory z(t) of the abstract system ż = v (Section III-B, eq. 11).
 

@@ -114,8 +114,9 @@ def prepared(controller, plant, t_span, t_eval, opts, integrator: str, memory_li
     if not (t_eval is None or (isinstance(t_eval, (int, np.integer)) and not isinstance(t_eval, (bool, np.bool_)))):
         return None
     try:
-        span = (float(t_span[0]), float(t_span[1]))
-    except (TypeError, ValueError, IndexError):
+        a, b = t_span  # (exactly two: anything else takes the checked path, which names it)
+        span = (float(a), float(b))
+    except (TypeError, ValueError):
         return None
     key = ("prepared", plant.fingerprint, span, t_eval, tuple(opts), integrator, memory_limit)
 

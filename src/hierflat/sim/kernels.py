@@ -23,6 +23,7 @@ import numpy as np
 from .._provenance import import_digest
 from ..codegen import kernel_source
 from ..controllers import ThreeLevelController, TwoLevelController
+from ..planning.plans import values_at
 from ..status import ENGINE_CODES, MAX_STEPS
 from .memo import memoize_on
 
@@ -738,12 +739,7 @@ def _plan_polynomial(plan, max_degree: int = 40):
         coef = np.stack([z0, np.atleast_1d(np.asarray(plan.v(tc), dtype=float)) * hw], axis=1)
     P = np.polynomial.polynomial
     ts = t0 + (tf - t0) * np.array([0.0, 0.13, 0.37, 0.5, 0.71, 0.94, 1.0])
-    try:
-        refs = np.asarray(plan.z(ts), dtype=float).reshape(ts.size, p)
-        drefs = np.asarray(plan.v(ts), dtype=float).reshape(ts.size, p)
-    except (TypeError, ValueError):
-        refs = np.array([np.atleast_1d(np.asarray(plan.z(t), dtype=float)) for t in ts])
-        drefs = np.array([np.atleast_1d(np.asarray(plan.v(t), dtype=float)) for t in ts])
+    refs, drefs = values_at(plan.z, ts, p, "plan.z"), values_at(plan.v, ts, p, "plan.v")
     sig = (ts - tc) / hw
     vals = P.polyval(sig, coef.T).T  # (len(ts), p)
     dvals = (P.polyval(sig, P.polyder(coef.T)).T / hw) if coef.shape[1] > 1 else np.zeros_like(drefs)

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ..controllers import Hierarchy
+from ..planning.plans import values_at
 from ..status import ENGINE_CODES, MAX_STEPS, SolverOptions, Status, check_memory
 from .memo import memoize_on
 
@@ -174,13 +175,8 @@ def plan_values(controller, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """z(t) and v(t) of the abstract system at the times ``ts`` (vectorized when the plan allows)."""
     plan = controller.plan
     ab = controller.simulation_function.abstraction
-    N = ts.size
-    try:
-        Z = np.asarray(plan.z(ts), dtype=float).reshape(N, ab.p)
-        Zd = np.asarray(plan.v(ts), dtype=float).reshape(N, ab.p)
-    except (TypeError, ValueError):
-        Z = np.array([np.asarray(plan.z(t), dtype=float) for t in ts]).reshape(N, ab.p)
-        Zd = np.array([np.asarray(plan.v(t), dtype=float) for t in ts]).reshape(N, ab.p)
+    Z = values_at(plan.z, ts, ab.p, "plan.z")
+    Zd = values_at(plan.v, ts, ab.p, "plan.v")
     V = (Zd - Z @ np.asarray(ab.F).T) @ np.linalg.pinv(ab.G).T
     return Z, V
 

@@ -70,7 +70,8 @@ class SweepInfrastructureError(RuntimeError):
 
     def __init__(self, path: Path, done: int, runs: int, cause: str, attempts: int):
         super().__init__(
-            f"sweep stopped: a batch of runs failed {attempts} times for a reason outside the runs ({cause}); "
+            f"sweep stopped: a batch of runs failed {attempts} time{'s' if attempts != 1 else ''} for a reason outside "
+            f"the runs ({cause}); "
             f"{done} of {runs} runs are in {path} and no failed attempt was written as a row. Fix the cause "
             f"(permissions, free disk space or memory, the kernel cache folder) and run the same sweep again to "
             f"resume"

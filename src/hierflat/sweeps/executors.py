@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+import sys
 import time
+from pathlib import Path
 
 from .errors import SweepSchedulerError
 from .failures import _describe, _InfraFailure
@@ -96,6 +98,18 @@ def _submit(pool, live: dict, tasks, i: int) -> None:
         live[pool.submit(_run_task, tasks[i])] = i
 
 
+def _unguarded_main_hint() -> str:
+    """For workers that all died before any result: the likeliest cause when the sweep runs from a script."""
+    main = sys.modules.get("__main__")
+    if getattr(main, "__file__", None) is None:  # an interactive session, python -c, a notebook
+        return ""
+    return (
+        f"; the workers died before any run finished: each worker process starts by importing your script "
+        f"({Path(main.__file__).name}), so a script that calls sweep(..., executor='processes') (or 'auto' for "
+        f"large sweeps) must do so under 'if __name__ == \"__main__\":'"
+    )
+
+
 def _run_processes(tasks, nworkers: int, write, retries: int, counts: dict, stopped) -> None:
     """Local worker processes; a pool whose worker died is replaced and the runs in flight run again."""
     import concurrent.futures as cf
@@ -105,6 +119,7 @@ def _run_processes(tasks, nworkers: int, write, retries: int, counts: dict, stop
     ctx = mp.get_context("spawn")
     attempts = [1] * len(tasks)
     todo = list(range(len(tasks)))
+    results = 0
     while todo:
         with _spawn_blocked():  # workers never see the terminal's Ctrl-C: this process stops them
             pool = cf.ProcessPoolExecutor(max_workers=min(nworkers, len(todo)), mp_context=ctx,
@@ -123,7 +138,10 @@ def _run_processes(tasks, nworkers: int, write, retries: int, counts: dict, stop
                     except Exception as exc:  # never a result: retry the task, or stop
                         broken = broken or isinstance(exc, cf.BrokenExecutor)
                         if attempts[i] > retries:
-                            raise stopped(_describe(exc), attempts[i]) from exc
+                            cause = _describe(exc)
+                            if broken and not results:
+                                cause += _unguarded_main_hint()
+                            raise stopped(cause, attempts[i]) from exc
                         attempts[i] += 1
                         counts["retried"] += len(tasks[i]["runs"])
                         if broken:
@@ -131,6 +149,7 @@ def _run_processes(tasks, nworkers: int, write, retries: int, counts: dict, stop
                         else:
                             _submit(pool, live, tasks, i)
                         continue
+                    results += 1
                     write(rows)
             pool.shutdown(wait=True)
         except BaseException:
