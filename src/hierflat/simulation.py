@@ -217,7 +217,10 @@ def simulate(
     divergence_limit : float
         A run whose state leaves ``|x| < divergence_limit`` (or becomes
         non-finite) stops with status ``diverged``; ``0 < divergence_limit <=
-        1e150``, and x0 must lie inside it.
+        1e150``, and x0 must lie inside it.  The run stops at the end of the
+        first integration step that ends outside (the time is not located
+        between steps, as a singular crossing is), so two methods, with their
+        own steps, stop up to a step apart.
     max_step : float or None
         Largest integration step, > 0 (``inf`` or None: no limit).  A
         ``max_step`` that would need more than :data:`hierflat.status.MAX_STEPS`
