@@ -131,24 +131,28 @@ def _norm(B, e0, a0, b0, rtol, atol, ns):
 
 
 @njit(cache=True, error_model="numpy")
-def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, TT, O, XI, sing):
+def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, TT, O, XI, sing, iseg):
     # observe the state at B[src:] at output time tq (with the offset of its noise segment) and
     # store it; returns the segment index in force at tq.  The state is observed in B_YT with the
-    # offset in B_OFF (the integrating segment's offset is kept in B_OFFO meanwhile), where the
-    # stages evaluate the law: one compiled law serves both
+    # offset in B_OFF, where the stages evaluate the law: one compiled law serves both.  B_OFF holds
+    # the offset of segment iseg (the integrating one; -1: none yet): when another segment's is in
+    # force at tq, B_OFF is swapped for it meanwhile (and kept in B_OFFO)
     while oseg + 1 < nseg and breaks[oseg + 1] <= tq:
         oseg += 1
     if src != B_YT:
         for i in range(ns):
             B[B_YT + i] = B[src + i]
-    noisy = False
-    for i in range(N):
-        B[B_OFFO + i] = B[B_OFF + i]
-        B[B_OFF + i] = offsets[oseg, i]
-        if offsets[oseg, i] != 0.0:
-            noisy = True
+    swap = oseg != iseg
+    if swap:
+        for i in range(N):
+            B[B_OFFO + i] = B[B_OFF + i]
+            B[B_OFF + i] = offsets[oseg, i]
     code = _observe(tq, B, ns, sing)
     if store:
+        noisy = False
+        for i in range(N):
+            if offsets[oseg, i] != 0.0:
+                noisy = True
         TT[nout] = tq
         for i in range(ns):
             Y[nout, i] = B[B_YT + i]
@@ -164,8 +168,9 @@ def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, 
             design_Tin(B, B_XM, P_DESIGN, B_DV)
         for i in range(N):
             XI[nout, i] = B[B_DV + i]
-    for i in range(N):
-        B[B_OFF + i] = B[B_OFFO + i]
+    if swap:
+        for i in range(N):
+            B[B_OFF + i] = B[B_OFFO + i]
     return oseg
 
 
@@ -286,7 +291,8 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
     t_rec = -np.inf  # time of the last output written
     oseg = 0  # segment of the offset in force at the next output time: last break <= t_out
     while nout < nt and t_out[nout] <= t:
-        oseg = _record(t_out[nout], nout, oseg, nseg, breaks, offsets, B, B_Y, ns, store, Y, W, UV, TT, O, XI, False)
+        oseg = _record(t_out[nout], nout, oseg, nseg, breaks, offsets, B, B_Y, ns, store, Y, W, UV, TT, O, XI, False,
+                       -1)
         t_rec = t_out[nout]
         nout += 1
     h = 0.0
@@ -306,7 +312,8 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
         if _guard_changed(B) >= 0:
             # the measured state jumped across the singular set at this noise sample instant
             if t_rec < t:
-                oseg = _record(t, nout, oseg, nseg, breaks, offsets, B, B_Y, ns, store, Y, W, UV, TT, O, XI, True)
+                oseg = _record(t, nout, oseg, nseg, breaks, offsets, B, B_Y, ns, store, Y, W, UV, TT, O, XI, True,
+                               seg)
                 nout += 1
             status = 4
             break
@@ -391,14 +398,14 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                     tq = t_out[nout]
                     _dense(B, t, h, (tq - t) / h, ns, B_YT)
                     oseg = _record_inline(tq, nout, oseg, nseg, breaks, offsets, B, B_YT, ns, store, Y, W, UV,
-                                          TT, O, XI, False)
+                                          TT, O, XI, False, seg)
                     t_rec = tq
                     nout += 1
                 if cross:
                     _dense(B, t, h, (tend - t) / h, ns, B_YT)
                     if tend > t_rec:  # (a crossing at the step's start: that output is the crossing)
                         oseg = _record(tend, nout, oseg, nseg, breaks, offsets, B, B_YT, ns, store, Y, W, UV, TT,
-                                       O, XI, True)
+                                       O, XI, True, seg)
                         nout += 1
                     for i in range(ns):
                         B[B_Y + i] = B[B_YT + i]
@@ -557,7 +564,7 @@ _HELPER_SIGNATURES = {
     "_dense": f"void({_A1}, float64, float64, float64, int64, int64)",
     "_norm": f"float64({_A1}, int64, int64, int64, float64, float64, int64)",
     "_record": f"int64(float64, int64, int64, int64, {_A1}, {_A2}, {_A1}, int64, int64, boolean, "
-    f"{_A2}, {_A2}, {_A2}, {_A1}, {_A2}, {_A2}, boolean)",
+    f"{_A2}, {_A2}, {_A2}, {_A1}, {_A2}, {_A2}, boolean, int64)",
     "_det_at": f"float64({_A1}, int64, int64)",
     "_guard_changed": f"int64({_A1})",
     "_keep_guard": f"void({_A1})",
