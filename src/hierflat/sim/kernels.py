@@ -174,10 +174,6 @@ def _record(tq, nout, oseg, nseg, breaks, offsets, B, src, ns, store, Y, W, UV, 
     return oseg
 
 
-# the same, inlined at the one call site that runs at every output time (the dense output): a call that
-# passes the eight arrays above costs about a sixth of an observation; the other call sites keep the call
-_record_inline = njit(error_model="numpy", inline="always")(_record.py_func)
-
 
 @njit(cache=True, error_model="numpy")
 def _det_at(B, s0, k):
@@ -397,8 +393,8 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                 while nout < nt and (t_out[nout] < tend or (not cross and t_out[nout] <= tend)):
                     tq = t_out[nout]
                     _dense(B, t, h, (tq - t) / h, ns, B_YT)
-                    oseg = _record_inline(tq, nout, oseg, nseg, breaks, offsets, B, B_YT, ns, store, Y, W, UV,
-                                          TT, O, XI, False, seg)
+                    oseg = _record(tq, nout, oseg, nseg, breaks, offsets, B, B_YT, ns, store, Y, W, UV, TT, O, XI,
+                                   False, seg)
                     t_rec = tq
                     nout += 1
                 if cross:
@@ -584,8 +580,10 @@ _INLINED = ("plant_f", "_plan")
 #: error norm on the hot path of every step.  Measured on the paper's two-level loop: about -23 % per
 #: evaluation (241 -> 185 ns) for about +1 s of cold compile, where numba's own inlining of the same
 #: functions (``inline="always"``, typed again at every call site) cost +8 to +10 s for the same gain;
-#: inlining ``design_Tin``, the dense output or the observation as well was slower (205 ns).
-_FORCE_INLINED = ("_command", "_rhs", "_stages", "_error", "_norm")
+#: inlining ``design_Tin``, the dense output or the observation as well was slower (205 ns).  And the
+#: recording of an output (a call passing eight arrays cost about a sixth of an observation): numba's
+#: inlining of it at the output times' call site was slower to compile and to run (-4 %, -0.2 s).
+_FORCE_INLINED = ("_command", "_rhs", "_stages", "_error", "_norm", "_record")
 
 _DECORATOR_RE = re.compile(r'^@njit\(cache=True, (nogil=True, )?error_model="numpy"\)\ndef (\w+)\(', re.MULTILINE)
 
