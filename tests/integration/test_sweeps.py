@@ -200,6 +200,24 @@ def test_architecture_is_a_sweep_parameter(tmp_path, base, cache):
     assert check_sample(base, out, n=1, keys=[df.loc["two-level", "run_key"]]).passed
 
 
+@pytest.mark.parametrize(
+    "start, grid",
+    [
+        ("three_level", {"architecture": ["two-level", "three-level"]}),  # the scenario's tracking_poles
+        ("two_level", {"architecture": ["two-level", "three-level"], "tracking_poles": [[-2, -2]]}),
+        ("three_level", {"architecture": ["two-level", "three-level"], "tracking_gains": [[4, 4]]}),
+    ],
+)
+def test_architecture_sweeps_with_tracking_poles(tmp_path, cache, start, grid):
+    # the two-level runs dropped the swept gains and xi_d0 but not tracking_poles: every two-level row of a
+    # sweep over a scenario with poles (every gallery scenario) was an error; swept gains clashed with poles
+    sc = load_scenarios("unicycle")[start].with_changes(t_span=[0.0, 2.0])
+    res = sweep(sc, grid, out=tmp_path / "arch.csv", progress=False, cache=cache)
+    df = load_sweep(tmp_path / "arch.csv")
+    assert res.failed == 0 and sorted(df["architecture"]) == ["three-level", "two-level"], df["message"].tolist()
+    assert (df["status"] == "ok").all()
+
+
 def test_two_sweeps_never_write_one_file_at_once(tmp_path, base, cache):
     from hierflat.sweeps import _Sheet
 

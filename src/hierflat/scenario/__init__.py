@@ -115,7 +115,7 @@ from .command_line import add_allow_import_argument, add_run_arguments, cli_run
 from .command_line import scenario_error_fix as scenario_error_fix
 from .errors import ScenarioError
 from .fields import _FIELDS as _FIELDS  # the former private name of SCENARIO_FIELDS
-from .fields import MODELS, SCENARIO_FIELDS, to_scenario_data
+from .fields import MODELS, SCENARIO_FIELDS, THREE_LEVEL_FIELDS, to_scenario_data
 from .fields import _as_data as _as_data  # the former private name of to_scenario_data
 from .loader import load_scenarios, shipped_scenarios
 from .model_refs import LIBRARIES_REFUSED as LIBRARIES_REFUSED
@@ -126,6 +126,7 @@ from .yaml_reader import MAX_DEPTH, MAX_FILE_BYTES, read_yaml
 __all__ = [
     "MODELS",
     "SCENARIO_FIELDS",
+    "THREE_LEVEL_FIELDS",
     "to_scenario_data",
     "Scenario",
     "BuiltScenario",

@@ -70,7 +70,9 @@ _REQUIRED = {
     "t_span": "a pair [t0, tf] with tf > t0, e.g. t_span: [0, 20]",
     "plan": "a mapping with a kind, e.g. plan: {kind: straight_line, z0: [1, 2, 3], zf: [5, 7, 8]}",
 }
-_THREE_LEVEL_ONLY = ("tracking_gains", "tracking_poles", "xi_d0")
+#: The fields only the three-level hierarchy uses (a two-level scenario ignores them in ``defaults``).
+THREE_LEVEL_FIELDS = ("tracking_gains", "tracking_poles", "xi_d0")
+_THREE_LEVEL_ONLY = THREE_LEVEL_FIELDS
 _ARCHITECTURES = ("two-level", "three-level")
 _METHODS = ("auto", "compiled", "RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
 #: Defaults of the ``solver:`` mapping (those of :func:`hierflat.simulate`; null max_step = no limit).

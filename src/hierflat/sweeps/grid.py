@@ -82,10 +82,10 @@ def _check_value(param: str, v, base):
     if param == "architecture" and isinstance(v, str):
         v = v.replace("_", "-")
     # a scenario field: let the scenario layer validate it
-    from ..scenario import ScenarioError
+    from ..scenario import THREE_LEVEL_FIELDS, ScenarioError
 
     trial = {param: v}
-    if param in ("tracking_gains", "xi_d0"):  # three-level fields: valid for the three-level runs of the grid
+    if param in THREE_LEVEL_FIELDS:  # valid for the three-level runs of the grid
         trial["architecture"] = "three-level"
     try:
         base.with_changes(**_design_changes(trial))
@@ -318,11 +318,15 @@ def _split(params: Mapping[str, Any]) -> tuple[dict, dict]:
 
 
 def _design_changes(design: Mapping[str, Any]) -> dict:
-    """The scenario changes of a design; a two-level design drops the three-level-only fields."""
+    """The scenario changes of a design: swept tracking poles replace the scenario's gains (and swept gains
+    its poles: the one determines the other); a two-level design drops every three-level-only field."""
+    from ..scenario import THREE_LEVEL_FIELDS
+
     changes = dict(design)
+    for given, other in (("tracking_poles", "tracking_gains"), ("tracking_gains", "tracking_poles")):
+        if design.get(given) is not None:
+            changes.setdefault(other, None)
     if changes.get("architecture") == "two-level":
-        changes.setdefault("tracking_gains", None)
-        changes.setdefault("xi_d0", None)
-        if changes["tracking_gains"] is not None and "tracking_gains" in design:
-            changes["tracking_gains"] = None  # swept for the three-level runs; not used by two-level ones
+        for f in THREE_LEVEL_FIELDS:  # (swept for the three-level runs, or the scenario's: unused here)
+            changes[f] = None
     return changes
