@@ -949,10 +949,13 @@ class Linearization:
             idx = np.argwhere(np.atleast_1d(bad))[0] if np.ndim(bad) else None
             where = "" if idx is None else f" (batch index {tuple(int(i) for i in idx)})"
             d = float(np.atleast_1d(det)[tuple(idx)] if idx is not None else det)
+            sc = float(np.atleast_1d(scale)[tuple(idx)] if idx is not None else scale)
             raise SingularityError(
                 f"{self.system.name}: the decoupling matrix is singular at this state{where}: "
-                f"det = {d:.3g}; it vanishes where {self.singular_condition}. Start away from that "
-                f"set{self._compensator_hint()}.",
+                f"det = {d:.3g}, not above singular_tol × the product of its rows' norms = "
+                f"{self.singular_tol:g} × {sc:.3g}; it vanishes where {self.singular_condition}. Start away "
+                f"from that set{self._compensator_hint()} (or, for a state this close to it that you know "
+                f"to be regular, linearize with a smaller singular_tol).",
                 condition=self.singular_condition,
                 value=d,
             )

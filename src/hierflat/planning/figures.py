@@ -109,9 +109,9 @@ def plot_reach_avoid(plan, results: Sequence = (), *, ax=None, title: str | None
 
 
 def _outputs(plan, res) -> np.ndarray:
-    from .reach_avoid import _planned_outputs
+    from .reach_avoid import planned_outputs
 
-    return _planned_outputs(res, plan.plan, None)
+    return planned_outputs(res, plan.plan, None)
 
 
 def _ring(c, v, r, n: int = 24) -> np.ndarray:

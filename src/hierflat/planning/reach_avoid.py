@@ -182,7 +182,7 @@ class ReachAvoidPlan:
         outputs named like the plan's components (or ``outputs``, or the first
         ``dim`` outputs) are compared with the workspace.
         """
-        y = _planned_outputs(result, self.plan, outputs)
+        y = planned_outputs(result, self.plan, outputs)
         t = np.asarray(result.t, dtype=float)
         inside = (t >= self.plan.t0 - 1e-12) & (t <= self.plan.tf + 1e-9)
         if not np.any(inside):
@@ -215,7 +215,9 @@ class ReachAvoidPlan:
                 f"({self.workspace.describe()}; {tm})")  # fmt: skip
 
 
-def _planned_outputs(result, plan, outputs) -> np.ndarray:
+def planned_outputs(result, plan, outputs=None) -> np.ndarray:
+    """The outputs of a run that a plan plans, ``(N, plan.dim)``: those named ``outputs`` (default: the plan's
+    ``names``; without names, the run's first ``plan.dim`` outputs)."""
     names = tuple(getattr(result, "output_names", ()) or ())
     want = outputs if outputs is not None else plan.names
     y = np.asarray(result.y, dtype=float)

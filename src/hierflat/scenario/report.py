@@ -25,7 +25,7 @@ def _num(x) -> float | None:
 
 def clearance_record(built: BuiltScenario, res: Result) -> dict:
     """The run's closest approach to the scenario's obstacles, next to the plan's certified clearance."""
-    from ..planning.reach_avoid import _planned_outputs
+    from ..planning.reach_avoid import planned_outputs
 
     ws = built.workspace
     rap = built.reach_avoid
@@ -37,7 +37,7 @@ def clearance_record(built: BuiltScenario, res: Result) -> dict:
                 "margin_end": _num(rap.margin_end), "speed_bound": _num(rap.speed_bound),
                 "planning_s": sum(v for k, v in rap.timings.items() if k != "cell"),
                 "summary": chk.summary()}  # fmt: skip
-    y = _planned_outputs(res, built.plan, None)
+    y = planned_outputs(res, built.plan, None)
     c = ws.clearance(y)
     k = int(np.argmin(c))
     return {"min_distance": _num(c[k]), "at_time": float(res.t[k]), "nearest": ws.nearest(y[k]),

@@ -260,7 +260,11 @@ def simulate_batch(
     -------
     BatchResult
         Statuses as for :func:`~hierflat.simulation.simulate`:
-        :class:`hierflat.status.Status`.
+        :class:`hierflat.status.Status`.  A run that starts on the singular set
+        of the design's input map is its row with status ``singular`` at t0
+        (where :func:`~hierflat.simulation.simulate` raises
+        :class:`~hierflat.errors.SingularityError`): one bad start never costs
+        the other runs.
 
     Raises
     ------

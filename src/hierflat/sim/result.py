@@ -58,9 +58,13 @@ class Result:
         The flat reference output y_d = Cξ_d (three-level only).
     w : (N, m) ndarray
         The inputs that reached the plant (after the prolongation's integrators,
-        disturbances included).
+        disturbances included).  NaN where the input map is singular: the last
+        row of a run stopped on the singular set (status ``singular``, the
+        located crossing) and the other output times ``singular_outputs`` counts;
+        ``peak_inputs`` skips them, ``np.nanmax`` does too.
     w_ext : (N, m) ndarray
-        The controller's commands, inputs of the extended system.
+        The controller's commands, inputs of the extended system (NaN where
+        ``w`` is).
     output_error : (N,) ndarray or None
         ‖y − η‖ over the abstracted outputs (Euclidean norm, as in eq. 7);
         None for a controller with no reference.
