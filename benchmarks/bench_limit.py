@@ -1,15 +1,18 @@
 """Benchmark: hierflat.simulate and simulate_batch against a minimal closed loop, in one process (the "limit").
 
 The limit is the paper's two-level loop (λ = 3, printed K_b, R = 119.868, x_e(t0), 20 s, rtol 1e-8 / atol
-1e-10) written as directly as numba allows: the model's straight-line kernels (T, the input map and the
-plant, generated from the symbolic model with its parameter values as literals), the law as straight-line
-code with the design's numbers as literals and its zeros skipped, everything inlined, and a Dormand–Prince 5(4)
+1e-10), and its three-level loop (λ = 10, u^F gains [40 70 50 12]), each written as directly as numba allows:
+the model's straight-line kernels (T, the input map and the plant, generated from the symbolic model with its
+parameter values as literals), the law as straight-line code written from the hierarchy's description (its
+affine operations in order) with the design's numbers as literals, its zeros skipped and its constant terms
+folded, everything inlined, and a Dormand–Prince 5(4)
 loop with scipy's step control (``solve_ivp``'s error norm and safety factor; no allocation inside the run), no
 output grid, no observations, no singular-set tracking.  It is what a careful person would hand-write for
-this one loop; the ratios to it measure the engine on a machine whose speed varies.
+each loop; the ratios to it measure the engine on a machine whose speed varies.
 
-Prints the limit's time per run and per right-hand-side evaluation, ``hierflat.simulate`` (end state only)
-and its compiled kernel alone on the same loop, their ratios, and the agreement of the final states.  Then
+Prints, for both loops, the limit's time per run and per right-hand-side evaluation, ``hierflat.simulate``
+(end state only) and its compiled kernel alone on the same loop, their ratios, and the agreement of the final
+states (the plant's and, three-level, ξ_d).  Then, on the two-level loop,
 1,000-run batches (constant biases; 100 Hz sampled noise, the same samples for both): the limit loop over
 the runs in the same threads, bare and computing the batch's figures at its 2001 output times (dense output,
 the law at the measured state, max ‖y − η‖, peaks), beside ``simulate_batch`` with both pairs, with the
@@ -27,13 +30,13 @@ import time
 import numpy as np
 
 
-def _build():
+def _build(name: str = "two_level"):
     from numba import njit
 
     from hierflat.codegen import kernel_source
     from hierflat.scenario import load_scenarios
 
-    b = load_scenarios("paper_quadrotor")["two_level"].build()
+    b = load_scenarios("paper_quadrotor")[name].build()
     ctl, plant = b.controller, b.plant
     lin = ctl.linearization
     ext = lin.extended_system
@@ -47,19 +50,21 @@ def _build():
     exec(pf_src, ns)
     tin, pf = njit(ns["tin"], inline="always"), njit(ns["pf"], inline="always")
     d = ctl.describe()
-    M = {k: np.ascontiguousarray(v) for k, v in d.matrices.items()}
-    K, mP, Mz, Mzd, Su, Gaux, aux0 = (M[k] for k in ("K", "mP", "Mz", "Mzd", "Su", "Gaux", "aux0"))
+    M = {k: np.asarray(v, dtype=float) for k, v in d.matrices.items()}
     xi_abs = np.asarray(ctl.layout.abstract_xi)
     plan = ctl.plan
     z0, zf = np.asarray(plan.z(plan.t0), dtype=float), np.asarray(plan.z(plan.tf), dtype=float)
     t0p, tfp = float(plan.t0), float(plan.tf)
     zd = (zf - z0) / (tfp - t0p)
-    nabs, mabs, pz = xi_abs.size, K.shape[0], z0.size
+    nabs, mabs, pz = xi_abs.size, M["K"].shape[0], z0.size
     n0 = plant.n
+    nc = d.n_states  # the controller's states (ξ_d of the three-level hierarchy), after the plant's in y
 
-    # the law as straight-line text: every matrix entry a literal, zeros skipped (what a hand-writer unrolls).
-    # _law(t, xm, tv, wv): the commands at the measured state xm into wv; rhs(t, y, out, tv): the closed loop
-    # measured exactly (the single run); rhs_o(t, y, out, tv, off, xm, wv): measured as y + off (the batches)
+    # the law as straight-line text, written from the hierarchy's description (its affine operations in order)
+    # with every matrix entry a literal, zeros skipped and the constant terms folded (what a hand-writer
+    # unrolls).  _law(t, xm, tv, wv): the commands at the measured state xm into wv; rhs(t, y, out, tv): the
+    # closed loop measured exactly (the single runs); rhs_o(t, y, out, tv, off, xm, wv): measured as y + off
+    # (the batches, two-level)
     def lin_comb(terms):
         parts = [f"{float(v)!r} * {src}" for v, src in terms if v != 0.0]
         return " + ".join(parts) if parts else "0.0"
@@ -67,22 +72,30 @@ def _build():
     def law(meas):
         L = [f"    tin({meas}, tv)"]
         L += [f"    z{j} = {float(z0[j])!r} + {float(zd[j])!r} * (t - {t0p!r})" for j in range(pz)]
-        for i in range(nabs):
-            L.append(f"    e{i} = tv[{int(xi_abs[i])}] + " + lin_comb([(mP[i, j], f"z{j}") for j in range(pz)]))
-        for i in range(mabs):
-            const = float(sum(Mzd[i, j] * zd[j] for j in range(pz)))
-            L.append(f"    uv{i} = {const!r} + " + lin_comb([(K[i, j], f"e{j}") for j in range(nabs)]
-                                                     + [(Mz[i, j], f"z{j}") for j in range(pz)]))  # fmt: skip
-        for i in range(m):
-            L.append(f"    u{i} = {float(aux0[i, 0])!r} + " + lin_comb([(Su[i, j], f"uv{j}") for j in range(mabs)]
-                                                         + [(Gaux[i, j], f"tv[{j}]") for j in range(n)]))  # fmt: skip
+        source = {"xi": lambda j: f"tv[{j}]", "c": lambda j: f"{meas}[{n + j}]", "z": lambda j: f"z{j}"}
+        for op in d.ops:
+            if op.observe:  # (the figures: not the law)
+                continue
+            for i in range(op.size):
+                const, terms = (float(M[op.const][i, 0]) if op.const else 0.0), []
+                for mat, src in op.terms:
+                    for j, v in enumerate(M[mat][i]):
+                        if v == 0.0:
+                            continue
+                        if src == "zd":  # the plan's constant velocity: folded into the constant
+                            const += float(v) * float(zd[j])
+                        else:
+                            terms.append((v, source[src](j) if src in source else f"{src}{j}"))
+                head = f"{const!r} + " if const != 0.0 else ""
+                L.append(f"    {op.dst}{i} = {head}{lin_comb(terms)}")
         for i in range(m):
             adj = " + ".join(f"tv[{n + 1 + m * m + i * m + j}] * u{j}" for j in range(m))
             L.append(f"    w{i} = ({adj} - tv[{n + 1 + 2 * m * m + i}]) / tv[{n}]")
         return L
 
+    assert nabs == M["K"].shape[1] and mabs == pz
     tail = [f"    pf(y, (y[{n0}], w1, w2, w3), out)", f"    out[{n0}] = y[{n0 + 1}]", f"    out[{n0 + 1}] = w0",
-            "    return 0"]  # fmt: skip
+            *[f"    out[{n + i}] = dc{i}" for i in range(nc)], "    return 0"]  # fmt: skip
     L = ["def rhs(t, y, out, tv):", *law("y"), *tail]
     L += ["def _law(t, xm, tv, wv):", *law("xm"), *[f"    wv[{i}] = w{i}" for i in range(m)], "    return 0"]
     L += ["def rhs_o(t, y, out, tv, off, xm, wv):", "    for i in range(off.size):", "        xm[i] = y[i] + off[i]",
@@ -346,31 +359,35 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=1000, help="runs per batch (default 1000; 0: single runs only)")
     ap.add_argument("--repeats", type=int, default=3, help="batch timings are medians of this many (default 3)")
     args = ap.parse_args()
-    b, run, run_batch = _build()
-    ctl, plant, x0 = b.controller, b.plant, np.array(b.x0, dtype=float)
-    h0 = 1e-3
-    run(x0, 0.0, 20.0, 1e-8, 1e-10, h0)  # compile
-    t_lim, (y_lim, nfev) = _median(lambda: run(x0, 0.0, 20.0, 1e-8, 1e-10, h0), 50)
-    print(
-        f"limit (hand-written DP5 loop): {t_lim * 1e3:.3f} ms per run, {nfev} evaluations, "
-        f"{t_lim / nfev * 1e9:.0f} ns each including step control"
-    )
-    for integ in ("dopri5", "tsit5"):
-        kern = kernels_for(ctl, plant, integ)
-        prm = kern.parameters(ctl)
-        br, off, tt = np.array([0.0, 20.0]), np.zeros((1, x0.size)), np.linspace(0.0, 20.0, 2)
-        t_k, out = _median(
-            lambda k=kern, p=prm, a=(br, off, tt): run_single(k, p, x0, *a, 1e-8, 1e-10, np.inf, 1e6), 50
+    for name in ("two_level", "three_level"):
+        b, run, run_batch = _build(name)
+        if name == "two_level":
+            two = (b, run_batch)
+        ctl, plant, x0 = b.controller, b.plant, np.array(b.x0, dtype=float)
+        y0 = np.concatenate([x0, ctl.initial_state(x0)])  # (the three-level hierarchy's ξ_d after the plant)
+        run(y0, 0.0, 20.0, 1e-8, 1e-10, 1e-3)  # compile
+        t_lim, (y_lim, nfev) = _median(lambda r=run, y=y0: r(y, 0.0, 20.0, 1e-8, 1e-10, 1e-3), 50)
+        print(
+            f"{name.replace('_', '-')} loop: limit (hand-written DP5 loop): {t_lim * 1e3:.3f} ms per run, {nfev} "
+            f"evaluations, {t_lim / nfev * 1e9:.0f} ns each including step control"
         )
-        kw = dict(t_eval=2, integrator=integ, rtol=1e-8, atol=1e-10)
-        t_s, res = _median(lambda kw=kw: simulate(plant, ctl, x0, (0.0, 20.0), **kw), 50)
-        print(f"{integ}: simulate {t_s * 1e3:.3f} ms ({t_s / t_lim:.2f}x the limit), its kernel {t_k * 1e3:.3f} ms "
-              f"({t_k / t_lim:.2f}x; {out[2]} evaluations, {t_k / out[2] * 1e9:.0f} ns each = "
-              f"{t_k / out[2] / (t_lim / nfev):.2f}x the limit's), outside the kernel {(t_s - t_k) * 1e6:.0f} us "
-              f"({(t_s - t_k) / t_lim:.2f}x the limit); final states differ from the limit's by "
-              f"{np.max(np.abs(res.x[-1] - y_lim)):.1e}")  # fmt: skip
+        for integ in ("dopri5", "tsit5"):
+            kern = kernels_for(ctl, plant, integ)
+            prm = kern.parameters(ctl)
+            br, off, tt = np.array([0.0, 20.0]), np.zeros((1, y0.size)), np.linspace(0.0, 20.0, 2)
+            t_k, out = _median(
+                lambda k=kern, p=prm, a=(br, off, tt), y=y0: run_single(k, p, y, *a, 1e-8, 1e-10, np.inf, 1e6), 50
+            )
+            kw = dict(t_eval=2, integrator=integ, rtol=1e-8, atol=1e-10)
+            t_s, res = _median(lambda kw=kw, c=ctl, p=plant, x=x0: simulate(p, c, x, (0.0, 20.0), **kw), 50)
+            end = np.concatenate([res.x[-1], res.xi_d[-1] if res.xi_d is not None else []])
+            print(f"   {integ}: simulate {t_s * 1e3:.3f} ms ({t_s / t_lim:.2f}x the limit), its kernel "
+                  f"{t_k * 1e3:.3f} ms ({t_k / t_lim:.2f}x; {out[2]} evaluations, {t_k / out[2] * 1e9:.0f} ns each = "
+                  f"{t_k / out[2] / (t_lim / nfev):.2f}x the limit's), outside the kernel {(t_s - t_k) * 1e6:.0f} us "
+                  f"({(t_s - t_k) / t_lim:.2f}x the limit); final states differ from the limit's by "
+                  f"{np.max(np.abs(end - y_lim)):.1e}")  # fmt: skip
     if args.runs > 0:
-        batches(b, run_batch, args.runs, args.repeats)
+        batches(*two, args.runs, args.repeats)
 
 
 if __name__ == "__main__":
