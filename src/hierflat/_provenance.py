@@ -14,6 +14,16 @@ import hashlib
 from pathlib import Path
 
 
-def import_digest(file: str) -> str:
-    """SHA-256 of the module file ``file`` (a module's ``__file__``), to be called at its import."""
-    return hashlib.sha256(Path(file).read_bytes()).hexdigest()
+def import_digest(file: str | None) -> str:
+    """SHA-256 of the module file ``file`` (a module's ``__file__``), to be called at its import.
+
+    A module without a readable source file (a frozen application, an archive) gets a digest of its
+    own for this process: its kernels are then never shared with another process through the cache
+    (compiled again, never stale).
+    """
+    try:
+        return hashlib.sha256(Path(file).read_bytes()).hexdigest()
+    except (OSError, TypeError):
+        import uuid
+
+        return "unreadable-" + uuid.uuid4().hex

@@ -682,3 +682,15 @@ def test_generator_digest_is_of_the_code_imported_not_of_the_files_on_disk_later
     before = digest("keep")
     assert digest("edit") == before  # edited after import: still the digest of the code it runs
     assert digest("keep") != before  # a new process runs the edited code: a new key
+
+
+def test_a_module_without_a_readable_file_is_never_shared_through_the_cache(tmp_path):
+    # (a frozen application or an archive: importing hierflat must not fail, and such a generator's kernels
+    # get a key of this process only, never another process's stale text)
+    from hierflat._provenance import import_digest
+
+    f = tmp_path / "m.py"
+    f.write_text("x = 1\n")
+    assert import_digest(str(f)) == import_digest(str(f)) == hashlib.sha256(b"x = 1\n").hexdigest()
+    gone = [import_digest(str(tmp_path / "missing.py")), import_digest(None)]
+    assert all(g.startswith("unreadable-") for g in gone) and gone[0] != gone[1] != import_digest(None)
