@@ -258,11 +258,19 @@ def test_a_plan_answering_components_first_is_never_reshaped_into_wrong_values(q
     np.testing.assert_allclose(odd.eta[0], [1, 2, 3])
     assert odd.max_output_error == pytest.approx(good.max_output_error, rel=1e-9)
     assert odd.bound == pytest.approx(good.bound, rel=1e-9) and odd.bound_held == good.bound_held
+    # as many output times as components (3): (3, N) and (N, 3) have the same shape
+    times = np.array([0.0, 1.0, 2.0])
+    kw3 = dict(kw, t_eval=times)
+    good = simulate(plant, TwoLevelController(quad_design, paper_sf3, PAPER_PLAN), x0, (0.0, 2.0), **kw3)
+    odd = simulate(plant, TwoLevelController(quad_design, paper_sf3, _ComponentsFirst()), x0, (0.0, 2.0), **kw3)
+    np.testing.assert_allclose(odd.eta, good.eta, rtol=0, atol=1e-12)
+    assert odd.max_output_error == pytest.approx(good.max_output_error, rel=1e-9)
 
 
-def test_t_span_of_more_than_two_times_is_refused(quad_design, paper_sf3):
+def test_t_span_that_is_not_a_pair_of_times_is_refused(quad_design, paper_sf3):
     ctl = TwoLevelController(quad_design, paper_sf3, PAPER_PLAN)
-    for bad in [(0.0, 1.0, 2.0), (0.0, 5.0, "junk"), (0.0,)]:
+    for bad in [(0.0, 1.0, 2.0), (0.0, 5.0, "junk"), (0.0,), "02", {0: 0.0, 1: 2.0}, {0.0, 2.0}, (False, True),
+                ["0", "2"], np.array([False, True])]:
         with pytest.raises(ValueError, match=r"t_span must be a pair \(t0, tf\)"):
             simulate(quadrotor.full_model(), ctl, quadrotor.PAPER_XE0, bad)
 

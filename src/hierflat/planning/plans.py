@@ -75,10 +75,15 @@ def values_at(fn, ts: np.ndarray, dim: int, what: str = "plan.z") -> np.ndarray:
     except (TypeError, ValueError):  # a plan evaluated at one time only
         out = None
     if out is not None:
-        if out.shape == (N, dim):
-            return out
         if dim == 1 and out.shape == (N,):
             return out.reshape(N, 1)
+        if out.shape == (N, dim):
+            if N != dim or N < 2:
+                return out
+            # as many times as components: (dim, N) has the same shape; one time tells them apart
+            first = np.asarray(fn(float(ts[0])), dtype=float).ravel()
+            if first.size == dim and np.array_equal(out[0], first, equal_nan=True):
+                return out
     rows = []
     for t in ts:
         row = np.asarray(fn(float(t)), dtype=float)

@@ -9,7 +9,7 @@ the message of a run that stopped early: one wording for :func:`hierflat.simulat
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -36,7 +36,12 @@ __all__ = [
 
 def time_span(t_span) -> tuple[float, float]:
     try:
-        t0, tf = (float(v) for v in t_span)
+        if isinstance(t_span, (str, bytes, Mapping, set, frozenset)):  # ("02", {0: 0, 1: 2}: not times)
+            raise TypeError
+        vals = list(t_span)
+        if any(isinstance(v, (bool, np.bool_, str, bytes)) for v in vals):
+            raise TypeError
+        t0, tf = (float(v) for v in vals)
     except (TypeError, ValueError):
         raise ValueError(f"t_span must be a pair (t0, tf), got {t_span!r}") from None
     if not (math.isfinite(t0) and math.isfinite(tf) and tf > t0):
