@@ -45,3 +45,17 @@ def test_a_fallback_warns_once_and_says_why(joint):
     with warnings.catch_warnings():  # choosing scipy knowingly does not warn
         warnings.simplefilter("error", hf.errors.FallbackWarning)
         hf.simulate(plant, ctl, [0.0] * 4, (0.0, 2.0), method="RK45", disturbance=lambda t: np.zeros(1))
+
+
+def test_constant_buffer_indices_are_folded_and_nothing_else():
+    from hierflat.sim.kernels import _fold_offsets
+
+    c = {"B_DV": 200, "S_PEAKS": 7, "B_ST": 40, "NSM": 24, "P_BASE": 500, "P_X": 505}
+    text = "\n".join([
+        "a = B[B_DV + 14]", "b = B[B_ST + S_PEAKS + 3]", "c = B[P_X + 0] + B[P_BASE + 2]",
+        "d = B[k * NSM + 3]", "e = B[x + 3]", "f = B[B_DVX + 1]", "g = B[(B_DV + 1)]", "h = Y[nout, B_DV + 1]",
+        "i = B[B_DV]",
+    ])  # fmt: skip
+    out = _fold_offsets(text, c).splitlines()
+    assert out[:3] == ["a = B[214]", "b = B[50]", "c = B[505] + B[502]"]
+    assert out[3:] == text.splitlines()[3:]  # a variable, a product, an unknown name, parentheses, 2-D: as written
