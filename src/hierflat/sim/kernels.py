@@ -716,8 +716,9 @@ def _fold_offsets(text: str, offsets: dict) -> str:
     """Buffer indices made of the module's integer constants only (``B[B_DV + 14]``) written as their value.
 
     numba types every ``+`` of a constant index as a call (about a third of a millisecond each): folding
-    the 250-odd such indices of a module took about 6 % off its cold compile (the compiled loop runs as fast,
-    with the same results to the bit).  An index with anything else in it (a variable, a product, parentheses) is left as written.
+    the 250-odd such indices of a module took 3 to 6 % off its cold compile (the compiled loop runs as
+    fast, with the same results to the bit).  An index with anything else in it (a variable, a product,
+    parentheses) is left as written.
     """
     names = "|".join(sorted(map(re.escape, offsets), key=len, reverse=True))
     atom = rf"(?:\b(?:{names})\b|\d+)"
