@@ -269,8 +269,17 @@ def test_a_plan_answering_components_first_is_never_reshaped_into_wrong_values(q
 
 def test_t_span_that_is_not_a_pair_of_times_is_refused(quad_design, paper_sf3):
     ctl = TwoLevelController(quad_design, paper_sf3, PAPER_PLAN)
-    for bad in [(0.0, 1.0, 2.0), (0.0, 5.0, "junk"), (0.0,), "02", {0: 0.0, 1: 2.0}, {0.0, 2.0}, (False, True),
-                ["0", "2"], np.array([False, True])]:
+    for bad in [
+        (0.0, 1.0, 2.0),
+        (0.0, 5.0, "junk"),
+        (0.0,),
+        "02",
+        {0: 0.0, 1: 2.0},
+        {0.0, 2.0},
+        (False, True),
+        ["0", "2"],
+        np.array([False, True]),
+    ]:
         with pytest.raises(ValueError, match=r"t_span must be a pair \(t0, tf\)"):
             simulate(quadrotor.full_model(), ctl, quadrotor.PAPER_XE0, bad)
 
