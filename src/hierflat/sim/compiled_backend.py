@@ -113,19 +113,14 @@ def prepared(controller, plant, t_span, t_eval, opts, integrator: str, memory_li
     """
     if not (t_eval is None or (isinstance(t_eval, (int, np.integer)) and not isinstance(t_eval, (bool, np.bool_)))):
         return None
-    if not isinstance(t_span, (tuple, list, np.ndarray)):  # (anything else: the checked path judges it)
-        return None
     try:
-        a, b = t_span  # (exactly two: anything else takes the checked path, which names it)
-        if any(isinstance(v, (bool, np.bool_, str, bytes)) for v in (a, b)):
-            return None
-        span = (float(a), float(b))
-    except (TypeError, ValueError):
+        span = time_span(t_span)
+    except ValueError:  # (the checked path names the problem)
         return None
     key = ("prepared", plant.fingerprint, span, t_eval, tuple(opts), integrator, memory_limit)
 
     def make():
-        t0, tf = time_span(span)
+        t0, tf = span
         lin = controller.linearization
         check_hierarchy_inputs(controller, np.zeros(lin.n), span)  # (horizon and plan; the start state is per run)
         if unsupported_reason(controller, None, tf) is not None:
