@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from hierflat import LinearSystem, simulation_function
@@ -46,7 +46,8 @@ def test_box_and_ball_clearance_is_the_distance_outside(y, which):
 
 @settings(max_examples=40, deadline=None)
 @given(st.lists(st.floats(-4, 4), min_size=2, max_size=2), st.lists(st.floats(-4, 4), min_size=2, max_size=2))
-def test_segment_clearance_is_the_minimum_along_the_segment(p, q):
+@example([2.5, -2.054092622506315], [0.13754396221678267, 2.0])  # through the box's corner: a face knot
+def test_segment_clearance_is_the_minimum_along_the_segment(p, q):  # (rounded to +2e-16 was taken as the minimum)
     p, q = np.array(p), np.array(q)
     s = np.linspace(0, 1, 20001)[:, None]
     pts = p + s * (q - p)

@@ -174,6 +174,10 @@ class Box(Obstacle):
             below, above = y < self.lower, y > self.upper
             tgt = np.where(below, self.lower, self.upper)
             act = below | above
+            if not act.any():
+                # this piece runs inside the box: the segment enters it (its knots, on the faces, may
+                # round to a clearance just above zero and must not be taken for the minimum)
+                return None
             den = float(d[act] @ d[act])
             if den > 0.0:
                 cands.append(min(hi_t, max(lo_t, float(((tgt[act] - p[act]) @ d[act]) / den))))
