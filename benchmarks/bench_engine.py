@@ -3,7 +3,8 @@
 Prints, on this machine:
 
 1. cold compile (fresh kernel cache, ``$HIERFLAT_CACHE_DIR`` in a new process)
-   and warm start (a new process with the cache populated), medians of 3;
+   and warm start (a new process with the cache populated), medians of 3, for
+   the loop built by the C compiler and by numba (``$HIERFLAT_JIT``);
 2. one 20 s run: python-control's ``input_output_response`` on the identical
    closed loop (hierflat's ``closed_loop_iosystem``), the engine's single-run
    kernel (prepared inputs), and ``hierflat.simulate`` end to end; ratios and
@@ -40,16 +41,16 @@ _PROBE = textwrap.dedent(
     from hierflat.engine import RunSpec, kernels_for, simulate_batch
     from hierflat.scenario import load_scenarios
     b = load_scenarios("paper_quadrotor")["two_level"].build()
+    import sys
     t1 = time.perf_counter()
-    import numba                                                       # (imported on first use)
-    t1n = time.perf_counter()
-    kernels_for(b.controller, b.plant)
+    kern = kernels_for(b.controller, b.plant)                          # (numba imported on first use)
     t2 = time.perf_counter()
     b.run()                                                            # single-run kernel
     t3 = time.perf_counter()
     simulate_batch(b.plant, [RunSpec(b.controller, b.x0)], b.t_span)   # batch kernel
     t4 = time.perf_counter()
-    print(json.dumps({"setup": t1 - t0, "numba": t1n - t1, "codegen": t2 - t1n, "single": t3 - t2, "batch": t4 - t3}))
+    print(json.dumps({"setup": t1 - t0, "codegen": t2 - t1, "single": t3 - t2, "batch": t4 - t3,
+                      "numba_imported": "numba" in sys.modules, "build": type(kern.module).__name__}))
     """
 )
 
@@ -70,8 +71,8 @@ _FLOOR = textwrap.dedent(
 )
 
 
-def _probe(cache: str, script: str = _PROBE) -> dict:
-    env = dict(os.environ, HIERFLAT_CACHE_DIR=cache, NUMBA_CACHE_DIR=str(Path(cache) / "floor"))
+def _probe(cache: str, script: str = _PROBE, jit: str = "auto") -> dict:
+    env = dict(os.environ, HIERFLAT_CACHE_DIR=cache, NUMBA_CACHE_DIR=str(Path(cache) / "floor"), HIERFLAT_JIT=jit)
     out = subprocess.run([sys.executable, "-c", script, cache], env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -87,23 +88,28 @@ def median_time(fn, repeats: int):
 
 def compile_times(repeats: int) -> None:
     print("1. compilation (paper two-level structure; each probe is a new process)")
-    cold, warm, floor = [], [], []
+    for jit, label in (("c", "built by the C compiler"), ("numba", "compiled by numba")):
+        cold, warm = [], []
+        for _ in range(repeats):
+            with tempfile.TemporaryDirectory() as d:
+                cold.append(_probe(d, jit=jit))
+                warm.append(_probe(d, jit=jit))
+        print(f"   {label} (HIERFLAT_JIT={jit}; the module loaded was a {cold[0]['build']}):")
+        for what, rec in (("cold (empty cache)", cold), ("warm (cache populated)", warm)):
+            tot = [r["codegen"] + r["single"] + r["batch"] for r in rec]
+            med = {k: statistics.median(r[k] for r in rec) for k in ("setup", "codegen", "single", "batch")}
+            print(
+                f"      {what:24s}: {statistics.median(tot):6.2f} s  (code generation or loading "
+                f"{med['codegen']:.2f} s, first single run {med['single']:.3f} s, first batch {med['batch']:.3f} s; "
+                f"numba imported: {rec[0]['numba_imported']}; before that, imports and the scenario build "
+                f"{med['setup']:.2f} s)"
+            )
+    floor = []
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as d:
-            cold.append(_probe(d))
-            warm.append(_probe(d))
             Path(d, "hf_floor.py").write_text(_FLOOR_MODULE)
             _probe(d, _FLOOR)  # compiles and caches it
             floor.append(_probe(d, _FLOOR)["floor"])
-    for label, rec in (("cold (empty cache)", cold), ("warm (cache populated)", warm)):
-        tot = [r["numba"] + r["codegen"] + r["single"] + r["batch"] for r in rec]
-        med = {k: statistics.median(r[k] for r in rec) for k in rec[0]}
-        print(
-            f"   {label:24s}: {statistics.median(tot):6.2f} s  (importing numba {med['numba']:.2f} s, "
-            f"code generation or loading {med['codegen']:.2f} s, "
-            f"first single run {med['single']:.2f} s, first batch {med['batch']:.2f} s; "
-            f"before that, imports and the scenario build {med['setup']:.2f} s)"
-        )
     print(
         f"   numba's floor under a warm start: {statistics.median(floor):.2f} s (the first call of a one-line cached "
         "function in a new process, numba imported: numba loads its typing and target registries then)"

@@ -699,3 +699,25 @@ def load_module(source: str, *, root: str | os.PathLike | None = None, memo: boo
         if memo:
             _LOADED[key] = module
         return module
+
+
+def keep_source(source: str, *, root: str | os.PathLike | None = None) -> None:
+    """Write the module file of ``source`` (``hf_<hash>.py``) as :func:`load_module` would, without loading it.
+
+    The closed loop built as C (:mod:`hierflat.sim.native`) never loads the
+    numba module, but :func:`generated_source` finds a structure's source
+    through that file.  Quiet: a cache that cannot be used costs only the
+    generation next time (``load_module`` names the problem when it is used).
+    """
+    data = source.encode("utf-8")
+    uid = _euid()
+    try:
+        base = cache_root() if root is None else Path(os.path.abspath(Path(root).expanduser()))
+    except RuntimeError:
+        return
+    ready = _prepare(base, uid)
+    if isinstance(ready, str):
+        return
+    kernels, _ = ready
+    with contextlib.suppress(OSError):
+        _ensure_source(kernels / f"hf_{hashlib.sha256(data).hexdigest()[:24]}.py", data, uid)

@@ -15,6 +15,7 @@ __all__ = [
     "CodegenMismatchError",
     "CacheWarning",
     "FallbackWarning",
+    "NativeBuildWarning",
 ]
 
 
@@ -119,4 +120,13 @@ class FallbackWarning(RuntimeWarning):
     is not polynomial) and what would let the compiled engine run it.  The results are
     correct, only slower (about 100 times on the paper's quadrotor).  Python shows it once
     per reason; ``warnings.simplefilter("ignore", FallbackWarning)`` silences it.
+    """
+
+
+class NativeBuildWarning(RuntimeWarning):
+    """A closed loop could not be built with the C compiler; the engine compiles it with numba instead.
+
+    The message names the compiler and what failed.  The results are the same (the two builds run
+    the same operations); only the first run is slower (numba compiles for about ten seconds).
+    ``HIERFLAT_JIT=numba`` skips the C compiler.
     """

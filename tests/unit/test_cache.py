@@ -465,6 +465,7 @@ def engine_cache(tmp_path_factory):
     root = tmp_path_factory.mktemp("engine") / "cache"
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("HIERFLAT_CACHE_DIR", str(root))
+        mp.setenv("HIERFLAT_JIT", "numba")  # (numba's cache; the C build's library: tests/unit/test_native.py)
         mp.setattr(_cache, "_LOADED", {})
         plant, ctl, res, bat, msgs = _engine_runs()
         compiled = {
@@ -494,6 +495,7 @@ def test_engine_warm_start_and_corrupt_entries_through_simulate(engine_cache, tm
     root = tmp_path / "cache"
     shutil.copytree(src_root, root)
     monkeypatch.setenv("HIERFLAT_CACHE_DIR", str(root))
+    monkeypatch.setenv("HIERFLAT_JIT", "numba")
     plant, ctl, res, bat, msgs = _engine_runs()  # warm: everything from the verified cache
     assert msgs == []
     _assert_same_runs(res, bat, ref)
@@ -519,11 +521,17 @@ def test_engine_warm_start_and_corrupt_entries_through_simulate(engine_cache, tm
     _assert_same_runs(res, bat, ref)
 
 
-def test_engine_without_a_usable_cache_gives_the_same_run(engine_cache, tmp_path, monkeypatch):
+@pytest.mark.parametrize("jit", ["numba", "c"])
+def test_engine_without_a_usable_cache_gives_the_same_run(engine_cache, tmp_path, monkeypatch, jit):
+    from hierflat.export import find_compiler
+
+    if jit == "c" and find_compiler() is None:
+        pytest.skip("no C compiler on this machine")
     _, (r_res, _), _ = engine_cache
     blocker = tmp_path / "a_file"
     blocker.write_text("")
     monkeypatch.setenv("HIERFLAT_CACHE_DIR", str(blocker / "cache"))
+    monkeypatch.setenv("HIERFLAT_JIT", jit)
     plant, ctl = _design()
     with pytest.warns(CacheWarning, match="cannot be created") as rec:
         res = simulate(plant, ctl, X0, SPAN, method="compiled")

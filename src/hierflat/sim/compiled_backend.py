@@ -23,6 +23,7 @@ from .kernels import (
     unsupported_reason,
 )
 from .memo import memoize_on
+from .native import jit_choice
 from .plant_loop import PlantLoop
 from .protocol import controller_name
 from .result import Result
@@ -117,7 +118,7 @@ def prepared(controller, plant, t_span, t_eval, opts, integrator: str, memory_li
         span = time_span(t_span)
     except ValueError:  # (the checked path names the problem)
         return None
-    key = ("prepared", plant.fingerprint, span, t_eval, tuple(opts), integrator, memory_limit)
+    key = ("prepared", plant.fingerprint, span, t_eval, tuple(opts), integrator, memory_limit, jit_choice())
 
     def make():
         t0, tf = span

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import importlib.util
 import re
 import sys
 from dataclasses import dataclass
@@ -626,13 +627,15 @@ def _module_layout(lin, plant, desc, pz: int, tableau) -> _Layout:
 @functools.cache
 def _generator_digest() -> str:
     """SHA-256 of the code that writes a module (and of the versions of what it uses): part of every source key."""
-    import numba
+    from importlib.metadata import version
+
     import sympy
 
     from .. import codegen
     from . import description, emit_integrator, emit_numba, tableau
 
-    h = hashlib.sha256(f"{sys.version} numba {numba.__version__} sympy {sympy.__version__}".encode())
+    # (numba's version from its metadata: a closed loop built as C never imports numba)
+    h = hashlib.sha256(f"{sys.version} numba {version('numba')} sympy {sympy.__version__}".encode())
     # the files as they were when imported (hierflat._provenance), not as they are on disk now: a process
     # that outlives an upgrade must not file its old generator's text under the new one's key
     for mod in (codegen, description, emit_integrator, emit_numba, tableau):
@@ -958,7 +961,10 @@ def kernels_for(controller, plant, integrator: str = DEFAULT_INTEGRATOR) -> Clos
     lin = controller.linearization
     desc = _description(controller)
     tableau = check_integrator(integrator)
-    key = ("kernels", plant.fingerprint, desc.structure(), ab.p, tableau.name)
+    from .native import jit_choice, native_module
+
+    jit = jit_choice()
+    key = ("kernels", plant.fingerprint, desc.structure(), ab.p, tableau.name, jit)
     hit = lin._engine_memo.get(key)
     if hit is not None:
         return hit
@@ -972,7 +978,14 @@ def kernels_for(controller, plant, integrator: str = DEFAULT_INTEGRATOR) -> Clos
     values = [float(plant.params[s]) for s in model_parameters(plant)] + [
         float(ext.params[s]) for s in model_parameters(ext)
     ]
-    kern = ClosedLoopKernels(_load(source), source, lay, np.array(values, dtype=float))
+    # the C compiler's build of the same module where it can (a second to build, no numba in the process),
+    # numba's otherwise
+    module = native_module(source) if jit != "numba" else None
+    if module is not None:
+        from .._cache import keep_source
+
+        keep_source(source)  # (where generated_source finds this structure's text next time)
+    kern = ClosedLoopKernels(_load(source) if module is None else module, source, lay, np.array(values, dtype=float))
     lin._engine_memo[key] = kern
     return kern
 
@@ -990,9 +1003,7 @@ def unsupported_reason(controller, disturbance, t_end: float | None = None) -> s
         return "a plan evaluated beyond its end time"
     if _controller_plan(controller) is None:
         return "a plan that is not polynomial"
-    try:
-        import numba  # noqa: F401
-    except ImportError:  # pragma: no cover - numba is a dependency
+    if importlib.util.find_spec("numba") is None:  # pragma: no cover - numba is a dependency
         return "numba is not installed"
     if controller.simulation_function.abstraction.H.shape[0] != len(controller.layout.abstracted):
         return "an abstraction whose output η does not match the abstracted outputs one to one"

@@ -1,0 +1,309 @@
+"""The compiled engine's C path: the generated closed loop built by the system's C compiler.
+
+numba compiles a closed loop in about 10 s and, in a new process, needs about
+half a second before the first cached run (its import, then its typing and
+target registries).  Where a C compiler is installed (``$CC``, ``cc``,
+``gcc`` or ``clang``), the engine instead translates the same generated module
+into C (:mod:`hierflat.sim.emit_native`), builds it once as a shared library
+(about a second) and calls it through :mod:`ctypes` (the GIL released, as
+numba's ``nogil`` run loop).  The two run the same operations in the same
+order; the tests compare them.
+
+The choice is ``$HIERFLAT_JIT``: ``auto`` (the default: C where a compiler
+builds it, numba otherwise), ``c`` (C or an error) or ``numba``.
+
+The library is kept in the kernel cache under the same rules as numba's files
+(:mod:`hierflat._cache`): a private folder, files written 0600 through a
+temporary file, and a library opened only after the opened file was checked
+(a regular file of this user, not writable by others; loaded through that
+same open file where ``/proc/self/fd`` exists).  Each library holds the key it
+was built for (``hf_source_key``) and is refused, removed and rebuilt if that
+is not the key asked for, or if it does not load.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import subprocess
+import tempfile
+import threading
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .._provenance import import_digest
+from ..errors import NativeBuildWarning
+from .emit_native import NativeUnsupported, c_module, interface_from_json
+
+__all__ = ["NativeModule", "native_module", "jit_choice", "NativeBuildWarning", "C_BUILD_FLAGS"]
+
+SOURCE_DIGEST = import_digest(__file__)
+
+#: The compiler flags of a closed loop's library: IEEE arithmetic as numba's (no contraction into fused
+#: multiply-adds, no fast-math), position-independent, nothing tuned to this CPU (a cache folder may be
+#: shared by machines).
+C_BUILD_FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-fno-math-errno")
+
+#: What $HIERFLAT_JIT may say.
+JIT_CHOICES = ("auto", "c", "numba")
+
+_LOCK = threading.Lock()
+_LOADED: dict[str, NativeModule] = {}  # libraries of this process by key (results never depend on it)
+
+
+def jit_choice() -> str:
+    """``$HIERFLAT_JIT`` (``auto``, ``c`` or ``numba``; default ``auto``), checked."""
+    value = os.environ.get("HIERFLAT_JIT", "auto").strip().lower() or "auto"
+    if value not in JIT_CHOICES:
+        raise ValueError(
+            f"HIERFLAT_JIT must be one of {list(JIT_CHOICES)}, got {value!r}: 'auto' builds the closed loop with "
+            f"the C compiler where one is installed and with numba otherwise"
+        )
+    return value
+
+
+@functools.cache
+def _compiler_identity(cc: str) -> str:
+    """The compiler's path and its ``--version`` banner (part of every library's key)."""
+    try:
+        out = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30)
+        banner = (out.stdout or out.stderr).strip()
+    except (OSError, subprocess.SubprocessError) as exc:
+        banner = f"unavailable: {exc}"
+    return f"{cc}\n{banner}"
+
+
+class NativeModule:
+    """A closed loop's library: its module constants and functions, called like the numba module's.
+
+    ``module.NAME`` is a constant of the generated module; ``module._run(...)``
+    (and every other function) takes the numba function's arguments: arrays
+    are C-contiguous float64 (checked), offsets integers, times floats.
+    """
+
+    def __init__(self, lib: ctypes.CDLL, path: str, sigs: dict, consts: dict, key: str):
+        self._lib, self.path, self._sigs, self.key = lib, path, sigs, key
+        self.__dict__.update(consts)
+        self._fns: dict[str, object] = {}
+
+    def __getattr__(self, name: str):
+        sigs = self.__dict__.get("_sigs", {})
+        if name not in sigs:
+            raise AttributeError(name)
+        fn = self._wrap(sigs[name])
+        self._fns[name] = fn
+        self.__dict__[name] = fn
+        return fn
+
+    def _wrap(self, sig):
+        cfn = getattr(self._lib, f"hf_{sig.name}")
+        argtypes = []
+        kinds = [k for _, k in sig.params]
+        for kind in kinds:
+            argtypes += {"d": [ctypes.c_double], "i": [ctypes.c_int64], "a1": [ctypes.c_void_p, ctypes.c_int64],
+                         "a2": [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64]}[kind]  # fmt: skip
+        tuple_kinds = sig.returns[6:].split(",") if sig.returns.startswith("tuple:") else None
+        if tuple_kinds is not None:
+            argtypes.append(ctypes.c_void_p)
+        cfn.argtypes = argtypes
+        cfn.restype = {"d": ctypes.c_double, "i": ctypes.c_int64}.get(sig.returns)
+        name = sig.name
+
+        def call(*args):
+            if len(args) != len(kinds):
+                raise TypeError(f"{name}() takes {len(kinds)} arguments ({len(args)} given)")
+            flat = []
+            keep = []
+            for a, kind in zip(args, kinds):
+                if kind == "d":
+                    flat.append(float(a))
+                elif kind == "i":
+                    flat.append(int(a))
+                else:
+                    nd = 1 if kind == "a1" else 2
+                    if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == nd
+                            and a.flags.c_contiguous and (a.flags.writeable or a.size == 0)):  # fmt: skip
+                        raise TypeError(
+                            f"{name}(): array arguments must be writable C-contiguous float64 arrays of {nd} "
+                            f"dimension(s); got {type(a).__name__} {getattr(a, 'dtype', '')} "
+                            f"{getattr(a, 'shape', '')}"
+                        )
+                    keep.append(a)
+                    flat.append(a.ctypes.data)
+                    flat += list(a.shape)
+            if tuple_kinds is None:
+                return cfn(*flat)
+            ret = np.zeros(len(tuple_kinds))
+            cfn(*flat, ret.ctypes.data)
+            return tuple(int(v) if k == "i" else float(v) for v, k in zip(ret.tolist(), tuple_kinds))
+
+        call.__name__ = name
+        return call
+
+
+def _warn(message: str) -> None:
+    warnings.warn(NativeBuildWarning(message), stacklevel=4)
+
+
+def _record_of(path: Path) -> Path:
+    return path.with_name(path.name + ".sha256")
+
+
+def _open_checked(path: Path, uid) -> ctypes.CDLL:
+    """dlopen ``path`` after the checks of :func:`hierflat._cache.file_problem` on the opened file, and only
+    if its bytes have the SHA-256 recorded when it was built (a truncated or foreign file is never mapped:
+    the loader would crash on one, or run it)."""
+    from .. import _cache
+
+    try:
+        record = _cache._read_trusted(_record_of(path), uid).decode("ascii").strip()
+    except FileNotFoundError:
+        raise _cache._Refused("has no record of its SHA-256") from None
+    except UnicodeDecodeError:
+        raise _cache._Refused("has a record of its SHA-256 that is not one") from None
+    fd = os.open(path, _cache._O_READ)
+    try:
+        problem = _cache.file_problem(os.fstat(fd), uid)
+        if problem is not None:
+            raise _cache._Refused(problem)
+        digest = hashlib.sha256()
+        with os.fdopen(os.dup(fd), "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                digest.update(block)
+        if digest.hexdigest() != record:
+            raise _cache._Refused("is not the library that was built there (its SHA-256 is not the recorded one)")
+        via = f"/proc/self/fd/{fd}"
+        if not os.path.exists(via):  # (no /proc: the path, checked just now)
+            os.close(fd)
+            return ctypes.CDLL(str(path))
+        lib = ctypes.CDLL(via)
+    except BaseException:
+        os.close(fd)
+        raise
+    # The descriptor stays open for the life of the process, and on purpose: the dynamic loader knows a
+    # library by the name it was opened under, and would answer a later /proc/self/fd/<n> with the same n
+    # (a descriptor number reused) with this library instead of opening the new file.
+    return lib
+
+
+def _string(lib: ctypes.CDLL, symbol: str) -> str | None:
+    """The NUL-terminated ASCII string a library holds as ``const char symbol[]`` (None if it has none)."""
+    try:
+        first = ctypes.c_char.in_dll(lib, symbol)  # (an array of char: its first one)
+        return ctypes.string_at(ctypes.addressof(first)).decode("ascii")
+    except (ValueError, UnicodeDecodeError):
+        return None
+
+
+def _build(cc: str, text: str, out: Path) -> None:
+    with tempfile.TemporaryDirectory(prefix="hierflat-c-") as tmp:
+        src = Path(tmp) / "loop.c"
+        src.write_text(text)
+        lib = Path(tmp) / "loop.so"
+        cmd = [cc, *C_BUILD_FLAGS, str(src), "-o", str(lib), "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        if proc.returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd[:1] + list(C_BUILD_FLAGS))} failed: {proc.stderr.strip()[:1500]}")
+        from .._cache import _write_private
+
+        data = lib.read_bytes()
+        _write_private(out, data)
+        _write_private(_record_of(out), hashlib.sha256(data).hexdigest().encode("ascii"))
+
+
+def native_module(source: str, *, compiler: str | None = None, root=None) -> NativeModule | None:
+    """The closed loop generated as ``source`` (numba's module text), built as C; None to use numba instead.
+
+    None where the C path cannot be used: quietly where no compiler is
+    installed (or ``$HIERFLAT_JIT`` is ``numba``), with a
+    :class:`NativeBuildWarning` saying why otherwise.  With ``$HIERFLAT_JIT=c``
+    a failure raises instead.  A library built before (for the same module,
+    compiler, flags and translator) is loaded from the kernel cache without
+    translating anything: it records its own interface.
+    """
+    choice = jit_choice()
+    if choice == "numba":
+        return None
+    from ..export.c import find_compiler
+
+    cc = find_compiler(compiler)
+    if cc is None:
+        if choice == "c":
+            raise RuntimeError("HIERFLAT_JIT=c, but no C compiler was found: install gcc or clang, or set $CC")
+        return None
+    try:
+        skey = hashlib.sha256(source.encode("utf-8")).hexdigest()
+        ident = "\n".join([skey, _compiler_identity(cc), " ".join(C_BUILD_FLAGS), SOURCE_DIGEST, _translator_digest()])
+        key = hashlib.sha256(ident.encode("utf-8")).hexdigest()[:32]
+        with _LOCK:
+            hit = _LOADED.get(key)
+            if hit is None:
+                lib, path = _load_or_build(cc, source, key, root)
+                sigs, consts = interface_from_json(_string(lib, "hf_interface") or "")
+                hit = _LOADED[key] = NativeModule(lib, path, sigs, consts, key)
+            return hit
+    except (NativeUnsupported, RuntimeError, OSError, ValueError, KeyError, subprocess.SubprocessError) as exc:
+        if choice == "c":
+            raise RuntimeError(f"HIERFLAT_JIT=c, but the closed loop could not be built as C: {exc}") from None
+        _warn(
+            f"hierflat could not build this closed loop with the C compiler {cc} ({exc}); it is compiled with "
+            f"numba instead (same results, a slower first run). Fix: set HIERFLAT_JIT=numba to skip the C "
+            f"compiler, or $CC to a working one; please report the message if the compiler works"
+        )
+        return None
+
+
+@functools.cache
+def _translator_digest() -> str:
+    from . import emit_native
+
+    return emit_native.SOURCE_DIGEST
+
+
+def _load_or_build(cc: str, source: str, key: str, root) -> tuple[ctypes.CDLL, str]:
+    from .. import _cache
+
+    uid = _cache._euid()
+    try:
+        base = _cache.cache_root() if root is None else Path(os.path.abspath(Path(root).expanduser()))
+        ready = _cache._prepare(base, uid)
+    except RuntimeError as exc:  # no home folder for the default cache
+        ready = f"hierflat has no kernel cache folder ({exc}); {_cache._IN_MEMORY}. Fix: set HIERFLAT_CACHE_DIR."
+    if isinstance(ready, str):  # no usable disk cache: say so, and build in a private folder
+        _cache._warn(ready)
+        with tempfile.TemporaryDirectory(prefix="hierflat-lib-") as tmp:
+            path = Path(tmp) / f"hf_{key}.so"
+            _build(cc, c_module(source, key=key)[0], path)
+            lib = _open_checked(path, uid)
+        if _string(lib, "hf_source_key") != key:
+            raise RuntimeError("the built library does not hold its key")
+        return lib, "<in memory>"
+    kernels, _ = ready
+    folder = kernels / "native"
+    _cache._make_private_dirs(folder)
+    problem = _cache.folder_problem(folder, uid)
+    if problem is not None:
+        raise RuntimeError(f"the cache folder {folder} {problem}; fix it or remove it")
+    path = folder / f"hf_{key}.so"
+    if path.exists() or path.is_symlink():
+        try:
+            lib = _open_checked(path, uid)
+            if _string(lib, "hf_source_key") == key:
+                return lib, str(path)
+            reason = "holds the library of another closed loop"
+        except (OSError, _cache._Refused) as exc:
+            reason = f"cannot be used ({exc})"
+        _cache._warn(f"hierflat's cached library {path} {reason}: removed and rebuilt")
+        try:
+            os.unlink(path)
+        except FileNotFoundError:
+            pass
+    _build(cc, c_module(source, key=key)[0], path)
+    lib = _open_checked(path, uid)
+    if _string(lib, "hf_source_key") != key:
+        raise RuntimeError(f"the library built at {path} does not hold its key")
+    return lib, str(path)
