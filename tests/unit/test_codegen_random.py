@@ -377,3 +377,61 @@ def test_c_mod_takes_the_divisors_sign_and_float_range_is_refused(tmp_path):
         c_function([X * 1e40], [[X]], name="big", precision="float")
     with pytest.raises(ValueError, match="outside single precision's range"):
         c_function([X * 1e-45], [[X]], name="tiny", precision="float")
+
+
+_NATIVE_COMPARED: list[int] = []
+
+
+@pytest.mark.skipif(__import__("shutil").which("cc") is None, reason="no C compiler (cc) on this machine")
+@settings(
+    max_examples=25,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.data_too_large,
+                           HealthCheck.function_scoped_fixture],
+)  # fmt: skip
+@given(model=models(), raw_points=st.lists(st.lists(coords, min_size=3, max_size=3), min_size=3, max_size=3))
+def test_the_kernel_text_built_as_c_equals_numba_to_the_bit(model, raw_points, tmp_path_factory, monkeypatch):
+    """The engine's C build (hierflat.sim.emit_native) of a random model's kernel text: numba's values, bit for
+    bit, at points of every kind (nan and inf where the model is undefined are compared too)."""
+    from numba import njit
+
+    from hierflat.sim.native import native_module
+
+    exprs, entries, groups = model
+    src, _ = kernel_source(exprs, groups, name="random_kernel")
+    sig = "int64(" + ", ".join(["float64[::1]"] * (len(groups) + 1)) + ")"
+    module = f'import math\nfrom numba import njit\n\n\n@njit("{sig}", error_model="numpy")\n{src}'
+    monkeypatch.setenv("HIERFLAT_JIT", "c")
+    lib = native_module(module, root=tmp_path_factory.mktemp("native"))
+    jitted = njit(sig, error_model="numpy")(_kernel_function(src))
+    sizes = [len(g) for g in groups]
+    offsets = np.cumsum([0, *sizes])
+    compared = 0
+    for raw in raw_points:
+        args = [np.array(raw[offsets[g] : offsets[g + 1]], dtype=float) for g in range(len(groups))]
+        a, b = np.full(len(entries), 7.0), np.full(len(entries), 7.0)
+        with np.errstate(all="ignore"):
+            try:
+                jitted(*args, a)
+            except ZeroDivisionError:
+                continue  # (numba's integer power of zero; the printer never writes one)
+        lib.random_kernel(*args, b)
+        assert np.array_equal(a, b, equal_nan=True), f"{entries} at {raw}: numba {a}, C {b}\n{src}"
+        compared += int(np.isfinite(a).sum())
+    _NATIVE_COMPARED.append(compared)
+
+
+def _kernel_function(src):
+    ns = {"math": math}
+    exec(src, ns)
+    return ns["random_kernel"]
+
+
+def test_the_native_property_compared_values():
+    """The C build's property is not vacuous (run after it)."""
+    if not _NATIVE_COMPARED:
+        pytest.skip("run together with test_the_kernel_text_built_as_c_equals_numba_to_the_bit")
+    assert len(_NATIVE_COMPARED) >= 25
+    assert sum(c > 0 for c in _NATIVE_COMPARED) >= 0.5 * len(_NATIVE_COMPARED)

@@ -23,11 +23,14 @@ is not the key asked for, or if it does not load.
 
 from __future__ import annotations
 
+import array
 import ctypes
 import functools
 import hashlib
 import os
 import subprocess
+import sys
+import sysconfig
 import tempfile
 import threading
 import warnings
@@ -100,46 +103,66 @@ class NativeModule:
         return fn
 
     def _wrap(self, sig):
-        cfn = getattr(self._lib, f"hf_{sig.name}")
-        argtypes = []
+        try:  # the entry point that parses its arguments itself (a build with Python's headers)
+            entry = ctypes.PYFUNCTYPE(ctypes.py_object, ctypes.py_object)((f"hf_{sig.name}__py", self._lib))
+        except AttributeError:
+            return self._wrap_packed(sig)
+
+        def call(*args):
+            return entry(args)
+
+        call.__name__ = sig.name
+        return call
+
+    def _wrap_packed(self, sig):
+        cfn = getattr(self._lib, f"hf_{sig.name}__packed")
+        cfn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]  # (addresses of array.array buffers)
+        cfn.restype = None
         kinds = [k for _, k in sig.params]
-        for kind in kinds:
-            argtypes += {"d": [ctypes.c_double], "i": [ctypes.c_int64], "a1": [ctypes.c_void_p, ctypes.c_int64],
-                         "a2": [ctypes.c_void_p, ctypes.c_int64, ctypes.c_int64]}[kind]  # fmt: skip
+        sum({"d": 0, "i": 1, "a1": 2, "a2": 3}[k] for k in kinds)
+        kinds.count("d")
         tuple_kinds = sig.returns[6:].split(",") if sig.returns.startswith("tuple:") else None
-        if tuple_kinds is not None:
-            argtypes.append(ctypes.c_void_p)
-        cfn.argtypes = argtypes
-        cfn.restype = {"d": ctypes.c_double, "i": ctypes.c_int64}.get(sig.returns)
+        n_ret = len(tuple_kinds) if tuple_kinds is not None else 1
+        returns = sig.returns
         name = sig.name
+        zeros = [0.0] * n_ret
+        address, from_buffer, f64, buffer = ctypes.addressof, ctypes.c_char.from_buffer, np.float64, array.array
 
         def call(*args):
             if len(args) != len(kinds):
                 raise TypeError(f"{name}() takes {len(kinds)} arguments ({len(args)} given)")
-            flat = []
-            keep = []
+            ints, dbls = [], []
             for a, kind in zip(args, kinds):
                 if kind == "d":
-                    flat.append(float(a))
+                    dbls.append(float(a))
                 elif kind == "i":
-                    flat.append(int(a))
+                    ints.append(int(a))
                 else:
                     nd = 1 if kind == "a1" else 2
-                    if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.ndim == nd
-                            and a.flags.c_contiguous and (a.flags.writeable or a.size == 0)):  # fmt: skip
+                    if not (type(a) is np.ndarray and a.dtype == f64 and a.ndim == nd and a.flags.c_contiguous):
                         raise TypeError(
                             f"{name}(): array arguments must be writable C-contiguous float64 arrays of {nd} "
                             f"dimension(s); got {type(a).__name__} {getattr(a, 'dtype', '')} "
                             f"{getattr(a, 'shape', '')}"
                         )
-                    keep.append(a)
-                    flat.append(a.ctypes.data)
-                    flat += list(a.shape)
+                    if a.size == 0:
+                        ints.append(0)  # (an empty array is never read or written)
+                    else:
+                        try:
+                            ints.append(address(from_buffer(a)))  # (writable ones only: numba's rule too)
+                        except TypeError:
+                            raise TypeError(
+                                f"{name}(): array arguments must be writable C-contiguous float64 arrays; "
+                                f"got a read-only one of shape {a.shape}"
+                            ) from None
+                    ints.extend(a.shape)
+            # (array.array: a packed buffer from a list in a microsecond, where a ctypes array takes eight;
+            # the arrays stay referenced by args for the whole call, and the GIL is released during it)
+            ia, da, ret = buffer("q", ints or [0]), buffer("d", dbls or [0.0]), buffer("d", zeros)
+            cfn(ia.buffer_info()[0], da.buffer_info()[0], ret.buffer_info()[0])
             if tuple_kinds is None:
-                return cfn(*flat)
-            ret = np.zeros(len(tuple_kinds))
-            cfn(*flat, ret.ctypes.data)
-            return tuple(int(v) if k == "i" else float(v) for v, k in zip(ret.tolist(), tuple_kinds))
+                return int(ret[0]) if returns == "i" else ret[0] if returns == "d" else None
+            return tuple(int(v) if k == "i" else v for v, k in zip(ret, tuple_kinds))
 
         call.__name__ = name
         return call
@@ -199,13 +222,26 @@ def _string(lib: ctypes.CDLL, symbol: str) -> str | None:
         return None
 
 
+@functools.cache
+def _python_flags() -> tuple[str, ...]:
+    """Flags that build the Python entry points (``-DHF_PYTHON`` and Python's headers), or none without them."""
+    include = sysconfig.get_paths().get("include")
+    if not include or not os.path.exists(os.path.join(include, "Python.h")):
+        return ()
+    extra = ("-undefined", "dynamic_lookup") if sys.platform == "darwin" else ()
+    return ("-DHF_PYTHON", f"-I{include}", *extra)
+
+
 def _build(cc: str, text: str, out: Path) -> None:
     with tempfile.TemporaryDirectory(prefix="hierflat-c-") as tmp:
         src = Path(tmp) / "loop.c"
         src.write_text(text)
         lib = Path(tmp) / "loop.so"
-        cmd = [cc, *C_BUILD_FLAGS, str(src), "-o", str(lib), "-lm"]
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        for extra in dict.fromkeys((_python_flags(), ())):  # (without Python's entry points if they fail)
+            cmd = [cc, *C_BUILD_FLAGS, *extra, str(src), "-o", str(lib), "-lm"]
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+            if proc.returncode == 0:
+                break
         if proc.returncode != 0:
             raise RuntimeError(f"{' '.join(cmd[:1] + list(C_BUILD_FLAGS))} failed: {proc.stderr.strip()[:1500]}")
         from .._cache import _write_private
@@ -237,7 +273,17 @@ def native_module(source: str, *, compiler: str | None = None, root=None) -> Nat
         return None
     try:
         skey = hashlib.sha256(source.encode("utf-8")).hexdigest()
-        ident = "\n".join([skey, _compiler_identity(cc), " ".join(C_BUILD_FLAGS), SOURCE_DIGEST, _translator_digest()])
+        ident = "\n".join(
+            [
+                skey,
+                _compiler_identity(cc),
+                " ".join(C_BUILD_FLAGS + _python_flags()),
+                SOURCE_DIGEST,
+                _translator_digest(),
+                sys.version,
+                str(sysconfig.get_config_var("SOABI")),
+            ]
+        )
         key = hashlib.sha256(ident.encode("utf-8")).hexdigest()[:32]
         with _LOCK:
             hit = _LOADED.get(key)
