@@ -400,6 +400,7 @@ def test_the_kernel_text_built_as_c_equals_numba_to_the_bit(model, raw_points, t
     from hierflat.sim.native import native_module
 
     exprs, entries, groups = model
+    assume(_real_model(entries))
     src, _ = kernel_source(exprs, groups, name="random_kernel")
     sig = "int64(" + ", ".join(["float64[::1]"] * (len(groups) + 1)) + ")"
     module = f'import math\nfrom numba import njit\n\n\n@njit("{sig}", error_model="numpy")\n{src}'
