@@ -47,9 +47,15 @@ __all__ = ["NativeModule", "native_module", "jit_choice", "NativeBuildWarning", 
 SOURCE_DIGEST = import_digest(__file__)
 
 #: The compiler flags of a closed loop's library: IEEE arithmetic as numba's (no contraction into fused
-#: multiply-adds, no fast-math), position-independent, nothing tuned to this CPU (a cache folder may be
-#: shared by machines).
-C_BUILD_FLAGS = ("-std=c99", "-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math", "-fno-math-errno")
+#: multiply-adds, no fast-math), position-independent, its exported functions inlined into each other
+#: (``-fno-semantic-interposition``: nothing replaces them).  Measured on the paper's two-level loop against
+#: numba's build in one process: -O2 took 1.11x numba's time, -O3 1.0x, -O3 with ``-march=native`` 0.90x.
+C_BUILD_FLAGS = ("-std=c99", "-O3", "-fPIC", "-shared", "-fno-semantic-interposition", "-ffp-contract=off",
+                 "-fno-fast-math", "-fno-math-errno")  # fmt: skip
+
+#: Tuned to this CPU (as numba compiles), where the CPU is known: its model and features are then part of
+#: the library's key, so a cache folder shared by different machines never hands one another's library.
+NATIVE_FLAGS = ("-march=native",)
 
 #: What $HIERFLAT_JIT may say.
 JIT_CHOICES = ("auto", "c", "numba")
@@ -232,12 +238,34 @@ def _python_flags() -> tuple[str, ...]:
     return ("-DHF_PYTHON", f"-I{include}", *extra)
 
 
+@functools.cache
+def _cpu_identity() -> str | None:
+    """The CPU's model and features from /proc/cpuinfo (its first processor), or None where unknown."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            block = f.read().split("\n\n", 1)[0]
+    except OSError:
+        return None
+    keep = [ln for ln in block.splitlines() if ln.split(":", 1)[0].strip() in _CPU_FIELDS]
+    return "\n".join(keep) if keep else None
+
+
+_CPU_FIELDS = ("vendor_id", "cpu family", "model", "model name", "flags", "Features", "CPU implementer",
+               "CPU architecture", "CPU variant", "CPU part")  # fmt: skip
+
+
+def _tuning_flags() -> tuple[str, ...]:
+    return NATIVE_FLAGS if _cpu_identity() is not None else ()
+
+
 def _build(cc: str, text: str, out: Path) -> None:
     with tempfile.TemporaryDirectory(prefix="hierflat-c-") as tmp:
         src = Path(tmp) / "loop.c"
         src.write_text(text)
         lib = Path(tmp) / "loop.so"
-        for extra in dict.fromkeys((_python_flags(), ())):  # (without Python's entry points if they fail)
+        py, tune = _python_flags(), _tuning_flags()
+        # (without the CPU's tuning, then without Python's entry points, where a compiler refuses them)
+        for extra in dict.fromkeys((py + tune, py, tune, ())):
             cmd = [cc, *C_BUILD_FLAGS, *extra, str(src), "-o", str(lib), "-lm"]
             proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
             if proc.returncode == 0:
@@ -277,7 +305,8 @@ def native_module(source: str, *, compiler: str | None = None, root=None) -> Nat
             [
                 skey,
                 _compiler_identity(cc),
-                " ".join(C_BUILD_FLAGS + _python_flags()),
+                " ".join(C_BUILD_FLAGS + _python_flags() + _tuning_flags()),
+                str(_cpu_identity()),
                 SOURCE_DIGEST,
                 _translator_digest(),
                 sys.version,
