@@ -623,11 +623,38 @@ def _factor_pairs(expr: sp.Expr) -> tuple[sp.Expr, list]:
         coeff, facs = sp.factor_list(num)
         facs = list(facs)
         if den != 1:
-            _, dfacs = sp.factor_list(den)
+            dcoeff, dfacs = sp.factor_list(den)
+            coeff = coeff / dcoeff  # (1/(2 p**2): the 2 is the denominator's coefficient, not a factor)
             facs += [(f, -k) for f, k in dfacs]
     except (sp.PolynomialError, sp.CoercionFailed, NotImplementedError):
         coeff, facs = sp.Integer(1), [(num, 1)] + ([(den, -1)] if den != 1 else [])
     return coeff, facs
+
+
+def _same_function(a: sp.Expr, b: sp.Expr, params: Mapping, points: int = 4) -> bool:
+    """Whether two forms of one expression agree (to 1e-9, relative) at a few random points of its symbols.
+
+    The model's parameters take their values; a point where either form is not a finite real number is
+    skipped (a point is drawn again, up to a limit).
+    """
+    subs = {k: v for k, v in params.items()}
+    syms = sorted((a.free_symbols | b.free_symbols) - set(subs), key=str)
+    rng = np.random.default_rng(7)
+    checked = 0
+    for _ in range(8 * points):
+        pt = {**subs, **{x: sp.Float(float(v), 30) for x, v in zip(syms, rng.uniform(0.3, 1.7, len(syms)))}}
+        try:
+            va, vb = complex(a.evalf(30, subs=pt)), complex(b.evalf(30, subs=pt))
+        except (TypeError, ValueError, ZeroDivisionError):
+            continue
+        if not all(np.isfinite([va.real, va.imag, vb.real, vb.imag])) or abs(vb.imag) > 1e-12 * (1 + abs(vb)):
+            continue
+        if abs(va - vb) > 1e-9 * (1.0 + abs(vb)):
+            return False
+        checked += 1
+        if checked >= points:
+            break
+    return True
 
 
 def _never_zero(fs: sp.Expr) -> bool:
@@ -649,6 +676,8 @@ def _singular_factors(det: sp.Expr, params: Mapping) -> tuple[sp.Expr, tuple[sp.
     simple = coeff
     for fac, mult in facs:
         simple *= sp.trigsimp(fac) ** mult
+    if not _same_function(simple, det, params):  # (the input map divides by it: never trust a rewriting)
+        simple = det
     if sp.count_ops(det) < 400:
         _, facs = _factor_pairs(sp.simplify(det))
     keep: list[sp.Expr] = []

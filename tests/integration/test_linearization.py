@@ -245,3 +245,19 @@ def test_prolong_keys_accept_symbols_and_build_extended_system():
     assert ext.f[12] == w1_dot and ext.f[13] == 0
     assert ext.g[13, 0] == 1 and ext.g[6, 0] == 0
     assert w1 in ext.f[8].free_symbols
+
+
+@pytest.mark.parametrize("gain", ["-1/(2*p**2)", "-0.5/p**2", "-3/(7*p**2*(1 + v**2))"])
+def test_a_numeric_factor_in_the_denominator_of_the_decoupling_matrix_is_kept(gain):
+    """-1/(2 p²) was factored as -1/p² (the denominator's coefficient dropped): the input map was off by 2."""
+    p, v, u = sp.symbols("p v u", real=True)
+    g = sp.sympify(gain, locals={"p": p, "v": v})
+    sys_ = ControlAffineSystem(states=[p, v], inputs=[u], f=[v, 9.81], g=[0, g], outputs=[p], name="lev")
+    lin = feedback_linearize(sys_)
+    assert sp.simplify(lin.decoupling_determinant - g) == 0
+    for x in ([1.0, 0.0], [0.4, -1.3], [2.5, 0.7]):
+        x = np.array(x)
+        for nu in (1.0, -2.5):
+            w = lin.a(x) + lin.b(x) @ np.array([nu])
+            assert np.asarray(sys_.dynamics(x, w))[1] == pytest.approx(nu, rel=1e-12, abs=1e-12)
+    assert lin.verify().max_residual < 1e-9
