@@ -21,13 +21,17 @@ one Python module containing
 * the run loop ``_run``, compiled once and called for a single run and, with
   the GIL released, from several threads for a batch (:func:`simulate_batch`).
 
-The module is compiled with numba and written to a cache folder keyed on a
+Where a C compiler is installed the module's text is translated to C99 and
+built by it in a few seconds (:mod:`hierflat.sim.native`; the results equal
+numba's to the bit); otherwise, or with ``HIERFLAT_JIT=numba``, the module is
+compiled with numba.  Either build is written to a cache folder keyed on a
 hash of its source (``$HIERFLAT_CACHE_DIR``, default ``~/.cache/hierflat``),
 so compilation is paid once per model across processes.  The cache is
 treated as code (:mod:`hierflat._cache`): its folders are private (0700,
 owned by the user, else refused with a warning and an in-memory compile),
 modules run from their verified source text, never from bytecode, numba's
-files are checked before they are unpickled, and a corrupt entry is named,
+files are checked before they are unpickled, a C library is opened only with
+the SHA-256 recorded at its build, and a corrupt entry is named,
 removed and rebuilt.  The generated code
 is deterministic: the cache never changes results, and a run gives the same
 numbers alone, in a batch, or on another worker.

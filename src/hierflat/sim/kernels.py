@@ -5,8 +5,10 @@ the model's kernels (:mod:`hierflat.codegen`, with the models' parameter values 
 law (:mod:`hierflat.sim.emit_numba`, from the hierarchy's :class:`~hierflat.sim.description.LawDescription`),
 the Runge–Kutta pair (:mod:`hierflat.sim.emit_integrator`, from a :class:`~hierflat.sim.tableau.ButcherTableau`)
 and the run loop of ``_LOOP`` below (segments of sampled noise, step control, singular-set crossings,
-figures of merit at the output times).  The module is compiled with numba through the verified cache
-(:mod:`hierflat._cache`).  :func:`kernels_for` returns it with the layout of its run buffer.
+figures of merit at the output times).  The module is built by the C compiler where there is one
+(:mod:`hierflat.sim.native`: its text translated to C, equal to numba's build to the bit) and compiled
+with numba otherwise, through the verified cache (:mod:`hierflat._cache`).  :func:`kernels_for` returns
+it with the layout of its run buffer.
 """
 
 from __future__ import annotations
@@ -834,7 +836,8 @@ class ClosedLoopKernels:
     Attributes
     ----------
     module : module
-        The generated, numba-compiled module (its run loop ``_run``).
+        The generated module, compiled (its run loop ``_run``): numba's, or the C compiler's build
+        (:class:`~hierflat.sim.native.NativeModule`), which is called the same way.
     source : str
         Its source (what the cache is keyed on).
     sizes : _Layout
