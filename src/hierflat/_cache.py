@@ -40,6 +40,13 @@ code, not as data:
   written with mode 0600 through a temporary file and :func:`os.replace`, so
   two processes compiling the same kernel at once never see a half-written
   file.
+* **A C library is opened only as it was built.**  Where the closed loop is
+  built by the C compiler (:mod:`hierflat.sim.native`), its library
+  ``kernels/native/hf_<key>.so`` is written beside a record of its SHA-256;
+  it is opened without following links, the opened file is checked as above
+  and hashed, and only a file with the recorded digest is handed to the
+  dynamic loader (through that same open file, ``/proc/self/fd``, where it
+  exists).  A library that loads but does not hold its key is refused too.
 * **A corrupt entry heals.**  A ``.py`` whose text is not the generated source,
   an index or data file that cannot be unpickled or rebuilt (truncated,
   garbage) is named in one warning, removed, and rebuilt; the run goes on.
@@ -63,6 +70,7 @@ from __future__ import annotations
 
 import ast
 import contextlib
+import ctypes
 import errno
 import functools
 import hashlib
@@ -72,6 +80,7 @@ import os
 import pickle
 import stat
 import sys
+import tempfile
 import threading
 import types
 import uuid
@@ -88,6 +97,9 @@ __all__ = [
     "file_problem",
     "generated_source",
     "load_module",
+    "keep_source",
+    "cached_library",
+    "CacheRefused",
 ]
 
 _LOCK = threading.Lock()
@@ -184,6 +196,10 @@ def file_problem(st: os.stat_result, uid: int | None) -> str | None:
 
 class _Refused(Exception):
     """A cache file that must not be read: not ours, writable by others, or a link."""
+
+
+#: (the name other modules catch)
+CacheRefused = _Refused
 
 
 class _BadEntry(Exception):
@@ -721,3 +737,127 @@ def keep_source(source: str, *, root: str | os.PathLike | None = None) -> None:
     kernels, _ = ready
     with contextlib.suppress(OSError):
         _ensure_source(kernels / f"hf_{hashlib.sha256(data).hexdigest()[:24]}.py", data, uid)
+
+
+def _record_of(path: Path) -> Path:
+    return path.with_name(path.name + ".sha256")
+
+
+def _open_library(path: Path, uid) -> ctypes.CDLL:
+    """dlopen ``path`` after the checks of :func:`hierflat._cache.file_problem` on the opened file, and only
+    if its bytes have the SHA-256 recorded when it was built (a truncated or foreign file is never mapped:
+    the loader would crash on one, or run it)."""
+    try:
+        record = _read_trusted(_record_of(path), uid).decode("ascii").strip()
+    except FileNotFoundError:
+        raise _Refused("has no record of its SHA-256") from None
+    except UnicodeDecodeError:
+        raise _Refused("has a record of its SHA-256 that is not one") from None
+    fd = os.open(path, _O_READ)
+    try:
+        problem = file_problem(os.fstat(fd), uid)
+        if problem is not None:
+            raise _Refused(problem)
+        digest = hashlib.sha256()
+        with os.fdopen(os.dup(fd), "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                digest.update(block)
+        if digest.hexdigest() != record:
+            raise _Refused("is not the library that was built there (its SHA-256 is not the recorded one)")
+        via = f"/proc/self/fd/{fd}"
+        if not os.path.exists(via):  # (no /proc: the path, checked just now)
+            lib = ctypes.CDLL(str(path))
+            os.close(fd)
+            return lib
+        lib = ctypes.CDLL(via)
+    except BaseException:
+        os.close(fd)
+        raise
+    # The descriptor stays open for the life of the process, and on purpose: the dynamic loader knows a
+    # library by the name it was opened under, and would answer a later /proc/self/fd/<n> with the same n
+    # (a descriptor number reused) with this library instead of opening the new file.
+    return lib
+
+
+def cached_library(key: str, build, accept, *, root: str | os.PathLike | None = None, what: str = "the build"):
+    """A shared library kept in the verified cache, ``kernels/native/hf_<key>.so``, or built and kept there.
+
+    ``build(folder) -> path`` builds it in a private temporary folder of this
+    process; ``accept(lib) -> bool`` says whether a loaded library is the one
+    asked for (it holds its key).  A cached library is opened only if the
+    opened file passes :func:`file_problem` and its bytes have the SHA-256
+    recorded beside it at its build (``.sha256``), and used only if accepted;
+    otherwise it is named in a :class:`CacheWarning`, removed and rebuilt.
+    This process's own build is loaded from its temporary folder (another
+    process may be writing the cache's copy meanwhile) and written to the
+    cache (0600, through a temporary file) only once it is accepted.
+    Without a usable cache (a :class:`CacheWarning` says why) the library is
+    built and loaded all the same.
+
+    Returns
+    -------
+    (ctypes.CDLL, str)
+        The library and the path it was cached at (``"<in memory>"`` if none).
+
+    Raises
+    ------
+    RuntimeError
+        If the build is not accepted.
+    """
+    uid = _euid()
+    try:
+        base = cache_root() if root is None else Path(os.path.abspath(Path(root).expanduser()))
+        ready = _prepare(base, uid)
+    except RuntimeError as exc:  # no home folder for the default cache
+        ready = f"hierflat has no kernel cache folder ({exc}); {_IN_MEMORY}. Fix: set HIERFLAT_CACHE_DIR."
+    path = None
+    if isinstance(ready, str):
+        _warn(ready)
+    else:
+        folder = ready[0] / "native"
+        try:
+            _make_private_dirs(folder)
+            problem = folder_problem(folder, uid)
+        except OSError as exc:
+            problem = f"cannot be created ({exc.strerror or exc})"
+        if problem is not None:
+            _warn(
+                f"hierflat's kernel cache folder {folder} {problem}; {_IN_MEMORY}. "
+                f"Fix: chmod 700 {folder}, or remove it so that hierflat recreates it."
+            )
+        else:
+            path = folder / f"hf_{key}.so"
+    if path is not None and os.path.lexists(path):
+        try:
+            lib = _open_library(path, uid)
+            if accept(lib):
+                return lib, str(path)
+            reason = "holds the library of another closed loop"
+        except (OSError, _Refused) as exc:
+            reason = f"cannot be used ({exc})"
+        try:
+            os.unlink(path)
+        except FileNotFoundError:
+            pass
+        except OSError as exc:
+            _warn(
+                f"hierflat's cached library {path} {reason}, and cannot be removed ({exc.strerror or exc}); "
+                f"{_IN_MEMORY}. Fix: remove {path}."
+            )
+            path = None
+        else:
+            _warn(f"hierflat's cached library {path} {reason}: removed and rebuilt")
+    with tempfile.TemporaryDirectory(prefix="hierflat-build-") as tmp:
+        built = build(Path(tmp))
+        lib = ctypes.CDLL(str(built))
+        if not accept(lib):
+            raise RuntimeError(f"the library {what} built is not the one asked for (it does not hold its key)")
+        if path is None:
+            return lib, "<in memory>"
+        data = Path(built).read_bytes()
+        try:
+            _write_private(path, data)
+            _write_private(_record_of(path), hashlib.sha256(data).hexdigest().encode("ascii"))
+        except OSError:
+            return lib, "<in memory>"  # (an unwritable cache costs only this build next time)
+    return lib, str(path)

@@ -27,6 +27,7 @@ from numba import njit
 
 K = 3
 HALF = 0.5
+BIG = 1000
 P_BASE = 7
 P_X = P_BASE + 2
 
@@ -41,6 +42,11 @@ def floors(a, b):
     return (a // b) * 1000 + a % b
 
 
+@njit("float64(float64, float64)", error_model="numpy")
+def float_floors(a, b):
+    return (a // b) * 1000.0 + a % b + math.atan2(a % b, -1.0)
+
+
 @njit("float64(int64, int64)", error_model="numpy")
 def truediv(a, b):
     return a / b + (K if a < b < 2 * a else 7.5)
@@ -48,7 +54,7 @@ def truediv(a, b):
 
 @njit("float64(float64)", error_model="numpy")
 def powers(x):
-    return x ** 5 + x ** 0 + x ** 2 + x ** 0.5 + (x * x) ** 1.5 + x ** HALF
+    return x ** 5 + x ** 0 + x ** 2 + x ** 0.5 + (x * x) ** 1.5 + x ** HALF + x ** 70 + x ** BIG + x ** 70000
 
 
 @njit("float64(float64, int64)", error_model="numpy")
@@ -103,9 +109,17 @@ def _same_bits(a, b) -> bool:
     return np.array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float), equal_nan=True)
 
 
-def test_every_snippet_gives_numbas_result_to_the_bit(tmp_path, monkeypatch):
+@pytest.mark.parametrize("entry", ["python", "packed"])
+def test_every_snippet_gives_numbas_result_to_the_bit(tmp_path, monkeypatch, entry):
+    """Through both ways of calling a library: its Python entry points (built with Python's headers) and the
+    packed buffers of ctypes (a build without them)."""
     monkeypatch.setenv("HIERFLAT_JIT", "c")
+    if entry == "packed":
+        monkeypatch.setattr(native, "_python_flags", lambda: ())
+    elif not native._python_flags():
+        pytest.skip("Python's headers are not installed")
     py, c = _both(tmp_path)
+    assert hasattr(c._lib, "hf_minmax__py") == (entry == "python")
     xs = [-3.7, -2.0, -1.0, -0.5, -0.0, 0.0, 1e-300, 0.3, 1.0, 2.5, 7.0, 123.4, math.inf, -math.inf, math.nan]
     for a in xs:
         for b in xs:
@@ -114,8 +128,11 @@ def test_every_snippet_gives_numbas_result_to_the_bit(tmp_path, monkeypatch):
         assert _same_bits(py["functions"](a), c.functions(a)), a
         for n in (0, 1, 2, 5):
             assert _same_bits(py["loops"](a, n), c.loops(a, n)), (a, n)
-    for a in range(-7, 8):
-        for b in (-3, -2, -1, 1, 2, 5):
+    for a in xs:
+        for b in xs:
+            assert _same_bits(py["float_floors"](a, b), c.float_floors(a, b)), (a, b)
+    for a in [-(2**63), *range(-7, 8), 2**63 - 1]:
+        for b in (-3, -2, -1, 0, 1, 2, 5):
             assert py["floors"](a, b) == c.floors(a, b), (a, b)
             assert _same_bits(py["truediv"](a, b), c.truediv(a, b)), (a, b)
     rng = np.random.default_rng(3)
@@ -146,6 +163,8 @@ def test_the_c_text_is_strict_c99(tmp_path):
         "    return x ** 2 ** 40",  # an integer power of integers
         "    return math.log(x, 2.0)",  # log with a base
         "    return x ** -2",  # numba raises at x = 0 (the engine's printer writes 1.0/(x*x))
+        "    n = 3\n    return x ** n",  # a variable integer exponent (numba loops, and raises below zero)
+        "    return x or 2.0",  # and/or of values: Python gives an operand, C 0 or 1
     ],
 )
 def test_constructs_outside_the_subset_are_refused(body):

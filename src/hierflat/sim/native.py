@@ -31,13 +31,13 @@ import os
 import subprocess
 import sys
 import sysconfig
-import tempfile
 import threading
 import warnings
 from pathlib import Path
 
 import numpy as np
 
+from .._cache import CacheRefused, cached_library
 from .._provenance import import_digest
 from ..errors import NativeBuildWarning
 from .emit_native import NativeUnsupported, c_module, interface_from_json
@@ -132,6 +132,10 @@ class NativeModule:
         returns = sig.returns
         name = sig.name
         zeros = [0.0] * n_ret
+
+        def ret_int(ret):  # (an int64 returned in the bits of ret[0])
+            return int.from_bytes(ret.tobytes()[:8], sys.byteorder, signed=True)
+
         address, from_buffer, f64, buffer = ctypes.addressof, ctypes.c_char.from_buffer, np.float64, array.array
 
         def call(*args):
@@ -167,7 +171,7 @@ class NativeModule:
             ia, da, ret = buffer("q", ints or [0]), buffer("d", dbls or [0.0]), buffer("d", zeros)
             cfn(ia.buffer_info()[0], da.buffer_info()[0], ret.buffer_info()[0])
             if tuple_kinds is None:
-                return int(ret[0]) if returns == "i" else ret[0] if returns == "d" else None
+                return ret_int(ret) if returns == "i" else ret[0] if returns == "d" else None
             return tuple(int(v) if k == "i" else v for v, k in zip(ret, tuple_kinds))
 
         call.__name__ = name
@@ -176,47 +180,6 @@ class NativeModule:
 
 def _warn(message: str) -> None:
     warnings.warn(NativeBuildWarning(message), stacklevel=4)
-
-
-def _record_of(path: Path) -> Path:
-    return path.with_name(path.name + ".sha256")
-
-
-def _open_checked(path: Path, uid) -> ctypes.CDLL:
-    """dlopen ``path`` after the checks of :func:`hierflat._cache.file_problem` on the opened file, and only
-    if its bytes have the SHA-256 recorded when it was built (a truncated or foreign file is never mapped:
-    the loader would crash on one, or run it)."""
-    from .. import _cache
-
-    try:
-        record = _cache._read_trusted(_record_of(path), uid).decode("ascii").strip()
-    except FileNotFoundError:
-        raise _cache._Refused("has no record of its SHA-256") from None
-    except UnicodeDecodeError:
-        raise _cache._Refused("has a record of its SHA-256 that is not one") from None
-    fd = os.open(path, _cache._O_READ)
-    try:
-        problem = _cache.file_problem(os.fstat(fd), uid)
-        if problem is not None:
-            raise _cache._Refused(problem)
-        digest = hashlib.sha256()
-        with os.fdopen(os.dup(fd), "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                digest.update(block)
-        if digest.hexdigest() != record:
-            raise _cache._Refused("is not the library that was built there (its SHA-256 is not the recorded one)")
-        via = f"/proc/self/fd/{fd}"
-        if not os.path.exists(via):  # (no /proc: the path, checked just now)
-            os.close(fd)
-            return ctypes.CDLL(str(path))
-        lib = ctypes.CDLL(via)
-    except BaseException:
-        os.close(fd)
-        raise
-    # The descriptor stays open for the life of the process, and on purpose: the dynamic loader knows a
-    # library by the name it was opened under, and would answer a later /proc/self/fd/<n> with the same n
-    # (a descriptor number reused) with this library instead of opening the new file.
-    return lib
 
 
 def _string(lib: ctypes.CDLL, symbol: str) -> str | None:
@@ -258,25 +221,21 @@ def _tuning_flags() -> tuple[str, ...]:
     return NATIVE_FLAGS if _cpu_identity() is not None else ()
 
 
-def _build(cc: str, text: str, out: Path) -> None:
-    with tempfile.TemporaryDirectory(prefix="hierflat-c-") as tmp:
-        src = Path(tmp) / "loop.c"
-        src.write_text(text)
-        lib = Path(tmp) / "loop.so"
-        py, tune = _python_flags(), _tuning_flags()
-        # (without the CPU's tuning, then without Python's entry points, where a compiler refuses them)
-        for extra in dict.fromkeys((py + tune, py, tune, ())):
-            cmd = [cc, *C_BUILD_FLAGS, *extra, str(src), "-o", str(lib), "-lm"]
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-            if proc.returncode == 0:
-                break
-        if proc.returncode != 0:
-            raise RuntimeError(f"{' '.join(cmd[:1] + list(C_BUILD_FLAGS))} failed: {proc.stderr.strip()[:1500]}")
-        from .._cache import _write_private
+def _build(cc: str, text: str, folder: Path) -> Path:
+    """Build ``text`` as ``folder/loop.so`` (``folder`` private and this process's own).
 
-        data = lib.read_bytes()
-        _write_private(out, data)
-        _write_private(_record_of(out), hashlib.sha256(data).hexdigest().encode("ascii"))
+    The compiler runs in ``folder`` on the relative name ``loop.c``, so the library's bytes do not depend
+    on where it was built: two processes building one closed loop at once write equal files.
+    """
+    (folder / "loop.c").write_text(text)
+    py, tune = _python_flags(), _tuning_flags()
+    # (without the CPU's tuning, then without Python's entry points, where a compiler refuses them)
+    for extra in dict.fromkeys((py + tune, py, tune, ())):
+        cmd = [cc, *C_BUILD_FLAGS, *extra, "loop.c", "-o", "loop.so", "-lm"]
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=folder)
+        if proc.returncode == 0:
+            return folder / "loop.so"
+    raise RuntimeError(f"{' '.join(cmd[:1] + list(C_BUILD_FLAGS))} failed: {proc.stderr.strip()[:1500]}")
 
 
 def native_module(source: str, *, compiler: str | None = None, root=None) -> NativeModule | None:
@@ -317,11 +276,25 @@ def native_module(source: str, *, compiler: str | None = None, root=None) -> Nat
         with _LOCK:
             hit = _LOADED.get(key)
             if hit is None:
-                lib, path = _load_or_build(cc, source, key, root)
+                lib, path = cached_library(
+                    key,
+                    lambda folder: _build(cc, c_module(source, key=key)[0], folder),
+                    lambda lib: _string(lib, "hf_source_key") == key,
+                    root=root,
+                    what=f"the compiler {cc}",
+                )
                 sigs, consts = interface_from_json(_string(lib, "hf_interface") or "")
                 hit = _LOADED[key] = NativeModule(lib, path, sigs, consts, key)
             return hit
-    except (NativeUnsupported, RuntimeError, OSError, ValueError, KeyError, subprocess.SubprocessError) as exc:
+    except (
+        NativeUnsupported,
+        RuntimeError,
+        OSError,
+        ValueError,
+        KeyError,
+        subprocess.SubprocessError,
+        CacheRefused,
+    ) as exc:
         if choice == "c":
             raise RuntimeError(f"HIERFLAT_JIT=c, but the closed loop could not be built as C: {exc}") from None
         _warn(
@@ -337,48 +310,3 @@ def _translator_digest() -> str:
     from . import emit_native
 
     return emit_native.SOURCE_DIGEST
-
-
-def _load_or_build(cc: str, source: str, key: str, root) -> tuple[ctypes.CDLL, str]:
-    from .. import _cache
-
-    uid = _cache._euid()
-    try:
-        base = _cache.cache_root() if root is None else Path(os.path.abspath(Path(root).expanduser()))
-        ready = _cache._prepare(base, uid)
-    except RuntimeError as exc:  # no home folder for the default cache
-        ready = f"hierflat has no kernel cache folder ({exc}); {_cache._IN_MEMORY}. Fix: set HIERFLAT_CACHE_DIR."
-    if isinstance(ready, str):  # no usable disk cache: say so, and build in a private folder
-        _cache._warn(ready)
-        with tempfile.TemporaryDirectory(prefix="hierflat-lib-") as tmp:
-            path = Path(tmp) / f"hf_{key}.so"
-            _build(cc, c_module(source, key=key)[0], path)
-            lib = _open_checked(path, uid)
-        if _string(lib, "hf_source_key") != key:
-            raise RuntimeError("the built library does not hold its key")
-        return lib, "<in memory>"
-    kernels, _ = ready
-    folder = kernels / "native"
-    _cache._make_private_dirs(folder)
-    problem = _cache.folder_problem(folder, uid)
-    if problem is not None:
-        raise RuntimeError(f"the cache folder {folder} {problem}; fix it or remove it")
-    path = folder / f"hf_{key}.so"
-    if path.exists() or path.is_symlink():
-        try:
-            lib = _open_checked(path, uid)
-            if _string(lib, "hf_source_key") == key:
-                return lib, str(path)
-            reason = "holds the library of another closed loop"
-        except (OSError, _cache._Refused) as exc:
-            reason = f"cannot be used ({exc})"
-        _cache._warn(f"hierflat's cached library {path} {reason}: removed and rebuilt")
-        try:
-            os.unlink(path)
-        except FileNotFoundError:
-            pass
-    _build(cc, c_module(source, key=key)[0], path)
-    lib = _open_checked(path, uid)
-    if _string(lib, "hf_source_key") != key:
-        raise RuntimeError(f"the library built at {path} does not hold its key")
-    return lib, str(path)
