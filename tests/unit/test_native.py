@@ -262,3 +262,69 @@ def test_array_arguments_are_checked():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert math.isfinite(mod.arrays(np.ones(4), np.ones((4, 3)), 1))
+
+
+def test_a_refused_native_folder_or_a_blocked_path_means_an_in_memory_build(tmp_path, monkeypatch):
+    from hierflat._cache import CacheWarning
+
+    monkeypatch.setenv("HIERFLAT_JIT", "c")
+    src = SNIPPETS + "\n# variant: folder\n"
+    native.native_module(src, root=tmp_path)
+    path = _lib_path(tmp_path)
+    os.chmod(path.parent, 0o770)  # the native folder group-writable
+    monkeypatch.setattr(native, "_LOADED", {})
+    with pytest.warns(CacheWarning, match="writable by"):
+        mod = native.native_module(src, root=tmp_path)
+    assert mod.path == "<in memory>" and mod.floors(-7, 2) == -3999
+    os.chmod(path.parent, 0o700)
+    os.unlink(path)
+    path.mkdir()  # something that cannot be removed where the library belongs
+    monkeypatch.setattr(native, "_LOADED", {})
+    with pytest.warns(CacheWarning, match="cannot be removed"):
+        mod = native.native_module(src, root=tmp_path)
+    assert mod.path == "<in memory>" and mod.floors(-7, 2) == -3999
+
+
+def test_a_compiler_that_writes_junk_leaves_nothing_in_the_cache(tmp_path, monkeypatch):
+    fake = tmp_path / "fakecc"
+    fake.write_text(
+        '#!/bin/sh\nfor a; do o=$a; done\nwhile [ $# -gt 0 ]; do [ "$1" = -o ] && echo junk > "$2"; shift; done\n'
+    )
+    os.chmod(fake, 0o755)
+    monkeypatch.setenv("CC", str(fake))
+    monkeypatch.setenv("HIERFLAT_JIT", "auto")
+    monkeypatch.setattr(native, "_LOADED", {})
+    with pytest.warns(native.NativeBuildWarning, match="compiled with numba instead"):
+        assert native.native_module(SNIPPETS + "\n# variant: junk\n", root=tmp_path) is None
+    assert not list((tmp_path / "kernels" / "native").glob("hf_*"))
+
+
+def test_two_processes_building_one_loop_at_once_write_equal_libraries(tmp_path):
+    import subprocess
+    import sys
+
+    script = (
+        "import sys; sys.path.insert(0, sys.argv[2]); from test_native import SNIPPETS; "
+        "from hierflat.sim.native import native_module; "
+        "m = native_module(SNIPPETS + '\\n# variant: race\\n', root=sys.argv[1]); print(m.powers(1.1), m.path)"
+    )
+    env = dict(os.environ, HIERFLAT_JIT="c")
+    here = os.path.dirname(os.path.abspath(__file__))
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", script, str(tmp_path), here],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        for _ in range(2)
+    ]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    assert outs[0][0].split()[0] == outs[1][0].split()[0]
+    assert "Warning" not in outs[0][1] + outs[1][1]
+    # the bytes do not depend on where (or by whom) the library was built
+    other = tmp_path / "other"
+    subprocess.run([sys.executable, "-c", script, str(other), here], env=env, check=True, capture_output=True)
+    assert _lib_path(tmp_path).read_bytes() == _lib_path(other).read_bytes()
