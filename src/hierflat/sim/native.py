@@ -1,26 +1,28 @@
 """The compiled engine's C path: the generated closed loop built by the system's C compiler.
 
-numba compiles a closed loop in about 10 s and, in a new process, needs about
+numba compiles a closed loop in 10 to 15 s and, in a new process, needs about
 half a second before the first cached run (its import, then its typing and
 target registries).  Where a C compiler is installed (``$CC``, ``cc``,
 ``gcc`` or ``clang``), the engine instead translates the same generated module
 into C (:mod:`hierflat.sim.emit_native`), builds it once as a shared library
-(about a second) and calls it through :mod:`ctypes` (the GIL released, as
-numba's ``nogil`` run loop).  The two run the same operations in the same
-order; the tests compare them.
+(about two seconds at -O3) and calls it through :mod:`ctypes`: through entry
+points that parse their Python arguments themselves (buffer protocol, the
+GIL released around the call) where Python's headers are installed, through
+packed argument buffers otherwise.  The two builds run the same operations in
+the same order and give the same bits; the tests compare them.
 
 The choice is ``$HIERFLAT_JIT``: ``auto`` (the default: C where a compiler
 builds it, numba otherwise), ``c`` (C or an error) or ``numba``.
 
-The library is kept in the kernel cache under the same rules as numba's files
-(:mod:`hierflat._cache`): a private folder, files written 0600 through a
-temporary file, and a library opened only after the opened file was checked
-(a regular file of this user, not writable by others; loaded through that
-same open file where ``/proc/self/fd`` exists).  Each library holds the key it
-was built for (``hf_source_key``) and is refused, removed and rebuilt if that
-is not the key asked for, or if it does not load.
+The library is kept in the kernel cache under the cache's rules
+(:func:`hierflat._cache.cached_library`): a private folder, files written 0600
+through a temporary file, a library opened only if the opened file is a
+regular file of this user, not writable by others, with the SHA-256 recorded
+at its build, and used only if it holds the key it was asked for
+(``hf_source_key``); otherwise it is named, removed and rebuilt.  Its key
+covers the module's text, the compiler and its version, the flags, the CPU
+(where the build is tuned to it), the translator and Python's ABI.
 """
-
 from __future__ import annotations
 
 import array
