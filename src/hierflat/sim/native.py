@@ -23,6 +23,7 @@ at its build, and used only if it holds the key it was asked for
 covers the module's text, the compiler and its version, the flags, the CPU
 (where the build is tuned to it), the translator and Python's ABI.
 """
+
 from __future__ import annotations
 
 import array
