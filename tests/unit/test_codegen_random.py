@@ -298,16 +298,23 @@ def _c_values(fn, point, tmp_path):
 
 _C_COMPARED: list[int] = []
 
+_needs_cc = pytest.mark.skipif(__import__("shutil").which("cc") is None, reason="no C compiler (cc) on this machine")
 
-@pytest.mark.skipif(__import__("shutil").which("cc") is None, reason="no C compiler (cc) on this machine")
-@settings(
-    max_examples=40,
-    deadline=None,
-    derandomize=True,
-    database=None,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.data_too_large,
-                           HealthCheck.function_scoped_fixture],
-)  # fmt: skip
+
+def _c_property(examples: int):
+    """The settings of the properties that build C: fixed examples (reproducible from the log), no database."""
+    return settings(
+        max_examples=examples,
+        deadline=None,
+        derandomize=True,
+        database=None,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.data_too_large,
+                               HealthCheck.function_scoped_fixture],
+    )  # fmt: skip
+
+
+@_needs_cc
+@_c_property(40)
 @given(model=models(), raw_points=st.lists(st.lists(coords, min_size=3, max_size=3), min_size=2, max_size=2))
 def test_c_code_equals_sympy(model, raw_points, tmp_path_factory):
     """The C export's printer: random models built with -Werror -pedantic equal sympy's 30-digit values."""
@@ -382,15 +389,8 @@ def test_c_mod_takes_the_divisors_sign_and_float_range_is_refused(tmp_path):
 _NATIVE_COMPARED: list[int] = []
 
 
-@pytest.mark.skipif(__import__("shutil").which("cc") is None, reason="no C compiler (cc) on this machine")
-@settings(
-    max_examples=25,
-    deadline=None,
-    derandomize=True,
-    database=None,
-    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.data_too_large,
-                           HealthCheck.function_scoped_fixture],
-)  # fmt: skip
+@_needs_cc
+@_c_property(25)
 @given(model=models(), raw_points=st.lists(st.lists(coords, min_size=3, max_size=3), min_size=3, max_size=3))
 def test_the_kernel_text_built_as_c_equals_numba_to_the_bit(model, raw_points, tmp_path_factory, monkeypatch):
     """The engine's C build (hierflat.sim.emit_native) of a random model's kernel text: numba's values, bit for
