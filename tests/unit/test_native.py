@@ -43,6 +43,22 @@ def floors(a, b):
 
 
 @njit("float64(float64, float64)", error_model="numpy")
+def constants_and_booleans(x, y):
+    # a math function of constants is computed by the C library at run time, as numba's is (a compiler
+    # folds it with its own correctly rounded arithmetic, which can differ in the last bit); booleans as
+    # common subexpressions are (_c0 = x < y) in and/or
+    _c0 = x < y
+    _c1 = _c0 and not (x == y)
+    k = math.tanh(0.7) + math.erf(0.31622776601683794) + math.erfc(5.0 / 3.0) + math.gamma(2.0 / 7.0)
+    return (k * x if (_c1 or y > 2.0) else math.acosh(4.0 / 3.0) - x) + math.atanh(1.0 / 60.0)
+
+
+@njit("int64(int64, int64)", error_model="numpy")
+def wraps(a, b):
+    return a * b + a * a  # (int64 overflow wraps in numba; -fwrapv in C)
+
+
+@njit("float64(float64, float64)", error_model="numpy")
 def float_floors(a, b):
     return (a // b) * 1000.0 + a % b + math.atan2(a % b, -1.0)
 
@@ -131,6 +147,9 @@ def test_every_snippet_gives_numbas_result_to_the_bit(tmp_path, monkeypatch, ent
     for a in xs:
         for b in xs:
             assert _same_bits(py["float_floors"](a, b), c.float_floors(a, b)), (a, b)
+            assert _same_bits(py["constants_and_booleans"](a, b), c.constants_and_booleans(a, b)), (a, b)
+    for a, b in ((2**40, 2**30), (-(2**62), 7), (3, -5)):
+        assert py["wraps"](a, b) == c.wraps(a, b), (a, b)
     for a in [-(2**63), *range(-7, 8), 2**63 - 1]:
         for b in (-3, -2, -1, 0, 1, 2, 5):
             assert py["floors"](a, b) == c.floors(a, b), (a, b)
@@ -165,6 +184,7 @@ def test_the_c_text_is_strict_c99(tmp_path):
         "    return x ** -2",  # numba raises at x = 0 (the engine's printer writes 1.0/(x*x))
         "    n = 3\n    return x ** n",  # a variable integer exponent (numba loops, and raises below zero)
         "    return x or 2.0",  # and/or of values: Python gives an operand, C 0 or 1
+        "    return math.floor(x) * 2.0",  # numba's floor is an int64 (its sign of zero, its overflow)
     ],
 )
 def test_constructs_outside_the_subset_are_refused(body):

@@ -55,9 +55,10 @@ _MATH = {
     "atanh": "atanh", "copysign": "copysign", "cos": "cos", "cosh": "cosh", "erf": "erf", "erfc": "erfc",
     "exp": "exp", "expm1": "expm1", "fabs": "fabs", "fmod": "fmod", "gamma": "tgamma", "hypot": "hypot",
     "lgamma": "lgamma", "log": "log", "log10": "log10", "log1p": "log1p", "log2": "log2", "pow": "pow",
-    "sin": "sin", "sinh": "sinh", "sqrt": "sqrt", "tan": "tan", "tanh": "tanh", "floor": "floor",
-    "ceil": "ceil", "trunc": "trunc",
+    "sin": "sin", "sinh": "sinh", "sqrt": "sqrt", "tan": "tan", "tanh": "tanh",
 }  # fmt: skip
+# (not floor, ceil, trunc: numba's return int64, as Python's int, with its sign of zero and its overflow;
+# a module that calls them is compiled by numba)
 _MATH_BOOL = {"isnan": "isnan", "isinf": "isinf", "isfinite": "isfinite"}
 _CONSTS = {"pi": math.pi, "e": math.e, "inf": math.inf, "nan": math.nan}
 #: numba signature type names -> ours
@@ -300,7 +301,31 @@ class _Function:
         self.aliases: dict[str, str] = {}  # B = _unowned(B_own): B's dimensions are B_own's
         self.temps = 0
         self.temp_decls: list[str] = []
+        self.booleans = self._boolean_locals()
         self._infer()
+
+    def _boolean_locals(self) -> set[str]:
+        """Locals every assignment of which is a boolean (``_c0 = x < y``, as common subexpressions are)."""
+        values: dict[str, list] = {}
+        for node in ast.walk(self.fn):
+            if isinstance(node, ast.Assign):
+                for tgt in node.targets:
+                    if isinstance(tgt, ast.Name):
+                        values.setdefault(tgt.id, []).append(node.value)
+            elif isinstance(node, (ast.AugAssign, ast.For)):
+                tgt = node.target
+                if isinstance(tgt, ast.Name):
+                    values.setdefault(tgt.id, []).append(None)
+        params = {n for n, _ in self.sig.params}
+        out: set[str] = set()
+        changed = True
+        while changed:  # (a boolean may be made of booleans)
+            changed = False
+            for name, vals in values.items():
+                if name not in out and name not in params and all(v is not None and _boolean(v, out) for v in vals):
+                    out.add(name)
+                    changed = True
+        return out
 
     # ---- types
     def _infer(self) -> None:
@@ -471,7 +496,7 @@ class _Function:
             raise NativeUnsupported(f"{self.fn.name}: unary {type(node.op).__name__}")
         if isinstance(node, ast.BoolOp):
             for v in node.values:  # (Python's and/or give an operand's value; C's 0 or 1: equal for booleans)
-                if not _boolean(v):
+                if not _boolean(v, self.booleans):
                     raise NativeUnsupported(f"{self.fn.name}: and/or of a value that is not a boolean")
             op = " && " if isinstance(node.op, ast.And) else " || "
             return "(" + op.join(f"({self._expr(v)})" for v in node.values) + ")"
@@ -769,12 +794,15 @@ class _Function:
         return "\n".join([head + " {"] + decls + self.temp_decls + body + tail + ["}"])
 
 
-def _boolean(node) -> bool:
-    """Whether an expression's value is a boolean (a comparison, not, and/or of booleans, isnan, True)."""
+def _boolean(node, names=frozenset()) -> bool:
+    """Whether an expression's value is a boolean (a comparison, not, and/or of booleans, isnan, True, or
+    one of the boolean locals ``names``)."""
     if isinstance(node, (ast.Compare,)) or (isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.Not)):
         return True
+    if isinstance(node, ast.Name):
+        return node.id in names
     if isinstance(node, ast.BoolOp):
-        return all(_boolean(v) for v in node.values)
+        return all(_boolean(v, names) for v in node.values)
     if isinstance(node, ast.Constant):
         return isinstance(node.value, bool)
     if isinstance(node, ast.Call):

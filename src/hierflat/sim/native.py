@@ -54,7 +54,11 @@ SOURCE_DIGEST = import_digest(__file__)
 #: (``-fno-semantic-interposition``: nothing replaces them).  Measured on the paper's two-level loop against
 #: numba's build in one process: -O2 took 1.11x numba's time, -O3 1.0x, -O3 with ``-march=native`` 0.90x.
 C_BUILD_FLAGS = ("-std=c99", "-O3", "-fPIC", "-shared", "-fno-semantic-interposition", "-ffp-contract=off",
-                 "-fno-fast-math", "-fno-math-errno")  # fmt: skip
+                 "-fno-fast-math", "-fno-math-errno", "-frounding-math", "-fwrapv")  # fmt: skip
+#: (``-frounding-math``: a math function of a constant, tanh(0.7), is computed at run time by the C
+#: library as numba's is, not folded by the compiler's own correctly rounded arithmetic, which can differ
+#: in the last bit; ``-fwrapv``: int64 arithmetic wraps, as numba's does, instead of being undefined.  Both
+#: measured free on the paper's loop.)
 
 #: Tuned to this CPU (as numba compiles), where the CPU is known: its model and features are then part of
 #: the library's key, so a cache folder shared by different machines never hands one another's library.
