@@ -506,8 +506,19 @@ def _flatten(exprs, arg_groups, subs):
     dummies = _arg_dummies(arg_groups)
     repl = {s: d for grp, dgrp in zip(arg_groups, dummies) for s, d in zip(grp, dgrp)}
     subs = {k: sp.sympify(v) for k, v in (subs or {}).items()}  # (a bare parameter becomes a sympy number, not a float)
-    flat = [sp.sympify(e).xreplace(subs).xreplace(repl) for e in flat]
+    flat = [_plain_logic(sp.sympify(e).xreplace(subs).xreplace(repl)) for e in flat]
     return shape, dummies, flat
+
+
+_COMPOUND_LOGIC = (sp.ITE, sp.Xor, sp.Implies, sp.Equivalent)
+
+
+def _plain_logic(expr):
+    """``expr`` with the conditions its printers do not write (ITE, Xor, Implies, Equivalent: sympy makes an ITE
+    of nested Piecewise by itself) rewritten with And, Or and Not."""
+    if not isinstance(expr, sp.Basic) or not expr.has(*_COMPOUND_LOGIC):
+        return expr
+    return expr.replace(lambda e: isinstance(e, _COMPOUND_LOGIC), lambda e: e.to_nnf())
 
 
 def _prepare(exprs, arg_groups, subs, name):

@@ -378,3 +378,24 @@ def test_a_parameter_standing_alone_in_a_model_is_generated():
     x = np.array([0.1, 0.2])
     w = lin.w(x, [1.0])  # v' = g + b(p) w = u: w = (u - g) / b(p)
     assert float(9.81 + (-1e-4 / (0.05 * 0.1**2)) * w[0]) == pytest.approx(1.0, rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    "cond",
+    ["ITE(x < y, y > 0, x > 1)", "Xor(x < 0, y < 0)", "Implies(x < 0, y < 0)", "Equivalent(x < 0, y > 1)"],
+)
+def test_compound_conditions_of_a_piecewise_are_written_with_and_or_not(cond):
+    """An ITE (which sympy makes of nested Piecewise by itself), Xor, Implies or Equivalent condition raised
+    AttributeError in the printers' check; it is rewritten with And, Or and Not."""
+    x, y = sp.symbols("x y")
+    c = sp.sympify(cond, locals={"x": x, "y": y})
+    e = sp.Piecewise((x + 1, c), (y * y, True))
+    src, _ = kernel_source([e], [[x, y]], name="k")
+    ns = {"math": math}
+    exec(src, ns)
+    for px, py in ((-1.0, 2.0), (0.5, -0.5), (2.0, 3.0), (3.0, 0.5), (-2.0, -3.0)):
+        out = np.empty(1)
+        ns["k"](np.array([px, py]), out)
+        assert out[0] == float(e.subs({x: px, y: py}))
+    fn = compile_exprs([e], [[x, y]], name="k")
+    assert float(np.asarray(fn(np.array([-1.0, 2.0]))).ravel()[0]) == float(e.subs({x: -1.0, y: 2.0}))
