@@ -348,3 +348,13 @@ def test_two_processes_building_one_loop_at_once_write_equal_libraries(tmp_path)
     other = tmp_path / "other"
     subprocess.run([sys.executable, "-c", script, str(other), here], env=env, check=True, capture_output=True)
     assert _lib_path(tmp_path).read_bytes() == _lib_path(other).read_bytes()
+
+
+def test_a_module_outside_the_subset_is_left_to_numba_with_a_warning_that_says_so(tmp_path, monkeypatch):
+    src = 'import math\nfrom numba import njit\n\n\n@njit("float64(float64)")\ndef f(x):\n    return math.floor(x)\n'
+    monkeypatch.setenv("HIERFLAT_JIT", "auto")
+    with pytest.warns(native.NativeBuildWarning, match="leaves to numba .*math.floor"):
+        assert native.native_module(src, root=tmp_path) is None
+    monkeypatch.setenv("HIERFLAT_JIT", "c")
+    with pytest.raises(RuntimeError, match="could not be built as C.*math.floor"):
+        native.native_module(src, root=tmp_path)

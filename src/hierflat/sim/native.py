@@ -132,8 +132,6 @@ class NativeModule:
         cfn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]  # (addresses of array.array buffers)
         cfn.restype = None
         kinds = [k for _, k in sig.params]
-        sum({"d": 0, "i": 1, "a1": 2, "a2": 3}[k] for k in kinds)
-        kinds.count("d")
         tuple_kinds = sig.returns[6:].split(",") if sig.returns.startswith("tuple:") else None
         n_ret = len(tuple_kinds) if tuple_kinds is not None else 1
         returns = sig.returns
@@ -304,11 +302,18 @@ def native_module(source: str, *, compiler: str | None = None, root=None) -> Nat
     ) as exc:
         if choice == "c":
             raise RuntimeError(f"HIERFLAT_JIT=c, but the closed loop could not be built as C: {exc}") from None
-        _warn(
-            f"hierflat could not build this closed loop with the C compiler {cc} ({exc}); it is compiled with "
-            f"numba instead (same results, a slower first run). Fix: set HIERFLAT_JIT=numba to skip the C "
-            f"compiler, or $CC to a working one; please report the message if the compiler works"
-        )
+        if isinstance(exc, NativeUnsupported):  # (by design: what the C build would not compute as numba does)
+            _warn(
+                f"this closed loop's generated code uses something the C build leaves to numba ({exc}); it is "
+                f"compiled with numba instead (same results, a slower first run). Set HIERFLAT_JIT=numba to "
+                f"skip the attempt"
+            )
+        else:
+            _warn(
+                f"hierflat could not build this closed loop with the C compiler {cc} ({exc}); it is compiled with "
+                f"numba instead (same results, a slower first run). Fix: set HIERFLAT_JIT=numba to skip the C "
+                f"compiler, or $CC to a working one; please report the message if the compiler works"
+            )
         return None
 
 
