@@ -637,7 +637,7 @@ def _same_function(a: sp.Expr, b: sp.Expr, params: Mapping, points: int = 4) -> 
     The model's parameters take their values; a point where either form is not a finite real number is
     skipped (a point is drawn again, up to a limit).
     """
-    subs = {k: v for k, v in params.items()}
+    subs = dict(params)
     syms = sorted((a.free_symbols | b.free_symbols) - set(subs), key=str)
     rng = np.random.default_rng(7)
     checked = 0

@@ -295,14 +295,14 @@ def test_a_refused_native_folder_or_a_blocked_path_means_an_in_memory_build(tmp_
     monkeypatch.setattr(native, "_LOADED", {})
     with pytest.warns(CacheWarning, match="writable by"):
         mod = native.native_module(src, root=tmp_path)
-    assert mod.path == "<in memory>" and mod.floors(-7, 2) == -3999
+    assert mod.path == "<in memory>" and mod.floors(-7, 2) == (-7 // 2) * 1000 + (-7 % 2)
     os.chmod(path.parent, 0o700)
     os.unlink(path)
     path.mkdir()  # something that cannot be removed where the library belongs
     monkeypatch.setattr(native, "_LOADED", {})
     with pytest.warns(CacheWarning, match="cannot be removed"):
         mod = native.native_module(src, root=tmp_path)
-    assert mod.path == "<in memory>" and mod.floors(-7, 2) == -3999
+    assert mod.path == "<in memory>" and mod.floors(-7, 2) == (-7 // 2) * 1000 + (-7 % 2)
 
 
 def test_a_compiler_that_writes_junk_leaves_nothing_in_the_cache(tmp_path, monkeypatch):

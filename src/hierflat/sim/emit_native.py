@@ -132,8 +132,8 @@ static inline double hf_mod_d(double a, double b) {
 class CFunctionSig:
     """A translated function's C interface: its parameter kinds (``d``, ``i``, ``a1``, ``a2``) and what it returns."""
 
-    def __init__(self, name: str, params: list[tuple[str, str]], returns: str, exported: bool):
-        self.name, self.params, self.returns, self.exported = name, params, returns, exported
+    def __init__(self, name: str, params: list[tuple[str, str]], returns: str | None):
+        self.name, self.params, self.returns = name, params, returns
 
     def to_json(self) -> list:
         return [self.name, [list(p) for p in self.params], self.returns]
@@ -269,7 +269,7 @@ class _Module:
             returns = None  # inferred from the body
         for n in names:
             _check_name(n, fn.name)
-        return CFunctionSig(fn.name, list(zip(names, kinds)), returns, exported=True)
+        return CFunctionSig(fn.name, list(zip(names, kinds)), returns)
 
 
 def _decorator_name(d) -> str:
@@ -991,5 +991,5 @@ def interface_from_json(text: str) -> tuple[dict[str, CFunctionSig], dict]:
     data = json.loads(text)
     sigs = {}
     for name, params, returns in data["sigs"]:
-        sigs[name] = CFunctionSig(name, [tuple(p) for p in params], returns, exported=True)
+        sigs[name] = CFunctionSig(name, [tuple(p) for p in params], returns)
     return sigs, data["consts"]

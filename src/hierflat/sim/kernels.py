@@ -983,7 +983,7 @@ def kernels_for(controller, plant, integrator: str = DEFAULT_INTEGRATOR) -> Clos
     ]
     # the C compiler's build of the same module where it can (a second to build, no numba in the process),
     # numba's otherwise
-    module = native_module(source) if jit != "numba" else None
+    module = native_module(source)  # (None with HIERFLAT_JIT=numba, or without a compiler that builds it)
     if module is not None:
         from .._cache import keep_source
 

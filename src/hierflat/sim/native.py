@@ -43,6 +43,7 @@ import numpy as np
 from .._cache import CacheRefused, cached_library
 from .._provenance import import_digest
 from ..errors import NativeBuildWarning
+from . import emit_native
 from .emit_native import NativeUnsupported, c_module, interface_from_json
 
 __all__ = ["NativeModule", "native_module", "jit_choice", "NativeBuildWarning", "C_BUILD_FLAGS"]
@@ -104,15 +105,12 @@ class NativeModule:
     def __init__(self, lib: ctypes.CDLL, path: str, sigs: dict, consts: dict, key: str):
         self._lib, self.path, self._sigs, self.key = lib, path, sigs, key
         self.__dict__.update(consts)
-        self._fns: dict[str, object] = {}
 
     def __getattr__(self, name: str):
         sigs = self.__dict__.get("_sigs", {})
         if name not in sigs:
             raise AttributeError(name)
-        fn = self._wrap(sigs[name])
-        self._fns[name] = fn
-        self.__dict__[name] = fn
+        fn = self.__dict__[name] = self._wrap(sigs[name])  # (found there, not here, from now on)
         return fn
 
     def _wrap(self, sig):
@@ -272,7 +270,7 @@ def native_module(source: str, *, compiler: str | None = None, root=None) -> Nat
                 " ".join(C_BUILD_FLAGS + _python_flags() + _tuning_flags()),
                 str(_cpu_identity()),
                 SOURCE_DIGEST,
-                _translator_digest(),
+                emit_native.SOURCE_DIGEST,
                 sys.version,
                 str(sysconfig.get_config_var("SOABI")),
             ]
@@ -315,10 +313,3 @@ def native_module(source: str, *, compiler: str | None = None, root=None) -> Nat
                 f"compiler, or $CC to a working one; please report the message if the compiler works"
             )
         return None
-
-
-@functools.cache
-def _translator_digest() -> str:
-    from . import emit_native
-
-    return emit_native.SOURCE_DIGEST
