@@ -118,7 +118,7 @@ def prepared(controller, plant, t_span, t_eval, opts, integrator: str, memory_li
         span = time_span(t_span)
     except ValueError:  # (the checked path names the problem)
         return None
-    key = ("prepared", plant.fingerprint, span, t_eval, tuple(opts), integrator, memory_limit, jit_choice())
+    key = ("prepared", plant.fingerprint, span, t_eval, opts, integrator, memory_limit, jit_choice())
 
     def make():
         t0, tf = span
@@ -182,13 +182,7 @@ def simulate_compiled(setup: RunSetup, prep: Prepared | None = None) -> Result:
     X, C = S[:, :n], S[:, n:]
     if code and T.size:
         message += near_singular_note(setup, code, y0, S[-1])
-    # the plant's inputs: the prolongation's integrator states where it has them, else the commands
-    Wp = W.copy()
-    for j, k in enumerate(loop.input_source):
-        if k >= 0:
-            Wp[:, j] = X[:, k]
-    if dconst is not None:
-        Wp += dconst
+    Wp = loop.plant_inputs(X, W, dconst)  # the prolongation's integrator states where it has them, else commands
     Wp.setflags(write=False)
     Wp = Wp.view()  # (read-only for good: a view's flag cannot be set back while its owner is read-only)
     fig = p + 2 * mabs  # the observation vector: y, eta, y_d, then the three figures (see hierflat.engine)
@@ -218,7 +212,7 @@ def simulate_compiled(setup: RunSetup, prep: Prepared | None = None) -> Result:
         reference_error=O[:, fig + 1] if on_reference else None,
         tracking_error=O[:, fig + 2] if on_reference else None,
         bound=bound,
-        bound_held=bound_held(status, float(np.max(bounded)) if T.size else math.nan, bound),
+        bound_held=bound_held(status, float(bounded.max()) if T.size else math.nan, bound),
         status=status,
         message=message,
         t_stop=float(t_stop),

@@ -29,6 +29,7 @@ from ..controllers import ThreeLevelController, TwoLevelController
 from ..planning.plans import values_at
 from ..status import ENGINE_CODES, MAX_STEPS
 from .memo import memoize_on
+from .tableau import TABLEAUS
 
 #: The digest of this file as imported (part of the kernel cache's key: :mod:`hierflat._provenance`).
 SOURCE_DIGEST = import_digest(__file__)
@@ -925,8 +926,6 @@ DEFAULT_INTEGRATOR = "tsit5"
 
 def check_integrator(name):
     """The :class:`~hierflat.sim.tableau.ButcherTableau` of a compiled integrator's name (else a ValueError)."""
-    from .tableau import TABLEAUS
-
     if not isinstance(name, str) or name.lower() not in COMPILED_INTEGRATORS:
         raise ValueError(
             f"integrator must be one of {list(COMPILED_INTEGRATORS)} (the compiled engine's Runge-Kutta pairs), "

@@ -74,7 +74,10 @@ _LOADED: dict[str, NativeModule] = {}  # libraries of this process by key (resul
 
 def jit_choice() -> str:
     """``$HIERFLAT_JIT`` (``auto``, ``c`` or ``numba``; default ``auto``), checked."""
-    value = os.environ.get("HIERFLAT_JIT", "auto").strip().lower() or "auto"
+    value = os.environ.get("HIERFLAT_JIT")
+    if value is None:  # (the common case, read on every run)
+        return "auto"
+    value = value.strip().lower() or "auto"
     if value not in JIT_CHOICES:
         raise ValueError(
             f"HIERFLAT_JIT must be one of {list(JIT_CHOICES)}, got {value!r}: 'auto' builds the closed loop with "

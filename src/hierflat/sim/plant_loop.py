@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -110,13 +111,17 @@ class PlantLoop:
     def n(self) -> int:
         return self.extended.n
 
+    @functools.cached_property
+    def _fed(self) -> tuple[tuple[int, int], ...]:
+        """(plant input, compensator state feeding it) pairs, as ints (plain indexing: a short run notices)."""
+        return tuple((j, int(s)) for j, s in enumerate(self.input_source) if s >= 0)
+
     def plant_inputs(self, x, w_ext, disturbance=None) -> np.ndarray:
         """Inputs reaching the plant: compensator states or commands, plus disturbance."""
         x = np.asarray(x, dtype=float)
         w = np.array(w_ext, dtype=float, copy=True)
-        for j, s in enumerate(self.input_source):
-            if s >= 0:
-                w[..., j] = x[..., s]
+        for j, s in self._fed:
+            w[..., j] = x[..., s]
         if disturbance is not None:
             w = w + disturbance
         return w

@@ -35,6 +35,10 @@ __all__ = [
 
 
 def time_span(t_span) -> tuple[float, float]:
+    if type(t_span) is tuple and len(t_span) == 2 and type(t_span[0]) is float is type(t_span[1]):  # (most calls)
+        t0, tf = t_span
+        if -math.inf < t0 < tf < math.inf:
+            return t_span
     try:
         if isinstance(t_span, (str, bytes, Mapping, set, frozenset)):  # ("02", {0: 0, 1: 2}: not times)
             raise TypeError

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -18,9 +18,11 @@ from .run_inputs import stop_message
 __all__ = ["RunSetup", "run_stop_message", "start_check", "refuse_singular_start", "near_singular_note"]
 
 
-@dataclass(frozen=True, eq=False)
-class RunSetup:
-    """Everything one run needs, checked once by :func:`simulate` and shared by both engines."""
+class RunSetup(NamedTuple):
+    """Everything one run needs, checked once by :func:`simulate` and shared by both engines.
+
+    (A named tuple: immutable, and made in a sixth of a frozen dataclass's time, which a short run notices.)
+    """
 
     plant: ControlAffineSystem
     loop: PlantLoop
