@@ -64,6 +64,7 @@ __all__ = [
     "min_gamma_R_range",
     "zero_lag_R",
     "gamma_gain",
+    "bound_of",
 ]
 
 RRule = Literal["min_gamma", "zero_lag", "given"]
@@ -508,7 +509,7 @@ class SimulationFunction(ReadOnlyArrays):
         v_inf : float
             ``sup_t ‖v(t)‖`` (or an upper bound on it).
         """
-        return max(float(self.value(z0, xi0)), float(self.gamma(v_inf)))
+        return bound_of(float(self.value(z0, xi0)), float(self.gamma(v_inf)))
 
     def bound_over_time(self, t: ArrayLike, z0: ArrayLike, xi0: ArrayLike, v_inf: float, t0: float = 0.0) -> np.ndarray:
         """The decaying form of the bound (7): ``e^{−λ(t−t0)} V(z0, ξ0) + (1 − e^{−λ(t−t0)}) γ(‖v‖∞)``.
@@ -927,6 +928,19 @@ class _PGView:
 
     P: np.ndarray
     G: np.ndarray
+
+
+def bound_of(value: float, gamma: float) -> float:
+    """The bound of eq. (7) from its two terms: ``max{V(z0, ξ0), γ(‖v‖∞)}``.
+
+    The one place the bound is formed (:meth:`SimulationFunction.bound`, a run and a batch use it).
+
+    Examples
+    --------
+    >>> bound_of(0.2, 0.5)
+    0.5
+    """
+    return max(value, gamma)
 
 
 def gamma_gain(M, B, R, PG, lam) -> float:

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..controllers import ThreeLevelController, TwoLevelController
+from ..simfunction import bound_of
 from ..status import ENGINE_CODES, MEMORY_LIMIT, Status, bound_held, check_memory
 from .kernels import (
     DEFAULT_INTEGRATOR,
@@ -365,7 +366,9 @@ def simulate_batch(
         hit = per_ctl.get(id(ctl))
         if hit is None:
             prm = kern.parameters(ctl, None)
-            hit = (ctl, prm, np.asarray(ctl.abstract_state(t0), dtype=float), v_sup(ctl, t0, tf, times))
+            v_inf = v_sup(ctl, t0, tf, times)
+            gamma = float(ctl.simulation_function.gamma(v_inf))
+            hit = (ctl, prm, np.asarray(ctl.abstract_state(t0), dtype=float), gamma)
             per_ctl[id(ctl)] = hit
         return hit
 
@@ -404,7 +407,7 @@ def simulate_batch(
         # run i's noise schedule, start state and bound (7); called by the thread that integrates it
         r = runs[i]
         ctl = r.controller
-        _, _, z0, v_inf = per_ctl[id(ctl)]
+        _, _, z0, gamma = per_ctl[id(ctl)]
         try:
             breaks, offsets = noise_schedule(r.noise, n, t0, tf, mask, memory_limit=memory_limit)
         except Exception as exc:  # (a noise model of the user's may raise anything)
@@ -420,9 +423,8 @@ def simulate_batch(
         y0 = np.concatenate([x0, c0])
         xi0 = ctl.bound_start(x0, c0)
         on_reference[i] = ctl.flat_reference(c0[None, :]) is not None
-        bounds[i] = sf.bound(z0, xi0, v_inf)
-        b_init[i] = sf.value(z0, xi0)
-        b_gamma[i] = sf.gamma(v_inf)
+        value = float(sf.value(z0, xi0))
+        b_init[i], b_gamma[i], bounds[i] = value, gamma, bound_of(value, gamma)
         NS[i] = y0.size
         return y0, breaks, offsets
 

@@ -12,6 +12,7 @@ import numpy as np
 from .._frozen import FrozenMap
 from ..errors import SingularityError
 from ..noise import noise_schedule
+from ..simfunction import bound_of
 from ..status import ENGINE_CODES, bound_held, check_step_budget
 from .kernels import (
     INTEGRATOR_NAMES,
@@ -197,7 +198,7 @@ def simulate_compiled(setup: RunSetup, prep: Prepared | None = None) -> Result:
     on_reference = controller.n_states > 0 and controller.flat_reference(setup.c0[None, :]) is not None
     bounded = O[:, fig + 1] if on_reference else O[:, fig]
     value = float(sf.value(z0, xi0))
-    bound = max(value, gamma)  # eq. (7)
+    bound = bound_of(value, gamma)
     return Result._of_engine(
         t=T,
         x=X,

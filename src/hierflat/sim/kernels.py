@@ -992,6 +992,12 @@ def kernels_for(controller, plant, integrator: str = DEFAULT_INTEGRATOR) -> Clos
     return kern
 
 
+@functools.cache
+def _numba_installed() -> bool:
+    """Whether numba can be imported (found once: a search of sys.path took 150 us a run in a batch)."""
+    return importlib.util.find_spec("numba") is not None
+
+
 def unsupported_reason(controller, disturbance, t_end: float | None = None) -> str | None:
     """Why the compiled engine cannot run this scenario (None if it can)."""
     if not isinstance(controller, (TwoLevelController, ThreeLevelController)):
@@ -1005,7 +1011,7 @@ def unsupported_reason(controller, disturbance, t_end: float | None = None) -> s
         return "a plan evaluated beyond its end time"
     if _controller_plan(controller) is None:
         return "a plan that is not polynomial"
-    if importlib.util.find_spec("numba") is None:  # pragma: no cover - numba is a dependency
+    if not _numba_installed():  # pragma: no cover - numba is a dependency
         return "numba is not installed"
     if controller.simulation_function.abstraction.H.shape[0] != len(controller.layout.abstracted):
         return "an abstraction whose output η does not match the abstracted outputs one to one"
