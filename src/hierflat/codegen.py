@@ -490,7 +490,7 @@ def compile_exprs(
     )
 
 
-def _flatten(exprs, arg_groups, subs):
+def _flatten(exprs, arg_groups, subs, name: str = "kernel"):
     """Shape, argument dummies and the flat expressions (parameters substituted, arguments replaced)."""
     if isinstance(exprs, sp.MatrixBase):
         shape = tuple(int(s) for s in exprs.shape)
@@ -506,8 +506,37 @@ def _flatten(exprs, arg_groups, subs):
     dummies = _arg_dummies(arg_groups)
     repl = {s: d for grp, dgrp in zip(arg_groups, dummies) for s, d in zip(grp, dgrp)}
     subs = {k: sp.sympify(v) for k, v in (subs or {}).items()}  # (a bare parameter becomes a sympy number, not a float)
-    flat = [_plain_logic(sp.sympify(e).xreplace(subs).xreplace(repl)) for e in flat]
+    flat = [sp.sympify(e).xreplace(subs) for e in flat]
+    _check_constants(flat, name)
+    flat = [_plain_logic(e.xreplace(repl)) for e in flat]
     return shape, dummies, flat
+
+
+def _check_constants(flat, name: str) -> None:
+    """Refuse what double-precision code cannot hold: a complex constant, or a number beyond the double range.
+
+    (The kernel would print ``1j`` or ``inf`` where numba fails to compile, the C build returns NaN, or an
+    integer literal numba cannot type.)
+    """
+    for i, e in enumerate(flat):
+        if not isinstance(e, sp.Basic):
+            continue
+        if e.has(sp.I, sp.zoo):
+            raise ModelError(
+                f"{name}: entry {i} = {e} is complex (it contains the imaginary unit I, from a square root or "
+                f"logarithm of a negative number, say); hierflat computes real models in double precision: write "
+                f"it in real form (for exp(I*x), cos(x) and sin(x))"
+            )
+        for num in e.atoms(sp.Float, sp.Rational):
+            try:
+                finite = math.isfinite(float(num))
+            except OverflowError:  # (an integer beyond the double range)
+                finite = False
+            if not finite:
+                raise ModelError(
+                    f"{name}: entry {i} has the constant {sp.sstr(num.evalf(3))}, beyond the range of double "
+                    f"precision (about 1.8e308): rescale the model (other units) so that its numbers are representable"
+                )
 
 
 _COMPOUND_LOGIC = (sp.ITE, sp.Xor, sp.Implies, sp.Equivalent)
@@ -523,7 +552,7 @@ def _plain_logic(expr):
 
 def _prepare(exprs, arg_groups, subs, name):
     """Shape, argument dummies, the CSE of ``exprs`` (parameters substituted) and the flat expressions."""
-    shape, dummies, flat = _flatten(exprs, arg_groups, subs)
+    shape, dummies, flat = _flatten(exprs, arg_groups, subs, name)
     allowed = {d for dgrp in dummies for d in dgrp}
     for i, e in enumerate(flat):
         extra = e.free_symbols - allowed
@@ -533,7 +562,49 @@ def _prepare(exprs, arg_groups, subs, name):
                 f"{name}: entry {i} depends on symbols that are neither arguments nor given numeric values: {names}"
             )
     replacements, reduced = sp.cse(flat, symbols=sp.numbered_symbols("_c"), optimizations="basic")
+    replacements, reduced = _name_power_bases(replacements, reduced)
     return shape, dummies, replacements, reduced, flat
+
+
+def _is_product_power(e) -> bool:
+    """Whether the printers write ``e`` as a product of copies of its base (``b**2`` as ``b*b``)."""
+    return e.is_Pow and e.exp.is_Integer and 2 <= abs(int(e.exp)) <= 4
+
+
+def _is_nested_power(e) -> bool:
+    """A product power whose base holds another one: its text would hold copies of copies."""
+    return _is_product_power(e) and not e.base.is_Atom and any(map(_is_product_power, sp.preorder_traversal(e.base)))
+
+
+def _name_power_bases(replacements, reduced):
+    """The CSE with the base of every nested power printed as a product given its own local (``_p0 = sin(x)**2 + x``).
+
+    A product repeats its base's text, so nested powers (``((sin(x)**2 + x)**2 + x)**2``) would grow the
+    code exponentially: twelve levels gave 160 kB.  The values are those of the product of the text (the
+    base is computed once either way).
+    """
+    names = sp.numbered_symbols("_p")
+    named: dict = {}
+    out: list = []
+
+    def name_bases(e):
+        if not isinstance(e, sp.Basic) or not e.has(sp.Pow):
+            return e
+
+        def local(p):
+            sym = named.get(p.base)
+            if sym is None:
+                sym = named[p.base] = next(names)
+                out.append((sym, p.base))
+            return sp.Pow(sym, p.exp, evaluate=False)
+
+        return e.replace(_is_nested_power, local)  # (bottom-up: an inner base is named before the outer one)
+
+    for sym, e in replacements:
+        e = name_bases(e)
+        out.append((sym, e))
+    reduced = [name_bases(e) for e in reduced]
+    return out, reduced
 
 
 def kernel_source(
@@ -1034,7 +1105,7 @@ def check_compiled(
     ValueError
         If ``exprs`` do not match ``fn`` (other shape or argument sizes).
     """
-    shape, dummies, flat = _flatten(exprs, arg_groups, subs)
+    shape, dummies, flat = _flatten(exprs, arg_groups, subs, fn.name)
     if tuple(shape) != fn.shape or tuple(len(g) for g in arg_groups) != fn.arg_sizes:
         raise ValueError(
             f"check_compiled: {fn.name} has shape {fn.shape} and argument sizes {fn.arg_sizes}, the expressions "

@@ -399,3 +399,39 @@ def test_compound_conditions_of_a_piecewise_are_written_with_and_or_not(cond):
         assert out[0] == float(e.subs({x: px, y: py}))
     fn = compile_exprs([e], [[x, y]], name="k")
     assert float(np.asarray(fn(np.array([-1.0, 2.0]))).ravel()[0]) == float(e.subs({x: -1.0, y: 2.0}))
+
+
+@pytest.mark.parametrize(
+    "expr, match",
+    [
+        (a * sp.Float("1e400"), "beyond the range of double precision"),  # (printed as a bare `inf` before)
+        (sp.Piecewise((a * sp.Integer(10) ** 400, a > 1e9), (a, True)), "beyond the range"),  # (numba cannot type it)
+        (sp.sqrt(-2) * a + b, "is complex"),  # (numba failed; C returned NaN)
+        (sp.exp(sp.I * a) + sp.exp(-sp.I * a), "is complex"),
+    ],
+)
+def test_constants_double_precision_cannot_hold_are_refused(expr, match):
+    for make in (kernel_source, compile_exprs):
+        with pytest.raises(ModelError, match=match):
+            make([expr], [[a, b]], name="k")
+
+
+def test_a_tiny_constant_that_rounds_to_zero_is_kept():
+    src, _ = kernel_source([a + sp.Rational(1, 10**400)], [[a]], name="k")
+    assert "out[0]" in src
+
+
+def test_nested_small_powers_grow_the_text_linearly():
+    # (each small integer power is written as a product of copies of its base; nested, the copies were copied:
+    # twelve levels of sin(e)**2 + a took 160 kB)
+    def nest(k):
+        e = a
+        for _ in range(k):
+            e = sp.sin(e) ** 2 + a
+        return (e + b) ** 3 / (e - b) ** 2
+
+    sizes = [len(kernel_source([nest(k)], [[a, b]], name="k")[0]) for k in (4, 8, 12)]
+    assert sizes[2] - sizes[1] <= 1.5 * (sizes[1] - sizes[0]) and sizes[2] < 4000
+    fn = compile_exprs([nest(6)], [[a, b]], name="k")  # (its kernels are checked against sympy as built)
+    pt = np.array([0.7, -0.3])
+    np.testing.assert_allclose(fn(pt), [float(nest(6).subs({a: 0.7, b: -0.3}).evalf(30))], rtol=1e-13)
