@@ -51,6 +51,7 @@ from ._frozen import FrozenMap
 from ._safe_expr import parse_expression
 from .abstraction import Abstraction
 from .controllers import ThreeLevelController, TrackingLoop, TwoLevelController
+from .errors import NotLinearizableError
 from .linearization import Linearization, feedback_linearize
 from .planning import ConstrainedPlan, Plan, PlanReport, PolynomialPlan, StraightLinePlan
 from .simfunction import SimulationFunction, certify_lemma1, gamma_gain, min_gamma_R, zero_lag_R
@@ -211,18 +212,25 @@ def _model_doc(sys: ControlAffineSystem) -> dict:
     }
 
 
+def _given_model(lin: Linearization) -> ControlAffineSystem:
+    """The model as the user gave it (before an input transformation, which the loader finds again)."""
+    return lin.original_system if getattr(lin, "original_system", None) is not None else lin.system
+
+
 def _linearization_doc(lin: Linearization) -> dict:
-    if getattr(lin, "input_transform", None) is not None:
-        raise NotImplementedError(
-            f"this design was linearized after an input transformation ({lin.input_transform.describe()}), which "
-            f"design files do not hold yet; keep it with pickle (the design objects pickle), or rebuild it with "
-            f"feedback_linearize(model, prolong='auto')"
-        )
-    return {
+    doc = {
         "prolongation": {str(k): int(v) for k, v in lin.prolongation.items()},
         "singular_tol": float(lin.singular_tol),
         "relative_degrees": [int(r) for r in lin.relative_degrees],
     }
+    tr = getattr(lin, "input_transform", None)
+    if tr is not None:  # (a record: the loader finds the transformation again and compares it with this)
+        doc["input_transform"] = {
+            "kind": tr.kind,
+            "new_inputs": [str(w) for w in tr.new_inputs],
+            "equations": {str(w): _ExactPrinter().doprint(e) for w, e in tr.equations()},
+        }
+    return doc
 
 
 def _linear_system_doc(sys: LinearSystem) -> dict:
@@ -362,14 +370,14 @@ def design_to_dict(obj) -> dict:
         three = isinstance(obj, ThreeLevelController)
         doc["kind"] = "three_level_controller" if three else "two_level_controller"
         lin = obj.linearization
-        doc["model"] = _model_doc(lin.system)
+        doc["model"] = _model_doc(_given_model(lin))
         doc["linearization"] = _linearization_doc(lin)
         doc["simulation_function"] = _sf_doc(obj.simulation_function)
         doc["plan"] = _plan_doc(obj.plan)
         doc["controller"] = _controller_doc(obj)
     elif isinstance(obj, Linearization):
         doc["kind"] = "linearization"
-        doc["model"] = _model_doc(obj.system)
+        doc["model"] = _model_doc(_given_model(obj))
         doc["linearization"] = _linearization_doc(obj)
     elif isinstance(obj, ControlAffineSystem):
         doc["kind"] = "system"
@@ -599,7 +607,7 @@ def _read_model(rd: _Reader, doc) -> ControlAffineSystem:
 
 
 def _read_linearization(rd: _Reader, doc, model: ControlAffineSystem) -> Linearization:
-    doc = rd.obj(doc, "linearization", ("prolongation", "singular_tol", "relative_degrees"))
+    doc = rd.obj(doc, "linearization", ("prolongation", "singular_tol", "relative_degrees"), ("input_transform",))
     pro = doc["prolongation"]
     if not isinstance(pro, dict):
         raise rd.fail("linearization.prolongation", "must be an object {input name: number of integrators}")
@@ -612,7 +620,10 @@ def _read_linearization(rd: _Reader, doc, model: ControlAffineSystem) -> Lineari
         raise rd.fail("linearization.relative_degrees", "must be a list of integers")
     recorded = tuple(rd.int_(r, f"linearization.relative_degrees[{k}]", 1) for k, r in enumerate(rs))
     # re-derived from the model: the file's own T, a, b are never used
-    lin = feedback_linearize(model, prolong=spec or None, singular_tol=tol)
+    if "input_transform" in doc:
+        lin = _read_transformed(rd, doc["input_transform"], model, spec, tol)
+    else:
+        lin = feedback_linearize(model, prolong=spec or None, singular_tol=tol)
     if tuple(lin.relative_degrees) != recorded:
         raise DesignVerificationError(
             f"{rd.source}: the model's linearization has relative degrees {lin.relative_degrees}, but the file "
@@ -621,6 +632,87 @@ def _read_linearization(rd: _Reader, doc, model: ControlAffineSystem) -> Lineari
             check="relative degrees",
         )
     return lin
+
+
+def _read_transformed(rd: _Reader, doc, model: ControlAffineSystem, spec: dict, tol: float) -> Linearization:
+    """The linearization of a design found after an input transformation, found again and compared with the file.
+
+    The file records the transformation (its kind, new inputs and equations ``w = α(x) + β(x) w̃``) and the
+    prolongation of its new inputs; the loader runs the same search (``prolong="auto"``) on the file's model
+    and accepts the design only if it finds that transformation (the equations equal at sample points) and
+    that prolongation.
+    """
+    doc = rd.obj(doc, "linearization.input_transform", ("kind", "new_inputs", "equations"))
+    kind = rd.str_(doc["kind"], "linearization.input_transform.kind")
+    new_inputs = rd.names(doc["new_inputs"], "linearization.input_transform.new_inputs")
+    eqs = doc["equations"]
+    if not isinstance(eqs, dict) or sorted(eqs) != sorted(model.input_names):
+        raise rd.fail(
+            "linearization.input_transform.equations",
+            f"must be an object with one expression per model input {list(model.input_names)}",
+        )
+    table = {str(s_): s_ for s_ in (*model.states, *model.params)}
+    own_inputs = {str(w): w for w in model.inputs}  # (an input the transformation keeps keeps its name)
+    for nm in new_inputs:
+        if nm in table:
+            raise rd.fail("linearization.input_transform.new_inputs", f"{nm!r} is a state or parameter of the model")
+        table[nm] = own_inputs.get(nm) or sp.Symbol(nm, real=True)
+    recorded = {
+        w: parse_expression(
+            rd.str_(t, f"linearization.input_transform.equations.{w}"), table,
+            what=f"{rd.source}: linearization.input_transform.equations.{w}",
+        )
+        for w, t in eqs.items()
+    }  # fmt: skip
+    saved = f"{'; '.join(f'{w} = {e}' for w, e in recorded.items())} ({kind}), prolonging {spec}"
+    try:
+        lin = feedback_linearize(model, prolong="auto", singular_tol=tol, max_prolongation=max(1, sum(spec.values())))
+    except NotLinearizableError as exc:
+        raise DesignVerificationError(
+            f"{rd.source}: the file's design was linearized after the input transformation {saved}, but its model "
+            f"is no longer linearizable that way ({str(exc).splitlines()[0]}); the model was changed after the "
+            f"design was saved. Save the design again from its source.",
+            check="input transformation",
+        ) from None
+    found = lin.input_transform
+    same = (
+        found is not None
+        and found.kind == kind
+        and [str(w) for w in found.new_inputs] == list(new_inputs)
+        and {str(k): int(v) for k, v in lin.prolongation.items()} == spec
+        and _same_equations(found, recorded, model)
+    )
+    if not same:
+        now = "no transformation" if found is None else f"{found.describe()}, prolonging {dict(lin.prolongation)}"
+        raise DesignVerificationError(
+            f"{rd.source}: the file records the input transformation {saved}, but its model gives {now}: the "
+            f"model or the file was changed after the design was saved (or it was saved by another version of "
+            f"hierflat's search). Save the design again from its source.",
+            check="input transformation",
+        )
+    return lin
+
+
+def _same_equations(found, recorded: dict, model: ControlAffineSystem, points: int = 8) -> bool:
+    """Whether ``found``'s equations equal the recorded ones at sample points (states, new inputs by name)."""
+    rng = np.random.default_rng(0)
+    mine = dict((str(w), e) for w, e in found.equations())
+    names = [*model.state_names, *(str(w) for w in found.new_inputs)]
+    params = {str(k): float(v) for k, v in model.params.items()}
+    good = 0
+    for _ in range(points):
+        at = dict(zip(names, rng.uniform(0.1, 0.9, len(names)), strict=True)) | params
+        for w, e in recorded.items():
+            a, b = (x.subs({s_: at[str(s_)] for s_ in x.free_symbols if str(s_) in at}).evalf(30) for x in (e, mine[w]))
+            if a.free_symbols or b.free_symbols:  # (a name the other side does not have)
+                return False
+            a, b = complex(a), complex(b)
+            if not (math.isfinite(abs(a)) and math.isfinite(abs(b))):
+                continue
+            if abs(a - b) > 1e-9 * max(1.0, abs(a)):
+                return False
+            good += 1
+    return good > 0
 
 
 #: Agreement of R with its rule: R solves a linear system of condition number

@@ -136,20 +136,48 @@ def test_a_check_says_proved_only_with_a_proof():
     assert rushed.summary().startswith("not proved symbolically") and "holds numerically to" in rushed.summary()
 
 
-def test_a_transformed_design_pickles_and_a_design_file_refuses_it_openly(trailer, tmp_path):
+def test_a_transformed_design_pickles_and_round_trips_through_a_design_file(trailer, vtol, tmp_path):
     import copy
+    import json
     import pickle
 
     import hierflat as hf
+    from hierflat.design_file import DesignVerificationError
 
     back = pickle.loads(pickle.dumps(trailer))
     assert back.input_transform.describe() == trailer.input_transform.describe()
     assert copy.deepcopy(trailer).input_transform.kind == "scaling"
-    sf = simulation_function(trailer.linear_system, abstract(trailer.linear_system), decay=1.0)
-    ctl = TwoLevelController(trailer, sf, straight_line([0.0, 0.0], [1.0, 1.0], 0.0, 5.0))
-    with pytest.raises(NotImplementedError, match="input transformation .* design files do not hold yet"):
-        hf.save_design(ctl, tmp_path / "d.json")
-    assert not (tmp_path / "d.json").exists()
+    for lin, three in ((trailer, False), (vtol, True)):
+        sf = simulation_function(lin.linear_system, abstract(lin.linear_system), decay=1.0)
+        plan = straight_line([0.0, 0.0], [1.0, 1.0], 0.0, 5.0)
+        if three:
+            ctl = ThreeLevelController(lin, sf, plan, tracking_poles=[-2.0] * 4)
+        else:
+            ctl = TwoLevelController(lin, sf, plan)
+        path = hf.save_design(ctl, tmp_path / "d.json")
+        doc = json.loads(path.read_text())
+        assert doc["model"]["inputs"] == list(lin.original_system.input_names)  # (the model as given)
+        assert doc["linearization"]["input_transform"]["kind"] == lin.input_transform.kind
+        loaded = hf.load_design(path)  # (the transformation found again by the search and compared)
+        assert type(loaded) is type(ctl)
+        assert loaded.linearization.input_transform.describe() == lin.input_transform.describe()
+        x0 = np.full(lin.n, 0.1)
+        a = simulate(lin.original_system, ctl, x0, (0.0, 2.0), t_eval=21)
+        b = simulate(loaded.linearization.original_system, loaded, x0, (0.0, 2.0), t_eval=21)
+        np.testing.assert_array_equal(a.x, b.x)
+        assert a.bound == b.bound
+    # a file whose transformation was edited is refused: the loader compares it with what it finds
+    w = next(k for k, e in doc["linearization"]["input_transform"]["equations"].items() if e != k)
+    for edit in ("kind", "equation"):
+        bad = json.loads(json.dumps(doc))
+        if edit == "kind":
+            bad["linearization"]["input_transform"]["kind"] = "scaling"
+        else:
+            bad["linearization"]["input_transform"]["equations"][w] += " + 1/10"
+        (tmp_path / "bad.json").write_text(json.dumps(bad))
+        with pytest.raises(DesignVerificationError, match="input transformation") as info:
+            hf.load_design(tmp_path / "bad.json")
+        assert info.value.check == "input transformation"
 
 
 def test_the_common_factor_is_found_whatever_the_trigonometry_looks_like():
