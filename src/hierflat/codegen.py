@@ -527,16 +527,32 @@ def _check_constants(flat, name: str) -> None:
                 f"logarithm of a negative number, say); hierflat computes real models in double precision: write "
                 f"it in real form (for exp(I*x), cos(x) and sin(x))"
             )
-        for num in e.atoms(sp.Float, sp.Rational):
-            try:
-                finite = math.isfinite(float(num))
-            except OverflowError:  # (an integer beyond the double range)
-                finite = False
-            if not finite:
-                raise ModelError(
-                    f"{name}: entry {i} has the constant {sp.sstr(num.evalf(3))}, beyond the range of double "
-                    f"precision (about 1.8e308): rescale the model (other units) so that its numbers are representable"
-                )
+        num = out_of_double_range(e)
+        if num is not None:
+            raise ModelError(
+                f"{name}: entry {i} has the constant {num}, beyond the range of double precision (about 1.8e308): "
+                f"rescale the model (other units) so that its numbers are representable"
+            )
+
+
+def out_of_double_range(e) -> str | None:
+    """The first number in ``e`` that a double cannot hold (its magnitude above about 1.8e308), as short text;
+    None if there is none.
+
+    Examples
+    --------
+    >>> x = sp.Symbol("x")
+    >>> out_of_double_range(sp.Float("1e400") * x), out_of_double_range(1e300 * x)
+    ('1.00e+400', None)
+    """
+    for num in sp.sympify(e).atoms(sp.Float, sp.Rational):
+        try:
+            finite = math.isfinite(float(num))
+        except OverflowError:  # (an integer beyond the double range)
+            finite = False
+        if not finite:
+            return sp.sstr(num.evalf(3))
+    return None
 
 
 _COMPOUND_LOGIC = (sp.ITE, sp.Xor, sp.Implies, sp.Equivalent)

@@ -938,8 +938,22 @@ class Linearization:
 
     # ---------------------------------------------------------------- numerics
     def T(self, x) -> np.ndarray:
-        """ξ = T(x) (eq. 9) for one extended state ``(n,)`` or a batch ``(..., n)``."""
-        return self._T(x)
+        """ξ = T(x) (eq. 9) for one extended state ``(n,)`` or a batch ``(..., n)``.
+
+        Raises
+        ------
+        SingularityError
+            At a pole of the model (a division by zero, such as 1/p² at p = 0), where T is undefined.
+        """
+        try:
+            return self._T(x)
+        except ZeroDivisionError:  # (the scalar kernel; the batch kernel gives inf or NaN, as numpy does)
+            raise SingularityError(
+                f"{self.system.name}: the flat coordinates T(x) are undefined at this state (a division by zero; "
+                f"the model is singular where {self.singular_condition}). Start away from that set.",
+                condition=self.singular_condition,
+                value=math.nan,
+            ) from None
 
     def input_map(self, x) -> tuple[np.ndarray, np.ndarray]:
         """``(a(x), b(x))`` with w = a(x) + b(x) u, checked against the singular set.

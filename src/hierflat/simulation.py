@@ -32,6 +32,7 @@ from .sim.result import Result
 from .sim.run_inputs import (
     check_hierarchy_inputs,
     check_start_state,
+    finite_numbers,
     output_times,
     real_vector,
     stretch,
@@ -131,7 +132,7 @@ def _disturbance_fn(disturbance, m: int) -> Callable[[float], np.ndarray] | None
         return fn
     d = np.asarray(disturbance, dtype=float)
     if d.shape != (m,) or not np.all(np.isfinite(d)):
-        raise ValueError(f"disturbance must be {m} finite numbers (one per plant input) or a callable t -> array")
+        raise ValueError(f"disturbance must be {finite_numbers(m)} (one per plant input) or a callable t -> array")
     return lambda t: d
 
 
@@ -191,7 +192,7 @@ def simulate(
         Must lie inside the plan's interval.
     t_eval : int or array, optional
         Output times as a 1-D array, or their count as an integer (>= 2, spread
-        evenly over ``t_span``); default: 100 per unit time.  A float is refused.
+        evenly over ``t_span``); default: 100 per unit time, at least 101.  A float is refused.
     method : str
         ``"auto"`` (default): the compiled engine (generated kernels and a
         Tsitouras 5(4) integrator (see ``integrator``) compiled with numba, see

@@ -20,7 +20,7 @@ import sympy as sp
 
 from ._frozen import FrozenMap, ReadOnlyArrays
 from ._safe_expr import parse_expression
-from .codegen import CompiledFunction, compile_exprs
+from .codegen import CompiledFunction, compile_exprs, out_of_double_range
 from .errors import ModelError
 
 __all__ = ["ControlAffineSystem", "LinearSystem", "as_linear_system"]
@@ -254,10 +254,16 @@ class ControlAffineSystem:
                 raise ModelError(f"params key {k!r} is not a sympy Symbol or a name")
             try:
                 val = float(v)
+            except OverflowError:  # (an integer beyond the double range)
+                val = math.inf
             except (TypeError, ValueError):
                 raise ModelError(f"params[{sym}] = {v!r} is not a real number") from None
             if not math.isfinite(val):
-                raise ModelError(f"params[{sym}] = {v!r} is not finite")
+                text = repr(v) if len(repr(v)) <= 40 else (out_of_double_range(sp.sympify(v)) or repr(v)[:40] + "...")
+                raise ModelError(
+                    f"params[{sym}] = {text} is not finite (a double holds magnitudes up to about 1.8e308): give a "
+                    f"finite value, or rescale the model (other units)"
+                )
             params[sym] = val
         clash = (set(states) & set(inputs)) | ((set(states) | set(inputs)) & set(params))
         if clash:
@@ -293,6 +299,12 @@ class ControlAffineSystem:
                         )
                     if e.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
                         raise ModelError(f"{where} = {e} is not finite")
+                    huge = out_of_double_range(e)
+                    if huge is not None:
+                        raise ModelError(
+                            f"{where} has the constant {huge}, beyond the range of double precision (about "
+                            f"1.8e308): rescale the model (other units) so that its numbers are representable"
+                        )
                     _check_real(e, where, real_subs)
         if self.output_names is None:
             onames = tuple(str(e) if isinstance(e, sp.Symbol) else f"y{i}" for i, e in enumerate(h))

@@ -108,5 +108,6 @@ def test_a_run_that_fails_near_the_singular_set_says_so():
                                 hf.planning.straight_line([0, 0], [10, 5], 0, 10, hold=True))  # fmt: skip
     for method in ("compiled", "RK45"):
         res = hf.simulate(h, ctl, [0.2, -0.1, 0.4, 0.3, 0.1, 0, 0.5, 0], (0, 30), method=method)
-        assert not res.ok and "but the last state was near the singular set (u1 had fallen to" in res.message, (
-            method, res.message)  # fmt: skip
+        assert not res.ok and "but where it stopped the state was near the singular set (u1 had fallen to" in (
+            res.message), (method, res.message)  # fmt: skip
+        assert "says nothing about the closed loop" not in res.message  # (it does: the loop reached the set)

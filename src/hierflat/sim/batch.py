@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..controllers import ThreeLevelController, TwoLevelController
+from ..errors import SingularityError
 from ..simfunction import bound_of
 from ..status import ENGINE_CODES, MEMORY_LIMIT, Status, bound_held, check_memory
 from .kernels import (
@@ -35,7 +36,7 @@ from .kernels import (
     unsupported_reason,
 )
 from .plant_loop import design_plant
-from .run_inputs import check_hierarchy_inputs, output_times, stop_message, stretch, v_sup
+from .run_inputs import check_hierarchy_inputs, finite_numbers, output_times, stop_message, stretch, v_sup
 
 __all__ = ["RunSpec", "BatchResult", "simulate_batch"]
 
@@ -79,7 +80,7 @@ class BatchResult:
 
     The figures of merit are those of :class:`~hierflat.simulation.Result`,
     evaluated inside the compiled kernel at the same output times (default
-    100 per unit time): ``max_output_error[i]`` equals
+    100 per unit time, at least 101): ``max_output_error[i]`` equals
     ``simulate(...).max_output_error`` of run ``i``, and so on.  Arrays are
     read-only; NaN where a quantity does not apply (three-level errors of a
     two-level run) or where a run stopped before its first output.
@@ -239,7 +240,7 @@ def simulate_batch(
     t_span : (t0, tf)
     t_eval : int or array, optional
         Output times at which errors and peaks are evaluated (as for
-        :func:`~hierflat.simulation.simulate`; default 100 per unit time).
+        :func:`~hierflat.simulation.simulate`; default 100 per unit time, at least 101).
     rtol, atol, noise_on_compensator, divergence_limit, max_step
         As for :func:`~hierflat.simulation.simulate` (checked the same way,
         :func:`hierflat.status.check_solver_options`).
@@ -398,7 +399,7 @@ def simulate_batch(
             except (TypeError, ValueError):  # (not numbers)
                 d = None
             if d is None or d.shape != (lay.m,) or not np.all(np.isfinite(d)):
-                raise ValueError(f"runs[{i}]: disturbance must be {lay.m} finite numbers (one per plant input)")
+                raise ValueError(f"runs[{i}]: disturbance must be {finite_numbers(lay.m)} (one per plant input)")
             own = kern_of[i].sizes  # (each structure has its own parameter layout)
             prm[own.prm["DIST"] : own.prm["DIST"] + own.m] = d
         prms.append(prm)
@@ -419,9 +420,15 @@ def simulate_batch(
             raise ValueError(f"runs[{i}]: {exc}") from None
         x0 = x0s[i]
         sf = ctl.simulation_function
-        c0 = np.asarray(ctl.initial_state(x0 + offsets[0]), dtype=float)
+        try:
+            c0 = np.asarray(ctl.initial_state(x0 + offsets[0]), dtype=float)
+            xi0 = ctl.bound_start(x0, c0)
+        except SingularityError:  # (T undefined at the start, a pole of the model): the run's row says singular
+            b_init[i], b_gamma[i], bounds[i] = math.nan, gamma, math.nan
+            NS[i] = n
+            CODE[i], TSTOP[i] = 1, t0  # (stopped at the start on the singular set, as the kernel says it)
+            return None
         y0 = np.concatenate([x0, c0])
-        xi0 = ctl.bound_start(x0, c0)
         on_reference[i] = ctl.flat_reference(c0[None, :]) is not None
         value = float(sf.value(z0, xi0))
         b_init[i], b_gamma[i], bounds[i] = value, gamma, bound_of(value, gamma)
@@ -547,7 +554,10 @@ def _integrate_runs(kern_of, prepare, prms, times, opts, CODE, TSTOP, NOUT, NFEV
     claim = itertools.count(0, chunk)  # (next() of a count is atomic)
 
     def run(i: int) -> None:
-        y0, br, off = prepare(i)
+        ready = prepare(i)
+        if ready is None:  # a start on the singular set, found before integrating (its row is written)
+            return
+        y0, br, off = ready
         c, tr, no, nf = kern_of[i].run(prms[i], y0, br, off, times, opts.rtol, opts.atol, opts.max_step,
                                        opts.divergence_limit, ST[i], XL[i])  # fmt: skip
         CODE[i], TSTOP[i], NOUT[i], NFEV[i] = c, tr, no, nf

@@ -21,6 +21,7 @@ from .kernels import (
     kernels_for,
     run_single,
     split_at_plan_end,
+    stopped_state,
     unsupported_reason,
 )
 from .memo import memoize_on
@@ -181,8 +182,8 @@ def simulate_compiled(setup: RunSetup, prep: Prepared | None = None) -> Result:
     loop, lay = setup.loop, kern.sizes
     n, p, mabs = loop.n, plant.p, lay.mabs
     X, C = S[:, :n], S[:, n:]
-    if code and T.size:
-        message += near_singular_note(setup, code, y0, S[-1])
+    if code:
+        message = near_singular_note(setup, code, message, y0, stopped_state(st, lay))
     Wp = loop.plant_inputs(X, W, dconst)  # the prolongation's integrator states where it has them, else commands
     Wp.setflags(write=False)
     Wp = Wp.view()  # (read-only for good: a view's flag cannot be set back while its owner is read-only)

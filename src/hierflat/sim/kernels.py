@@ -29,6 +29,7 @@ from ..controllers import ThreeLevelController, TwoLevelController
 from ..planning.plans import values_at
 from ..status import ENGINE_CODES, MAX_STEPS
 from .memo import memoize_on
+from .run_inputs import finite_numbers
 from .tableau import TABLEAUS
 
 #: The digest of this file as imported (part of the kernel cache's key: :mod:`hierflat._provenance`).
@@ -69,6 +70,13 @@ STATUS_CODES = {code: (f"{st.value}: {what}" if what else st.value) for code, (s
 S_MAXOUT, S_LASTOUT, S_MAXREF, S_LASTREF, S_MAXTRK, S_LASTTRK, S_NSING, S_TLAST = range(8)
 STATS_INFO = 8  # (index of the state that diverged, its value, step size at underflow or step count)
 S_PEAKS = 11
+
+
+def stopped_state(st: np.ndarray, sizes) -> np.ndarray:
+    """The extended plant state where a run's integration stopped, from its statistics ``st`` (the last
+    accepted step's end, or a located crossing; the last output time may lie well before it)."""
+    start = S_PEAKS + sizes.m + sizes.n
+    return st[..., start : start + sizes.n]
 
 
 def cache_dir() -> Path:
@@ -427,12 +435,14 @@ def _run(ns, y0, breaks, nseg, offsets, t_out, rtol, atol, max_step, div_limit, 
                     h = max(h, h_prop)
             else:
                 h = h * max(0.2, 0.9 * en**TAB_EXP)
-                if h < 1e-14 * max(1.0, abs(t)):
+                if h < 10.0 * max(2.220446049250313e-16 * abs(t), 5e-324):  # (StepSizeController.underflow)
                     status = 3
                     B[B_ST + S_INFO + 2] = h
                     break
         if status:
             break
+    for i in range(N):  # the extended plant state where the integration stopped (S_STOP of the statistics)
+        B[B_ST + S_PEAKS + M + N + i] = B[B_Y + i]
     for i in range(st.size):
         st[i] = B_own[B_ST + i]
     for i in range(ns):
@@ -497,7 +507,7 @@ def _layout(n, m, nc, mabs, pz, ny, law, stages: int = 7, n_plant: int = 0, n_de
     prm["COEF"] = k
     nvals = 1 + 2 * m * m + m + n_guard  # det, D, adj D, adj D L_f^r h, then the guard and transform factors
     ns = n + nc
-    nstats = S_PEAKS + m + n
+    nstats = S_PEAKS + m + n + n  # (then the state where the run stopped: stopped_state)
     regions = [
         ("B_PAD", 16),  # keeps the hot start of a run's buffer off the cache lines of its neighbours
         ("B_XM", n), ("B_DV", n + nvals), ("B_GP", n_guard), ("B_WP", m), ("B_HO", ny),
@@ -894,7 +904,7 @@ class ClosedLoopKernels:
         if disturbance is not None:
             d = np.asarray(disturbance, dtype=float).ravel()
             if d.shape != (lay.m,) or not np.all(np.isfinite(d)):
-                raise ValueError(f"disturbance must be {lay.m} finite numbers (one per plant input)")
+                raise ValueError(f"disturbance must be {finite_numbers(lay.m)} (one per plant input)")
             prm[o["DIST"] : o["DIST"] + lay.m] = d
         prm[o["NPC"]] = len(pieces)
         prm[o["STOL"]] = controller.linearization.singular_tol

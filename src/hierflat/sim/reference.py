@@ -238,7 +238,7 @@ def integrate(
                 h = max(h, h_prop)
         else:
             h = h * ctl.factor(en, tb.error_order)
-            if h < 1e-14 * max(1.0, abs(t)):
+            if ctl.underflow(h, t):
                 raise IntegrationError(
                     f"step size underflow at t = {t!r} (h = {h!r}): the problem is stiff or singular there; "
                     "loosen rtol/atol or use an implicit method"

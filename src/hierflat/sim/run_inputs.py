@@ -24,6 +24,7 @@ __all__ = [
     "check_start_state",
     "real_vector",
     "state_label",
+    "finite_numbers",
     "output_times",
     "times_key",
     "stretch",
@@ -118,14 +119,24 @@ def check_start_state(lin, x0, divergence_limit: float | None = None) -> np.ndar
     return x0
 
 
+def finite_numbers(k: int) -> str:
+    """``"1 finite number"`` or ``"k finite numbers"`` (what a message asks for)."""
+    return "1 finite number" if k == 1 else f"{k} finite numbers"
+
+
 def state_label(lin, i: int) -> str:
     names = tuple(lin.system.state_names) + tuple(lin.compensator_states)
     return f"{names[i]} (x0[{i}])" if i < len(names) else f"x0[{i}]"
 
 
+#: The fewest output times a run gets by default: a short run (5 ms of a fast plant) is judged at this many,
+#: not at its start alone.
+MIN_DEFAULT_OUTPUTS = 101
+
+
 def default_output_count(t0: float, tf: float) -> int:
-    """The number of output times when ``t_eval`` is not given: 100 per unit time (at most 100001)."""
-    return int(round((tf - t0) * 100)) + 1 if tf - t0 <= 1000 else 100001
+    """The number of output times when ``t_eval`` is not given: 100 per unit time, at least 101 (at most 100001)."""
+    return max(MIN_DEFAULT_OUTPUTS, int(round((tf - t0) * 100)) + 1) if tf - t0 <= 1000 else 100001
 
 
 def output_times(t_eval, t0: float, tf: float, row_bytes: float = 8.0, memory_limit: float | None = None):

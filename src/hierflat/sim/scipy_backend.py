@@ -240,8 +240,8 @@ def run_scipy(setup: RunSetup, method) -> Result:
     S = np.array(out_s).reshape(len(out_t), -1)
     method_name = method if isinstance(method, str) else method.__name__
     message = run_stop_message(setup, code, t_stop, *info)
-    if code and len(out_s):
-        message += near_singular_note(setup, code, state0, S[-1])
+    if code:
+        message = near_singular_note(setup, code, message, state0, s)  # (s: the state where it stopped)
     if undefined:
         message = (
             f"diverged at t = {t_stop:.6g}: the closed loop could not be evaluated ({undefined}); the state "

@@ -102,13 +102,22 @@ def run_stop_message(setup: RunSetup, code: int, t: float, index: int = -1, valu
     )
 
 
-def near_singular_note(setup: RunSetup, code: int, x_start: np.ndarray, x_last: np.ndarray) -> str:
-    """For a run that diverged or whose integrator failed: a note when its last state lies near the singular set.
+def near_singular_note(setup: RunSetup, code: int, message: str, x_start: np.ndarray, x_last: np.ndarray) -> str:
+    """``message`` of a run that diverged or whose integrator failed, with a note when the state where it
+    stopped (``x_last``) lies near the singular set.
 
     Near it the commands grow without bound (w = adj D (u − L_f^r h) / det D), which is then the likely cause,
-    not the integrator.  "Near": a factor of the singular set (``Linearization.guard_exprs``) at the last state
-    has fallen below 5 % of its value at the start.  Empty otherwise.
+    not the integrator (the message then no longer says that the failure says nothing about the closed loop).
+    "Near": a factor of the singular set (``Linearization.guard_exprs``) has fallen below 5 % of its value at
+    the start.  ``message`` unchanged otherwise.
     """
+    note = _near_singular(setup, code, x_start, x_last)
+    if not note:
+        return message
+    return message.replace(", this says nothing about the closed loop", "") + note
+
+
+def _near_singular(setup: RunSetup, code: int, x_start: np.ndarray, x_last: np.ndarray) -> str:
     if not setup.hierarchy or code not in (2, 3, 5):
         return ""
     lin = setup.controller.linearization
@@ -124,6 +133,7 @@ def near_singular_note(setup: RunSetup, code: int, x_start: np.ndarray, x_last: 
     if k < 0 or not ratio[k] < 0.05:
         return ""
     return (
-        f"; but the last state was near the singular set ({lin.guard_exprs[k]} had fallen to {g1[k]:.3g} from "
-        f"{g0[k]:.3g} at the start), where the commands grow without bound: that is the likely cause"
+        f"; but where it stopped the state was near the singular set ({lin.guard_exprs[k]} had fallen to "
+        f"{g1[k]:.3g} from {g0[k]:.3g} at the start), where the commands grow without bound: that is the likely "
+        f"cause (a plan or gains that ask for more than the model can give there)"
     )

@@ -109,6 +109,16 @@ class StepSizeController:
             return 0.0
         return n5 / math.sqrt((n5 + 0.01 * n3) * e.size)
 
+    @staticmethod
+    def underflow(h: float, t: float) -> bool:
+        """Whether a rejected step ``h`` at ``t`` is too small to go on: ``h < 10·max(ε|t|, 5e-324)``.
+
+        Ten spacings of the doubles at ``t``, as scipy's ``solve_ivp`` (``10·|nextafter(t, ∞) − t|``, with
+        ``ε|t|`` for the spacing): at ``t = 0`` a start whose solution is not smooth there (a current that
+        starts at 1e-8 and jumps) is integrated with tiny first steps, as scipy does, not refused.
+        """
+        return h < 10.0 * max(2.220446049250313e-16 * abs(t), 5e-324)
+
     def factor(self, err_norm: float, error_order: int) -> float:
         """Ratio of the next step to this one: ``min(max_factor, max(min_factor, safety·err^(−1/(q+1))))``.
 

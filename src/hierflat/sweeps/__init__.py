@@ -86,7 +86,7 @@ error stayed below the bound: ‖y − η‖ two-level, ‖y_d − η‖ three-l
 ``rhs_evaluations`` and ``wall_time`` (seconds; for runs integrated together,
 the batch's time shared in proportion to their right-hand-side evaluations).
 Errors and peaks are evaluated at the scenario's output times (``solver.t_eval``;
-default 100 per unit time).  A scenario with ``obstacles`` adds ``min_distance``
+default 100 per unit time, at least 101).  A scenario with ``obstacles`` adds ``min_distance``
 (each run's closest approach), ``certified_clearance`` and ``within_margin`` (for a
 ``reach_avoid`` plan) and ``touched``; its runs go one at a time.  A scenario with a ``robust`` field (a certified
 bound on the true plant, :mod:`hierflat.robust`) adds ``robust_bound``,
