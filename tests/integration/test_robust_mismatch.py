@@ -549,3 +549,27 @@ def test_a_fast_moving_auxiliary_reference_is_not_lost_between_the_grid_points()
     near, _ = bound(0.97 * np.pi / step)
     at, _ = bound(np.pi / step)
     assert at >= 0.3 * near > 0.1 * slower
+
+
+def test_a_mismatch_of_many_state_functions_is_enclosed_in_a_ball(design, monkeypatch):
+    # beyond MAX_VERTEX_FUNCTIONS functions (2^k vertices) the mismatch is enclosed in the ball around the centre
+    # of their intervals (was NotImplementedError); forced here on the PVTOL's three functions
+    from hierflat.robust import mismatch as mm
+
+    ctl, mb = design
+    monkeypatch.setattr(mm, "MAX_VERTEX_FUNCTIONS", 0)
+    ball = mismatch_bound(ctl, hf.models.pvtol(0.05), REGION)
+    assert ball.vertices == () and ball.mismatch_radius > 0 and 0 < ball.rate
+    # the ball holds the vertices' hull, so M's decay holds at every vertex, recomputed here from M alone
+    sf = ctl.simulation_function
+    A, B, K = sf.system.A, sf.system.B, sf.K
+    assert min(mm._decay_at(ball.M, A + (B + D) @ K) for D in mb.vertices) >= ball.rate
+    centre = sum(mb.vertices) / len(mb.vertices)
+    assert max(np.linalg.norm(D - centre, 2) for D in mb.vertices) <= ball.mismatch_radius
+    # and every run that stays in the region stays under its (more conservative) bound
+    plant = hf.models.pvtol(0.05)
+    x0 = np.array([0.1, -0.1, 0.05, 0.0, 0.05, -0.05, 1.0, 0.0])
+    res = simulate(plant, ctl, x0, (0.0, 10.0))
+    chk_ball, chk = ball.bound(x0, (0.0, 10.0)).check(res), mb.bound(x0, (0.0, 10.0)).check(res)
+    assert chk_ball.region_held and chk_ball.held and chk.held
+    assert ball.bound(x0, (0.0, 10.0)).value >= mb.bound(x0, (0.0, 10.0)).value * (1 - 1e-9)

@@ -28,7 +28,8 @@ with Clarabel, K kept) with
 
 which then holds for every x in the region (the inequality is affine in Δ).  M is re-checked with numpy
 (the decay μ it proves at each vertex, through its Cholesky factor), never taken from the solver's
-status.  With ``V_ε = √(εᵀMε)``, while x(t) stays in X,
+status.  Beyond :data:`MAX_VERTEX_FUNCTIONS` functions δ1(x) is enclosed in a ball around the centre of
+their intervals instead, and one LMI of the S-procedure covers the ball (:func:`_decay_in_ball`).  With ``V_ε = √(εᵀMε)``, while x(t) stays in X,
 
     V̇_ε ≤ −μ V_ε + w0 + Σ_j c_j |u_nom,j(t)|     (w0, c_j computed with this M),
 
@@ -60,6 +61,7 @@ from .enclosure import SupBound, sup_norm
 from .iss import gain_of, iss_gains
 
 __all__ = ["Region", "MismatchBound", "NoiseTerms", "RobustBound", "RobustCheck", "UncertifiedNoise", "mismatch_bound",
+           "MAX_VERTEX_FUNCTIONS",
            "largest_noise"]  # fmt: skip
 
 _INFLATE = 1.0 + 1e-9
@@ -505,7 +507,12 @@ class MismatchBound:
     output_factor : float
         ``max(1, √(max ‖Ce‖²/eᵀMe))``.
     vertices : tuple of ndarray
-        The vertex matrices Δ_i whose hull contains δ1(x) over the region (M proves μ at each).
+        The vertex matrices Δ_i whose hull contains δ1(x) over the region (M proves μ at each); empty when δ1
+        depends on more than :data:`MAX_VERTEX_FUNCTIONS` functions of the state, and is then enclosed in a
+        ball (``mismatch_radius``).
+    mismatch_radius : float
+        0 with vertices; else ρ with ``‖δ1(x) − Δ_c‖₂ ≤ ρ`` over the region, for the centre Δ_c of the
+        functions' intervals (M proves μ for every matrix of that ball, through the S-procedure).
     variables : tuple of str
         The states the mismatch depends on (each bounded by the region).
     """
@@ -520,6 +527,7 @@ class MismatchBound:
     vertices: tuple[np.ndarray, ...]
     variables: tuple[str, ...]
     controller: object = field(repr=False)
+    mismatch_radius: float = 0.0
     noise: NoiseTerms | None = None
     output_gap: SupBound | None = None  # sup ‖h_P − h_D‖ over the region when the plant's outputs differ
     #: With noise: about how many times this noise the certificate would tolerate (the decay M proves without
@@ -665,12 +673,32 @@ def _by_name(expr, table: Mapping[str, sp.Symbol]):
     return e.xreplace({s: table[str(s)] for s in e.free_symbols if str(s) in table})
 
 
-def _vertex_matrices(d1: sp.Matrix, variables, lo, hi) -> list[np.ndarray]:
-    """Vertex matrices whose convex hull contains δ1(x) for every x in the box.
+#: Up to this many distinct state functions in δ1 the mismatch is enclosed in the hull of the 2^k vertex
+#: matrices of their intervals (one LMI per vertex); beyond it, in a ball around their centre (one LMI, more
+#: conservative: the triangle inequality over the functions' ranges).
+MAX_VERTEX_FUNCTIONS = 12
+
+
+@dataclass(frozen=True, eq=False)
+class _MismatchSet:
+    """Where δ1(x) lies for every x in the region: the hull of ``vertices``, or (no vertices) the ball
+    ``‖δ1(x) − center‖₂ ≤ radius``."""
+
+    vertices: list
+    center: np.ndarray
+    radius: float
+    rows: tuple = ()  # (the rows and columns of δ1 that are not identically zero)
+    cols: tuple = ()
+
+
+def _mismatch_set(d1: sp.Matrix, variables, lo, hi) -> _MismatchSet:
+    """A set of matrices that contains δ1(x) for every x in the box.
 
     δ1 is written as ``Σ_k p_k(x) E_k``: entries that are the same function up to a constant factor share one
-    parameter p_k (the PVTOL's sin 2θ/u1 in two places), which keeps the hull close to the true set; each p_k
-    is enclosed in an interval by interval arithmetic, and the vertices are the 2^k combinations of ends.
+    parameter p_k (the PVTOL's sin 2θ/u1 in two places), which keeps the set close to the true one; each p_k
+    is enclosed in an interval [l_k, u_k] by interval arithmetic.  Up to :data:`MAX_VERTEX_FUNCTIONS`
+    parameters the set is the hull of the 2^k combinations of ends; beyond, the ball around
+    ``Σ_k (l_k + u_k)/2 E_k`` of radius ``Σ_k (u_k − l_k)/2 ‖E_k‖₂`` (rounded up).
     """
     import itertools
 
@@ -686,26 +714,37 @@ def _vertex_matrices(d1: sp.Matrix, variables, lo, hi) -> list[np.ndarray]:
             groups.setdefault(rest, []).append((i, j, float(coeff)))
     base = np.zeros(d1.shape)
     if not groups:
-        return [base]
-    if len(groups) > 12:
-        raise NotImplementedError(
-            f"δ1 depends on the state through {len(groups)} distinct functions over the region: more than 12 give "
-            "too many vertices (2^k) for the robust LMI; bound a simpler mismatch"
-        )
+        return _MismatchSet([base], base, 0.0)
     funcs = list(groups)
     enc = enclose(funcs, variables, lo, hi)
     if not (np.all(np.isfinite(enc.lower)) and np.all(np.isfinite(enc.upper))):
         raise ValueError(
             "no robust bound: δ1 is unbounded over the region (the model is undefined inside it); shrink it"
         )
+
+    def matrix(f) -> np.ndarray:
+        E = np.zeros(d1.shape)
+        for i, j, coeff in groups[f]:
+            E[i, j] += coeff
+        return E
+
+    E = [matrix(f) for f in funcs]
+    if len(funcs) > MAX_VERTEX_FUNCTIONS:
+        mid = 0.5 * (enc.lower + enc.upper)
+        half = 0.5 * (enc.upper - enc.lower)
+        center = sum((m * Ek for m, Ek in zip(mid, E)), base.copy())
+        radius = sum(float(h) * float(np.linalg.norm(Ek, 2)) for h, Ek in zip(half, E))
+        used = np.any([Ek != 0 for Ek in E], axis=0)
+        rows = tuple(int(i) for i in np.flatnonzero(used.any(axis=1)))
+        cols = tuple(int(j) for j in np.flatnonzero(used.any(axis=0)))
+        return _MismatchSet([], center, radius * (1.0 + 1e-9) + 1e-300, rows, cols)
     out = []
     for ends in itertools.product((0, 1), repeat=len(funcs)):
         D = base.copy()
-        for f, e, lo_, hi_ in zip(funcs, ends, enc.lower, enc.upper):
-            for i, j, coeff in groups[f]:
-                D[i, j] += coeff * (hi_ if e else lo_)
+        for Ek, e, lo_, hi_ in zip(E, ends, enc.lower, enc.upper):
+            D += Ek * (hi_ if e else lo_)
         out.append(D)
-    return out
+    return _MismatchSet(out, sum(out) / len(out), 0.0)
 
 
 def _shifted_lyapunov(Acl: np.ndarray) -> tuple[np.ndarray, float]:
@@ -726,9 +765,26 @@ def _decay_at(M: np.ndarray, Acl: np.ndarray) -> float:
     return float(-np.linalg.eigvalsh(0.5 * (Z + Z.T)).max() / 2.0)
 
 
-def _robust_Ms(loop: _Loop, vertices: list[np.ndarray], rate_hint: float, M0: np.ndarray
+def _decay_in_ball(M: np.ndarray, Acl: np.ndarray, K: np.ndarray, rho: float, eps: float, rows, cols) -> float:
+    """The largest μ that M proves for every ``A + (B + D)K`` with ‖D − D_c‖₂ ≤ ρ, D − D_c nonzero only in
+    ``rows`` and ``cols`` (``Acl = A + (B + D_c)K``).
+
+    With Δ = D − D_c = L Δᵣ R (L, R selecting those rows and columns, ‖Δᵣ‖₂ ≤ ρ):
+    ``2xᵀMΔKx ≤ xᵀMLLᵀMx/ε + ερ²xᵀ(RK)ᵀ(RK)x`` for any ε > 0, so
+    ``AclᵀM + M Acl + ερ²(RK)ᵀ(RK) + MLLᵀM/ε ≼ −2μM`` proves μ for every such Δ (a generalized eigenvalue
+    problem through M's Cholesky factor, as :func:`_decay_at`).
+    """
+    L = np.linalg.cholesky(M)
+    ML, RK = M[:, rows], K[cols, :]
+    S = Acl.T @ M + M @ Acl + eps * rho**2 * (RK.T @ RK) + (ML @ ML.T) / eps
+    Z = np.linalg.solve(L, np.linalg.solve(L, 0.5 * (S + S.T)).T)
+    return float(-np.linalg.eigvalsh(0.5 * (Z + Z.T)).max() / 2.0)
+
+
+def _robust_Ms(loop: _Loop, mset: _MismatchSet, rate_hint: float, M0: np.ndarray
                ) -> list[tuple[np.ndarray, float]]:  # fmt: skip
-    """Matrices M ≽ CᵀC with a decay μ at every vertex, for a few μ (γ_v kept small); each checked with numpy.
+    """Matrices M ≽ CᵀC with a decay μ over the mismatch set (every vertex, or the whole ball), for a few μ
+    (γ_v kept small); each checked with numpy.
 
     Returns ``[(M, μ proven), …]`` (a larger μ costs a larger M: the caller keeps the one whose bound is least).
     """
@@ -738,11 +794,18 @@ def _robust_Ms(loop: _Loop, vertices: list[np.ndarray], rate_hint: float, M0: np
 
     A, B, C, X, K = loop.A, loop.B, loop.C, loop.X, loop.K
     n = A.shape[0]
+    vertices, ball = mset.vertices, not mset.vertices
     ev, U = np.linalg.eigh(0.5 * (M0 + M0.T))
     S = (U * np.sqrt(ev)) @ U.T  # coordinates ẽ = S e, where the nominal M is the identity: M = S M̃ S
     Si = (U / np.sqrt(ev)) @ U.T
-    tilde = [S @ (A + (B + D) @ K) @ Si for D in vertices]
+    Acl_c = A + (B + mset.center) @ K
+    tilde = [S @ (A + (B + D) @ K) @ Si for D in vertices] if not ball else [S @ Acl_c @ Si]
     Ct, Xt = C @ Si, S @ X
+    rho = mset.radius
+    # the ball's matrices are nonzero only in the rows and columns the mismatch has (the chains' ends): Δ = Lₛ Δᵣ Rₛ
+    rows, cols = mset.rows, mset.cols
+    Ls = np.eye(n)[:, rows]
+    RKt = K[cols, :] @ Si
     out = []
     for frac in (1.0, 0.8, 0.6, 0.4, 0.25, 0.1):
         mu = rate_hint * frac
@@ -751,7 +814,14 @@ def _robust_Ms(loop: _Loop, vertices: list[np.ndarray], rate_hint: float, M0: np
         cons = [Mt - Ct.T @ Ct >> 0]
         if Xt.size:
             cons.append(t * np.eye(Xt.shape[1]) - Xt.T @ Mt @ Xt >> 0)
-        cons += [-(At.T @ Mt + Mt @ At + 2 * mu * Mt) >> 0 for At in tilde]
+        if not ball:
+            cons += [-(At.T @ Mt + Mt @ At + 2 * mu * Mt) >> 0 for At in tilde]
+        else:  # [[ÃᵀM̃ + M̃Ã + 2μM̃ + ερ²K̃ᵀK̃, M̃S], [SM̃, −εI]] ≼ 0 (see _decay_in_ball)
+            eps = cp.Variable(nonneg=True)
+            At, SL = tilde[0], S @ Ls
+            Z = cp.bmat([[At.T @ Mt + Mt @ At + 2 * mu * Mt + eps * rho**2 * (RKt.T @ RKt), Mt @ SL],
+                         [SL.T @ Mt, -eps * np.eye(len(rows))]])  # fmt: skip
+            cons.append(-0.5 * (Z + Z.T) >> 0)
         obj = cp.Minimize((t if Xt.size else 0) + cp.trace(Mt) / n * 1e-3)
         with warnings.catch_warnings():  # (an inaccurate solution is checked below like any other)
             warnings.simplefilter("ignore")
@@ -763,12 +833,26 @@ def _robust_Ms(loop: _Loop, vertices: list[np.ndarray], rate_hint: float, M0: np
             continue
         M = S @ (0.5 * (Mt.value + Mt.value.T)) @ S
         try:
-            proven = min(_decay_at(M, A + (B + D) @ K) for D in vertices) * (1.0 - 1e-8)
+            if not ball:
+                proven = min(_decay_at(M, A + (B + D) @ K) for D in vertices)
+            else:  # (any ε > 0 proves what it proves: the solver's, and a few around it)
+                e0 = float(eps.value) if eps.value is not None and float(eps.value) > 0 else 1.0
+                proven = max(_decay_in_ball(M, Acl_c, K, rho, e0 * f, rows, cols) for f in (0.5, 1.0, 2.0))
+            proven *= 1.0 - 1e-8
         except np.linalg.LinAlgError:
             continue
         if proven > 0:
             out.append((M, proven))
     if not out:
+        if ball:
+            own = float(np.max(np.linalg.eigvals(Acl_c).real))
+            raise ValueError(
+                f"no robust bound: no matrix M proves a decay for every x in the region (the mismatch depends on "
+                f"more than {MAX_VERTEX_FUNCTIONS} functions of the state and is enclosed in a ball of radius "
+                f"{rho:.3g} around its centre, whose own loop {'is unstable' if own >= 0 else 'decays'} at "
+                f"{abs(own):.3g}; decays tried down to {0.1 * rate_hint:.3g}); shrink the region, or fly a design "
+                "closer to the plant"
+            )
         # by how much: the worst vertex's own loop (no common M can exist when one vertex is unstable)
         abscissae = [float(np.max(np.linalg.eigvals(A + (B + D) @ K).real)) for D in vertices]
         worst = max(abscissae)
@@ -889,7 +973,7 @@ class _Setup:
     variables: tuple
     lo: np.ndarray
     hi: np.ndarray
-    vertices: list
+    mismatch: _MismatchSet
     gap: SupBound | None
     rate_hint: float
     M0: np.ndarray
@@ -903,7 +987,7 @@ class _Setup:
         """``[(M, μ proven without noise, w0, c, output factor), …]`` (the robust LMI's matrices)."""
         if not self._candidates:
             C = self.loop.C
-            for M, rate in _robust_Ms(self.loop, self.vertices, self.rate_hint, self.M0):
+            for M, rate in _robust_Ms(self.loop, self.mismatch, self.rate_hint, self.M0):
                 ev, U = np.linalg.eigh(M)
                 W = ((U * np.sqrt(ev)) @ U.T) * _INFLATE  # √M, rounded up
 
@@ -961,7 +1045,7 @@ def _prepare(controller, plant, region: Region, max_boxes: int) -> _Setup:
         raise ValueError(f"the mismatch depends on {unbounded}, which the region does not bound; give their ranges")
     idx = [region.names.index(str(s)) for s in variables]
     lo, hi = region.lower[idx], region.upper[idx]
-    vertices = _vertex_matrices(d1, variables, lo, hi)
+    mset = _mismatch_set(d1, variables, lo, hi)
     gap = _output_gap(lin, pext, controller, region, table, dvals, pvals, max_boxes)
     Kt = loop.Kt
     if Kt is None:  # two-level: the interface's K closes the loop on ξ; scaled by Lemma 1's M
@@ -977,7 +1061,7 @@ def _prepare(controller, plant, region: Region, max_boxes: int) -> _Setup:
     zero = np.zeros(loop.n_abs)
     forced = _forced_part(controller, t0, tf)
     _, _, U_sel = _nominal_loop(controller, zero, t0, tf, None if loop.Kt is None else zero, forced=forced)
-    return _Setup(controller, region, loop, J, gP, d0, d1, variables, lo, hi, vertices, gap, rate_hint, M0, forced,
+    return _Setup(controller, region, loop, J, gP, d0, d1, variables, lo, hi, mset, gap, rate_hint, M0, forced,
                   U_sel, max_boxes, g_plant)  # fmt: skip
 
 
@@ -1100,7 +1184,8 @@ def _certify(setup: _Setup, noise, disturbance=None) -> MismatchBound:
             w0=w0,
             c=c,
             output_factor=output_factor,
-            vertices=tuple(_readonly(D) for D in setup.vertices),
+            vertices=tuple(_readonly(D) for D in setup.mismatch.vertices),
+            mismatch_radius=setup.mismatch.radius,
             variables=tuple(str(s) for s in setup.variables),
             controller=controller,
             noise=terms,
