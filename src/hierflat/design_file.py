@@ -615,6 +615,8 @@ def _read_linearization(rd: _Reader, doc, model: ControlAffineSystem) -> Lineari
         rd.str_(k, "linearization.prolongation"): rd.int_(v, f"linearization.prolongation.{k}") for k, v in pro.items()
     }
     tol = rd.float_(doc["singular_tol"], "linearization.singular_tol")
+    if not 0.0 <= tol < 1.0:
+        raise rd.fail("linearization.singular_tol", f"must be a number in [0, 1), got {tol!r}")
     rs = doc["relative_degrees"]
     if not isinstance(rs, list):
         raise rd.fail("linearization.relative_degrees", "must be a list of integers")
@@ -623,6 +625,15 @@ def _read_linearization(rd: _Reader, doc, model: ControlAffineSystem) -> Lineari
     if "input_transform" in doc:
         lin = _read_transformed(rd, doc["input_transform"], model, spec, tol)
     else:
+        foreign = sorted(set(spec) - set(model.input_names))
+        if foreign:
+            raise rd.fail(
+                "linearization.prolongation",
+                f"names {', '.join(map(repr, foreign))}, which {'is' if len(foreign) == 1 else 'are'} not an input "
+                f"of the model {list(model.input_names)}",
+                "A design found after an input transformation prolongs its new inputs and records the "
+                "transformation in linearization.input_transform; the file lacks it (edited or damaged).",
+            )
         lin = feedback_linearize(model, prolong=spec or None, singular_tol=tol)
     if tuple(lin.relative_degrees) != recorded:
         raise DesignVerificationError(
@@ -653,9 +664,13 @@ def _read_transformed(rd: _Reader, doc, model: ControlAffineSystem, spec: dict, 
         )
     table = {str(s_): s_ for s_ in (*model.states, *model.params)}
     own_inputs = {str(w): w for w in model.inputs}  # (an input the transformation keeps keeps its name)
+    twice = sorted({nm for nm in new_inputs if new_inputs.count(nm) > 1})
+    if twice:
+        raise rd.fail("linearization.input_transform.new_inputs", f"names {', '.join(map(repr, twice))} twice")
     for nm in new_inputs:
         if nm in table:
-            raise rd.fail("linearization.input_transform.new_inputs", f"{nm!r} is a state or parameter of the model")
+            what = "state" if nm in model.state_names else "parameter"
+            raise rd.fail("linearization.input_transform.new_inputs", f"{nm!r} is a {what} of the model")
         table[nm] = own_inputs.get(nm) or sp.Symbol(nm, real=True)
     recorded = {
         w: parse_expression(

@@ -178,6 +178,21 @@ def test_a_transformed_design_pickles_and_round_trips_through_a_design_file(trai
         with pytest.raises(DesignVerificationError, match="input transformation") as info:
             hf.load_design(tmp_path / "bad.json")
         assert info.value.check == "input transformation"
+    # damaged records are named by their path in the file
+    from hierflat.design_file import DesignFileError
+
+    def damaged(edit):
+        bad = json.loads(json.dumps(doc))
+        edit(bad["linearization"])
+        (tmp_path / "bad.json").write_text(json.dumps(bad))
+        with pytest.raises(DesignFileError) as info:
+            hf.load_design(tmp_path / "bad.json")
+        return str(info.value)
+
+    assert "linearization.input_transform" in damaged(lambda li: li.pop("input_transform"))  # (its fix says so)
+    new = doc["linearization"]["input_transform"]["new_inputs"]
+    assert "names " in damaged(lambda li: li["input_transform"].update(new_inputs=[new[0], new[0]]))
+    assert "linearization.singular_tol: must be a number in [0, 1)" in damaged(lambda li: li.update(singular_tol=10.0))
 
 
 def test_the_common_factor_is_found_whatever_the_trigonometry_looks_like():

@@ -573,3 +573,11 @@ def test_a_mismatch_of_many_state_functions_is_enclosed_in_a_ball(design, monkey
     chk_ball, chk = ball.bound(x0, (0.0, 10.0)).check(res), mb.bound(x0, (0.0, 10.0)).check(res)
     assert chk_ball.region_held and chk_ball.held and chk.held
     assert ball.bound(x0, (0.0, 10.0)).value >= mb.bound(x0, (0.0, 10.0)).value * (1 - 1e-9)
+
+
+def test_an_error_above_a_tiny_bound_but_within_the_slack_is_not_called_a_small_share():
+    from hierflat.robust import RobustCheck
+
+    text = RobustCheck(True, True, None, 3.6e-4, 3.609e-12, 2.602e-12).summary()  # (a start on the plan)
+    assert "above the bound by 1.01e-12, within the check's slack" in text and "% of the envelope" not in text
+    assert "at most 50% of the envelope" in RobustCheck(True, True, None, 0.5, 0.5, 1.0).summary()

@@ -279,8 +279,9 @@ def test_t_span_that_is_not_a_pair_of_times_is_refused(quad_design, paper_sf3):
         (False, True),
         ["0", "2"],
         np.array([False, True]),
+        (0, 5 + 0j),
     ]:
-        with pytest.raises(ValueError, match=r"t_span must be a pair \(t0, tf\)"):
+        with pytest.raises(ValueError, match=r"t_span must be a pair of real numbers \(t0, tf\)"):
             simulate(quadrotor.full_model(), ctl, quadrotor.PAPER_XE0, bad)
 
 

@@ -29,7 +29,8 @@ with Clarabel, K kept) with
 which then holds for every x in the region (the inequality is affine in Δ).  M is re-checked with numpy
 (the decay μ it proves at each vertex, through its Cholesky factor), never taken from the solver's
 status.  Beyond :data:`MAX_VERTEX_FUNCTIONS` functions δ1(x) is enclosed in a ball around the centre of
-their intervals instead, and one LMI of the S-procedure covers the ball (:func:`_decay_in_ball`).  With ``V_ε = √(εᵀMε)``, while x(t) stays in X,
+their intervals instead, and one LMI of the S-procedure covers the ball (:func:`_decay_in_ball`).
+With ``V_ε = √(εᵀMε)``, while x(t) stays in X,
 
     V̇_ε ≤ −μ V_ε + w0 + Σ_j c_j |u_nom,j(t)|     (w0, c_j computed with this M),
 
@@ -228,9 +229,16 @@ class RobustCheck:
         where = "stayed in the region" if self.region_held else (
             f"left the region at t = {self.exit[0]:.4g} ({self.exit[1]} = {self.exit[2]:.4g}): the bound does not apply"
         )  # fmt: skip
+        if self.held and self.max_error > self.bound:  # (within the slack for the run's integration error)
+            share = (
+                f"above the bound by {self.max_error - self.bound:.3g}, within the check's slack for the run's own "
+                f"integration error ({BOUND_RTOL:g} relative + 1e-8)"
+            )
+        else:
+            share = f"at most {100 * self.max_ratio:.3g}% of the envelope at any output time"
         text = (
-            f"robust bound {self.bound:.4g}, held: {self.held}; the run {where}; max error {self.max_error:.4g}, at "
-            f"most {100 * self.max_ratio:.3g}% of the envelope at any output time"
+            f"robust bound {self.bound:.4g}, held: {self.held}; the run {where}; max error {self.max_error:.4g}, "
+            f"{share}"
         )
         if self.excess is not None and self.region_held:
             text += (

@@ -48,7 +48,7 @@ def time_span(t_span) -> tuple[float, float]:
             raise TypeError
         t0, tf = (float(v) for v in vals)
     except (TypeError, ValueError):
-        raise ValueError(f"t_span must be a pair (t0, tf), got {t_span!r}") from None
+        raise ValueError(f"t_span must be a pair of real numbers (t0, tf), got {t_span!r}") from None
     if not (math.isfinite(t0) and math.isfinite(tf) and tf > t0):
         raise ValueError(f"t_span must be finite with tf > t0, got {t_span!r}")
     return t0, tf
