@@ -484,8 +484,9 @@ def _numba_cache_class():
                 raise
 
     class VerifiedCache(base_cache):
-        def __init__(self, py_func, folder: str, py_file: str, stamp: bytes, uid: int | None):
+        def __init__(self, py_func, folder: str, py_file: str, stamp: bytes, uid: int | None, told: list):
             # numba's Cache.__init__ minus the locator search (see Impl)
+            self._told = told  # (shared by the module's functions: its first bad file is named, not all of them)
             self._name = repr(py_func)
             self._py_func = py_func
             self._impl = Impl(py_func, Locator(folder, py_file, py_func.__code__.co_firstlineno, stamp, uid))
@@ -501,7 +502,13 @@ def _numba_cache_class():
                 done = "already gone; it is rebuilt now"
             except OSError as exc:
                 done = f"could not be removed ({exc.strerror or exc}); it is rebuilt in memory"
-            _warn(f"hierflat's kernel cache file {bad.path} {bad.reason}; {done}")
+            if self._told:  # (one warning per module: a tampered folder has a bad file per function)
+                return
+            self._told.append(bad.path)
+            _warn(
+                f"hierflat's kernel cache file {bad.path} {bad.reason}; {done} (any other bad file of this "
+                f"module's functions is removed and rebuilt the same way, without a warning of its own)"
+            )
 
         def load_overload(self, sig, target_context):
             try:
@@ -540,10 +547,11 @@ def _numba_cache_class():
                     return
 
     def install(module: types.ModuleType, names: list[str], folder: str, py_file: str, stamp: bytes, uid) -> None:
+        told: list = []
         for name in names:
             disp = module.__dict__.get(name)
             if isinstance(disp, Dispatcher) and isinstance(getattr(disp, "_cache", None), caching.NullCache):
-                disp._cache = VerifiedCache(disp.py_func, folder, py_file, stamp, uid)
+                disp._cache = VerifiedCache(disp.py_func, folder, py_file, stamp, uid, told)
 
     return install
 

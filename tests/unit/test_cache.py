@@ -239,6 +239,19 @@ def test_truncated_numba_file_is_named_removed_and_rebuilt(cache_copy, ext):
     _assert_cache_heals(root, ref)
 
 
+def test_a_module_with_every_numba_file_bad_gives_one_warning(cache_copy):
+    # (a tampered folder has a bad file per function: 15 warnings per module before, each naming its file)
+    root, ref = cache_copy
+    paths = [_numba_file(root, name, "nbi") for name in ("f", "g")]
+    for path in paths:
+        path.write_bytes(b"garbage")
+    mod, out, msgs = _load(root)
+    assert len(msgs) == 1 and any(str(p) in msgs[0] for p in paths) and "without a warning of its own" in msgs[0]
+    np.testing.assert_array_equal(out, ref)
+    assert mod.f.stats.cache_misses and mod.g.stats.cache_misses  # (both rebuilt)
+    _assert_cache_heals(root, ref)
+
+
 # --------------------------------------------------------------------------- foreign code is not run
 def test_planted_pyc_with_matching_mtime_and_size_is_never_run(cache_copy, tmp_path):
     root, ref = cache_copy
