@@ -29,6 +29,7 @@ import hashlib
 import keyword
 import math
 import re
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -527,12 +528,17 @@ def _check_constants(flat, name: str) -> None:
                 f"logarithm of a negative number, say); hierflat computes real models in double precision: write "
                 f"it in real form (for exp(I*x), cos(x) and sin(x))"
             )
-        num = out_of_double_range(e)
-        if num is not None:
-            raise ModelError(
-                f"{name}: entry {i} has the constant {num}, beyond the range of double precision (about 1.8e308): "
-                f"rescale the model (other units) so that its numbers are representable"
-            )
+        check_double_range(e, f"{name}: entry {i}")
+
+
+def check_double_range(e, where: str) -> None:
+    """Refuse (ModelError) an expression with a number a double cannot hold; ``where`` names it in the message."""
+    num = out_of_double_range(e)
+    if num is not None:
+        raise ModelError(
+            f"{where} has the constant {num}, beyond the range of double precision (about "
+            f"{sys.float_info.max:.2g}): rescale the model (other units) so that its numbers are representable"
+        )
 
 
 def out_of_double_range(e) -> str | None:

@@ -214,7 +214,7 @@ def _model_doc(sys: ControlAffineSystem) -> dict:
 
 def _given_model(lin: Linearization) -> ControlAffineSystem:
     """The model as the user gave it (before an input transformation, which the loader finds again)."""
-    return lin.original_system if getattr(lin, "original_system", None) is not None else lin.system
+    return lin.system if lin.original_system is None else lin.original_system
 
 
 def _linearization_doc(lin: Linearization) -> dict:
@@ -223,7 +223,7 @@ def _linearization_doc(lin: Linearization) -> dict:
         "singular_tol": float(lin.singular_tol),
         "relative_degrees": [int(r) for r in lin.relative_degrees],
     }
-    tr = getattr(lin, "input_transform", None)
+    tr = lin.input_transform
     if tr is not None:  # (a record: the loader finds the transformation again and compares it with this)
         doc["input_transform"] = {
             "kind": tr.kind,

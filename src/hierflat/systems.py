@@ -11,6 +11,7 @@ and converts to and from python-control's ``StateSpace``.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -20,7 +21,7 @@ import sympy as sp
 
 from ._frozen import FrozenMap, ReadOnlyArrays
 from ._safe_expr import parse_expression
-from .codegen import CompiledFunction, compile_exprs, out_of_double_range
+from .codegen import CompiledFunction, check_double_range, compile_exprs, out_of_double_range
 from .errors import ModelError
 
 __all__ = ["ControlAffineSystem", "LinearSystem", "as_linear_system"]
@@ -261,8 +262,8 @@ class ControlAffineSystem:
             if not math.isfinite(val):
                 text = repr(v) if len(repr(v)) <= 40 else (out_of_double_range(sp.sympify(v)) or repr(v)[:40] + "...")
                 raise ModelError(
-                    f"params[{sym}] = {text} is not finite (a double holds magnitudes up to about 1.8e308): give a "
-                    f"finite value, or rescale the model (other units)"
+                    f"params[{sym}] = {text} is not finite (a double holds magnitudes up to about "
+                    f"{sys.float_info.max:.2g}): give a finite value, or rescale the model (other units)"
                 )
             params[sym] = val
         clash = (set(states) & set(inputs)) | ((set(states) | set(inputs)) & set(params))
@@ -299,12 +300,7 @@ class ControlAffineSystem:
                         )
                     if e.has(sp.zoo, sp.oo, -sp.oo, sp.nan):
                         raise ModelError(f"{where} = {e} is not finite")
-                    huge = out_of_double_range(e)
-                    if huge is not None:
-                        raise ModelError(
-                            f"{where} has the constant {huge}, beyond the range of double precision (about "
-                            f"1.8e308): rescale the model (other units) so that its numbers are representable"
-                        )
+                    check_double_range(e, where)
                     _check_real(e, where, real_subs)
         if self.output_names is None:
             onames = tuple(str(e) if isinstance(e, sp.Symbol) else f"y{i}" for i, e in enumerate(h))

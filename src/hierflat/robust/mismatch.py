@@ -67,6 +67,9 @@ __all__ = ["Region", "MismatchBound", "NoiseTerms", "RobustBound", "RobustCheck"
 
 _INFLATE = 1.0 + 1e-9
 
+#: The absolute part of a run check's slack for the run's own integration error (:meth:`RobustBound.check`).
+CHECK_ATOL = 1e-8
+
 
 class UncertifiedNoise(ValueError):
     """The measurement noise is too large for any robust certificate over the region.
@@ -232,7 +235,7 @@ class RobustCheck:
         if self.held and self.max_error > self.bound:  # (within the slack for the run's integration error)
             share = (
                 f"above the bound by {self.max_error - self.bound:.3g}, within the check's slack for the run's own "
-                f"integration error ({BOUND_RTOL:g} relative + 1e-8)"
+                f"integration error ({BOUND_RTOL:g} relative + {CHECK_ATOL:g})"
             )
         else:
             share = f"at most {100 * self.max_ratio:.3g}% of the envelope at any output time"
@@ -369,9 +372,9 @@ class RobustBound:
         err = np.asarray(result.output_error, dtype=float)
         # the run's own integration error: relative to the envelope's peak (an envelope that touches 0, the
         # design's own error with no mismatch, is matched only to the run's accuracy), as the nominal bound's
-        # check (BOUND_RTOL), and 1e-8 absolute
+        # check (BOUND_RTOL), and CHECK_ATOL absolute
         peak = float(np.max(env)) if env.size else 0.0
-        slack = BOUND_RTOL * peak + 1e-8 * max(1.0, peak)
+        slack = BOUND_RTOL * peak + CHECK_ATOL * max(1.0, peak)
         ratio = float(np.max(err / (env + slack))) if err.size else math.nan  # (≤ 1 exactly when within)
         within = bool(err.size) and bool(np.all(err <= env + slack))
         held = bool(result.ok) and exit_ is None and within

@@ -31,6 +31,7 @@ __all__ = [
     "plan_values",
     "v_sup",
     "stop_message",
+    "NOT_THE_LOOP",
     "plan_start",
 ]
 
@@ -223,6 +224,11 @@ def v_sup(controller, t0: float, tf: float, times: np.ndarray, times_key: str | 
     return memoize_on(controller.linearization, key, controller.plan, compute)
 
 
+#: What the message of an integrator failure says of the loop (:func:`hierflat.sim.setup.near_singular_note`
+#: drops it when the loop itself ran into its singular set).
+NOT_THE_LOOP = ", this says nothing about the closed loop"
+
+
 def stop_message(code: int, t: float, *, index: int, value: float, aux: float, names: Sequence[str],
                  opts: SolverOptions, condition: str, t0: float) -> str:  # fmt: skip
     """The message of a run that ended with :data:`~hierflat.status.ENGINE_CODES` ``code`` at ``t``.
@@ -255,13 +261,12 @@ def stop_message(code: int, t: float, *, index: int, value: float, aux: float, n
     if code == 3:
         h = f" (h = {aux:.3g})" if math.isfinite(aux) else ""
         return head + (
-            f"{what}{h}: the integrator failed, this says nothing about the closed loop; loosen the tolerances "
+            f"{what}{h}: the integrator failed{NOT_THE_LOOP}; loosen the tolerances "
             f"({tol}) or, for a stiff loop, use an implicit scipy method (method='LSODA' or 'Radau')"
         )
     return head + (
         f"{what} (more than {int(aux) if math.isfinite(aux) else MAX_STEPS} in one noise segment): the integrator "
-        f"failed, this says nothing about "
-        f"the closed loop; loosen the tolerances ({tol}), raise max_step (now {opts.max_step:g}) if it is "
+        f"failed{NOT_THE_LOOP}; loosen the tolerances ({tol}), raise max_step (now {opts.max_step:g}) if it is "
         f"small, or lower the noise rate"
     )
 

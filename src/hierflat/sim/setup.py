@@ -13,7 +13,7 @@ from ..errors import SingularityError
 from ..status import SolverOptions
 from ..systems import ControlAffineSystem
 from .plant_loop import PlantLoop
-from .run_inputs import stop_message
+from .run_inputs import NOT_THE_LOOP, stop_message
 
 __all__ = ["RunSetup", "run_stop_message", "start_check", "refuse_singular_start", "near_singular_note"]
 
@@ -114,7 +114,7 @@ def near_singular_note(setup: RunSetup, code: int, message: str, x_start: np.nda
     note = _near_singular(setup, code, x_start, x_last)
     if not note:
         return message
-    return message.replace(", this says nothing about the closed loop", "") + note
+    return message.replace(NOT_THE_LOOP, "") + note
 
 
 def _near_singular(setup: RunSetup, code: int, x_start: np.ndarray, x_last: np.ndarray) -> str:

@@ -26,7 +26,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["StepSizeController"]
+__all__ = ["StepSizeController", "H_MIN_REL", "H_MIN_ABS"]
+
+#: A rejected step below ten spacings of the doubles at t ends the run (scipy's ``solve_ivp`` rule,
+#: ``10·|nextafter(t, ∞) − t|``, with ε|t| for the spacing and the smallest subnormal at t = 0):
+#: ``h < max(H_MIN_REL·|t|, H_MIN_ABS)`` (the compiled engine's kernel reads these two).
+H_MIN_REL = 10.0 * float(np.finfo(float).eps)
+H_MIN_ABS = 10.0 * float(np.finfo(float).smallest_subnormal)
 
 
 def _sumsq(x: np.ndarray) -> float:
@@ -111,13 +117,13 @@ class StepSizeController:
 
     @staticmethod
     def underflow(h: float, t: float) -> bool:
-        """Whether a rejected step ``h`` at ``t`` is too small to go on: ``h < 10·max(ε|t|, 5e-324)``.
+        """Whether a rejected step ``h`` at ``t`` is too small to go on: ``h < max(H_MIN_REL·|t|, H_MIN_ABS)``.
 
-        Ten spacings of the doubles at ``t``, as scipy's ``solve_ivp`` (``10·|nextafter(t, ∞) − t|``, with
-        ``ε|t|`` for the spacing): at ``t = 0`` a start whose solution is not smooth there (a current that
-        starts at 1e-8 and jumps) is integrated with tiny first steps, as scipy does, not refused.
+        Ten spacings of the doubles at ``t``, as scipy's ``solve_ivp``: at ``t = 0`` a start whose solution is
+        not smooth there (a current that starts at 1e-8 and jumps) is integrated with tiny first steps, as
+        scipy does, not refused.
         """
-        return h < 10.0 * max(2.220446049250313e-16 * abs(t), 5e-324)
+        return h < max(H_MIN_REL * abs(t), H_MIN_ABS)
 
     def factor(self, err_norm: float, error_order: int) -> float:
         """Ratio of the next step to this one: ``min(max_factor, max(min_factor, safety·err^(−1/(q+1))))``.
